@@ -1,0 +1,71 @@
+"""``reproduce``: the main job. It executes the numbered notebooks headless under one profile and
+writes them back with their outputs, so a reader sees the figures and tables of that run.
+
+Later stages of the pipeline (scene sets, SAC, rollouts, diffusion training, evaluation) run inside
+the notebooks through ``load_or_train``; this module only orchestrates and never leaves a
+half-written notebook behind (each is written to a temporary name, then renamed).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from drip_lite.config import PROFILE_ENV_VAR, check_profile
+
+NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+
+
+def numbered_notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
+    """The story notebooks ``NN_topic.ipynb`` in reading order (exercises are not part of it)."""
+    found = sorted(p for p in directory.glob("[0-9][0-9]_*.ipynb"))
+    if not found:
+        raise FileNotFoundError(f"no numbered notebooks (NN_topic.ipynb) in {directory}")
+    return found
+
+
+def execute_notebook(path: Path, profile: str, cell_timeout_s: int = 3600) -> float:
+    """Execute ``path`` in place with ``DRIP_PROFILE=profile``; returns the wall time [s].
+
+    The kernel runs with the notebook's folder as working directory, as JupyterLab does.
+    """
+    import nbformat
+    from nbclient import NotebookClient
+
+    check_profile(profile)
+    path = Path(path)
+    nb = nbformat.read(path, as_version=4)
+    old = os.environ.get(PROFILE_ENV_VAR)
+    os.environ[PROFILE_ENV_VAR] = profile
+    os.environ.setdefault("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    t0 = time.perf_counter()
+    try:
+        client = NotebookClient(
+            nb, timeout=cell_timeout_s, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+        )
+        client.execute()
+    finally:
+        if old is None:
+            os.environ.pop(PROFILE_ENV_VAR, None)
+        else:
+            os.environ[PROFILE_ENV_VAR] = old
+    tmp = path.with_suffix(".ipynb.tmp")
+    nbformat.write(nb, tmp)
+    os.replace(tmp, path)
+    return time.perf_counter() - t0
+
+
+def reproduce(profile: str = "full", notebooks: list[Path] | None = None) -> dict[str, float]:
+    """Run every numbered notebook under ``profile``; returns ``{notebook name: seconds}``."""
+    from tqdm.auto import tqdm
+
+    check_profile(profile)
+    paths = numbered_notebooks() if notebooks is None else [Path(p) for p in notebooks]
+    timings: dict[str, float] = {}
+    bar = tqdm(paths, desc=f"reproduce ({profile})", unit="notebook")
+    for path in bar:
+        bar.set_postfix_str(path.name)
+        timings[path.name] = execute_notebook(path, profile)
+        tqdm.write(f"  {path.name}: {timings[path.name]:.1f} s")
+    return timings
