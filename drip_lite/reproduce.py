@@ -42,7 +42,10 @@ def execute_notebook(path: Path, profile: str, cell_timeout_s: int = 3600) -> fl
     t0 = time.perf_counter()
     try:
         client = NotebookClient(
-            nb, timeout=cell_timeout_s, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+            nb,
+            timeout=cell_timeout_s,
+            kernel_name="python3",
+            resources={"metadata": {"path": str(path.parent)}},
         )
         client.execute()
     finally:
