@@ -1,0 +1,231 @@
+"""A 2-D toy of DRIP's question: when the feasible actions form a narrow curved band and the RL prior is
+a Gaussian that only roughly covers it, which diffusion set-up puts most samples inside the band?
+
+Three ways to train and start a tiny noise-prediction MLP eps_theta(a^(k), k) (no observation):
+
+- ``dp``              standard training (Eq. (dp loss)), DDIM from N(0, I) at k = K (25 steps)
+- ``prior_init_only`` the same model, DDIM started from the prior N(mu_RL, sigma_RL^2) at k*
+- ``drip``            prior-aligned training (Eq. (new loss)), DDIM started from the prior at k* (Alg. 2)
+- ``drip_aligned_start`` the DRIP model started from the aligned marginal N(sqrt(abar_k*) mu_RL, 1 - abar_k*)
+
+Used by notebooks/02_prior_aligned_diffusion.ipynb, section "A toy experiment".
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from drip_lite import schedules as S
+
+METHODS: tuple[str, ...] = ("prior", "dp", "prior_init_only", "drip", "drip_aligned_start")
+
+
+@dataclass(frozen=True)
+class CurvedBand:
+    """The target action distribution: uniform on an annular sector (a curved band) in [-1, 1]^2.
+
+    Like the feasible band of the paper's case-study figure (b-1): narrow across, long and bent along.
+    """
+
+    centre: tuple[float, float] = (0.9, -0.9)
+    """centre of the circle the band bends around"""
+    radius: float = 1.3
+    """radius of the band's mid-line"""
+    half_width: float = 0.05
+    """half of the band's radial thickness"""
+    angles: tuple[float, float] = (math.radians(100.0), math.radians(170.0))
+    """angular extent [rad] of the band, measured at the centre from the +x axis"""
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n points uniform (by area) inside the band, shape (n, 2)."""
+        phi = rng.uniform(*self.angles, size=n)
+        r_in, r_out = self.radius - self.half_width, self.radius + self.half_width
+        r = np.sqrt(rng.uniform(r_in**2, r_out**2, size=n))  # area-uniform radius
+        return np.stack([self.centre[0] + r * np.cos(phi), self.centre[1] + r * np.sin(phi)], axis=-1)
+
+    def contains(self, a: np.ndarray) -> np.ndarray:
+        """Whether each action (..., 2) lies inside the band (radially and angularly)."""
+        a = np.asarray(a, dtype=np.float64)
+        d = a - np.asarray(self.centre)
+        r = np.hypot(d[..., 0], d[..., 1])
+        phi = np.arctan2(d[..., 1], d[..., 0])
+        return (np.abs(r - self.radius) <= self.half_width) & (phi >= self.angles[0]) & (phi <= self.angles[1])
+
+
+@dataclass(frozen=True)
+class GaussianPrior:
+    """The imperfect "RL prior" N(mu_RL, sigma_RL^2 I): centred off the band, wide across it."""
+
+    mean: tuple[float, float] = (-0.12, 0.12)
+    """mu_RL: near the band's middle but off its mid-line (towards the inside of the bend)"""
+    std: float = 0.3
+    """sigma_RL, isotropic; Eq. (k selection) maps 0.3 to k* = 20 of K = 100 under cosine"""
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        return np.asarray(self.mean) + self.std * rng.normal(size=(n, 2))
+
+
+@dataclass
+class ToyConfig:
+    """Budgets of the toy experiment; profiles shrink ``budgets``, ``seeds`` and ``n_eval``."""
+
+    K: int = 100
+    """diffusion train steps (Table I)"""
+    inference_steps: int = 25
+    """DDIM inference steps (Table I)"""
+    budgets: tuple[int, ...] = (100, 300, 1000, 3000, 8000)
+    """training iterations at which every method is evaluated (one run per seed, snapshots taken)"""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """independent training seeds"""
+    batch_size: int = 256
+    """actions per gradient step"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    hidden: int = 128
+    """width of the MLP's hidden layers"""
+    n_eval: int = 4000
+    """samples drawn per method to measure the in-band fraction"""
+    band: CurvedBand = field(default_factory=CurvedBand)
+    prior: GaussianPrior = field(default_factory=GaussianPrior)
+
+
+def toy_config(profile: str) -> ToyConfig:
+    """The toy's budgets per profile (``ci`` runs in well under a minute on one core)."""
+    if profile == "ci":
+        return ToyConfig(budgets=(100, 1500), seeds=(0, 1), n_eval=2000)
+    if profile == "quick":
+        return ToyConfig(budgets=(100, 500, 2000), seeds=(0, 1, 2), n_eval=3000)
+    if profile == "full":
+        return ToyConfig()
+    raise ValueError(f"profile is {profile!r}; expected ci, quick or full")
+
+
+class EpsMLP(nn.Module):
+    """eps_theta(a^(k), k): an MLP on the noisy action and a sinusoidal embedding of k / K."""
+
+    def __init__(self, K: int, hidden: int = 128, emb_dim: int = 32):
+        super().__init__()
+        self.K = K
+        freqs = torch.exp(torch.linspace(0.0, math.log(1000.0), emb_dim // 2))
+        self.register_buffer("freqs", freqs)
+        self.net = nn.Sequential(
+            nn.Linear(2 + emb_dim, hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, hidden),
+            nn.SiLU(),
+            nn.Linear(hidden, 2),
+        )
+
+    def forward(self, a_k: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        x = (k.to(a_k.dtype) / self.K)[:, None] * self.freqs[None, :]
+        return self.net(torch.cat([a_k, torch.sin(x), torch.cos(x)], dim=-1))
+
+
+def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> dict[int, EpsMLP]:
+    """Train one eps_theta and return a copy of it at every budget in ``cfg.budgets``.
+
+    ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (new loss)) over standard
+    diffusion (Eq. (dp loss)); both use the same coefficient table code, and the same seed gives the
+    same data, noise and initial weights to both.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    alpha_bars = S.cosine_alpha_bars(cfg.K)
+    table = torch.as_tensor(S.forward_coefficients(alpha_bars, k_star if aligned else None), dtype=torch.float32)
+    model = EpsMLP(cfg.K, cfg.hidden)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    mu_rl = torch.as_tensor(cfg.prior.mean, dtype=torch.float32).expand(cfg.batch_size, 2)
+    snapshots: dict[int, EpsMLP] = {}
+    budgets = sorted(set(cfg.budgets))
+    for it in range(1, budgets[-1] + 1):
+        a0 = torch.as_tensor(cfg.band.sample(cfg.batch_size, rng), dtype=torch.float32)  # Alg. 1 line 5
+        k = torch.randint(1, cfg.K + 1, (cfg.batch_size,))
+        eps = torch.randn_like(a0)
+        a_k, eps_target = S.prior_aligned_sample_torch(a0, mu_rl, k, table, eps)  # lines 7-8
+        loss = ((eps_target - model(a_k, k)) ** 2).sum(-1).mean()  # lines 9-10
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if it in budgets:
+            snapshots[it] = copy.deepcopy(model).eval()
+    return snapshots
+
+
+@torch.no_grad()
+def denoise(model: EpsMLP, a_start: np.ndarray, timesteps: np.ndarray, alpha_bars: np.ndarray) -> np.ndarray:
+    """DDIM (Eqs. (ddim 1), (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0."""
+
+    def eps_model(a: torch.Tensor, k: int) -> torch.Tensor:
+        return model(a, torch.full((a.shape[0],), k))
+
+    a = S.ddim_sample(eps_model, torch.as_tensor(a_start, dtype=torch.float32), timesteps, alpha_bars)
+    return a.numpy().astype(np.float64)
+
+
+def start_samples(method: str, cfg: ToyConfig, k_star: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """a^(k_start) for ``method``: N(0, I) for DP, the prior for prior-started methods (Alg. 2 line 2),
+    or the aligned marginal N(sqrt(abar_k*) mu_RL, 1 - abar_k*) for ``drip_aligned_start``."""
+    if method == "dp":
+        return rng.normal(size=(n, 2))
+    if method in ("prior", "prior_init_only", "drip"):
+        return cfg.prior.sample(n, rng)
+    if method == "drip_aligned_start":
+        mean, std = S.aligned_start_moments(np.asarray(cfg.prior.mean), k_star, S.cosine_alpha_bars(cfg.K))
+        return mean + std * rng.normal(size=(n, 2))
+    raise ValueError(f"method is {method!r}; expected one of {', '.join(METHODS)}")
+
+
+def sample_method(
+    method: str, models: dict[str, EpsMLP], cfg: ToyConfig, k_star: int, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(start, final) samples of ``method``; ``models`` maps 'standard' / 'aligned' to eps_theta."""
+    alpha_bars = S.cosine_alpha_bars(cfg.K)
+    start = start_samples(method, cfg, k_star, n, rng)
+    if method == "prior":
+        return start, start
+    if method == "dp":
+        return start, denoise(models["standard"], start, S.ddim_timesteps(cfg.K, cfg.inference_steps), alpha_bars)
+    grid = S.ddim_timesteps(cfg.K, cfg.inference_steps, start=k_star)
+    model = models["standard"] if method == "prior_init_only" else models["aligned"]
+    return start, denoise(model, start, grid, alpha_bars)
+
+
+def toy_k_star(cfg: ToyConfig) -> int:
+    """k* of Eq. (k selection) for the toy prior, on the DDIM inference grid."""
+    grid = S.ddim_timesteps(cfg.K, cfg.inference_steps)[:-1]
+    return S.select_k_star(cfg.prior.std, S.cosine_alpha_bars(cfg.K), candidates=grid)
+
+
+def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
+    """In-band fraction of every method at every budget and seed.
+
+    Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
+    "samples": {method: (start, final)}}`` where ``samples`` holds the largest budget of the first seed.
+    """
+    from tqdm.auto import tqdm
+
+    torch.set_num_threads(1)
+    k_star = toy_k_star(cfg)
+    budgets = sorted(set(cfg.budgets))
+    in_band = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
+    samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for i, seed in enumerate(tqdm(cfg.seeds, desc="toy seeds", disable=not progress)):
+        standard = train_snapshots(cfg, aligned=False, seed=seed, k_star=k_star)
+        aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star)
+        for j, b in enumerate(budgets):
+            models = {"standard": standard[b], "aligned": aligned[b]}
+            for m in METHODS:
+                rng = np.random.default_rng([seed, b, METHODS.index(m)])
+                start, final = sample_method(m, models, cfg, k_star, cfg.n_eval, rng)
+                in_band[m][i, j] = cfg.band.contains(final).mean()
+                if i == 0 and b == budgets[-1]:
+                    samples[m] = (start, final)
+    return {"k_star": k_star, "budgets": budgets, "seeds": list(cfg.seeds), "in_band": in_band, "samples": samples}

@@ -1,0 +1,72 @@
+"""Tests of drip_lite.toy, the 2-D band experiment of notebook 02."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from drip_lite import schedules as S
+from drip_lite import toy
+
+
+def test_band_samples_lie_inside_the_band_and_cover_its_angular_extent():
+    band = toy.CurvedBand()
+    a = band.sample(20_000, np.random.default_rng(0))
+    assert band.contains(a).all()
+    phi = np.arctan2(a[:, 1] - band.centre[1], a[:, 0] - band.centre[0])
+    assert phi.min() == pytest.approx(band.angles[0], abs=0.01)
+    assert phi.max() == pytest.approx(band.angles[1], abs=0.01)
+
+
+def test_band_rejects_points_just_off_its_radius_or_angle():
+    band = toy.CurvedBand()
+    cx, cy = band.centre
+    mid = 0.5 * (band.angles[0] + band.angles[1])
+
+    def at(r, phi):
+        return np.array([cx + r * math.cos(phi), cy + r * math.sin(phi)])
+
+    assert band.contains(at(band.radius, mid))
+    assert not band.contains(at(band.radius + 1.01 * band.half_width, mid))
+    assert not band.contains(at(band.radius - 1.01 * band.half_width, mid))
+    assert not band.contains(at(band.radius, band.angles[1] + 0.01))
+
+
+def test_toy_prior_maps_to_k_star_20_of_100():
+    assert toy.toy_k_star(toy.ToyConfig()) == 20
+
+
+def test_same_seed_gives_the_same_trained_weights():
+    cfg = toy.ToyConfig(budgets=(5,), hidden=16)
+    a = toy.train_snapshots(cfg, aligned=True, seed=3, k_star=20)[5]
+    b = toy.train_snapshots(cfg, aligned=True, seed=3, k_star=20)[5]
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+def test_aligned_start_has_the_aligned_marginal_moments():
+    cfg = toy.ToyConfig()
+    a = toy.start_samples("drip_aligned_start", cfg, 20, 100_000, np.random.default_rng(1))
+    ab = S.cosine_alpha_bars(cfg.K)
+    np.testing.assert_allclose(a.mean(0), math.sqrt(ab[20]) * np.asarray(cfg.prior.mean), atol=0.005)
+    np.testing.assert_allclose(a.std(0), math.sqrt(1 - ab[20]), rtol=0.01)
+
+
+def test_unknown_method_is_refused_with_the_choices():
+    with pytest.raises(ValueError, match="drip_aligned_start"):
+        toy.start_samples("ddpm", toy.ToyConfig(), 20, 4, np.random.default_rng(0))
+
+
+def test_drip_denoising_moves_prior_samples_into_the_band_after_brief_training():
+    cfg = toy.ToyConfig(budgets=(400,), seeds=(0,), n_eval=2000)
+    result = toy.run_toy_experiment(cfg, progress=False)
+    frac = {m: v[0, 0] for m, v in result["in_band"].items()}
+    assert set(frac) == set(toy.METHODS)
+    assert all(0.0 <= f <= 1.0 for f in frac.values())
+    # the refinement must concentrate the prior: an untrained or mis-wired eps_theta would not
+    assert frac["drip"] > 2 * frac["prior"], frac
+    start, final = result["samples"]["drip"]
+    assert start.shape == final.shape == (2000, 2)
