@@ -55,7 +55,9 @@ class CurvedBand:
         d = a - np.asarray(self.centre)
         r = np.hypot(d[..., 0], d[..., 1])
         phi = np.arctan2(d[..., 1], d[..., 0])
-        return (np.abs(r - self.radius) <= self.half_width) & (phi >= self.angles[0]) & (phi <= self.angles[1])
+        return (
+            (np.abs(r - self.radius) <= self.half_width) & (phi >= self.angles[0]) & (phi <= self.angles[1])
+        )
 
 
 @dataclass(frozen=True)
@@ -139,7 +141,9 @@ def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> di
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     alpha_bars = S.cosine_alpha_bars(cfg.K)
-    table = torch.as_tensor(S.forward_coefficients(alpha_bars, k_star if aligned else None), dtype=torch.float32)
+    table = torch.as_tensor(
+        S.forward_coefficients(alpha_bars, k_star if aligned else None), dtype=torch.float32
+    )
     model = EpsMLP(cfg.K, cfg.hidden)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     mu_rl = torch.as_tensor(cfg.prior.mean, dtype=torch.float32).expand(cfg.batch_size, 2)
@@ -192,7 +196,9 @@ def sample_method(
     if method == "prior":
         return start, start
     if method == "dp":
-        return start, denoise(models["standard"], start, S.ddim_timesteps(cfg.K, cfg.inference_steps), alpha_bars)
+        return start, denoise(
+            models["standard"], start, S.ddim_timesteps(cfg.K, cfg.inference_steps), alpha_bars
+        )
     grid = S.ddim_timesteps(cfg.K, cfg.inference_steps, start=k_star)
     model = models["standard"] if method == "prior_init_only" else models["aligned"]
     return start, denoise(model, start, grid, alpha_bars)
@@ -228,4 +234,10 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
                 in_band[m][i, j] = cfg.band.contains(final).mean()
                 if i == 0 and b == budgets[-1]:
                     samples[m] = (start, final)
-    return {"k_star": k_star, "budgets": budgets, "seeds": list(cfg.seeds), "in_band": in_band, "samples": samples}
+    return {
+        "k_star": k_star,
+        "budgets": budgets,
+        "seeds": list(cfg.seeds),
+        "in_band": in_band,
+        "samples": samples,
+    }
