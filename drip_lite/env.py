@@ -1,0 +1,816 @@
+"""The parking environment of Sec. V-A: gymnasium ``ParkingEnv`` and a batched ``make_vector_env``.
+
+One numpy core (:class:`ParkingCore`) steps N cars at once; the single env is its N = 1 case and the
+vector env hands it whole batches, so there is no Python loop over environments in the hot path.
+
+Per interaction step (environment.md has the full spec):
+
+1. The action ``a in [-1, 1]^2`` (Sec. V-A, "a path increment (step length) and a steering command")
+   becomes a signed step ``s = a_0 * s_max`` [m] and a steering angle ``delta = a_1 * max_steer`` [rad];
+   NaN / inf raises ValueError, anything else is clipped to [-1, 1].
+2. The car drives the exact constant-curvature arc of Eq. (2) (:func:`drip_lite.vehicle.step_poses`),
+   collision-checked on sub-poses spaced so that no footprint point moves more than
+   ``EnvConfig.substep_travel`` between checks (:func:`drip_lite.vehicle.substeps_for`).
+   Touching an obstacle ends the episode as ``collision``, a corner outside the map as
+   ``out_of_bounds``; the car stops at the first offending sub-pose.
+3. Analytic expansion (on by default, Sec. V-A "all methods enable analytic expansions"): from the
+   new pose the Reeds-Shepp paths to the goal are tried in length order (the two shortest and all up
+   to 1.6x the shortest, as HOPE does), checked every 0.5 m, then every 0.1 m on the survivors, with
+   the full footprint. The first free one that fits in the remaining step budget is driven in chunks of
+   <= s_max (one interaction step each, split at cusps); the episode ends as ``success``.
+4. Without expansion, success is the rear-axle pose within ``success_position_tol`` [m] and
+   ``success_heading_tol`` [rad] of the goal. After ``max_steps`` steps (50, Sec. V-A) it is ``timeout``.
+
+Observation (Sec. V-A): ``bev`` ego-centred occupancy raster (obstacles and everything outside the map
+are 1), ``lidar`` 36 obstacle distances every 10 deg, ``target`` the slot's configuration in the ego
+frame. All float32.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from drip_lite import geometry, reeds_shepp
+from drip_lite.scenes import Scene, generate_scenes, load_scenes, scene_arrays
+from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, substeps_for, wrap_angle
+
+DEFAULT_SCENES = Path(__file__).resolve().parent.parent / "data" / "scenes" / "train.json"
+TERMINATIONS: tuple[str, ...] = ("running", "success", "collision", "out_of_bounds", "timeout")
+RUNNING, SUCCESS, COLLISION, OUT_OF_BOUNDS, TIMEOUT = range(5)
+
+
+@dataclass
+class RewardConfig:
+    """HOPE-like shaped reward (Jiang et al. 2025; environment.md, "Reward"). Per step:
+
+    r = -time_penalty * (interaction steps used) + progress * (d_prev - d) / max(d_0, 1 m)
+        + overlap * max(0, overlap - best overlap so far) + terminal bonus,
+
+    d = |p - p_goal| + heading_weight * |theta - theta_goal| (rear axle; [m]), overlap = fraction of
+    the footprint inside the goal footprint.
+    """
+
+    time_penalty: float = 0.05
+    """per interaction step (expansion chunks included)"""
+    progress: float = 2.0
+    """weight of the normalised decrease of the pose distance d"""
+    heading_weight: float = 1.0
+    """metres per radian of heading error in d [m/rad]"""
+    overlap: float = 2.0
+    """weight of a new best footprint overlap with the goal footprint (HOPE's box-union gain)"""
+    success: float = 10.0
+    collision: float = -5.0
+    out_of_bounds: float = -5.0
+    timeout: float = 0.0
+
+
+@dataclass
+class EnvConfig:
+    """Every number of the environment in one place (environment.md explains each)."""
+
+    max_steps: int = 50
+    """interaction steps per episode (Sec. V-A: "each episode is limited to 50 interaction steps")"""
+    max_step_length: float = 1.25
+    """s_max: |step length| at |a_0| = 1 [m] (HOPE moves at most 1.25 m a step)"""
+    substep_travel: float = 0.1
+    """largest travel of any footprint point between collision-checked sub-poses [m]"""
+    success_position_tol: float = 0.25
+    """rear-axle distance to the goal for success without expansion [m]"""
+    success_heading_tol: float = 0.1
+    """heading error for success without expansion [rad] (5.7 deg)"""
+    bev_shape: tuple[int, int] = (32, 32)
+    """BEV raster rows x columns; row 0 is ahead of the car, column 0 on its left"""
+    bev_resolution: float = 0.5
+    """BEV cell size [m] (32 x 0.5 = a 16 m square around the car's centre)"""
+    lidar_rays: int = 36
+    """radial distances, one every 360 / 36 = 10 deg from the heading, counter-clockwise (Sec. V-A)"""
+    lidar_range: float = 10.0
+    """lidar distances are clipped here [m]"""
+    expansion_check_steps: tuple[float, ...] = (2.0, 0.5, 0.1)
+    """sample spacing [m] of the expansion's collision passes, coarse to fine; each pass checks only the
+    paths that survived the previous one, and the last (<= 0.1 m, issue 4) decides"""
+    expansion_length_ratio: float = 1.6
+    """try the RS paths up to this multiple of the shortest (HOPE)"""
+    expansion_min_paths: int = 2
+    """but always at least this many (the shortest ones)"""
+    expansion_max_paths: int = 8
+    """and at most this many"""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+
+# ------------------------------------------------------------------------------------------- collisions
+
+
+def _aabb(quads: np.ndarray) -> np.ndarray:
+    """(..., 4) = (xmin, ymin, xmax, ymax) of (..., 4, 2) polygons."""
+    return np.concatenate([quads.min(axis=-2), quads.max(axis=-2)], axis=-1)
+
+
+def footprints_hit(
+    footprints: np.ndarray, obstacles: np.ndarray, obstacle_boxes: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
+    """(B, P) bool: footprint p of batch row b overlaps one of that row's obstacles.
+
+    footprints (B, P, 4, 2); obstacles (B, M, 4, 2) with their boxes (B, M, 4) and mask (B, M).
+    An axis-aligned box test first keeps the few (b, p, m) triples that may touch; only those go to
+    the exact separating-axis test (:func:`drip_lite.geometry.quads_intersect`, which also counts
+    an obstacle lying inside the footprint). This is the "drop far obstacles first" lesson of issue 4.
+    """
+    fb = _aabb(footprints)  # (B, P, 4)
+    ob = obstacle_boxes[:, None]  # (B, 1, M, 4)
+    near = (
+        (fb[..., None, 0] <= ob[..., 2])
+        & (ob[..., 0] <= fb[..., None, 2])
+        & (fb[..., None, 1] <= ob[..., 3])
+        & (ob[..., 1] <= fb[..., None, 3])
+        & mask[:, None, :]
+    )
+    b, p, m = np.nonzero(near)
+    hit = np.zeros(footprints.shape[:2], dtype=bool)
+    if b.size:
+        exact = geometry.quads_intersect(footprints[b, p], obstacles[b, m])
+        hit[b[exact], p[exact]] = True
+    return hit
+
+
+def outside_bounds(footprints: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """(B, P) bool: a corner of footprint (B, P, 4, 2) lies outside the map rectangle bounds (B, 4)."""
+    x, y = footprints[..., 0], footprints[..., 1]
+    bx = bounds[:, None, None, :]
+    return ((x < bx[..., 0]) | (y < bx[..., 1]) | (x > bx[..., 2]) | (y > bx[..., 3])).any(axis=-1)
+
+
+# ------------------------------------------------------------------------------------------- Reeds-Shepp
+
+
+def rs_candidates(
+    start: np.ndarray, goal: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All Reeds-Shepp candidates from start (B, 3) to goal (B, 3), batched.
+
+    Returns segment lengths (B, 44, 5) [m] signed (negative = reverse), kinds (44, 5) int in
+    ``reeds_shepp.KINDS`` order, valid (B, 44). Uses the RS module's batched kernel (issue 3).
+    """
+    x, y, phi = reeds_shepp._normalise(start, goal, radius)
+    segs, valid = reeds_shepp._candidates_numpy(x.reshape(-1), y.reshape(-1), phi.reshape(-1))
+    kinds = np.array(
+        [list(ev.kinds) + [reeds_shepp._S] * (5 - len(ev.kinds)) for ev in reeds_shepp.EVALUATIONS]
+    )
+    return segs * radius, kinds, valid
+
+
+def _segment_sign(s: np.ndarray) -> np.ndarray:
+    return np.where(s > 1e-9, 1, np.where(s < -1e-9, -1, 0))
+
+
+def chunk_counts(segs: np.ndarray, s_max: float) -> np.ndarray:
+    """Interaction steps (...,) to drive RS paths segs (..., 5) [m] in chunks of <= s_max [m]:
+    each same-direction stretch between cusps is cut into ceil(length / s_max) chunks."""
+    n = np.zeros(segs.shape[:-1], dtype=np.int64)
+    run = np.zeros(segs.shape[:-1])
+    run_sign = np.zeros(segs.shape[:-1], dtype=np.int64)
+    for k in range(segs.shape[-1]):
+        sign = _segment_sign(segs[..., k])
+        cusp = (sign != 0) & (run_sign != 0) & (sign != run_sign)
+        n += np.where(cusp, np.ceil(run / s_max - 1e-9).astype(np.int64), 0)
+        run = np.where(cusp, 0.0, run) + np.abs(segs[..., k]) * (sign != 0)
+        run_sign = np.where(sign != 0, sign, run_sign)
+    return n + np.ceil(run / s_max - 1e-9).astype(np.int64)
+
+
+def gear_changes_of(segs: np.ndarray, first_sign: np.ndarray | int = 0) -> np.ndarray:
+    """Gear changes (...,) along segs (..., 5), counting one more if the path's first direction
+    differs from ``first_sign`` (the direction the car last drove; 0 = none yet)."""
+    last = np.broadcast_to(np.asarray(first_sign, dtype=np.int64), segs.shape[:-1]).copy()
+    n = np.zeros(segs.shape[:-1], dtype=np.int64)
+    for k in range(segs.shape[-1]):
+        sign = _segment_sign(segs[..., k])
+        n += (sign != 0) & (last != 0) & (sign != last)
+        last = np.where(sign != 0, sign, last)
+    return n
+
+
+def sample_paths(
+    start: np.ndarray, segs: np.ndarray, kinds: np.ndarray, radius: float, step: float
+) -> np.ndarray:
+    """Poses (B, n, 3) along RS paths, batched: start (B, 3), segs (B, 5) [m], kinds (B, 5).
+
+    Samples are uniform in arc length, at most ``step`` [m] apart, the first after the start and the
+    last at the path's end (shorter paths repeat their end pose to fill n)."""
+    total = np.abs(segs).sum(axis=-1)  # (B,) [m]
+    n = max(int(np.ceil(total.max() / step - 1e-9)), 1) if total.size else 1
+    # segment start poses by driving the segments one after another
+    starts = np.empty(segs.shape + (3,))
+    pose = start.copy()
+    for k in range(segs.shape[-1]):
+        starts[:, k] = pose
+        pose = _advance(pose, kinds[:, k], segs[:, k], radius)
+    per_path = np.maximum(np.ceil(total / step - 1e-9), 1)  # samples of each path
+    frac = np.minimum(np.arange(1, n + 1)[None, :] / per_path[:, None], 1.0)
+    arc = frac * total[:, None]  # (B, n) [m] travelled so far
+    ends = np.cumsum(np.abs(segs), axis=-1)  # (B, 5)
+    seg = np.minimum((arc[..., None] > ends[:, None, :] - 1e-12).sum(-1), segs.shape[-1] - 1)  # (B, n)
+    begin = np.concatenate([np.zeros((len(segs), 1)), ends[:, :-1]], axis=-1)
+    into = arc - np.take_along_axis(begin, seg, axis=1)  # [m] into the segment
+    s_seg = np.take_along_axis(segs, seg, axis=1)
+    signed = np.sign(s_seg) * np.minimum(into, np.abs(s_seg))
+    pose0 = np.take_along_axis(starts, seg[..., None], axis=1)  # (B, n, 3)
+    return _advance(pose0, np.take_along_axis(kinds, seg, axis=1), signed, radius)
+
+
+def _advance(pose: np.ndarray, kind: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray:
+    """Poses after signed arc length s [m] of segment kind (0 L, 1 R, 2 S; reeds_shepp.KINDS)."""
+    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
+    turn = np.where(kind == reeds_shepp._L, 1.0, np.where(kind == reeds_shepp._R, -1.0, 0.0))
+    straight = turn == 0.0
+    th1 = th + turn * s / radius
+    safe = np.where(straight, 1.0, turn)
+    x1 = np.where(straight, x + s * np.cos(th), x + safe * radius * (np.sin(th1) - np.sin(th)))
+    y1 = np.where(straight, y + s * np.sin(th), y - safe * radius * (np.cos(th1) - np.cos(th)))
+    return np.stack([x1, y1, th1], axis=-1)
+
+
+# ------------------------------------------------------------------------------------------- the core
+
+
+class ParkingCore:
+    """N parking episodes stepped together in numpy (the env's hot path)."""
+
+    def __init__(
+        self,
+        scenes: Sequence[Scene],
+        num_envs: int,
+        vehicle: Vehicle = PAPER_SUV,
+        config: EnvConfig | None = None,
+        analytic_expansion: bool = True,
+    ):
+        if not scenes:
+            raise ValueError("scenes is empty; expected at least one Scene")
+        self.scenes = list(scenes)
+        self.vehicle, self.config = vehicle, config or EnvConfig()
+        self.analytic_expansion = bool(analytic_expansion)
+        self.radius = vehicle.min_turning_radius  # RS turning radius of the rear-axle centre [m]
+        arrays = scene_arrays(self.scenes)
+        self.scene_obstacles, self.scene_mask = arrays["obstacles"], arrays["mask"]
+        self.scene_boxes = _aabb(self.scene_obstacles)
+        self.scene_start, self.scene_goal = arrays["start"], arrays["goal"]
+        self.scene_bounds = arrays["bounds"]
+        self.scene_view_obstacles, self.scene_view_mask = _with_outside(
+            arrays["obstacles"], arrays["mask"], arrays["bounds"]
+        )
+        self.view_centres = self.scene_view_obstacles.mean(axis=-2)  # (S, M + 4, 2) [m]
+        self.view_radii = np.linalg.norm(
+            self.scene_view_obstacles - self.view_centres[..., None, :], axis=-1
+        ).max(-1)
+        # overlap samples: a 7 x 3 grid over the body [m, body frame]
+        gx = np.linspace(-vehicle.rear_overhang, vehicle.length - vehicle.rear_overhang, 9)[1:-1]
+        gy = np.linspace(-vehicle.width / 2, vehicle.width / 2, 5)[1:-1]
+        self.body_samples = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+        self.n = int(num_envs)
+        n, T = self.n, self.config.max_steps
+        self.scene = np.zeros(n, dtype=np.int64)
+        self.pose = np.zeros((n, 3))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.path_length = np.zeros(n)
+        self.gear_shifts = np.zeros(n, dtype=np.int64)
+        self.last_dir = np.zeros(n, dtype=np.int64)
+        self.used_expansion = np.zeros(n, dtype=bool)
+        self.d0 = np.ones(n)
+        self.prev_dist = np.zeros(n)
+        self.best_overlap = np.zeros(n)
+        self.status = np.zeros(n, dtype=np.int64)
+        self.history = np.zeros((n, T + 1, 3))  # pose after each interaction step (expansion chunks too)
+        self.expansion_poses: list[np.ndarray | None] = [None] * n  # dense RS path of the last success
+
+    # -------------------------------------------------------------------------------- reset / observe
+    def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
+        envs = np.asarray(envs, dtype=np.int64)
+        self.scene[envs] = scene_indices
+        self.pose[envs] = self.scene_start[scene_indices]
+        for arr in (
+            self.steps,
+            self.path_length,
+            self.gear_shifts,
+            self.last_dir,
+            self.best_overlap,
+            self.status,
+        ):
+            arr[envs] = 0
+        self.used_expansion[envs] = False
+        self.history[envs] = 0.0
+        self.history[envs, 0] = self.pose[envs]
+        d = self._distance(self.pose[envs], self.scene_goal[scene_indices])
+        self.d0[envs] = np.maximum(d, 1.0)
+        self.prev_dist[envs] = d
+        self.best_overlap[envs] = self._overlap(self.pose[envs], self.scene_goal[scene_indices])
+        for i in envs.tolist():
+            self.expansion_poses[i] = None
+
+    def observe(self, envs: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Observation (Sec. V-A) of ``envs`` (default all): bev (K, H, W), lidar (K, 36), target (K, 6),
+        float32. BEV and lidar are centred on the car's centre (``vehicle.centre_offset`` ahead of the
+        rear axle), heading up / ray 0 straight ahead."""
+        c = self.config
+        envs = slice(None) if envs is None else envs
+        idx, pose = self.scene[envs], self.pose[envs]
+        off = self.vehicle.centre_offset
+        reach = max(c.lidar_range, 0.5 * math.hypot(*c.bev_shape) * c.bev_resolution)  # [m]
+        obstacles, mask = self._nearby(idx, pose, off, reach)
+        bev = geometry.rasterize_bev(
+            pose, obstacles, mask, shape=c.bev_shape, resolution=c.bev_resolution, origin_offset=off
+        )
+        lidar = geometry.cast_lidar(
+            pose, obstacles, mask, n_rays=c.lidar_rays, max_range=c.lidar_range, origin_offset=off
+        )
+        return {
+            "bev": bev.astype(np.float32),
+            "lidar": np.asarray(lidar, dtype=np.float32),
+            "target": self.target(pose, self.scene_goal[idx]),
+        }
+
+    def _nearby(self, idx: np.ndarray, pose: np.ndarray, offset: float, reach: float):
+        """The view obstacles of scenes ``idx`` that may be seen from the sensor (bounding circle within
+        ``reach`` [m]), compacted to the largest count in the batch (fewer edges for lidar and BEV)."""
+        sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+        gap = np.hypot(*(self.view_centres[idx] - sensor[:, None]).transpose(2, 0, 1)) - self.view_radii[idx]
+        keep = (gap <= reach) & self.scene_view_mask[idx]
+        m = max(int(keep.sum(1).max()), 1)
+        order = np.argsort(~keep, axis=1, kind="stable")[:, :m]
+        obstacles = np.take_along_axis(self.scene_view_obstacles[idx], order[..., None, None], axis=1)
+        return obstacles, np.take_along_axis(keep, order, axis=1)
+
+    @staticmethod
+    def target(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """(N, 6) float32: goal rear-axle position in the ego frame (dx forward, dy left) [m], cos / sin
+        of the goal heading relative to the ego heading, cos / sin of the slot's mouth direction
+        (the direction out of the slot into the aisle, world +y for every scene) in the ego frame."""
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        dx, dy = goal[:, 0] - pose[:, 0], goal[:, 1] - pose[:, 1]
+        rel = goal[:, 2] - pose[:, 2]
+        mouth = np.pi / 2 - pose[:, 2]
+        return np.stack(
+            [c * dx + s * dy, -s * dx + c * dy, np.cos(rel), np.sin(rel), np.cos(mouth), np.sin(mouth)],
+            axis=-1,
+        ).astype(np.float32)
+
+    def _distance(self, pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        w = self.config.reward.heading_weight
+        return np.hypot(*(pose[:, :2] - goal[:, :2]).T) + w * np.abs(wrap_angle(pose[:, 2] - goal[:, 2]))
+
+    def _overlap(self, pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Fraction of body sample points of the car at pose that lie inside the goal footprint."""
+        c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
+        bx, by = self.body_samples[:, 0], self.body_samples[:, 1]
+        wx, wy = pose[:, 0:1] + c * bx - s * by, pose[:, 1:2] + s * bx + c * by
+        gc, gs = np.cos(goal[:, 2:3]), np.sin(goal[:, 2:3])
+        rx, ry = wx - goal[:, 0:1], wy - goal[:, 1:2]
+        lx, ly = gc * rx + gs * ry, -gs * rx + gc * ry
+        v = self.vehicle
+        inside = (lx >= -v.rear_overhang) & (lx <= v.length - v.rear_overhang) & (np.abs(ly) <= v.width / 2)
+        return inside.mean(axis=-1)
+
+    # -------------------------------------------------------------------------------- step
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance every env by one interaction step. Returns reward (N,), terminated (N,), truncated (N,);
+        ``self.status`` holds the termination code (index into TERMINATIONS)."""
+        c, v = self.config, self.vehicle
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"action contains NaN or infinity: {a[~np.isfinite(a).all(axis=1)][:4].tolist()}; "
+                "expected finite (step length, steering) in [-1, 1]"
+            )
+        a = np.clip(a, -1.0, 1.0)
+        step_length = a[:, 0] * c.max_step_length  # [m], signed: negative = reverse
+        steer = a[:, 1] * v.max_steer  # [rad]
+        idx = self.scene
+        goal = self.scene_goal[idx]
+        # 2. drive the arc, checking sub-poses
+        n_sub = int(substeps_for(step_length, steer, v, c.substep_travel).max())
+        sub = arc_poses(self.pose, step_length, steer, v, n_sub)  # (N, n_sub, 3)
+        fp = v.footprint(sub)  # (N, n_sub, 4, 2)
+        oob = outside_bounds(fp, self.scene_bounds[idx])
+        hit = footprints_hit(fp, self.scene_obstacles[idx], self.scene_boxes[idx], self.scene_mask[idx])
+        bad = oob | hit
+        any_bad = bad.any(axis=1)
+        first = np.where(any_bad, bad.argmax(axis=1), n_sub - 1)
+        rows = np.arange(self.n)
+        self.pose = sub[rows, first]
+        self.pose[:, 2] = wrap_angle(self.pose[:, 2])
+        self.path_length += np.abs(step_length) * (first + 1) / n_sub
+        direction = np.sign(step_length).astype(np.int64) * (np.abs(step_length) > 1e-9)
+        self.gear_shifts += (direction != 0) & (self.last_dir != 0) & (direction != self.last_dir)
+        self.last_dir = np.where(direction != 0, direction, self.last_dir)
+        self.steps += 1
+        self.history[rows, np.minimum(self.steps, c.max_steps)] = self.pose
+        status = np.zeros(self.n, dtype=np.int64)
+        status[any_bad & hit[rows, first]] = COLLISION
+        status[any_bad & ~hit[rows, first]] = OUT_OF_BOUNDS
+        pos_err = np.hypot(*(self.pose[:, :2] - goal[:, :2]).T)
+        head_err = np.abs(wrap_angle(self.pose[:, 2] - goal[:, 2]))
+        arrived = (
+            (status == RUNNING) & (pos_err <= c.success_position_tol) & (head_err <= c.success_heading_tol)
+        )
+        status[arrived] = SUCCESS
+        steps_used = np.ones(self.n, dtype=np.int64)
+        # 3. analytic expansion from the post-action pose
+        if self.analytic_expansion:
+            todo = np.flatnonzero((status == RUNNING) & (self.steps < c.max_steps))
+            if todo.size:
+                found = self.expand(todo)
+                ok = todo[found >= 0]
+                if ok.size:
+                    status[ok] = SUCCESS
+                    steps_used[ok] += self._extra_steps
+                    self.used_expansion[ok] = True
+        status[(status == RUNNING) & (self.steps >= c.max_steps)] = TIMEOUT
+        self.status = status
+        # 5. reward
+        r = c.reward
+        dist = self._distance(self.pose, goal)
+        overlap = self._overlap(self.pose, goal)
+        reward = (
+            -r.time_penalty * steps_used
+            + r.progress * (self.prev_dist - dist) / self.d0
+            + r.overlap * np.maximum(overlap - self.best_overlap, 0.0)
+        )
+        reward += np.select(
+            [status == SUCCESS, status == COLLISION, status == OUT_OF_BOUNDS, status == TIMEOUT],
+            [r.success, r.collision, r.out_of_bounds, r.timeout],
+            0.0,
+        )
+        self.prev_dist = dist
+        self.best_overlap = np.maximum(self.best_overlap, overlap)
+        terminated = (status == SUCCESS) | (status == COLLISION) | (status == OUT_OF_BOUNDS)
+        truncated = status == TIMEOUT
+        return reward, terminated, truncated
+
+    def expand(self, envs: np.ndarray) -> np.ndarray:
+        """Analytic expansion for ``envs`` (K,): returns the chosen candidate per env (-1 = none free) and,
+        for the successful ones, drives the path (pose = goal, steps, path length, gear shifts).
+
+        Candidates in length order (the ``expansion_min_paths`` shortest and all within
+        ``expansion_length_ratio`` of the shortest, at most ``expansion_max_paths``) that fit in the
+        remaining step budget; checked coarse to fine (``expansion_check_steps``, each pass only on the
+        survivors of the previous one); the first free one in length order wins."""
+        c = self.config
+        idx = self.scene[envs]
+        start, goal = self.pose[envs], self.scene_goal[idx]
+        segs, kinds, valid = rs_candidates(start, goal, self.radius)  # (K, 44, 5), (44, 5), (K, 44)
+        length = np.where(valid, np.abs(segs).sum(-1), np.inf)
+        order = np.argsort(length, axis=1, kind="stable")
+        length = np.take_along_axis(length, order, 1)
+        segs = np.take_along_axis(segs, order[..., None], 1)
+        kinds = kinds[order]  # (K, 44, 5)
+        # drop repeated words (the same driven segments reached by two evaluations)
+        key = np.where(np.abs(segs) > 1e-9, segs + 1000.0 * kinds, 0.0)
+        dup = np.zeros_like(length, dtype=bool)
+        dup[:, 1:] = np.all(np.abs(key[:, 1:] - key[:, :-1]) < 1e-7, axis=-1)
+        rank = np.cumsum(~dup & np.isfinite(length), axis=1) - 1
+        chunks = chunk_counts(segs, c.max_step_length)
+        wanted = (
+            np.isfinite(length)
+            & ~dup
+            & (rank < c.expansion_max_paths)
+            & ((rank < c.expansion_min_paths) | (length <= c.expansion_length_ratio * length[:, :1]))
+        )
+        fits = wanted & (chunks <= (c.max_steps - self.steps[envs])[:, None])
+        k, j = np.nonzero(fits)  # candidate list, each row one (env, path)
+        choice = np.full(len(envs), -1)
+        self._extra_steps = np.zeros(0, dtype=np.int64)
+        if k.size == 0:
+            return choice
+        free = np.ones(k.size, dtype=bool)
+        for step in c.expansion_check_steps:
+            cand = np.flatnonzero(free)
+            if cand.size == 0:
+                break
+            free[cand] = self._path_free(
+                idx[k[cand]], start[k[cand]], segs[k[cand], j[cand]], kinds[k[cand], j[cand]], step
+            )
+        # first free candidate per env in length order (k is sorted, j ascending within each k)
+        fk, fj = k[free], j[free]
+        first = np.unique(fk, return_index=True)[1]
+        choice[fk[first]] = fj[first]
+        won = np.flatnonzero(choice >= 0)
+        if won.size:
+            e, sg, kd = envs[won], segs[won, choice[won]], kinds[won, choice[won]]
+            n_chunks = chunks[won, choice[won]]
+            self.path_length[e] += np.abs(sg).sum(-1)
+            self.gear_shifts[e] += gear_changes_of(sg, self.last_dir[e])
+            self._record_expansion(e, start[won], sg, kd, n_chunks)
+            self.steps[e] += n_chunks
+            self.pose[e] = goal[won]
+            self._extra_steps = n_chunks
+        return choice
+
+    def _path_free(self, scene_idx, start, segs, kinds, step) -> np.ndarray:
+        poses = sample_paths(start, segs, kinds, self.radius, step)  # (Q, n, 3)
+        fp = self.vehicle.footprint(poses)
+        bad = outside_bounds(fp, self.scene_bounds[scene_idx])
+        bad |= footprints_hit(
+            fp, self.scene_obstacles[scene_idx], self.scene_boxes[scene_idx], self.scene_mask[scene_idx]
+        )
+        return ~bad.any(axis=1)
+
+    def _record_expansion(self, envs, start, segs, kinds, n_chunks) -> None:
+        """History entries at each chunk's end and the dense path, for plots (successes only)."""
+        T = self.config.max_steps
+        for row, e in enumerate(envs.tolist()):
+            dense = sample_paths(
+                start[row : row + 1],
+                segs[row : row + 1],
+                kinds[row : row + 1],
+                self.radius,
+                self.config.expansion_check_steps[-1],
+            )[0]
+            self.expansion_poses[e] = np.concatenate([start[row : row + 1], dense])
+            # chunk ends: same-direction stretches cut into equal pieces of <= s_max
+            ends, travelled, run, run_sign = [], 0.0, 0.0, 0
+            for s in segs[row]:
+                sign = int(_segment_sign(s))
+                if sign and run_sign and sign != run_sign:
+                    ends += _cut(travelled - run, run, self.config.max_step_length)
+                    run = 0.0
+                if sign:
+                    run, run_sign = run + abs(s), sign
+                travelled += abs(s)
+            ends += _cut(travelled - run, run, self.config.max_step_length)
+            arc = np.cumsum(np.abs(segs[row]))
+            poses = [_pose_at(start[row], segs[row], kinds[row], arc, t, self.radius) for t in ends]
+            base = int(self.steps[e])
+            for i, p in enumerate(poses[: int(n_chunks[row])]):
+                self.history[e, min(base + 1 + i, T)] = p
+
+    def info(self, env: int) -> dict:
+        """Episode summary of env ``env`` (DESIGN.md: success, termination, path_length [m], steps,
+        gear_shifts, used_expansion)."""
+        return {
+            "success": bool(self.status[env] == SUCCESS),
+            "termination": TERMINATIONS[int(self.status[env])],
+            "path_length": float(self.path_length[env]),
+            "steps": int(self.steps[env]),
+            "gear_shifts": int(self.gear_shifts[env]),
+            "used_expansion": bool(self.used_expansion[env]),
+            "scene_index": int(self.scene[env]),
+        }
+
+    def trajectory(self, env: int) -> np.ndarray:
+        """Poses (T + 1, 3) after each interaction step of env's current episode, start first."""
+        return self.history[env, : min(int(self.steps[env]), self.config.max_steps) + 1].copy()
+
+
+def _cut(begin: float, length: float, s_max: float) -> list[float]:
+    n = max(int(math.ceil(length / s_max - 1e-9)), 1)
+    return [begin + length * (i + 1) / n for i in range(n)]
+
+
+def _pose_at(start, segs, kinds, arc_ends, t, radius) -> np.ndarray:
+    pose = start.copy()
+    begin = 0.0
+    for s, kd, end in zip(segs, kinds, arc_ends, strict=True):
+        if t <= begin + 1e-12:
+            break
+        part = min(t, end) - begin
+        pose = _advance(pose, np.array(kd), np.sign(s) * part, radius)
+        begin = end
+    return pose
+
+
+def _with_outside(
+    obstacles: np.ndarray, mask: np.ndarray, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Append four 50 m thick quads around each map so that lidar and BEV see the map edge as occupied."""
+    t = 50.0  # [m]
+    x0, y0, x1, y1 = (bounds[:, i] for i in range(4))
+    boxes = [
+        (x0 - t, y0 - t, x1 + t, y0),
+        (x0 - t, y1, x1 + t, y1 + t),
+        (x0 - t, y0, x0, y1),
+        (x1, y0, x1 + t, y1),
+    ]
+    outside = np.stack(
+        [
+            np.stack(
+                [np.stack([a, b], -1), np.stack([c, b], -1), np.stack([c, d], -1), np.stack([a, d], -1)],
+                axis=1,
+            )
+            for a, b, c, d in boxes
+        ],
+        axis=1,
+    )
+    return (
+        np.concatenate([obstacles, outside], axis=1),
+        np.concatenate([mask, np.ones(mask.shape[:1] + (4,), dtype=bool)], axis=1),
+    )
+
+
+# ------------------------------------------------------------------------------------------- gymnasium
+
+
+def resolve_scenes(scenes: None | str | os.PathLike | Sequence[Scene]) -> list[Scene]:
+    """``scenes`` as a list: None -> data/scenes/train.json if present, else 64 generated scenes
+    (seed 0); a path -> :func:`drip_lite.scenes.load_scenes`; a list of Scene as is."""
+    if scenes is None:
+        return load_scenes(DEFAULT_SCENES) if DEFAULT_SCENES.exists() else generate_scenes(64, seed=0)
+    if isinstance(scenes, str | os.PathLike):
+        return load_scenes(scenes)
+    scenes = list(scenes)
+    for i, s in enumerate(scenes):
+        if not isinstance(s, Scene):
+            raise TypeError(f"scenes[{i}] is a {type(s).__name__}; expected drip_lite.scenes.Scene")
+    return scenes
+
+
+def observation_space(config: EnvConfig) -> spaces.Dict:
+    """Sec. V-A observation: bev (H, W) in {0, 1}, lidar (36,) in [0, range] m, target (6,)."""
+    big = 1000.0  # [m] bound of the target's position entries (maps are ~30 m wide)
+    return spaces.Dict(
+        {
+            "bev": spaces.Box(0.0, 1.0, shape=tuple(config.bev_shape), dtype=np.float32),
+            "lidar": spaces.Box(0.0, config.lidar_range, shape=(config.lidar_rays,), dtype=np.float32),
+            "target": spaces.Box(
+                np.array([-big, -big, -1, -1, -1, -1], dtype=np.float32),
+                np.array([big, big, 1, 1, 1, 1], dtype=np.float32),
+                dtype=np.float32,
+            ),
+        }
+    )
+
+
+ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+class ParkingEnv(gymnasium.Env):
+    """Single parking env (Sec. V-A), the N = 1 case of :class:`ParkingCore`.
+
+    ``reset(seed=..., options={"scene_index": i})`` picks scene i; otherwise a scene uniformly at random
+    from the env's seeded generator. ``info`` carries the episode summary when an episode ends.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        scenes=None,
+        analytic_expansion: bool = True,
+        max_steps: int = 50,
+        render_mode: str | None = None,
+        vehicle: Vehicle = PAPER_SUV,
+        config: EnvConfig | None = None,
+    ):
+        config = replace(config or EnvConfig(), max_steps=int(max_steps))
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode is {render_mode!r}; expected None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.core = ParkingCore(resolve_scenes(scenes), 1, vehicle, config, analytic_expansion)
+        self.config, self.vehicle = config, vehicle
+        self.observation_space = observation_space(config)
+        self.action_space = ACTION_SPACE
+
+    @property
+    def scenes(self) -> list[Scene]:
+        return self.core.scenes
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {k: v[0] for k, v in self.core.observe().items()}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "scene_index" in options:
+            i = int(options["scene_index"])
+            if not 0 <= i < len(self.scenes):
+                raise ValueError(f"options['scene_index'] is {i}; expected 0 <= i < {len(self.scenes)}")
+        else:
+            i = int(self.np_random.integers(len(self.scenes)))
+        self.core.reset(np.array([0]), np.array([i]))
+        return self._obs(), {"scene_index": i}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError(
+                f"action has shape {a.shape}; expected (2,) = (step length, steering) in [-1, 1]"
+            )
+        reward, terminated, truncated = self.core.step(a[None])
+        info = self.core.info(0) if (terminated[0] or truncated[0]) else {}
+        return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def trajectory(self) -> np.ndarray:
+        """Poses after each interaction step of the current episode (start first)."""
+        return self.core.trajectory(0)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from drip_lite.plots import render_frame
+
+        status = TERMINATIONS[int(self.core.status[0])]
+        return render_frame(
+            self.scenes[int(self.core.scene[0])],
+            self.core.pose[0],
+            self.trajectory(),
+            self.vehicle,
+            status=f"step {int(self.core.steps[0])}: {status}",
+        )
+
+
+class ParkingVectorEnv(gymnasium.vector.VectorEnv):
+    """N parking envs stepped together by one :class:`ParkingCore`, with same-step autoreset.
+
+    When env i ends, the returned observation of i is already the first of its next episode; the last
+    observation of the finished episode is in ``infos["final_obs"]`` (a dict of (N, ...) arrays, rows of
+    unfinished envs equal to the returned observation) and its summary in ``infos`` under the keys of
+    :meth:`ParkingCore.info`, each with a ``"_" + key`` mask of the envs that ended (gymnasium's vector
+    info convention).
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        scenes=None,
+        analytic_expansion: bool = True,
+        max_steps: int = 50,
+        vehicle: Vehicle = PAPER_SUV,
+        config: EnvConfig | None = None,
+        seed: int | None = None,
+    ):
+        config = replace(config or EnvConfig(), max_steps=int(max_steps))
+        self.num_envs = int(num_envs)
+        self.core = ParkingCore(resolve_scenes(scenes), self.num_envs, vehicle, config, analytic_expansion)
+        self.config = config
+        self.single_observation_space = observation_space(config)
+        self.single_action_space = ACTION_SPACE
+        self.observation_space = gymnasium.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._rng = np.random.default_rng(seed)
+        self.render_mode = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = options or {}
+        if "scene_indices" in options:
+            picks = np.asarray(options["scene_indices"], dtype=np.int64).reshape(self.num_envs)
+        else:
+            picks = self._rng.integers(len(self.core.scenes), size=self.num_envs)
+        self.core.reset(np.arange(self.num_envs), picks)
+        return self.core.observe(), {"scene_index": picks.copy()}
+
+    def step(self, actions):
+        reward, terminated, truncated = self.core.step(actions)
+        done = terminated | truncated
+        infos: dict = {}
+        if done.any():
+            ended = np.flatnonzero(done)
+            final_obs = self.core.observe()
+            infos = _episode_infos(self.core, ended, self.num_envs)
+            self.core.reset(ended, self._rng.integers(len(self.core.scenes), size=ended.size))
+            fresh = self.core.observe(ended)  # only the reset rows change
+            obs = {k: v.copy() for k, v in final_obs.items()}
+            for k in obs:
+                obs[k][ended] = fresh[k]
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = done.copy()
+        else:
+            obs = self.core.observe()
+        return obs, reward.astype(np.float64), terminated, truncated, infos
+
+
+def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:
+    done = np.zeros(n, dtype=bool)
+    done[ended] = True
+    term = np.full(n, "", dtype=object)
+    term[ended] = [TERMINATIONS[s] for s in core.status[ended]]
+    infos = {
+        "success": core.status == SUCCESS,
+        "termination": term,
+        "path_length": core.path_length.copy(),
+        "steps": core.steps.copy(),
+        "gear_shifts": core.gear_shifts.copy(),
+        "used_expansion": core.used_expansion.copy(),
+        "scene_index": core.scene.copy(),
+    }
+    for key in list(infos):
+        infos["_" + key] = done.copy()
+    return infos
+
+
+def make_vector_env(num_envs: int, scenes=None, seed: int | None = None, **kwargs) -> ParkingVectorEnv:
+    """``num_envs`` parking envs stepped together in numpy, with same-step autoreset (DESIGN.md).
+
+    kwargs: analytic_expansion=True, max_steps=50, vehicle, config (:class:`EnvConfig`)."""
+    return ParkingVectorEnv(num_envs, scenes=scenes, seed=seed, **kwargs)

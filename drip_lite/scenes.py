@@ -1,0 +1,584 @@
+"""Parking scenes: bay (vertical) and parallel slots at three narrowness levels, and their JSON files.
+
+The paper evaluates on HOPE's benchmark with scenes "categorized into three difficulty levels,
+normal, medium and hard, according to spatial narrowness following ISO 20900" (Sec. V-A). This
+module rebuilds that benchmark from HOPE's generator figures (issue 4), scaled to the vehicle in
+use: a level fixes the slot's free space beyond the car, the aisle width and the number of random
+extra obstacles (table :data:`LEVELS`). environment.md documents every number and where it comes
+from; notebooks/01_parking_world.ipynb draws them.
+
+Conventions (shared with :mod:`drip_lite.env`):
+
+* world frame in metres, poses ``(x, y, theta)`` of the rear-axle centre (Sec. III-A), theta [rad];
+* every obstacle (parked car, wall, extra obstacle) is a convex quadrilateral, corners CCW, so the
+  batched separating-axis test of :mod:`drip_lite.geometry` applies to all of them;
+* the map is the axis-aligned rectangle ``bounds = (xmin, ymin, xmax, ymax)``; a footprint corner
+  outside it ends an episode as ``out_of_bounds``;
+* the slot lies on the line y = 0 with its mouth towards +y (the aisle); the goal pose is the car
+  centred in the slot: reversed in for a bay (heading +y, so the car backs in), along the kerb for a
+  parallel slot (heading +x).
+
+shapely builds and validates scenes (start and goal footprints free and inside the map, the goal
+footprint inside the slot, every polygon convex and CCW); the fast batched checks live elsewhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon, box
+
+from drip_lite.vehicle import PAPER_SUV, Vehicle
+
+SCHEMA_VERSION = 1
+"""version of the scene-file layout; :func:`load_scenes` refuses any other"""
+
+KINDS: tuple[str, ...] = ("bay", "parallel")
+LEVEL_NAMES: tuple[str, ...] = ("normal", "medium", "hard")
+
+COORD_DECIMALS = 3
+"""scene files store coordinates in mm (3 decimals), headings with 4 decimals [rad]"""
+HEADING_DECIMALS = 4
+
+
+@dataclass(frozen=True)
+class LevelSpec:
+    """Narrowness of one level (Sec. V-A: "according to spatial narrowness following ISO 20900").
+
+    ``slot_extra`` is the free space beyond the car: along the slot for a parallel slot (slot length
+    = L + extra), across it for a bay (slot width = W + extra). HOPE's figures (issue 4) are quoted
+    where they exist; the rest is our choice, documented in environment.md.
+    """
+
+    slot_extra: tuple[float, float]
+    """range of slot length - L (parallel) or slot width - W (bay) [m]"""
+    aisle: float
+    """aisle (bay) or driving-lane (parallel) width in front of the slot [m]"""
+    n_extra: int
+    """random extra obstacles (HOPE: 3 / 5 / 8)"""
+    mouth_clearance: float
+    """no extra obstacle comes closer than this to the slot mouth [m]"""
+
+
+LEVELS: dict[str, dict[str, LevelSpec]] = {
+    "bay": {
+        # HOPE: W+0.85..W+1.2 (normal), W+0.4..W+0.85 (complex); aisle 7.0 / 6.0 m.
+        "normal": LevelSpec((0.85, 1.20), 7.0, 3, 3.0),
+        "medium": LevelSpec((0.40, 0.85), 6.0, 5, 2.0),
+        # HOPE has no third bay level; ours narrows the slot and the aisle once more.
+        "hard": LevelSpec((0.25, 0.40), 5.5, 8, 1.0),
+    },
+    "parallel": {
+        # HOPE: 1.25L..1.25L+0.5 (normal), L+0.9..1.25L (complex), L+0.6..L+0.9 (extreme), in metres
+        # beyond L below for L = 4.52 m these are computed in level_spec(); aisle 4.5 / 4.0 / 3.5 m.
+        "normal": LevelSpec((float("nan"), float("nan")), 4.5, 3, 3.0),
+        "medium": LevelSpec((0.90, float("nan")), 4.0, 5, 2.0),
+        "hard": LevelSpec((0.60, 0.90), 3.5, 8, 1.0),
+    },
+}
+
+
+def level_spec(kind: str, level: str, vehicle: Vehicle = PAPER_SUV) -> LevelSpec:
+    """The :class:`LevelSpec` of ``kind``/``level`` for ``vehicle`` (HOPE's 1.25 L bounds resolved)."""
+    spec = LEVELS[_check_choice("kind", kind, KINDS)][_check_choice("level", level, LEVEL_NAMES)]
+    if kind == "parallel" and level in ("normal", "medium"):
+        quarter = 0.25 * vehicle.length  # HOPE's 1.25 L boundary, as metres beyond L
+        lo, hi = (quarter, quarter + 0.5) if level == "normal" else (0.9, quarter)
+        spec = LevelSpec((lo, hi), spec.aisle, spec.n_extra, spec.mouth_clearance)
+    return spec
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """One parking task: a map, obstacles, a start pose and a slot with its goal pose (Sec. V-A).
+
+    Arrays are float64; poses are rear-axle ``(x [m], y [m], theta [rad])`` (Sec. III-A).
+    """
+
+    kind: str
+    """'bay' (vertical) or 'parallel'"""
+    level: str
+    """'normal', 'medium' or 'hard'"""
+    start: np.ndarray
+    """(3,) start pose"""
+    goal: np.ndarray
+    """(3,) goal pose: the car centred in the slot"""
+    slot: np.ndarray
+    """(4, 2) slot polygon, CCW [m]"""
+    obstacles: np.ndarray
+    """(M, 4, 2) convex quadrilaterals, CCW [m]: parked cars, walls, extra obstacles"""
+    bounds: np.ndarray
+    """(4,) map rectangle (xmin, ymin, xmax, ymax) [m]"""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Compact JSON-ready dict with rounded floats (mm, 1e-4 rad)."""
+
+        def r(a: np.ndarray, d: int = COORD_DECIMALS) -> list:
+            return np.round(np.asarray(a, dtype=np.float64), d).tolist()
+
+        pose = lambda p: r(p[:2]) + [round(float(p[2]), HEADING_DECIMALS)]  # noqa: E731
+        return {
+            "kind": self.kind,
+            "level": self.level,
+            "start": pose(self.start),
+            "goal": pose(self.goal),
+            "slot": r(self.slot),
+            "obstacles": r(self.obstacles),
+            "bounds": r(self.bounds),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any, index: int = 0) -> Scene:
+        """Parse one scene; a malformed one raises ValueError naming ``scene {index}`` and the field."""
+        if not isinstance(d, dict):
+            raise ValueError(
+                f"scene {index}: expected an object with fields kind, level, start, goal, "
+                f"slot, obstacles, bounds; got {type(d).__name__}"
+            )
+        for field in ("kind", "level", "start", "goal", "slot", "obstacles", "bounds"):
+            if field not in d:
+                raise ValueError(f"scene {index}: field '{field}' is missing")
+        kind, level = d["kind"], d["level"]
+        if kind not in KINDS:
+            raise ValueError(f"scene {index}: field 'kind' is {kind!r}; expected one of {', '.join(KINDS)}")
+        if level not in LEVEL_NAMES:
+            raise ValueError(
+                f"scene {index}: field 'level' is {level!r}; expected one of {', '.join(LEVEL_NAMES)}"
+            )
+        start = _array_field(d, "start", (3,), index, "a pose [x, y, theta]")
+        goal = _array_field(d, "goal", (3,), index, "a pose [x, y, theta]")
+        slot = _array_field(d, "slot", (4, 2), index, "4 corners [[x, y], ...]")
+        obstacles = _array_field(d, "obstacles", (None, 4, 2), index, "a list of 4-corner polygons")
+        bounds = _array_field(d, "bounds", (4,), index, "[xmin, ymin, xmax, ymax]")
+        if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+            raise ValueError(
+                f"scene {index}: field 'bounds' is {bounds.tolist()}; expected xmin < xmax and ymin < ymax"
+            )
+        if _signed_area(slot) <= 0:
+            raise ValueError(
+                f"scene {index}: field 'slot' is not a counter-clockwise polygon of positive area"
+            )
+        areas = _signed_area(obstacles) if len(obstacles) else np.zeros(0)
+        if np.any(areas <= 0):
+            bad = int(np.flatnonzero(areas <= 0)[0])
+            raise ValueError(
+                f"scene {index}: field 'obstacles[{bad}]' is not a counter-clockwise polygon of positive area"
+            )
+        return cls(kind, level, start, goal, slot, obstacles.reshape(-1, 4, 2), bounds)
+
+
+def _array_field(d: dict, field: str, shape: tuple, index: int, what: str) -> np.ndarray:
+    """``d[field]`` as a finite float64 array of ``shape`` (None = any length), or a ValueError."""
+    try:
+        a = np.asarray(d[field], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"scene {index}: field '{field}' is not numeric; expected {what}") from None
+    if field == "obstacles" and a.size == 0:
+        a = a.reshape(0, 4, 2)
+    ok = a.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, a.shape, strict=True))
+    if not ok:
+        raise ValueError(f"scene {index}: field '{field}' has shape {a.shape}; expected {what}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"scene {index}: field '{field}' contains NaN or infinity")
+    return a
+
+
+def _signed_area(poly: np.ndarray) -> np.ndarray:
+    """Shoelace area of (..., K, 2) polygons; positive when the corners run counter-clockwise."""
+    x, y = poly[..., 0], poly[..., 1]
+    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)
+
+
+def _check_choice(name: str, value: str, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} is {value!r}; expected one of {', '.join(choices)}")
+    return value
+
+
+# ----------------------------------------------------------------------------------------------- files
+
+
+def save_scenes(
+    scenes: Sequence[Scene], path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV, meta: dict | None = None
+) -> None:
+    """Write ``scenes`` as compact JSON with the schema version (via a temporary file, then rename)."""
+    path = Path(path)
+    doc = {
+        "schema_version": SCHEMA_VERSION,
+        "vehicle": {"length": vehicle.length, "width": vehicle.width},
+        "meta": meta or {},
+        "scenes": [s.to_dict() for s in scenes],
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(doc, f, separators=(",", ":"))
+    os.replace(tmp, path)
+
+
+def load_scenes(path: str | os.PathLike) -> list[Scene]:
+    """Read a scene file written by :func:`save_scenes`; malformed content raises a ValueError that
+    names the scene index and the field (for example ``scene 3: field 'slot' has shape (3, 2)``)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"scene file {path} does not exist")
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    return scenes_from_document(doc, source=str(path))
+
+
+def scenes_from_document(doc: Any, source: str = "scene file") -> list[Scene]:
+    """Parse the JSON document of a scene file (see :func:`load_scenes`)."""
+    if not isinstance(doc, dict) or "scenes" not in doc:
+        raise ValueError(f"{source}: expected an object with 'schema_version' and 'scenes'")
+    version = doc.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ValueError(
+            f"{source}: field 'schema_version' is {version!r}; this drip_lite reads version {SCHEMA_VERSION}"
+        )
+    if not isinstance(doc["scenes"], list):
+        raise ValueError(f"{source}: field 'scenes' must be a list")
+    scenes = []
+    for i, d in enumerate(doc["scenes"]):
+        try:
+            scenes.append(Scene.from_dict(d, index=i))
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+    return scenes
+
+
+# ----------------------------------------------------------------------------------------------- shapes
+
+
+def rectangle(cx: float, cy: float, length: float, width: float, yaw: float = 0.0) -> np.ndarray:
+    """(4, 2) CCW corners of a length x width rectangle centred at (cx, cy), long side along yaw."""
+    hx, hy = 0.5 * length, 0.5 * width
+    local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+
+
+def aabb(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    """(4, 2) CCW corners of the axis-aligned box [x0, x1] x [y0, y1]."""
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+
+def goal_in_slot(slot_centre: tuple[float, float], heading: float, vehicle: Vehicle) -> np.ndarray:
+    """Rear-axle pose that centres the car's body on ``slot_centre`` with the given heading."""
+    back_to_axle = vehicle.rear_overhang
+    centre_offset = 0.5 * vehicle.length - back_to_axle  # body centre ahead of the rear axle [m]
+    x = slot_centre[0] - centre_offset * math.cos(heading)
+    y = slot_centre[1] - centre_offset * math.sin(heading)
+    return np.array([x, y, heading])
+
+
+# ----------------------------------------------------------------------------------------------- generators
+
+WALL = 0.3  # wall thickness [m]
+BAY_DEPTH_EXTRA = 0.8  # bay depth beyond the car length [m] (a 5.3 m bay for the paper's SUV)
+PARALLEL_DEPTH_EXTRA = 0.5  # parallel slot depth beyond the car width [m]
+PARKED_SCALE = (0.95, 1.05)  # parked cars' size relative to the ego car
+
+
+class _Builder:
+    """Collects obstacles for one scene and rejects overlaps with shapely."""
+
+    def __init__(self, rng: np.random.Generator, vehicle: Vehicle):
+        self.rng, self.vehicle = rng, vehicle
+        self.obstacles: list[np.ndarray] = []
+
+    def add(self, quad: np.ndarray) -> None:
+        self.obstacles.append(np.asarray(quad, dtype=np.float64))
+
+    def parked_car(self, cx: float, cy: float, yaw: float, slot_room: float = 0.0) -> None:
+        """A car of ego-like size at (cx, cy); ``slot_room`` [m] of lateral jitter around the centre."""
+        scale = self.rng.uniform(*PARKED_SCALE)
+        length, width = self.vehicle.length * scale, self.vehicle.width * min(scale, 1.0)
+        lateral = self.rng.uniform(-0.5, 0.5) * max(slot_room, 0.0)
+        yaw_jitter = self.rng.uniform(-0.04, 0.04)  # [rad], parked cars are not perfectly aligned
+        ox, oy = -math.sin(yaw) * lateral, math.cos(yaw) * lateral
+        self.add(rectangle(cx + ox, cy + oy, length, width, yaw + yaw_jitter))
+
+    def union(self) -> Polygon:
+        return shapely.union_all([Polygon(q) for q in self.obstacles])
+
+
+def _free_of(geom, polys: Iterable[Polygon], clearance: float) -> bool:
+    return all(geom.distance(p) >= clearance for p in polys)
+
+
+def generate_scene(
+    kind: str, level: str, rng: np.random.Generator, vehicle: Vehicle = PAPER_SUV, max_tries: int = 200
+) -> Scene:
+    """One random scene of ``kind`` ('bay' | 'parallel') at ``level`` (Sec. V-A, after HOPE).
+
+    Layout (environment.md, "Scenes"): the slot on y = 0 with a wall behind it, neighbours left and
+    right (bay) or behind and ahead (parallel) that are parked cars or walls, an aisle of the level's
+    width, the far side of the aisle (a row of parked cars for bays, a wall for a street), and
+    ``n_extra`` random rectangular obstacles kept ``mouth_clearance`` away from the slot mouth.
+    The start pose is uniform in the aisle (heading uniform for bays, within 25 deg of the lane
+    direction for parallel slots) and rejected until its footprint is 0.3 m clear of everything.
+    """
+    spec = level_spec(kind, level, vehicle)
+    for _ in range(max_tries):
+        scene = (_bay if kind == "bay" else _parallel)(spec, rng, vehicle, level)
+        if scene is not None:
+            return scene
+    raise RuntimeError(f"could not generate a valid {kind}/{level} scene in {max_tries} tries")
+
+
+def _bay(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str) -> Scene | None:
+    L, W = vehicle.length, vehicle.width
+    slot_w = W + rng.uniform(*spec.slot_extra)  # [m]
+    depth = L + BAY_DEPTH_EXTRA  # [m]
+    aisle = spec.aisle
+    half_x = 12.0  # map half-width [m]
+    far_row = depth + aisle  # y of the far row's front line [m]
+    bounds = np.array([-half_x, -WALL, half_x, far_row + depth + WALL])
+    b = _Builder(rng, vehicle)
+    b.add(aabb(-half_x, -WALL, half_x, 0.0))  # wall behind the own row
+    b.add(aabb(-half_x, far_row + depth, half_x, far_row + depth + WALL))  # wall behind the far row
+    # own row: neighbours next to the slot, then cars further out; the neighbours use the same width
+    for side in (-1, 1):
+        if rng.uniform() < 0.15:  # a wall (pillar line) right at the slot's side instead of a car
+            x_in = side * slot_w / 2
+            b.add(aabb(min(x_in, x_in + side * WALL), 0.0, max(x_in, x_in + side * WALL), depth))
+            continue
+        for k in range(1, 4):
+            if k > 1 and rng.uniform() < 0.3:
+                continue  # an empty bay further out
+            cx = side * (slot_w / 2 + (k - 0.5) * slot_w)
+            yaw = math.pi / 2 if rng.uniform() < 0.5 else -math.pi / 2
+            b.parked_car(cx, depth / 2, yaw, slot_room=slot_w - W)
+    # far row of bays facing the aisle
+    x = -half_x + rng.uniform(0.0, 2.0)
+    while x + 2.6 < half_x:
+        far_w = rng.uniform(2.4, 3.0)
+        if rng.uniform() < 0.75:
+            yaw = math.pi / 2 if rng.uniform() < 0.5 else -math.pi / 2
+            b.parked_car(x + far_w / 2, far_row + depth / 2, yaw, slot_room=far_w - W)
+        x += far_w
+    slot = aabb(-slot_w / 2, 0.0, slot_w / 2, depth)
+    goal = goal_in_slot((0.0, depth / 2), math.pi / 2, vehicle)  # reversed in: heading out of the slot
+    start_box = (-9.0, depth + 0.6, 9.0, far_row - 0.6)  # rear-axle sampling box [m]
+    mouth = shapely.LineString([(-slot_w / 2, depth), (slot_w / 2, depth)])
+    extra_box = (-half_x, depth - 1.0, half_x, far_row + 1.0)
+    return _finish(
+        "bay",
+        level,
+        spec,
+        rng,
+        vehicle,
+        b,
+        slot,
+        goal,
+        bounds,
+        start_box,
+        (-math.pi, math.pi),
+        mouth,
+        extra_box,
+    )
+
+
+def _parallel(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str) -> Scene | None:
+    L, W = vehicle.length, vehicle.width
+    slot_len = L + rng.uniform(*spec.slot_extra)  # [m]
+    depth = W + PARALLEL_DEPTH_EXTRA  # kerb to lane [m]
+    lane = spec.aisle
+    half_x = 15.0
+    top = depth + lane
+    bounds = np.array([-half_x, -WALL, half_x, top + WALL])
+    b = _Builder(rng, vehicle)
+    b.add(aabb(-half_x, -WALL, half_x, 0.0))  # kerb wall
+    b.add(aabb(-half_x, top, half_x, top + WALL))  # far side of the street
+    for side in (-1, 1):  # -1: the neighbour behind the slot, +1: ahead of it
+        if rng.uniform() < 0.15:  # a wall (e.g. a driveway edge) right at the slot's end
+            x_in = side * slot_len / 2
+            b.add(aabb(min(x_in, x_in + side * WALL), 0.0, max(x_in, x_in + side * WALL), depth))
+            continue
+        edge = side * slot_len / 2  # the neighbour's near bumper touches the slot's end
+        for k in range(3):
+            scale = rng.uniform(*PARKED_SCALE)
+            length = L * scale
+            cx = edge + side * length / 2
+            if k == 0 or rng.uniform() < 0.7:
+                lateral = rng.uniform(0.0, depth - W * min(scale, 1.0) - 0.05)
+                width = W * min(scale, 1.0)
+                b.add(
+                    rectangle(cx, 0.05 + lateral * 0.5 + width / 2, length, width, rng.uniform(-0.03, 0.03))
+                )
+            edge = edge + side * (length + rng.uniform(0.8, 2.5))
+    slot = aabb(-slot_len / 2, 0.0, slot_len / 2, depth)
+    goal = goal_in_slot((0.0, depth / 2), 0.0, vehicle)
+    start_box = (-12.0, depth + 0.9, 5.0, top - 0.9)
+    mouth = shapely.LineString([(-slot_len / 2, depth), (slot_len / 2, depth)])
+    extra_box = (-half_x, depth - 0.5, half_x, top)
+    return _finish(
+        "parallel",
+        level,
+        spec,
+        rng,
+        vehicle,
+        b,
+        slot,
+        goal,
+        bounds,
+        start_box,
+        (-math.radians(25), math.radians(25)),
+        mouth,
+        extra_box,
+        # a street must stay passable: extras leave a through lane W + 0.6 m wide along its middle
+        keep_free=box(-half_x, depth + lane / 2 - (W + 0.6) / 2, half_x, depth + lane / 2 + (W + 0.6) / 2),
+    )
+
+
+def _finish(
+    kind,
+    level,
+    spec,
+    rng,
+    vehicle,
+    b,
+    slot,
+    goal,
+    bounds,
+    start_box,
+    heading_range,
+    mouth,
+    extra_box,
+    keep_free: Polygon | None = None,
+) -> Scene | None:
+    """Add extra obstacles and a start pose, round, validate; None when this draw is rejected."""
+    slot_poly = Polygon(slot)
+    goal_poly = Polygon(vehicle.footprint(goal))
+    map_poly = box(*bounds)
+    # a neighbour placed with jitter must leave the goal footprint free; otherwise redraw the scene
+    if not _free_of(goal_poly, (Polygon(q) for q in b.obstacles), 0.05):
+        return None
+    # random extra obstacles (pillars, bins, kerb stones): HOPE's 3 / 5 / 8
+    placed, attempts = 0, 0
+    while placed < spec.n_extra and attempts < 400:
+        attempts += 1
+        size = rng.uniform([0.3, 0.3], [1.5, 1.0])
+        c = rng.uniform(extra_box[:2], extra_box[2:])
+        quad = rectangle(c[0], c[1], size[0], size[1], rng.uniform(-math.pi, math.pi))
+        poly = Polygon(quad)
+        if not map_poly.contains(poly) or poly.distance(mouth) < spec.mouth_clearance:
+            continue
+        if keep_free is not None and poly.intersects(keep_free):
+            continue
+        if poly.distance(slot_poly) < 0.3 or any(poly.distance(Polygon(q)) < 0.2 for q in b.obstacles):
+            continue
+        b.add(quad)
+        placed += 1
+    if placed < spec.n_extra:
+        return None
+    obstacles_union = b.union()
+    for _ in range(200):
+        xy = rng.uniform(start_box[:2], start_box[2:])
+        start = np.array([xy[0], xy[1], rng.uniform(*heading_range)])
+        start_poly = Polygon(vehicle.footprint(start))
+        if (
+            map_poly.contains(start_poly.buffer(0.3))
+            and start_poly.distance(obstacles_union) >= 0.3
+            and np.hypot(*(start[:2] - goal[:2])) >= 4.0
+        ):
+            break
+    else:
+        return None
+    scene = Scene(kind, level, start, goal, slot, np.stack(b.obstacles), bounds)
+    scene = Scene.from_dict(scene.to_dict())  # round as the file will, then validate what is stored
+    problems = validate_scene(scene, vehicle)
+    return None if problems else scene
+
+
+def validate_scene(scene: Scene, vehicle: Vehicle = PAPER_SUV) -> list[str]:
+    """Problems of ``scene`` found with shapely (empty list = valid).
+
+    Checks: every obstacle and the slot are convex CCW quadrilaterals of positive area; the goal
+    footprint lies inside the slot and the map and touches no obstacle; the start footprint lies
+    inside the map and touches no obstacle.
+    """
+    problems = []
+    for name, quad in [("slot", scene.slot)] + [
+        (f"obstacles[{i}]", q) for i, q in enumerate(scene.obstacles)
+    ]:
+        poly = Polygon(quad)
+        if _signed_area(quad) <= 0 or not poly.is_valid or abs(poly.convex_hull.area - poly.area) > 1e-9:
+            problems.append(f"{name} is not a convex CCW quadrilateral")
+    map_poly = box(*scene.bounds)
+    obstacles = shapely.union_all([Polygon(q) for q in scene.obstacles])
+    for name, pose in (("goal", scene.goal), ("start", scene.start)):
+        fp = Polygon(vehicle.footprint(pose))
+        if not map_poly.contains(fp):
+            problems.append(f"{name} footprint leaves the map")
+        if fp.intersects(obstacles):
+            problems.append(f"{name} footprint overlaps an obstacle")
+    if not Polygon(scene.slot).buffer(1e-6).contains(Polygon(vehicle.footprint(scene.goal))):
+        problems.append("goal footprint is not inside the slot")
+    return problems
+
+
+def split_levels(split: str, n: int) -> list[str]:
+    """Levels of an ``n``-scene split: 'test' has equal thirds; other splits the paper's 2:3:2
+    (hard : medium : normal, Sec. V-A), largest remainders first. Returned in order hard, medium, normal."""
+    weights = np.array([1, 1, 1]) if split == "test" else np.array([2, 3, 2])
+    exact = n * weights / weights.sum()
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]:
+        counts[i] += 1
+    return [lvl for lvl, c in zip(("hard", "medium", "normal"), counts, strict=True) for _ in range(c)]
+
+
+def generate_scenes(
+    n: int, seed: int, split: str = "train", vehicle: Vehicle = PAPER_SUV, progress: bool = False
+) -> list[Scene]:
+    """``n`` scenes of a split (levels by :func:`split_levels`, kinds alternating bay / parallel).
+
+    Scene i draws from ``numpy.random.default_rng([seed, i])``, so a scene does not depend on how
+    many scenes come before it.
+    """
+    levels = split_levels(split, n)
+    it = range(n)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc=f"scenes {split}", unit="scene")
+    return [generate_scene(KINDS[i % 2], levels[i], np.random.default_rng([seed, i]), vehicle) for i in it]
+
+
+def scene_arrays(scenes: Sequence[Scene], max_obstacles: int | None = None) -> dict[str, np.ndarray]:
+    """Stack scenes into padded arrays for the batched env: ``obstacles (S, M, 4, 2)``, ``mask (S, M)``,
+    ``start, goal (S, 3)``, ``slot (S, 4, 2)``, ``bounds (S, 4)``, ``kind_is_bay (S,)`` bool, ``level (S,)``
+    int index into :data:`LEVEL_NAMES`. Padding obstacles are far-away unit squares with mask False."""
+    m = max(len(s.obstacles) for s in scenes) if max_obstacles is None else max_obstacles
+    S = len(scenes)
+    obstacles = np.tile(aabb(1e6, 1e6, 1e6 + 1, 1e6 + 1), (S, m, 1, 1))
+    mask = np.zeros((S, m), dtype=bool)
+    for i, s in enumerate(scenes):
+        k = len(s.obstacles)
+        if k > m:
+            raise ValueError(f"scene {i}: {k} obstacles; more than max_obstacles={m}")
+        obstacles[i, :k] = s.obstacles
+        mask[i, :k] = True
+    return {
+        "obstacles": obstacles,
+        "mask": mask,
+        "start": np.stack([s.start for s in scenes]),
+        "goal": np.stack([s.goal for s in scenes]),
+        "slot": np.stack([s.slot for s in scenes]),
+        "bounds": np.stack([s.bounds for s in scenes]),
+        "kind_is_bay": np.array([s.kind == "bay" for s in scenes]),
+        "level": np.array([LEVEL_NAMES.index(s.level) for s in scenes]),
+    }
