@@ -25,10 +25,10 @@ def numbered_notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
     return found
 
 
-def execute_notebook(path: Path, profile: str, cell_timeout_s: int = 3600) -> float:
-    """Execute ``path`` in place with ``DRIP_PROFILE=profile``; returns the wall time [s].
-
-    The kernel runs with the notebook's folder as working directory, as JupyterLab does.
+def execute_notebook(path: Path, profile: str, out: Path | None = None, cell_timeout_s: int = 3600) -> float:
+    """Execute ``path`` with ``DRIP_PROFILE=profile`` and write it, with outputs, to ``out`` (default: in
+    place); returns the wall time [s]. The kernel runs in the notebook's folder, as JupyterLab does, so
+    relative paths inside a notebook mean the same wherever the executed copy is written.
     """
     import nbformat
     from nbclient import NotebookClient
@@ -53,15 +53,25 @@ def execute_notebook(path: Path, profile: str, cell_timeout_s: int = 3600) -> fl
             os.environ.pop(PROFILE_ENV_VAR, None)
         else:
             os.environ[PROFILE_ENV_VAR] = old
-    tmp = path.with_suffix(".ipynb.tmp")
+    out = path if out is None else Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".ipynb.tmp")
     nbformat.write(nb, tmp)
-    os.replace(tmp, path)
+    os.replace(tmp, out)
     return time.perf_counter() - t0
 
 
+BUILD_DIR = NOTEBOOK_DIR.parent / "build"
+
+
 def reproduce(profile: str = "full", notebooks: list[Path] | None = None) -> dict[str, float]:
-    """Run every numbered notebook under ``profile``; returns ``{notebook name: seconds}``."""
-    from tqdm.auto import tqdm
+    """Run every numbered notebook under ``profile``; returns ``{notebook name: seconds}``.
+
+    ``full`` writes the notebooks back in place (the committed outputs are those of a full run);
+    ``quick`` and ``ci`` write executed copies to ``build/notebooks_<profile>/`` so that a trial run
+    never overwrites the full outputs.
+    """
+    from tqdm import tqdm
 
     check_profile(profile)
     paths = numbered_notebooks() if notebooks is None else [Path(p) for p in notebooks]
@@ -69,6 +79,7 @@ def reproduce(profile: str = "full", notebooks: list[Path] | None = None) -> dic
     bar = tqdm(paths, desc=f"reproduce ({profile})", unit="notebook")
     for path in bar:
         bar.set_postfix_str(path.name)
-        timings[path.name] = execute_notebook(path, profile)
+        out = None if profile == "full" else BUILD_DIR / f"notebooks_{profile}" / path.name
+        timings[path.name] = execute_notebook(path, profile, out=out)
         tqdm.write(f"  {path.name}: {timings[path.name]:.1f} s")
     return timings

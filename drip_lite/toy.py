@@ -216,7 +216,7 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
     Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
     "samples": {method: (start, final)}}`` where ``samples`` holds the largest budget of the first seed.
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     torch.set_num_threads(1)
     k_star = toy_k_star(cfg)
