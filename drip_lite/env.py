@@ -803,6 +803,7 @@ def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:
         "gear_shifts": core.gear_shifts.copy(),
         "used_expansion": core.used_expansion.copy(),
         "scene_index": core.scene.copy(),
+        "final_pose": core.pose.copy(),
     }
     for key in list(infos):
         infos["_" + key] = done.copy()
@@ -814,3 +815,184 @@ def make_vector_env(num_envs: int, scenes=None, seed: int | None = None, **kwarg
 
     kwargs: analytic_expansion=True, max_steps=50, vehicle, config (:class:`EnvConfig`)."""
     return ParkingVectorEnv(num_envs, scenes=scenes, seed=seed, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------- calibration
+
+
+def run_policy_episodes(
+    scenes: Sequence[Scene],
+    policy=None,
+    episodes_per_scene: int = 1,
+    seed: int = 0,
+    wave: int = 256,
+    **core_kwargs,
+) -> dict[str, np.ndarray]:
+    """Run ``episodes_per_scene`` episodes on each scene, ``wave`` at a time in one :class:`ParkingCore`.
+
+    ``policy(target (K, 6), rng) -> actions (K, 2)``; None = the uniform-random policy of issue 4
+    (actions uniform in [-1, 1]^2). Returns per-episode arrays: scene, success, termination code,
+    steps, path_length, gear_shifts, used_expansion. Used to calibrate the levels (environment.md).
+    """
+    rng = np.random.default_rng(seed)
+    queue = np.repeat(np.arange(len(scenes)), episodes_per_scene)
+    out = {
+        k: []
+        for k in ("scene", "success", "termination", "steps", "path_length", "gear_shifts", "used_expansion")
+    }
+    core = None
+    for begin in range(0, len(queue), wave):
+        picks = queue[begin : begin + wave]
+        if core is None or core.n != len(picks):
+            core = ParkingCore(scenes, len(picks), **core_kwargs)
+        core.reset(np.arange(len(picks)), picks)
+        live = np.ones(len(picks), dtype=bool)
+        final = {
+            k: np.zeros(len(picks), dtype=v.dtype)
+            for k, v in (
+                ("status", core.status),
+                ("steps", core.steps),
+                ("path_length", core.path_length),
+                ("gear_shifts", core.gear_shifts),
+                ("used_expansion", core.used_expansion),
+            )
+        }
+        while live.any():
+            if policy is None:
+                actions = rng.uniform(-1.0, 1.0, size=(len(picks), 2))
+            else:
+                actions = np.asarray(policy(core.target(core.pose, core.scene_goal[core.scene]), rng))
+            core.step(actions)
+            ended = live & (core.status != RUNNING)
+            for k in final:
+                arr = core.status if k == "status" else getattr(core, k)
+                final[k][ended] = arr[ended]
+            live &= ~ended
+            # finished envs restart their scene so that stepping them stays harmless; their result is kept
+            if ended.any():
+                core.reset(np.flatnonzero(ended), picks[ended])
+        out["scene"].append(picks)
+        out["success"].append(final["status"] == SUCCESS)
+        out["termination"].append(final["status"])
+        for k in ("steps", "path_length", "gear_shifts", "used_expansion"):
+            out[k].append(final[k])
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def success_by_level(scenes: Sequence[Scene], results: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Success rate per (kind, level) and per level from :func:`run_policy_episodes` results."""
+    kinds = np.array([s.kind for s in scenes])[results["scene"]]
+    levels = np.array([s.level for s in scenes])[results["scene"]]
+    table: dict[str, dict[str, float]] = {}
+    for level in ("normal", "medium", "hard"):
+        row = {}
+        for kind in ("bay", "parallel"):
+            sel = (levels == level) & (kinds == kind)
+            row[kind] = float(results["success"][sel].mean()) if sel.any() else float("nan")
+        sel = levels == level
+        row["all"] = float(results["success"][sel].mean()) if sel.any() else float("nan")
+        row["episodes"] = int(sel.sum())
+        table[level] = row
+    return table
+
+
+def search_plan(
+    scene: Scene,
+    beam: int = 48,
+    seed: int = 0,
+    vehicle: Vehicle = PAPER_SUV,
+    config: EnvConfig | None = None,
+    step_fractions: tuple[float, ...] = (1.0,),
+    heuristic: str = "rs",
+) -> dict:
+    """A simple planner for calibrating the levels: beam search over 10 discrete actions (forward /
+    reverse at full step x 5 steering angles), with the env's analytic expansion at every node.
+
+    Nodes are de-duplicated on a 0.4 m x 0.4 m x 15 deg grid and ranked by the Reeds-Shepp length to
+    the goal (obstacles ignored); the ``beam`` best survive each depth, and the search ends at the first
+    node from which the expansion parks, or after ``max_steps`` interaction steps. Returns success,
+    steps, path length, gear shifts and the trajectory of the found plan (poses after each step).
+    """
+    config = config or EnvConfig()
+    rng = np.random.default_rng(seed)
+    steer = np.linspace(-1.0, 1.0, 5)
+    actions = np.array([[d * f, s] for f in step_fractions for d in (1.0, -1.0) for s in steer])  # (A, 2)
+    A = len(actions)
+    core = ParkingCore([scene], beam * A, vehicle, config, analytic_expansion=True)
+    nodes = {
+        "pose": scene.start[None].copy(),
+        "steps": np.zeros(1, dtype=np.int64),
+        "length": np.zeros(1),
+        "gears": np.zeros(1, dtype=np.int64),
+        "dir": np.zeros(1, dtype=np.int64),
+        "trail": [[scene.start.copy()]],
+    }
+    seen: set = set()
+    goal = scene.goal
+    while len(nodes["pose"]):
+        k = len(nodes["pose"])
+        n = k * A
+        core.reset(np.arange(core.n), np.zeros(core.n, dtype=np.int64))
+        rep = np.repeat(np.arange(k), A)
+        core.pose[:n] = nodes["pose"][rep]
+        core.steps[:n] = nodes["steps"][rep]
+        core.path_length[:n] = nodes["length"][rep]
+        core.gear_shifts[:n] = nodes["gears"][rep]
+        core.last_dir[:n] = nodes["dir"][rep]
+        core.pose[n:] = scene.goal  # idle rows
+        core.steps[n:] = config.max_steps
+        acts = np.zeros((core.n, 2))
+        acts[:n] = np.tile(actions, (k, 1))
+        core.step(acts)
+        status = core.status[:n]
+        won = np.flatnonzero(status == SUCCESS)
+        if won.size:
+            i = int(won[np.argmin(core.steps[won])])
+            trail = nodes["trail"][rep[i]] + [
+                p for p in core.trajectory(i)[int(nodes["steps"][rep[i]]) + 1 :]
+            ]
+            return {
+                "success": True,
+                "steps": int(core.steps[i]),
+                "path_length": float(core.path_length[i]),
+                "gear_shifts": int(core.gear_shifts[i]),
+                "trajectory": np.array(trail),
+            }
+        alive = np.flatnonzero(status == RUNNING)
+        keys = np.stack(
+            [
+                np.round(core.pose[alive, 0] / 0.4),
+                np.round(core.pose[alive, 1] / 0.4),
+                np.round(wrap_angle(core.pose[alive, 2]) / (np.pi / 12)),
+            ],
+            -1,
+        ).astype(np.int64)
+        fresh = []
+        for row, key in zip(alive.tolist(), map(tuple, keys), strict=True):
+            if key not in seen:
+                seen.add(key)
+                fresh.append(row)
+        if not fresh:
+            break
+        fresh = np.array(fresh)
+        if heuristic == "rs":
+            score = reeds_shepp.shortest_length(core.pose[fresh], goal[None], core.radius)
+        else:
+            score = core._distance(core.pose[fresh], np.broadcast_to(goal, (len(fresh), 3)))
+        score = score + 1e-3 * rng.uniform(size=score.shape)
+        fresh = fresh[np.argsort(score)[:beam]]
+        nodes = {
+            "pose": core.pose[fresh].copy(),
+            "steps": core.steps[fresh].copy(),
+            "length": core.path_length[fresh].copy(),
+            "gears": core.gear_shifts[fresh].copy(),
+            "dir": core.last_dir[fresh].copy(),
+            "trail": [nodes["trail"][rep[i]] + [core.pose[i].copy()] for i in fresh.tolist()],
+        }
+    return {
+        "success": False,
+        "steps": config.max_steps,
+        "path_length": float("nan"),
+        "gear_shifts": -1,
+        "trajectory": np.array(nodes["trail"][0]) if len(nodes["pose"]) else scene.start[None],
+    }

@@ -1,0 +1,317 @@
+"""The parking env (Sec. III-A, V-A): gymnasium API, determinism, refusals, a batched fuzz run, and the
+analytic expansion against an independent Reeds-Shepp + shapely reference."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+import shapely
+from gymnasium.utils.env_checker import check_env
+from shapely.geometry import Polygon, box
+
+import drip_lite  # noqa: F401  (registers the env)
+from drip_lite import reeds_shepp
+from drip_lite.env import (
+    RUNNING,
+    SUCCESS,
+    TERMINATIONS,
+    EnvConfig,
+    ParkingCore,
+    ParkingEnv,
+    chunk_counts,
+    footprints_hit,
+    gear_changes_of,
+    make_vector_env,
+    rs_candidates,
+    sample_paths,
+)
+from drip_lite.scenes import generate_scenes
+from drip_lite.vehicle import PAPER_SUV
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return generate_scenes(24, seed=123)
+
+
+def test_check_env_passes(scenes):
+    env = gymnasium.make("drip_lite/Parking-v0", scenes=scenes)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_observation_matches_its_space_and_sizes(scenes):
+    env = ParkingEnv(scenes=scenes)
+    obs, _ = env.reset(seed=0)
+    assert obs["bev"].shape == (32, 32) and obs["lidar"].shape == (36,) and obs["target"].shape == (6,)
+    assert all(v.dtype == np.float32 for v in obs.values())
+    assert set(np.unique(obs["bev"])) <= {0.0, 1.0}
+    assert env.observation_space.contains(obs)
+    # target: the goal in the ego frame reproduces the world goal
+    pose, goal = env.core.pose[0], env.core.scene_goal[env.core.scene[0]]
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    dx, dy = obs["target"][:2]
+    np.testing.assert_allclose([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy], goal[:2], atol=1e-4)
+
+
+def _rollout(env, seed, n=60):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = [obs["lidar"].copy()]
+    for _ in range(n):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 2))
+        out.append(np.r_[obs["lidar"], obs["target"], r])
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.concatenate(out)
+
+
+def test_same_seed_same_rollout(scenes):
+    a = _rollout(ParkingEnv(scenes=scenes), seed=5)
+    b = _rollout(ParkingEnv(scenes=scenes), seed=5)
+    c = _rollout(ParkingEnv(scenes=scenes), seed=6)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_vector_env_same_seed_same_rollout(scenes):
+    def run(seed):
+        env = make_vector_env(8, scenes=scenes, seed=seed)
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        rewards = [env.step(rng.uniform(-1, 1, (8, 2)))[1] for _ in range(30)]
+        return np.array(rewards)
+
+    np.testing.assert_array_equal(run(1), run(1))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_refused_with_a_message(scenes, bad):
+    env = ParkingEnv(scenes=scenes)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        env.step(np.array([0.5, bad]))
+    venv = make_vector_env(4, scenes=scenes, seed=0)
+    venv.reset(seed=0)
+    actions = np.zeros((4, 2))
+    actions[2, 0] = bad
+    with pytest.raises(ValueError, match="NaN or infinity"):
+        venv.step(actions)
+
+
+def test_out_of_range_action_is_clipped(scenes):
+    a, b = (
+        ParkingEnv(scenes=scenes, analytic_expansion=False),
+        ParkingEnv(scenes=scenes, analytic_expansion=False),
+    )
+    a.reset(seed=1)
+    b.reset(seed=1)
+    oa = a.step(np.array([7.0, -3.0]))[0]
+    ob = b.step(np.array([1.0, -1.0]))[0]
+    np.testing.assert_array_equal(oa["target"], ob["target"])
+    assert a.core.path_length[0] == pytest.approx(EnvConfig().max_step_length)
+
+
+def test_standing_still_times_out_after_max_steps(scenes):
+    env = ParkingEnv(scenes=scenes, analytic_expansion=False, max_steps=50)
+    env.reset(seed=0)
+    for t in range(50):  # noqa: B007 (t is checked after the loop)
+        _, _, term, trunc, info = env.step(np.zeros(2))
+        assert not term
+        if trunc:
+            break
+    assert t == 49 and info["termination"] == "timeout" and info["steps"] == 50 and not info["success"]
+
+
+def test_fuzz_random_steps_batched(scenes):
+    """>= 20,000 random steps over random scenes: no exception, finite observations, no episode past 50
+    steps, and a car that overlaps an obstacle (shapely's verdict) has always ended as a collision."""
+    n_envs, n_steps = 256, 80  # 20,480 env steps
+    env = make_vector_env(n_envs, scenes=scenes, seed=42)
+    obs, _ = env.reset(seed=42)
+    rng = np.random.default_rng(42)
+    core = env.core
+    obstacle_union = [shapely.union_all([Polygon(q) for q in s.obstacles]) for s in scenes]
+    episodes, checked = 0, 0
+    for _ in range(n_steps):
+        actions = rng.uniform(-1.2, 1.2, size=(n_envs, 2))
+        obs, reward, term, trunc, infos = env.step(actions)
+        assert all(np.isfinite(v).all() for v in obs.values()) and np.isfinite(reward).all()
+        done = term | trunc
+        pose = np.where(done[:, None], infos.get("final_pose", core.pose), core.pose)
+        scene = np.where(done, infos.get("scene_index", core.scene), core.scene)
+        assert (core.steps <= 50).all()
+        term_name = infos.get("termination", np.full(n_envs, "", dtype=object))
+        for i in range(n_envs):
+            s = scenes[int(scene[i])]
+            fp = Polygon(PAPER_SUV.footprint(pose[i]))
+            overlaps = fp.intersects(obstacle_union[int(scene[i])])
+            outside = not box(*s.bounds).contains(fp)
+            if overlaps or outside:
+                assert done[i] and term_name[i] in ("collision", "out_of_bounds"), (i, term_name[i])
+            checked += 1
+        if done.any():
+            episodes += int(done.sum())
+            assert (infos["steps"][done] <= 50).all()
+            assert set(infos["termination"][done]) <= set(TERMINATIONS[1:])
+            assert all(np.isfinite(v[done]).all() for v in infos["final_obs"].values())
+    assert checked == n_envs * n_steps >= 20_000
+    assert episodes > 200
+
+
+def test_footprints_hit_agrees_with_shapely():
+    rng = np.random.default_rng(0)
+    n = 3000
+    poses = np.c_[rng.uniform(-4, 4, (n, 2)), rng.uniform(-np.pi, np.pi, n)]
+    fp = PAPER_SUV.footprint(poses)[:, None]
+    centres = rng.uniform(-5, 5, (n, 3, 2))
+    sizes = rng.uniform(0.1, 2.0, (n, 3, 2))
+    yaw = rng.uniform(-np.pi, np.pi, (n, 3))
+    local = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * 0.5
+    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+    lx, ly = local[:, 0] * sizes[..., :1], local[:, 1] * sizes[..., 1:]
+    quads = np.stack([centres[..., :1] + c * lx - s * ly, centres[..., 1:] + s * lx + c * ly], -1)
+    mask = rng.uniform(size=(n, 3)) < 0.8
+    boxes = np.concatenate([quads.min(-2), quads.max(-2)], -1)
+    got = footprints_hit(fp, quads, boxes, mask)[:, 0]
+    ref = np.array(
+        [
+            any(Polygon(fp[i, 0]).intersects(Polygon(quads[i, m])) for m in range(3) if mask[i, m])
+            for i in range(n)
+        ]
+    )
+    assert got.sum() > 300 and (~got).sum() > 300
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_batched_rs_sampling_matches_reeds_shepp_module():
+    rng = np.random.default_rng(1)
+    radius = PAPER_SUV.min_turning_radius
+    start = np.c_[rng.uniform(-8, 8, (50, 2)), rng.uniform(-np.pi, np.pi, 50)]
+    goal = np.c_[rng.uniform(-8, 8, (50, 2)), rng.uniform(-np.pi, np.pi, 50)]
+    segs, kinds, valid = rs_candidates(start, goal, radius)
+    for i in range(50):
+        paths = reeds_shepp.all_paths(start[i], goal[i], radius)
+        lengths = np.sort(np.abs(segs[i][valid[i]]).sum(-1))
+        assert lengths[0] == pytest.approx(paths[0].length, rel=1e-9)
+        j = int(np.flatnonzero(valid[i])[np.argmin(np.abs(segs[i][valid[i]]).sum(-1))])
+        poses = sample_paths(start[i : i + 1], segs[i : i + 1, j], kinds[j][None], radius, 0.1)[0]
+        np.testing.assert_allclose(poses[-1, :2], goal[i, :2], atol=1e-6)
+        assert np.max(np.hypot(*np.diff(np.r_[start[i : i + 1], poses][:, :2], axis=0).T)) <= 0.1 + 1e-9
+        assert (
+            gear_changes_of(segs[i, j])
+            == reeds_shepp.Path(
+                tuple(
+                    (reeds_shepp.KINDS[k], s * 1.0)
+                    for k, s in zip(kinds[j], segs[i, j], strict=True)
+                    if abs(s) > 1e-9
+                ),
+                radius,
+            ).gear_changes
+        )
+    assert chunk_counts(np.array([1.0, 1.0, -0.2, 0.0, 0.0]), 1.25) == 3  # 2.0 m forward -> 2 chunks, then 1
+
+
+def _reference_expansion(scene, pose, steps_left, config):
+    """Independent check: RS paths from the reeds_shepp module in length order (the 2 shortest and all
+    within 1.6x, at most 8, fitting in the step budget), sampled every 0.05 m, checked with shapely.
+    Returns (free found, smallest clearance [m] among the decisive candidates)."""
+    radius = PAPER_SUV.min_turning_radius
+    paths = reeds_shepp.all_paths(pose, scene.goal, radius)
+    obstacles = shapely.union_all([Polygon(q) for q in scene.obstacles])
+    inner = box(*scene.bounds)
+    clearances = []
+    for rank, path in enumerate(paths[: config.expansion_max_paths]):
+        if (
+            rank >= config.expansion_min_paths
+            and path.length > config.expansion_length_ratio * paths[0].length
+        ):
+            break
+        segs = np.zeros(5)
+        segs[: len(path.segments)] = [s for _, s in path.segments]
+        if chunk_counts(segs, config.max_step_length) > steps_left:
+            continue
+        poses = reeds_shepp.sample(path, pose, 0.05)
+        fps = shapely.polygons(PAPER_SUV.footprint(poses))
+        gap = float(np.min(shapely.distance(fps, obstacles)))
+        outside = float(
+            np.max(
+                [
+                    shapely.distance(shapely.Point(c), inner)
+                    for c in PAPER_SUV.footprint(poses).reshape(-1, 2)[::7]
+                ]
+            )
+        )
+        clearance = gap if outside == 0 else -outside
+        clearances.append(abs(clearance))
+        if clearance > 0 and shapely.intersects(fps, obstacles).sum() == 0 and outside == 0:
+            return True, min(clearances)
+    return False, min(clearances) if clearances else np.inf
+
+
+def test_expansion_reaches_the_slot_exactly_when_a_free_path_exists():
+    scenes = [s for s in generate_scenes(12, seed=77) if s.level != "hard"][:6]
+    rng = np.random.default_rng(3)
+    config = EnvConfig()
+    agree, found_any, checked = 0, 0, 0
+    for k, scene in enumerate(scenes):
+        # candidate poses: around the slot mouth, collision-free
+        # half of them roughly lined up for a reverse park-in, so that free paths are common
+        lined_up = rng.uniform(size=300) < 0.5
+        gx = np.where(lined_up, scene.goal[0] + rng.uniform(-3, 3, 300), rng.uniform(-6, 6, 300))
+        gy = scene.slot[:, 1].max() + rng.uniform(0.5, 4.0, 300)
+        th = np.where(lined_up, scene.goal[2] + rng.uniform(-0.7, 0.7, 300), rng.uniform(-np.pi, np.pi, 300))
+        poses = np.c_[gx, gy, th]
+        core = ParkingCore([scene], len(poses), PAPER_SUV, config)
+        core.reset(np.arange(len(poses)), np.zeros(len(poses), dtype=int))
+        fp = PAPER_SUV.footprint(poses)[:, None]
+        free = ~footprints_hit(
+            fp, core.scene_obstacles[core.scene], core.scene_boxes[core.scene], core.scene_mask[core.scene]
+        )[:, 0]
+        free &= (fp[:, 0, :, 0].min(-1) > scene.bounds[0]) & (fp[:, 0, :, 0].max(-1) < scene.bounds[2])
+        free &= (fp[:, 0, :, 1].min(-1) > scene.bounds[1]) & (fp[:, 0, :, 1].max(-1) < scene.bounds[3])
+        rows = np.flatnonzero(free)[:40]
+        core.pose[rows] = poses[rows]
+        core.steps[rows] = rng.integers(0, 45, rows.size)
+        steps_before = core.steps[rows].copy()
+        choice = core.expand(rows)
+        for r, ch, before in zip(rows, choice, steps_before, strict=True):
+            ref, clearance = _reference_expansion(scene, poses[r], config.max_steps - before, config)
+            checked += 1
+            if ch >= 0:
+                found_any += 1
+                np.testing.assert_allclose(core.pose[r], scene.goal, atol=1e-6)
+                assert core.steps[r] <= config.max_steps
+            if (ch >= 0) == ref:
+                agree += 1
+            else:  # only a grazing contact may tip the verdict between 0.1 m and 0.05 m sampling
+                assert clearance < 0.03, (k, r, ch, ref, clearance)
+    assert checked >= 150 and found_any >= 10
+    assert agree >= 0.97 * checked
+
+
+def test_expansion_episode_reports_info(scenes):
+    env = ParkingEnv(scenes=scenes)
+    for seed in range(40):
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(50):
+            _, _, term, trunc, info = env.step(rng.uniform(-1, 1, 2))
+            if term or trunc:
+                break
+        if info["used_expansion"]:
+            break
+    assert info["used_expansion"] and info["success"] and info["termination"] == "success"
+    assert set(info) >= {"success", "termination", "path_length", "steps", "gear_shifts", "used_expansion"}
+    traj = env.trajectory()
+    assert len(traj) == info["steps"] + 1
+    np.testing.assert_allclose(traj[-1], env.scenes[info["scene_index"]].goal, atol=1e-6)
+    assert np.all(np.hypot(*np.diff(traj[:, :2], axis=0).T) <= EnvConfig().max_step_length + 1e-6)
+    assert env.core.status[0] == SUCCESS != RUNNING
+
+
+def test_rgb_array_render(scenes):
+    env = ParkingEnv(scenes=scenes, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
