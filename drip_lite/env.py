@@ -996,3 +996,44 @@ def search_plan(
         "gear_shifts": -1,
         "trajectory": np.array(nodes["trail"][0]) if len(nodes["pose"]) else scene.start[None],
     }
+
+
+def remaining_rs_length(
+    scene: Scene,
+    poses: np.ndarray,
+    max_gear_changes: int | None = 1,
+    vehicle: Vehicle = PAPER_SUV,
+    config: EnvConfig | None = None,
+) -> np.ndarray:
+    """Length [m] (K,) of the shortest collision-free Reeds-Shepp path from each pose (K, 3) to the goal
+    with at most ``max_gear_changes`` gear changes along the path (inf where none is free), checked like
+    the expansion (coarse to fine, full footprint, map edge). The paper's case-study panel (b-1) colours
+    400 sampled actions by this quantity at the post-action pose with max_gear_changes = 1.
+    """
+    config = config or EnvConfig()
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    core = ParkingCore([scene], 1, vehicle, config, analytic_expansion=False)
+    goal = np.broadcast_to(scene.goal, poses.shape)
+    segs, kinds, valid = rs_candidates(poses, goal, core.radius)
+    if max_gear_changes is not None:
+        valid &= gear_changes_of(segs) <= max_gear_changes
+    length = np.where(valid, np.abs(segs).sum(-1), np.inf)
+    best = np.full(len(poses), np.inf)
+    todo = np.isfinite(length)
+    # test candidates shortest first; an env drops out as soon as one of its paths is free
+    while todo.any():
+        j = np.where(todo, length, np.inf).argmin(axis=1)
+        rows = np.flatnonzero(todo.any(axis=1))
+        free = np.ones(rows.size, dtype=bool)
+        for step in config.expansion_check_steps:
+            cand = np.flatnonzero(free)
+            if cand.size == 0:
+                break
+            r = rows[cand]
+            free[cand] = core._path_free(
+                np.zeros(r.size, dtype=np.int64), poses[r], segs[r, j[r]], kinds[j[r]], step
+            )
+        best[rows[free]] = length[rows[free], j[rows[free]]]
+        todo[rows[free]] = False
+        todo[rows, j[rows]] = False
+    return best

@@ -68,32 +68,46 @@ class LevelSpec:
     """no extra obstacle comes closer than this to the slot mouth [m]"""
 
 
+HOPE_LEVELS: dict[str, dict[str, LevelSpec]] = {
+    # HOPE's generator figures as quoted in issue 4, with L, W the car's length and width (L = 4.52 m):
+    # parallel slot 1.25L..1.25L+0.5 (normal), L+0.9..1.25L (complex), L+0.6..L+0.9 (extreme);
+    # bay width W+0.85..W+1.2 (normal), W+0.4..W+0.85 (complex); aisle 7.0 / 6.0 (bay), 4.5 / 4.0 / 3.5 m.
+    "bay": {
+        "normal": LevelSpec((0.85, 1.20), 7.0, 3, 3.0),
+        "medium": LevelSpec((0.40, 0.85), 6.0, 5, 2.0),
+    },
+    "parallel": {
+        "normal": LevelSpec((0.25 * 4.52, 0.25 * 4.52 + 0.5), 4.5, 3, 3.0),
+        "medium": LevelSpec((0.90, 0.25 * 4.52), 4.0, 5, 2.0),
+        "hard": LevelSpec((0.60, 0.90), 3.5, 8, 1.0),
+    },
+}
+"""HOPE's figures for the paper's car, kept to show why the parallel levels had to move (environment.md)."""
+
 LEVELS: dict[str, dict[str, LevelSpec]] = {
     "bay": {
-        # HOPE: W+0.85..W+1.2 (normal), W+0.4..W+0.85 (complex); aisle 7.0 / 6.0 m.
+        # HOPE's bay figures (W+0.85..W+1.2 normal, W+0.4..W+0.85 complex; aisle 7.0 / 6.0 m).
         "normal": LevelSpec((0.85, 1.20), 7.0, 3, 3.0),
         "medium": LevelSpec((0.40, 0.85), 6.0, 5, 2.0),
         # HOPE has no third bay level; ours narrows the slot and the aisle once more.
         "hard": LevelSpec((0.25, 0.40), 5.5, 8, 1.0),
     },
     "parallel": {
-        # HOPE: 1.25L..1.25L+0.5 (normal), L+0.9..1.25L (complex), L+0.6..L+0.9 (extreme), in metres
-        # beyond L below for L = 4.52 m these are computed in level_spec(); aisle 4.5 / 4.0 / 3.5 m.
-        "normal": LevelSpec((float("nan"), float("nan")), 4.5, 3, 3.0),
-        "medium": LevelSpec((0.90, float("nan")), 4.0, 5, 2.0),
-        "hard": LevelSpec((0.60, 0.90), 3.5, 8, 1.0),
+        # HOPE's slots (L+0.6..L+1.63) were made for a car turning on 3.0 m at the rear axle; with the
+        # paper's 4.81 m no pose in the lane has a free Reeds-Shepp path into a slot shorter than about
+        # L + 1.3 m and a search planner parks none at L+0.6..L+0.9 (environment.md, "Levels"). Our levels
+        # sit around that frontier: normal above it, medium at it, hard below it (in-slot manoeuvres).
+        "normal": LevelSpec((1.50, 1.85), 4.5, 3, 3.0),
+        "medium": LevelSpec((1.30, 1.50), 4.0, 5, 2.0),
+        "hard": LevelSpec((1.05, 1.30), 3.5, 8, 1.0),
     },
 }
+"""The shipped levels (environment.md, "Levels"): slot_extra in metres beyond L (parallel) or W (bay)."""
 
 
 def level_spec(kind: str, level: str, vehicle: Vehicle = PAPER_SUV) -> LevelSpec:
-    """The :class:`LevelSpec` of ``kind``/``level`` for ``vehicle`` (HOPE's 1.25 L bounds resolved)."""
-    spec = LEVELS[_check_choice("kind", kind, KINDS)][_check_choice("level", level, LEVEL_NAMES)]
-    if kind == "parallel" and level in ("normal", "medium"):
-        quarter = 0.25 * vehicle.length  # HOPE's 1.25 L boundary, as metres beyond L
-        lo, hi = (quarter, quarter + 0.5) if level == "normal" else (0.9, quarter)
-        spec = LevelSpec((lo, hi), spec.aisle, spec.n_extra, spec.mouth_clearance)
-    return spec
+    """The :class:`LevelSpec` of ``kind`` / ``level`` (:data:`LEVELS`)."""
+    return LEVELS[_check_choice("kind", kind, KINDS)][_check_choice("level", level, LEVEL_NAMES)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,7 +333,12 @@ def _free_of(geom, polys: Iterable[Polygon], clearance: float) -> bool:
 
 
 def generate_scene(
-    kind: str, level: str, rng: np.random.Generator, vehicle: Vehicle = PAPER_SUV, max_tries: int = 200
+    kind: str,
+    level: str,
+    rng: np.random.Generator,
+    vehicle: Vehicle = PAPER_SUV,
+    max_tries: int = 200,
+    spec: LevelSpec | None = None,
 ) -> Scene:
     """One random scene of ``kind`` ('bay' | 'parallel') at ``level`` (Sec. V-A, after HOPE).
 
@@ -330,7 +349,7 @@ def generate_scene(
     The start pose is uniform in the aisle (heading uniform for bays, within 25 deg of the lane
     direction for parallel slots) and rejected until its footprint is 0.3 m clear of everything.
     """
-    spec = level_spec(kind, level, vehicle)
+    spec = level_spec(kind, level, vehicle) if spec is None else spec
     for _ in range(max_tries):
         scene = (_bay if kind == "bay" else _parallel)(spec, rng, vehicle, level)
         if scene is not None:

@@ -1,0 +1,102 @@
+"""Parking-env throughput, one core, measured side by side in one run (issue 4 goals).
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/env.py [--scenes FILE] [--seconds S]
+
+Prints batched N = 256 env steps/s with the full observation (expansion off / tried at every step),
+the single-env step time without expansion, and highway-env's parking-v0 steps/s if it is installed
+(``.venv/bin/pip install highway-env``; not a project dependency).
+Goals: >= 20,000 steps/s (expansion off), >= 2,000 (expansion on), <= 0.5 ms per single-env step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from drip_lite.env import ParkingEnv, make_vector_env, resolve_scenes  # noqa: E402
+
+
+def batched_steps_per_s(scenes, n_envs: int, expansion: bool, seconds: float) -> tuple[float, dict]:
+    env = make_vector_env(n_envs, scenes=scenes, seed=0, analytic_expansion=expansion)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(64, n_envs, 2))
+    ended = 0
+    for t in range(3):  # warm-up
+        env.step(actions[t])
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(actions[steps % 64])
+        ended += int((term | trunc).sum())
+        steps += 1
+    dt = time.perf_counter() - t0
+    return steps * n_envs / dt, {"batched steps": steps, "episodes ended": ended}
+
+
+def single_step_ms(scenes, seconds: float) -> float:
+    env = ParkingEnv(scenes=scenes, analytic_expansion=False)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(256, 2))
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(actions[n % 256])
+        if term or trunc:
+            env.reset()
+        n += 1
+    return (time.perf_counter() - t0) / n * 1e3
+
+
+def highway_env_steps_per_s(seconds: float) -> float | None:
+    try:
+        import gymnasium
+        import highway_env  # noqa: F401
+    except ImportError:
+        return None
+    env = gymnasium.make("parking-v0")
+    env.reset(seed=0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenes", default=None, help="scene file (default: data/scenes/train.json)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="time per measurement [s]")
+    parser.add_argument("--n-envs", type=int, default=256)
+    args = parser.parse_args()
+    scenes = resolve_scenes(args.scenes)
+    n = args.n_envs
+    off, off_stats = batched_steps_per_s(scenes, n, False, args.seconds)
+    on, on_stats = batched_steps_per_s(scenes, n, True, args.seconds)
+    single = single_step_ms(scenes, args.seconds)
+    hw = highway_env_steps_per_s(args.seconds)
+    print(
+        f"parking env, 1 core (OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}), {len(scenes)} scenes, "
+        f"random actions, full observation (bev 32x32, lidar 36, target 6)"
+    )
+    print(f"  batched N={n}, expansion off      {off:10,.0f} env steps/s   (goal >= 20,000)  {off_stats}")
+    print(f"  batched N={n}, expansion every step {on:8,.0f} env steps/s   (goal >= 2,000)   {on_stats}")
+    print(f"  single env, expansion off         {single:10.3f} ms/step       (goal <= 0.5 ms)")
+    if hw is None:
+        print("  highway-env parking-v0            not installed")
+    else:
+        print(f"  highway-env parking-v0 (1 env)    {hw:10,.0f} env steps/s")
+        print(f"  ratio batched (expansion off) / highway-env   {off / hw:8.1f}x")
+        print(f"  ratio batched (expansion on) / highway-env    {on / hw:8.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""Are the levels honest? Success per level of a uniform-random policy (with and without the analytic
+expansion) and of a simple search planner, on a shipped scene set; plus the evidence that HOPE's parallel
+figures are out of reach for the paper's car (issue 4; numbers quoted in environment.md, "Levels").
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/levels.py [--scenes data/scenes/test.json]
+        [--episodes 20] [--planner-scenes 10] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from drip_lite.env import (  # noqa: E402
+    ParkingCore,
+    footprints_hit,
+    outside_bounds,
+    run_policy_episodes,
+    search_plan,
+    success_by_level,
+)
+from drip_lite.scenes import HOPE_LEVELS, LEVEL_NAMES, generate_scene, load_scenes  # noqa: E402
+from drip_lite.vehicle import PAPER_SUV  # noqa: E402
+
+
+def print_table(title: str, table: dict) -> None:
+    print(title)
+    print(f"  {'level':8s} {'bay':>7s} {'parallel':>9s} {'all':>7s} {'episodes':>9s}")
+    for level in LEVEL_NAMES:
+        row = table[level]
+        print(f"  {level:8s} {row['bay']:7.1%} {row['parallel']:9.1%} {row['all']:7.1%} {row['episodes']:9d}")
+
+
+def lane_poses_with_free_path(scene, step: float = 0.3) -> tuple[int, int]:
+    """(free lane poses, of them with a free RS path to the goal): "expansion from good poses"."""
+    depth, top = scene.slot[:, 1].max(), scene.bounds[3]
+    xs = np.arange(-9.0, 9.0, step)
+    ys = np.arange(depth + 0.3, top - 0.3, 0.2)
+    ths = np.radians(np.arange(-45, 46, 5))
+    poses = np.stack(np.meshgrid(xs, ys, ths, indexing="ij"), -1).reshape(-1, 3)
+    core = ParkingCore([scene], len(poses))
+    core.reset(np.arange(len(poses)), np.zeros(len(poses), dtype=np.int64))
+    core.pose[:] = poses
+    fp = PAPER_SUV.footprint(poses)[:, None]
+    idx = core.scene
+    bad = footprints_hit(fp, core.scene_obstacles[idx], core.scene_boxes[idx], core.scene_mask[idx])[:, 0]
+    bad |= outside_bounds(fp, core.scene_bounds[idx])[:, 0]
+    free = np.flatnonzero(~bad)
+    return free.size, int((core.expand(free) >= 0).sum())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenes", default="data/scenes/test.json")
+    parser.add_argument("--episodes", type=int, default=20, help="random-policy episodes per scene")
+    parser.add_argument(
+        "--planner-scenes", type=int, default=10, help="scenes per (level, kind) for the planner"
+    )
+    parser.add_argument("--hope-scenes", type=int, default=6, help="HOPE-figure parallel scenes per level")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    scenes = load_scenes(args.scenes)
+    print(
+        f"{args.scenes}: {len(scenes)} scenes, vehicle rear-axle radius {PAPER_SUV.min_turning_radius:.2f} m"
+    )
+
+    t0 = time.perf_counter()
+    res = run_policy_episodes(scenes, episodes_per_scene=args.episodes, seed=args.seed)
+    print_table(
+        f"uniform-random policy + analytic expansion, {args.episodes} episodes per scene "
+        f"({time.perf_counter() - t0:.0f} s)",
+        success_by_level(scenes, res),
+    )
+    t0 = time.perf_counter()
+    res = run_policy_episodes(
+        scenes, episodes_per_scene=args.episodes, seed=args.seed, analytic_expansion=False
+    )
+    print_table(
+        f"uniform-random policy, no expansion ({time.perf_counter() - t0:.0f} s)",
+        success_by_level(scenes, res),
+    )
+
+    t0 = time.perf_counter()
+    picked = []
+    for level in LEVEL_NAMES:
+        for kind in ("bay", "parallel"):
+            picked += [i for i, s in enumerate(scenes) if s.level == level and s.kind == kind][
+                : args.planner_scenes
+            ]
+    plans = [search_plan(scenes[i], beam=48, step_fractions=(1.0, 0.4), seed=args.seed) for i in picked]
+    fake = {"scene": np.array(picked), "success": np.array([p["success"] for p in plans])}
+    print_table(
+        f"beam-search planner (beam 48, 20 actions, expansion at every node), {args.planner_scenes} "
+        f"scenes per level and kind ({time.perf_counter() - t0:.0f} s)",
+        success_by_level(scenes, fake),
+    )
+    steps = [p["steps"] for p in plans if p["success"]]
+    if steps:
+        print(f"  planner steps when successful: median {np.median(steps):.0f}, max {max(steps)}")
+
+    print(
+        "HOPE's parallel figures with the paper's car (rear-axle radius "
+        f"{PAPER_SUV.min_turning_radius:.2f} m):"
+    )
+    for level, spec in HOPE_LEVELS["parallel"].items():
+        hope = [
+            generate_scene("parallel", level, np.random.default_rng([99, i]), spec=spec)
+            for i in range(args.hope_scenes)
+        ]
+        counts = [lane_poses_with_free_path(s) for s in hope]
+        wins = [search_plan(s, beam=48, step_fractions=(1.0, 0.4), seed=args.seed)["success"] for s in hope]
+        lengths = [s.slot[:, 0].max() - s.slot[:, 0].min() for s in hope]
+        print(
+            f"  {level:7s} slot {min(lengths):.2f}-{max(lengths):.2f} m: lane poses with a free RS path "
+            f"{sum(c[1] for c in counts)} of {sum(c[0] for c in counts)} free ones; "
+            f"planner parks {sum(wins)}/{len(wins)}"
+        )
+
+
+if __name__ == "__main__":
+    main()
