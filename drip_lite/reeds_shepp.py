@@ -53,6 +53,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = ["Path", "all_paths", "sample", "shortest_length", "shortest_path"]
 
@@ -300,6 +301,373 @@ def _candidates_numpy(x: np.ndarray, y: np.ndarray, phi: np.ndarray) -> tuple[np
 
 
 # ---------------------------------------------------------------------------------------------
+# the compiled kernel (numba): the same formulas, organised so that the expensive parts are
+# computed once and only where a word can still beat the best one found so far.
+#
+# Why numba: the numpy version above runs every formula on every pose (44 evaluations, ~20 array
+# passes each, most of them atan2/asin/acos); it reaches ~60k poses/s, far from the 1M/s the
+# environment needs, and a single query costs ~1.6 ms of numpy call overhead. A scalar loop can
+# skip work per pose, which array code cannot:
+#
+# 1. Shared polar coordinates. Every formula sees the goal through one of two circle-centre
+#    differences, "minus" (x - sin φ, y - 1 + cos φ) and "plus" (x + sin φ, y - 1 - cos φ). Under
+#    timeflip the vector (xi, eta) becomes (-xi, eta): same ρ, polar angle π - θ. Under reflect it
+#    becomes the other class's vector with φ -> -φ. Under backwards it is a rotated mirror image:
+#    in complex numbers w_b = e^{iφ} conj(w) for "minus" and p_b = e^{±iφ} p' for "plus" (p' the
+#    reflected vector), so ρ is unchanged and θ_b = φ - θ, θ ± φ. Four (ρ, θ) pairs per pose
+#    serve all 44 evaluations (4 atan2 instead of ~60).
+# 2. Offsets shared by variants. After ρ, each formula adds an angle that depends on ρ only
+#    (atan2(2, u) in 8.2, asin in 8.3, atan2(r, -2) in 8.9, ...): computed once per ρ.
+# 3. Lower bounds. Every word has a length >= its fixed part plus the smallest heading change
+#    its sign pattern allows (e.g. L+S+L+: u + (φ mod 2π), C|C|C: |u| + |wrap(φ + u)|); a
+#    variant whose bound is not below the best length so far is skipped before any atan2.
+#
+# `rec` switches the kernel to recording mode (all_paths): no pruning, every valid evaluation
+# written as (valid, base segments...) into its slot. An empty `rec` means "lengths only".
+
+
+@njit(cache=True)
+def _k_wrap(a):
+    """Angle to [-π, π) [rad] for angles within a few turns (cheaper than floor for a kernel)."""
+    while a >= PI:
+        a -= TWO_PI
+    while a < -PI:
+        a += TWO_PI
+    return a
+
+
+@njit(cache=True)
+def _k_nonneg(a):
+    a = _k_wrap(a)
+    return a + TWO_PI if a < -PI + EPS else a
+
+
+@njit(cache=True)
+def _k_nonpos(a):
+    a = _k_wrap(a)
+    return a - TWO_PI if a > PI - EPS else a
+
+
+@njit(cache=True)
+def _k_gears(a, b, c, d, e):
+    """Gear changes of a base word (signs are invariant under the symmetries, so the base counts)."""
+    n, last = 0, 0
+    for s in (a, b, c, d, e):
+        g = 1 if s > EPS else (-1 if s < -EPS else 0)
+        if g != 0:
+            if last != 0 and g != last:
+                n += 1
+            last = g
+    return n
+
+
+@njit(cache=True)
+def _k_offer(total, best, mg, rec, slot, a, b, c, d, e):
+    """Record a valid evaluation, or keep it as the best if shorter and within the gear limit."""
+    if rec.shape[0] > 0:
+        rec[slot, 0] = 1.0
+        rec[slot, 1], rec[slot, 2], rec[slot, 3], rec[slot, 4], rec[slot, 5] = a, b, c, d, e
+        rec[slot, 6], rec[slot, 7] = _k_gears(a, b, c, d, e), total
+        return best
+    if total < best and (mg >= 2 or _k_gears(a, b, c, d, e) <= mg):
+        return total
+    return best
+
+
+# Each _k_<word> takes one centre difference (ρ, θ) and its variants: polar angles th[k] and
+# headings ph[k] (k = 0 plain, 1 timeflip, 2 backwards, 3 backwards + timeflip; CSC, CCCC and
+# CCSCC use k < 2), and returns the best length. `slot` is the row of variant 0 in `rec`.
+
+
+@njit(cache=True)
+def _k_lsl(rho, th, ph, best, mg, rec, slot):
+    """L+S+L+ (8.1): u = ρ, t = θ, v = φ - t; length u + (φ mod 2π)."""
+    record = rec.shape[0] > 0
+    for k in range(2):
+        phi = ph[k]
+        if not record and rho + (phi if phi >= 0.0 else phi + TWO_PI) >= best:
+            continue
+        t = _k_nonneg(th[k])
+        v = _k_nonneg(phi - t)
+        if t >= -EPS and v >= -EPS:
+            best = _k_offer(t + rho + v, best, mg, rec, slot + k, t, rho, v, 0.0, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lsr(rho, th, ph, best, mg, rec, slot):
+    """L+S+R+ (8.2): u = sqrt(ρ² - 4), t = θ + atan2(2, u), v = t - φ."""
+    if rho < 2.0:
+        return best
+    record = rec.shape[0] > 0
+    u = math.sqrt(rho * rho - 4.0)
+    alpha = math.inf
+    for k in range(2):
+        phi = ph[k]
+        if not record and u + abs(phi) >= best:
+            continue
+        if alpha == math.inf:
+            alpha = math.atan2(2.0, u)
+        t = _k_nonneg(th[k] + alpha)
+        v = _k_nonneg(t - phi)
+        if t >= -EPS and v >= -EPS:
+            best = _k_offer(t + u + v, best, mg, rec, slot + k, t, u, v, 0.0, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrl(rho, th, ph, best, mg, rec, slot):
+    """L+R-L± (8.3/8.4): u = -2 asin(ρ/4), t = θ + u/2 + π, v = φ - t + u."""
+    record = rec.shape[0] > 0
+    if rho > 4.0 or (not record and 0.5 * rho >= best):  # |u| >= ρ/2
+        return best
+    u = -2.0 * math.asin(0.25 * rho)
+    for k in range(4):
+        phi = ph[k]
+        if not record and -u + abs(_k_wrap(phi + u)) >= best:
+            continue
+        t = _k_nonneg(th[k] + 0.5 * u + PI)
+        if t >= -EPS:
+            v = _k_wrap(phi - t + u)
+            best = _k_offer(t - u + abs(v), best, mg, rec, slot + k, t, u, v, 0.0, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrlr_cu(rho, th, ph, best, mg, rec, slot):
+    """L+R+u L-u R- (8.7): cos u = (2 + ρ)/4; τ, ω of `_tau_omega` with v = -u (δ = 2u)."""
+    cu = 0.25 * (2.0 + rho)
+    if cu > 1.0:
+        return best
+    record = rec.shape[0] > 0
+    u = math.acos(cu)
+    su = math.sqrt(max(1.0 - cu * cu, 0.0))  # sin u >= 0
+    sd, cd = 2.0 * su * cu, 2.0 * cu * cu - 1.0  # sin δ, cos δ
+    a, b = su - sd, cu - cd - 1.0
+    flip = 2.0 * (cd - 2.0 * cu) + 3.0 < 0.0  # t2 < 0: the other root
+    alpha = math.inf
+    for k in range(2):
+        phi = ph[k]
+        if not record and 2.0 * u + abs(_k_wrap(phi + 2.0 * u)) >= best:
+            continue
+        if alpha == math.inf:
+            alpha = math.atan2(-b, a)  # t1 = θ + atan2(-b, a)
+        t = _k_nonneg(th[k] + alpha + (PI if flip else 0.0))
+        v = _k_nonpos(t - 2.0 * u - phi)
+        if t >= -EPS and v <= EPS:
+            best = _k_offer(t + 2.0 * u - v, best, mg, rec, slot + k, t, u, -u, v, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrlr_cuu(rho, th, ph, best, mg, rec, slot):
+    """L+R-u L-u R+ (8.8): cos u = (20 - ρ²)/16, -π/2 <= u <= 0; `_tau_omega` with v = u (δ = 0)."""
+    cu = (20.0 - rho * rho) / 16.0
+    if cu < 0.0 or cu > 1.0:
+        return best
+    record = rec.shape[0] > 0
+    u = -math.acos(cu)
+    su = -math.sqrt(max(1.0 - cu * cu, 0.0))  # sin u <= 0
+    a, b = su, cu - 2.0
+    flip = 2.0 * (1.0 - 2.0 * cu) + 3.0 < 0.0
+    alpha = math.inf
+    for k in range(2):
+        phi = ph[k]
+        if not record and -2.0 * u + abs(phi) >= best:
+            continue
+        if alpha == math.inf:
+            alpha = math.atan2(-b, a)
+        t = _k_nonneg(th[k] + alpha + (PI if flip else 0.0))
+        v = _k_nonneg(t - phi)
+        if t >= -EPS and v >= -EPS:
+            best = _k_offer(t - 2.0 * u + v, best, mg, rec, slot + k, t, u, u, v, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrsl(rho, th, ph, best, mg, rec, slot):
+    """L+R-(π/2) S- L- (8.9): u = 2 - sqrt(ρ² - 4), t = θ + atan2(sqrt(ρ² - 4), -2)."""
+    if rho < 2.0:
+        return best
+    record = rec.shape[0] > 0
+    r = math.sqrt(rho * rho - 4.0)
+    u = 2.0 - r
+    if u > EPS:
+        return best
+    alpha = math.inf
+    for k in range(4):
+        phi = ph[k]
+        if not record and HALF_PI - u + abs(_k_wrap(phi - HALF_PI)) >= best:
+            continue
+        if alpha == math.inf:
+            alpha = math.atan2(r, -2.0)
+        t = _k_nonneg(th[k] + alpha)
+        v = _k_nonpos(phi - HALF_PI - t)
+        if t >= -EPS and v <= EPS:
+            best = _k_offer(t + HALF_PI - u - v, best, mg, rec, slot + k, t, -HALF_PI, u, v, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrsr(rho, th, ph, best, mg, rec, slot):
+    """L+R-(π/2) S- R- (8.10): u = 2 - ρ, t = θ + π/2, v = t + π/2 - φ."""
+    u = 2.0 - rho
+    if u > EPS:
+        return best
+    record = rec.shape[0] > 0
+    for k in range(4):
+        phi = ph[k]
+        if not record and HALF_PI - u + abs(_k_wrap(phi - HALF_PI)) >= best:
+            continue
+        t = _k_nonneg(th[k] + HALF_PI)
+        v = _k_nonpos(t + HALF_PI - phi)
+        if t >= -EPS and v <= EPS:
+            best = _k_offer(t + HALF_PI - u - v, best, mg, rec, slot + k, t, -HALF_PI, u, v, 0.0)
+    return best
+
+
+@njit(cache=True)
+def _k_lrslr(rho, th, ph, best, mg, rec, slot):
+    """L+R-(π/2) S- L-(π/2) R+ (8.11): u = 4 - sqrt(ρ² - 4), t = θ + atan2(4 - u, -2), v = t - φ."""
+    if rho < 2.0:
+        return best
+    record = rec.shape[0] > 0
+    u = 4.0 - math.sqrt(rho * rho - 4.0)
+    if u > EPS:
+        return best
+    alpha = math.inf
+    for k in range(2):
+        phi = ph[k]
+        if not record and PI - u + abs(phi) >= best:
+            continue
+        if alpha == math.inf:
+            alpha = math.atan2(4.0 - u, -2.0)  # (4 - u) xi - 2 eta, ... = (xi + i eta)(-2 + i(4 - u))
+        t = _k_nonneg(th[k] + alpha)
+        v = _k_nonneg(t - phi)
+        if t >= -EPS and v >= -EPS:
+            best = _k_offer(t + PI - u + v, best, mg, rec, slot + k, t, -HALF_PI, u, -HALF_PI, v)
+    return best
+
+
+@njit(cache=True)
+def _k_pose(x, y, phi, mg, rec):
+    """Best length (units of R) of all 44 evaluations for one normalised goal (x, y, φ)."""
+    s, c = math.sin(phi), math.cos(phi)
+    a, b, cc, d = x - s, y + c, x + s, y - c
+    # "minus" centre difference, plain (m0) and reflected (m1); "plus" likewise (p0, p1)
+    m0r, m0a = math.hypot(a, b - 1.0), math.atan2(b - 1.0, a)
+    m1r, m1a = math.hypot(cc, -d - 1.0), math.atan2(-d - 1.0, cc)
+    p0r, p0a = math.hypot(cc, d - 1.0), math.atan2(d - 1.0, cc)
+    p1r, p1a = math.hypot(a, -b - 1.0), math.atan2(-b - 1.0, a)
+    # variants (plain, timeflip, backwards, backwards + timeflip): polar angle and heading
+    m0t, m0p = (m0a, PI - m0a, phi - m0a, PI - phi + m0a), (phi, -phi, phi, -phi)
+    m1t, m1p = (m1a, PI - m1a, -phi - m1a, PI + phi + m1a), (-phi, phi, -phi, phi)
+    p0t, p0p = (p0a, PI - p0a, p0a - phi, PI - p0a + phi), (phi, -phi, -phi, phi)
+    p1t, p1p = (p1a, PI - p1a, p1a + phi, PI - p1a - phi), (-phi, phi, phi, -phi)
+    best = math.inf
+    # cheap and often optimal words first, so that the bounds prune the rest
+    best = _k_lsl(m0r, m0t, m0p, best, mg, rec, 0)
+    best = _k_lsl(m1r, m1t, m1p, best, mg, rec, 2)
+    best = _k_lsr(p0r, p0t, p0p, best, mg, rec, 4)
+    best = _k_lsr(p1r, p1t, p1p, best, mg, rec, 6)
+    best = _k_lrl(m0r, m0t, m0p, best, mg, rec, 8)
+    best = _k_lrl(m1r, m1t, m1p, best, mg, rec, 12)
+    best = _k_lrsl(m0r, m0t, m0p, best, mg, rec, 16)
+    best = _k_lrsl(m1r, m1t, m1p, best, mg, rec, 20)
+    best = _k_lrsr(p0r, p0t, p0p, best, mg, rec, 24)
+    best = _k_lrsr(p1r, p1t, p1p, best, mg, rec, 28)
+    best = _k_lrlr_cu(p0r, p0t, p0p, best, mg, rec, 32)
+    best = _k_lrlr_cu(p1r, p1t, p1p, best, mg, rec, 34)
+    best = _k_lrlr_cuu(p0r, p0t, p0p, best, mg, rec, 36)
+    best = _k_lrlr_cuu(p1r, p1t, p1p, best, mg, rec, 38)
+    best = _k_lrslr(p0r, p0t, p0p, best, mg, rec, 40)
+    best = _k_lrslr(p1r, p1t, p1p, best, mg, rec, 42)
+    return best
+
+
+@njit(cache=True)
+def _k_normalise(start, goal, inv_radius):
+    """(x, y, φ) of the goal in the start frame, in units of R (see `_normalise`)."""
+    dx, dy = goal[0] - start[0], goal[1] - start[1]  # [m]
+    c0, s0 = math.cos(start[2]), math.sin(start[2])
+    x = (c0 * dx + s0 * dy) * inv_radius
+    y = (-s0 * dx + c0 * dy) * inv_radius
+    phi = goal[2] - start[2]
+    phi -= TWO_PI * math.floor((phi + PI) / TWO_PI)  # any input heading, then the cheap wrap
+    return x, y, _k_wrap(phi)
+
+
+@njit(cache=True)
+def _k_shortest_lengths(start, goal, radius, mg, out):
+    """out[i] = shortest length [m] from start[i] to goal[i] (arrays (N, 3), C-contiguous)."""
+    no_record = np.empty((0, 8))
+    inv_radius = 1.0 / radius
+    for i in range(start.shape[0]):
+        x, y, phi = _k_normalise(start[i], goal[i], inv_radius)
+        out[i] = _k_pose(x, y, phi, mg, no_record) * radius
+    return out
+
+
+@njit(cache=True)
+def _k_record(start, goal, radius, rec):
+    """rec (44, 8) <- (valid, 5 base segments [R], gear changes, length [R]) of every evaluation."""
+    rec[:] = 0.0
+    x, y, phi = _k_normalise(start, goal, 1.0 / radius)
+    _k_pose(x, y, phi, 2, rec)
+    return rec
+
+
+def _kernel_slots() -> tuple[_Evaluation, ...]:
+    """The evaluation behind each row of `_k_record`, in the order `_k_pose` fills them."""
+    by_name = {f.__name__: (f, kinds, bw) for f, kinds, bw in _BASE}
+    groups = [  # (formula, vector reflected?, number of variants); vectors as in _k_pose
+        ("_lsl", False, 2), ("_lsl", True, 2), ("_lsr", False, 2), ("_lsr", True, 2),
+        ("_lrl", False, 4), ("_lrl", True, 4), ("_lrsl", False, 4), ("_lrsl", True, 4),
+        ("_lrsr", False, 4), ("_lrsr", True, 4), ("_lrlr_cu", False, 2), ("_lrlr_cu", True, 2),
+        ("_lrlr_cuu", False, 2), ("_lrlr_cuu", True, 2), ("_lrslr", False, 2), ("_lrslr", True, 2),
+    ]  # fmt: skip
+    out = []
+    for name, reflected, n in groups:
+        formula, base_kinds, _ = by_name[name]
+        plus = name in ("_lsr", "_lrsr", "_lrlr_cu", "_lrlr_cuu", "_lrslr")
+        for k in range(n):
+            backwards, timeflip = k >= 2, k % 2 == 1
+            # the backwards "plus" vectors swap roles: p_b = e^{±iφ} p', see the notes above
+            reflect = reflected != (backwards and plus)
+            kinds = tuple(_SWAP_LR[q] for q in base_kinds) if reflect else base_kinds
+            kinds = kinds[::-1] if backwards else kinds
+            out.append(_Evaluation(formula, kinds, timeflip, reflect, backwards))
+    return tuple(out)
+
+
+KERNEL_SLOTS = _kernel_slots()
+assert len(KERNEL_SLOTS) == 44
+
+
+def _slot_transforms() -> tuple[np.ndarray, np.ndarray]:
+    """Per kernel slot: index of each driven segment among the base segments, and its sign."""
+    order = np.zeros((44, MAX_SEGMENTS), dtype=np.int64)
+    sign = np.zeros((44, MAX_SEGMENTS))
+    for j, ev in enumerate(KERNEL_SLOTS):
+        n = len(ev.kinds)
+        order[j, :n] = np.arange(n)[::-1] if ev.backwards else np.arange(n)
+        sign[j, :n] = -1.0 if ev.timeflip else 1.0
+    return order, sign
+
+
+_SLOT_ORDER, _SLOT_SIGN = _slot_transforms()
+_SLOT_KINDS = tuple(ev.kinds for ev in KERNEL_SLOTS)
+
+
+def _record(start: np.ndarray, goal: np.ndarray, radius: float):
+    """Segments (44, 5) in units of R in driving order, valid (44,), gear changes (44,) and
+    lengths (44,) [R] of every evaluation, for one pose pair."""
+    rec = _k_record(start, goal, radius, np.empty((44, 8)))
+    segs = np.take_along_axis(rec[:, 1:6], _SLOT_ORDER, axis=1) * _SLOT_SIGN
+    return segs, rec[:, 0] > 0.0, rec[:, 6], rec[:, 7]
+
+
+# ---------------------------------------------------------------------------------------------
 # input checking and normalisation
 
 
@@ -348,6 +716,23 @@ def _gear_changes(segs: np.ndarray) -> np.ndarray:
 # public API
 
 
+def _check_max_gear_changes(n: int | None) -> int:
+    if n is None:
+        return 2  # every Reeds-Shepp word has at most two cusps
+    if isinstance(n, bool) or int(n) != n or n < 0:
+        raise ValueError(f"max_gear_changes is {n!r}; expected None or a non-negative integer")
+    return int(n)
+
+
+def _broadcast_poses(start, goal) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    start, goal = _as_poses("start", start), _as_poses("goal", goal)
+    shape = np.broadcast_shapes(start.shape, goal.shape)[:-1]
+    # writable C-contiguous (N, 3) arrays: one compiled signature for every caller
+    start = np.require(np.broadcast_to(start, shape + (3,)).reshape(-1, 3), requirements=("C", "W"))
+    goal = np.require(np.broadcast_to(goal, shape + (3,)).reshape(-1, 3), requirements=("C", "W"))
+    return start, goal, shape
+
+
 def shortest_length(start, goal, radius: float, max_gear_changes: int | None = None) -> np.ndarray:
     """Length [m] of the shortest Reeds-Shepp path from each start pose to each goal pose.
 
@@ -357,16 +742,28 @@ def shortest_length(start, goal, radius: float, max_gear_changes: int | None = N
         changes (np.inf where none of the 48 words qualifies). The case-study figure of the
         paper asks for max_gear_changes=1.
     Returns an array of shape broadcast(start, goal)[:-1] (a 0-d array for single poses).
+    One compiled loop over the poses (see the kernel notes above); no Python loop.
     """
     radius = _check_radius(radius)
-    start, goal = _as_poses("start", start), _as_poses("goal", goal)
-    shape = np.broadcast_shapes(start.shape, goal.shape)[:-1]
-    start, goal = np.broadcast_to(start, shape + (3,)), np.broadcast_to(goal, shape + (3,))
-    x, y, phi = (a.reshape(-1) for a in _normalise(start, goal, radius))
+    mg = _check_max_gear_changes(max_gear_changes)
+    start, goal, shape = _broadcast_poses(start, goal)
+    out = np.empty(start.shape[0])
+    _k_shortest_lengths(start, goal, radius, mg, out)
+    return out.reshape(shape)
+
+
+def _shortest_length_numpy(start, goal, radius: float, max_gear_changes: int | None = None) -> np.ndarray:
+    """`shortest_length` by the straightforward numpy version (every formula on every pose).
+
+    Kept as an independent check of the kernel's pruning and as the benchmark's numpy baseline.
+    """
+    radius = _check_radius(radius)
+    mg = _check_max_gear_changes(max_gear_changes)
+    start, goal, shape = _broadcast_poses(start, goal)
+    x, y, phi = _normalise(start, goal, radius)
     segs, valid = _candidates_numpy(x, y, phi)
     total = np.abs(segs).sum(axis=-1)
-    if max_gear_changes is not None:
-        valid = valid & (_gear_changes(segs) <= max_gear_changes)
+    valid = valid & (_gear_changes(segs) <= mg)
     best = np.where(valid, total, np.inf).min(axis=-1)
     return (best * radius).reshape(shape)
 
@@ -442,43 +839,59 @@ def _single_pair(start, goal) -> tuple[np.ndarray, np.ndarray]:
 def _to_path(segs: np.ndarray, kinds: tuple[int, ...], radius: float) -> Path:
     return Path(
         segments=tuple(
-            (KINDS[k], float(s * radius)) for k, s in zip(kinds, segs, strict=False) if abs(s) > EPS
+            (KINDS[k], float(s * radius)) for k, s in zip(kinds, segs.tolist(), strict=False) if s != 0.0
         ),
         radius=radius,
     )
 
 
-def all_paths(start, goal, radius: float) -> list[Path]:
-    """Every valid Reeds-Shepp word from `start` to `goal` (one pose each), shortest first.
-
-    Ties are broken by fewer gear changes, then fewer segments. Words that drive the same
-    segments (e.g. L+S+L+ and L+S+R+ when the last arc has length 0) appear once.
-    """
+def _words(start, goal, radius: float):
+    """Valid evaluations of one pose pair: segments (44, 5) [R] with those shorter than EPS
+    zeroed, valid (44,), gear changes (44,), lengths (44,) [R], and the checked radius [m]."""
     radius = _check_radius(radius)
     start, goal = _single_pair(start, goal)
-    x, y, phi = (np.atleast_1d(a) for a in _normalise(start, goal, radius))
-    segs, valid = _candidates_numpy(x, y, phi)
-    paths, seen = [], set()
-    for j in np.flatnonzero(valid[0]):
-        path = _to_path(segs[0, j], EVALUATIONS[j].kinds, radius)
+    segs, valid, gears, length = _record(start, goal, radius)
+    segs[np.abs(segs) <= EPS] = 0.0
+    return segs, valid, gears, length, radius
+
+
+def _rank(path: Path) -> tuple[float, int, int]:
+    return path.length, path.gear_changes, len(path.segments)
+
+
+def all_paths(start, goal, radius: float) -> list[Path]:
+    """Every valid Reeds-Shepp word from `start` to `goal` (one pose (3,) each), shortest first.
+
+    Ties are broken by fewer gear changes, then fewer segments. Segments shorter than EPS·R are
+    dropped, and words that then drive the same segments (e.g. L+S+L+ and L+S+R+ when the last
+    arc has length 0) appear once.
+    """
+    segs, valid, _, _, radius = _words(start, goal, radius)
+    paths = sorted((_to_path(segs[j], _SLOT_KINDS[j], radius) for j in np.flatnonzero(valid)), key=_rank)
+    unique, seen = [], set()
+    for path in paths:
         key = tuple((k, round(s / radius, 9)) for k, s in path.segments)
         if key not in seen:
             seen.add(key)
-            paths.append(path)
-    paths.sort(key=lambda p: (p.length, p.gear_changes, len(p.segments)))
-    return paths
+            unique.append(path)
+    return unique
 
 
 def shortest_path(start, goal, radius: float, max_gear_changes: int | None = None) -> Path | None:
-    """The shortest Reeds-Shepp path from `start` to `goal` (one pose (3,) each).
+    """The shortest Reeds-Shepp path from `start` to `goal` (one pose (3,) each): all_paths()[0].
 
     With max_gear_changes=n, the shortest word with at most n gear changes, or None when none of
-    the 48 words qualifies (the case-study test of the paper uses n = 1).
+    the 48 words qualifies (the case-study test of the paper uses n = 1). Without it, a path is
+    always found.
     """
-    for path in all_paths(start, goal, radius):
-        if max_gear_changes is None or path.gear_changes <= max_gear_changes:
-            return path
-    return None
+    mg = _check_max_gear_changes(max_gear_changes)
+    segs, valid, gears, length, radius = _words(start, goal, radius)
+    ok = valid & (gears <= mg)
+    if not ok.any():
+        return None
+    # build only the near-ties, then break them exactly as all_paths does
+    near = np.flatnonzero(ok & (length <= length[ok].min() + 1e-9))
+    return min((_to_path(segs[j], _SLOT_KINDS[j], radius) for j in near), key=_rank)
 
 
 def sample(path: Path, start, step: float) -> np.ndarray:

@@ -65,36 +65,67 @@ DEGENERATE = [
 # --- every formula reaches the goal --------------------------------------------------------
 
 
-def test_all_44_evaluations_cover_the_48_words():
-    words = set()
+def candidates(impl: str, goals: np.ndarray):
+    """(segments (N, 44, 5) [R], valid (N, 44), evaluations) of goals (N, 3) seen from the origin."""
+    if impl == "numpy":
+        segs, valid = rs._candidates_numpy(goals[:, 0], goals[:, 1], goals[:, 2])
+        return segs, valid, rs.EVALUATIONS
+    records = [rs._record(np.zeros(3), g, 1.0)[:2] for g in goals]
+    return np.stack([r[0] for r in records]), np.stack([r[1] for r in records]), rs.KERNEL_SLOTS
+
+
+def word_of(kinds, segs) -> str:
+    return "".join(f"{rs.KINDS[k]}{'+' if x > 0 else '-'}" for k, x in zip(kinds, segs, strict=False))
+
+
+@pytest.mark.parametrize("impl", ["numpy", "kernel"])
+def test_all_44_evaluations_cover_the_48_words(impl):
     rng = np.random.default_rng(SEED)
-    goals = random_poses(rng, 4000, extent=8.0)
-    segs, valid = rs._candidates_numpy(goals[:, 0], goals[:, 1], goals[:, 2])
-    for j, ev in enumerate(rs.EVALUATIONS):
+    segs, valid, evaluations = candidates(impl, random_poses(rng, 4000, extent=8.0))
+    words = set()
+    for j, ev in enumerate(evaluations):
         for i in np.flatnonzero(valid[:, j]):
             s = segs[i, j, : len(ev.kinds)]
             if np.all(np.abs(s) > 1e-6):
-                words.add(
-                    "".join(
-                        f"{rs.KINDS[k]}{'+' if x > 0 else '-'}" for k, x in zip(ev.kinds, s, strict=False)
-                    )
-                )
-    assert len(rs.EVALUATIONS) == 44
+                words.add(word_of(ev.kinds, s))
+    assert len(evaluations) == 44
     assert len(words) == 48, sorted(words)
 
 
-def test_every_valid_evaluation_lands_on_its_goal():
+@pytest.mark.parametrize("impl", ["numpy", "kernel"])
+def test_every_valid_evaluation_lands_on_its_goal(impl):
     rng = np.random.default_rng(SEED)
     goals = random_poses(rng, 3000, extent=8.0)  # unit radius: goals within 8 R
-    segs, valid = rs._candidates_numpy(goals[:, 0], goals[:, 1], goals[:, 2])
-    for j, ev in enumerate(rs.EVALUATIONS):
+    segs, valid, evaluations = candidates(impl, goals)
+    for j, ev in enumerate(evaluations):
         rows = np.flatnonzero(valid[:, j])
         assert rows.size > 10, f"evaluation {j} ({ev.formula.__name__}) was never valid"
         for i in rows[:60]:
             path = rs.Path(
-                tuple((rs.KINDS[k], float(s)) for k, s in zip(ev.kinds, segs[i, j], strict=False)), 1.0
+                tuple((rs.KINDS[k], float(x)) for k, x in zip(ev.kinds, segs[i, j], strict=False)), 1.0
             )
             assert pose_error(path.end([0.0, 0.0, 0.0]), goals[i]) < 1e-9, (j, ev, goals[i])
+
+
+def lattice_goals() -> np.ndarray:
+    """Goals on an integer grid with headings in steps of π/4: at R = 1 they sit exactly on the
+    existence boundaries of the formulas (ρ = 2, ρ = 4, arcs of 0, π/2, π)."""
+    grid = [(x, y, k * math.pi / 4) for x in range(-4, 5) for y in range(-4, 5) for k in range(-4, 5)]
+    return np.array(grid, dtype=float)
+
+
+@pytest.mark.parametrize("max_gear_changes", [None, 0, 1, 2])
+def test_kernel_agrees_with_the_numpy_version(max_gear_changes):
+    # the kernel prunes words by lower bounds; the numpy version evaluates all of them
+    rng = np.random.default_rng(SEED)
+    start = np.concatenate([random_poses(rng, 20_000), np.zeros((len(lattice_goals()), 3))])
+    goal = np.concatenate([random_poses(rng, 20_000), lattice_goals()])
+    for r in (1.0, 2.5):
+        fast = rs.shortest_length(start, goal, r, max_gear_changes)
+        slow = rs._shortest_length_numpy(start, goal, r, max_gear_changes)
+        np.testing.assert_array_equal(np.isinf(fast), np.isinf(slow))
+        finite = np.isfinite(slow)
+        np.testing.assert_allclose(fast[finite], slow[finite], rtol=0, atol=1e-9)
 
 
 # --- paths, sampling and their properties ------------------------------------------------
@@ -315,8 +346,9 @@ def test_shortest_length_agrees_with_rsplan_on_random_and_degenerate_poses():
     rng = np.random.default_rng(SEED)
     n, r = 10_000, 2.5
     start, goal = random_poses(rng, n), random_poses(rng, n)
-    start = np.concatenate([start, [s for s, _ in DEGENERATE]])
-    goal = np.concatenate([goal, [g for _, g in DEGENERATE]])
+    lattice = lattice_goals() * r  # on the formulas' boundaries at this radius
+    start = np.concatenate([start, [s for s, _ in DEGENERATE], np.zeros_like(lattice)])
+    goal = np.concatenate([goal, [g for _, g in DEGENERATE], lattice])
     ours = rs.shortest_length(start, goal, r)
     ref = np.array([reference_length(a, b, r) for a, b in zip(start, goal, strict=True)])
     diff = np.abs(ours - ref)
