@@ -188,18 +188,27 @@ def start_samples(method: str, cfg: ToyConfig, k_star: int, n: int, rng: np.rand
 
 
 def sample_method(
-    method: str, models: dict[str, EpsMLP], cfg: ToyConfig, k_star: int, n: int, rng: np.random.Generator
+    method: str,
+    models: dict[str, EpsMLP],
+    cfg: ToyConfig,
+    k_star: int,
+    n: int,
+    rng: np.random.Generator,
+    inference_steps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(start, final) samples of ``method``; ``models`` maps 'standard' / 'aligned' to eps_theta."""
+    """(start, final) samples of ``method``; ``models`` maps 'standard' / 'aligned' to eps_theta.
+
+    ``inference_steps`` overrides ``cfg.inference_steps`` (the DDIM grid) at sampling time; k* stays
+    the one the aligned model was trained with, so it must lie on the finer grid too.
+    """
     alpha_bars = S.cosine_alpha_bars(cfg.K)
+    steps = cfg.inference_steps if inference_steps is None else inference_steps
     start = start_samples(method, cfg, k_star, n, rng)
     if method == "prior":
         return start, start
     if method == "dp":
-        return start, denoise(
-            models["standard"], start, S.ddim_timesteps(cfg.K, cfg.inference_steps), alpha_bars
-        )
-    grid = S.ddim_timesteps(cfg.K, cfg.inference_steps, start=k_star)
+        return start, denoise(models["standard"], start, S.ddim_timesteps(cfg.K, steps), alpha_bars)
+    grid = S.ddim_timesteps(cfg.K, steps, start=k_star)
     model = models["standard"] if method == "prior_init_only" else models["aligned"]
     return start, denoise(model, start, grid, alpha_bars)
 
@@ -214,20 +223,24 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
     """In-band fraction of every method at every budget and seed.
 
     Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
-    "samples": {method: (start, final)}}`` where ``samples`` holds the largest budget of the first seed.
+    "samples": {method: (start, final)}, "models": {"standard": eps_theta, "aligned": eps_theta}}``
+    where ``samples`` and ``models`` belong to the largest budget of the first seed.
     """
     from tqdm import tqdm
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # a 128-wide MLP trains faster on one thread than split across cores
     k_star = toy_k_star(cfg)
     budgets = sorted(set(cfg.budgets))
     in_band = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
     samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    final_models: dict[str, EpsMLP] = {}
     for i, seed in enumerate(tqdm(cfg.seeds, desc="toy seeds", disable=not progress)):
         standard = train_snapshots(cfg, aligned=False, seed=seed, k_star=k_star)
         aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star)
         for j, b in enumerate(budgets):
             models = {"standard": standard[b], "aligned": aligned[b]}
+            if i == 0 and b == budgets[-1]:
+                final_models = models
             for m in METHODS:
                 rng = np.random.default_rng([seed, b, METHODS.index(m)])
                 start, final = sample_method(m, models, cfg, k_star, cfg.n_eval, rng)
@@ -240,4 +253,5 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
         "seeds": list(cfg.seeds),
         "in_band": in_band,
         "samples": samples,
+        "models": final_models,
     }

@@ -70,3 +70,13 @@ def test_drip_denoising_moves_prior_samples_into_the_band_after_brief_training()
     assert frac["drip"] > 2 * frac["prior"], frac
     start, final = result["samples"]["drip"]
     assert start.shape == final.shape == (2000, 2)
+
+
+def test_finer_sampling_grid_keeps_the_start_step_and_needs_it_on_the_grid():
+    cfg = toy.ToyConfig(hidden=16)
+    models = {"standard": toy.EpsMLP(cfg.K, 16), "aligned": toy.EpsMLP(cfg.K, 16)}
+    rng = np.random.default_rng(0)
+    start, final = toy.sample_method("drip", models, cfg, 20, 8, rng, inference_steps=100)
+    assert start.shape == final.shape == (8, 2)
+    with pytest.raises(ValueError, match="not on the DDIM grid"):
+        toy.sample_method("drip", models, cfg, 18, 8, rng)  # 18 is not a multiple of 100 / 25
