@@ -38,6 +38,26 @@ def batched_steps_per_s(scenes, n_envs: int, expansion: bool, seconds: float) ->
     return steps * n_envs / dt, {"batched steps": steps, "episodes ended": ended}
 
 
+def breakdown_ms(scenes, n_envs: int, expansion: bool, repeats: int = 20) -> dict[str, float]:
+    """Milliseconds per batched call of the core's dynamics + collision (+ expansion) and of the
+    observation (geometry.rasterize_bev + cast_lidar + target), measured separately."""
+    env = make_vector_env(n_envs, scenes=scenes, seed=0, analytic_expansion=expansion)
+    env.reset(seed=0)
+    core = env.core
+    rng = np.random.default_rng(1)
+    step_s = obs_s = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        core.step(rng.uniform(-1, 1, size=(n_envs, 2)))
+        t1 = time.perf_counter()
+        core.observe()
+        t2 = time.perf_counter()
+        step_s, obs_s = step_s + t1 - t0, obs_s + t2 - t1
+        ended = np.flatnonzero(core.status != 0)
+        core.reset(ended, rng.integers(len(scenes), size=ended.size))
+    return {"step": step_s / repeats * 1e3, "observe": obs_s / repeats * 1e3}
+
+
 def single_step_ms(scenes, seconds: float) -> float:
     env = ParkingEnv(scenes=scenes, analytic_expansion=False)
     env.reset(seed=0)
@@ -82,6 +102,8 @@ def main() -> None:
     off, off_stats = batched_steps_per_s(scenes, n, False, args.seconds)
     on, on_stats = batched_steps_per_s(scenes, n, True, args.seconds)
     single = single_step_ms(scenes, args.seconds)
+    parts_off = breakdown_ms(scenes, n, False)
+    parts_on = breakdown_ms(scenes, n, True)
     hw = highway_env_steps_per_s(args.seconds)
     print(
         f"parking env, 1 core (OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}), {len(scenes)} scenes, "
@@ -89,6 +111,10 @@ def main() -> None:
     )
     print(f"  batched N={n}, expansion off      {off:10,.0f} env steps/s   (goal >= 20,000)  {off_stats}")
     print(f"  batched N={n}, expansion every step {on:8,.0f} env steps/s   (goal >= 2,000)   {on_stats}")
+    print(
+        f"  where the time goes, ms per batched call (N={n}): dynamics+collision {parts_off['step']:.1f}, "
+        f"with expansion {parts_on['step']:.1f}; observation (bev+lidar+target) {parts_off['observe']:.1f}"
+    )
     print(f"  single env, expansion off         {single:10.3f} ms/step       (goal <= 0.5 ms)")
     if hw is None:
         print("  highway-env parking-v0            not installed")
