@@ -324,6 +324,8 @@ def _candidates_numpy(x: np.ndarray, y: np.ndarray, phi: np.ndarray) -> tuple[np
 #
 # `rec` switches the kernel to recording mode (all_paths): no pruning, every valid evaluation
 # written as (valid, base segments...) into its slot. An empty `rec` means "lengths only".
+# The per-word functions are inlined by numba: called, each would pay for passing `rec`
+# (reference counting of an array argument), which made the kernel ~1.5x slower.
 
 
 @njit(cache=True)
@@ -361,7 +363,7 @@ def _k_gears(a, b, c, d, e):
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_offer(total, best, mg, rec, slot, a, b, c, d, e):
     """Record a valid evaluation, or keep it as the best if shorter and within the gear limit."""
     if rec.shape[0] > 0:
@@ -379,7 +381,7 @@ def _k_offer(total, best, mg, rec, slot, a, b, c, d, e):
 # CCSCC use k < 2), and returns the best length. `slot` is the row of variant 0 in `rec`.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lsl(rho, th, ph, best, mg, rec, slot):
     """L+S+L+ (8.1): u = ρ, t = θ, v = φ - t; length u + (φ mod 2π)."""
     record = rec.shape[0] > 0
@@ -394,7 +396,7 @@ def _k_lsl(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lsr(rho, th, ph, best, mg, rec, slot):
     """L+S+R+ (8.2): u = sqrt(ρ² - 4), t = θ + atan2(2, u), v = t - φ."""
     if rho < 2.0:
@@ -415,7 +417,7 @@ def _k_lsr(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrl(rho, th, ph, best, mg, rec, slot):
     """L+R-L± (8.3/8.4): u = -2 asin(ρ/4), t = θ + u/2 + π, v = φ - t + u."""
     record = rec.shape[0] > 0
@@ -433,7 +435,7 @@ def _k_lrl(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrlr_cu(rho, th, ph, best, mg, rec, slot):
     """L+R+u L-u R- (8.7): cos u = (2 + ρ)/4; τ, ω of `_tau_omega` with v = -u (δ = 2u)."""
     cu = 0.25 * (2.0 + rho)
@@ -459,7 +461,7 @@ def _k_lrlr_cu(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrlr_cuu(rho, th, ph, best, mg, rec, slot):
     """L+R-u L-u R+ (8.8): cos u = (20 - ρ²)/16, -π/2 <= u <= 0; `_tau_omega` with v = u (δ = 0)."""
     cu = (20.0 - rho * rho) / 16.0
@@ -484,7 +486,7 @@ def _k_lrlr_cuu(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrsl(rho, th, ph, best, mg, rec, slot):
     """L+R-(π/2) S- L- (8.9): u = 2 - sqrt(ρ² - 4), t = θ + atan2(sqrt(ρ² - 4), -2)."""
     if rho < 2.0:
@@ -508,7 +510,7 @@ def _k_lrsl(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrsr(rho, th, ph, best, mg, rec, slot):
     """L+R-(π/2) S- R- (8.10): u = 2 - ρ, t = θ + π/2, v = t + π/2 - φ."""
     u = 2.0 - rho
@@ -526,7 +528,7 @@ def _k_lrsr(rho, th, ph, best, mg, rec, slot):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _k_lrslr(rho, th, ph, best, mg, rec, slot):
     """L+R-(π/2) S- L-(π/2) R+ (8.11): u = 4 - sqrt(ρ² - 4), t = θ + atan2(4 - u, -2), v = t - φ."""
     if rho < 2.0:
@@ -550,15 +552,21 @@ def _k_lrslr(rho, th, ph, best, mg, rec, slot):
 
 
 @njit(cache=True)
+def _k_polar(a, b):
+    """(ρ, θ) of (a, b); sqrt rather than hypot, whose overflow care costs and is not needed."""
+    return math.sqrt(a * a + b * b), math.atan2(b, a)
+
+
+@njit(cache=True)
 def _k_pose(x, y, phi, mg, rec):
     """Best length (units of R) of all 44 evaluations for one normalised goal (x, y, φ)."""
     s, c = math.sin(phi), math.cos(phi)
     a, b, cc, d = x - s, y + c, x + s, y - c
     # "minus" centre difference, plain (m0) and reflected (m1); "plus" likewise (p0, p1)
-    m0r, m0a = math.hypot(a, b - 1.0), math.atan2(b - 1.0, a)
-    m1r, m1a = math.hypot(cc, -d - 1.0), math.atan2(-d - 1.0, cc)
-    p0r, p0a = math.hypot(cc, d - 1.0), math.atan2(d - 1.0, cc)
-    p1r, p1a = math.hypot(a, -b - 1.0), math.atan2(-b - 1.0, a)
+    m0r, m0a = _k_polar(a, b - 1.0)
+    m1r, m1a = _k_polar(cc, -d - 1.0)
+    p0r, p0a = _k_polar(cc, d - 1.0)
+    p1r, p1a = _k_polar(a, -b - 1.0)
     # variants (plain, timeflip, backwards, backwards + timeflip): polar angle and heading
     m0t, m0p = (m0a, PI - m0a, phi - m0a, PI - phi + m0a), (phi, -phi, phi, -phi)
     m1t, m1p = (m1a, PI - m1a, -phi - m1a, PI + phi + m1a), (-phi, phi, -phi, phi)
@@ -586,14 +594,15 @@ def _k_pose(x, y, phi, mg, rec):
 
 
 @njit(cache=True)
-def _k_normalise(start, goal, inv_radius):
+def _k_normalise(sx, sy, sth, gx, gy, gth, inv_radius):
     """(x, y, φ) of the goal in the start frame, in units of R (see `_normalise`)."""
-    dx, dy = goal[0] - start[0], goal[1] - start[1]  # [m]
-    c0, s0 = math.cos(start[2]), math.sin(start[2])
+    dx, dy = gx - sx, gy - sy  # [m]
+    c0, s0 = math.cos(sth), math.sin(sth)
     x = (c0 * dx + s0 * dy) * inv_radius
     y = (-s0 * dx + c0 * dy) * inv_radius
-    phi = goal[2] - start[2]
-    phi -= TWO_PI * math.floor((phi + PI) / TWO_PI)  # any input heading, then the cheap wrap
+    phi = gth - sth
+    if phi >= 4.0 * PI or phi < -4.0 * PI:  # unusual input headings: reduce them once
+        phi -= TWO_PI * math.floor((phi + PI) / TWO_PI)
     return x, y, _k_wrap(phi)
 
 
@@ -603,7 +612,9 @@ def _k_shortest_lengths(start, goal, radius, mg, out):
     no_record = np.empty((0, 8))
     inv_radius = 1.0 / radius
     for i in range(start.shape[0]):
-        x, y, phi = _k_normalise(start[i], goal[i], inv_radius)
+        x, y, phi = _k_normalise(
+            start[i, 0], start[i, 1], start[i, 2], goal[i, 0], goal[i, 1], goal[i, 2], inv_radius
+        )
         out[i] = _k_pose(x, y, phi, mg, no_record) * radius
     return out
 
@@ -612,7 +623,7 @@ def _k_shortest_lengths(start, goal, radius, mg, out):
 def _k_record(start, goal, radius, rec):
     """rec (44, 8) <- (valid, 5 base segments [R], gear changes, length [R]) of every evaluation."""
     rec[:] = 0.0
-    x, y, phi = _k_normalise(start, goal, 1.0 / radius)
+    x, y, phi = _k_normalise(start[0], start[1], start[2], goal[0], goal[1], goal[2], 1.0 / radius)
     _k_pose(x, y, phi, 2, rec)
     return rec
 
@@ -682,7 +693,7 @@ def _as_poses(name: str, poses) -> np.ndarray:
     a = np.asarray(poses, dtype=np.float64)
     if a.ndim == 0 or a.shape[-1] != 3:
         raise ValueError(f"{name} has shape {a.shape}; expected (..., 3) poses (x [m], y [m], theta [rad])")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(
             f"{name} has a non-finite value {a[tuple(bad)]!r} at index {tuple(int(i) for i in bad)}"
@@ -725,12 +736,19 @@ def _check_max_gear_changes(n: int | None) -> int:
 
 
 def _broadcast_poses(start, goal) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Checked poses as writable C-contiguous (N, 3) arrays (one compiled signature for every
+    caller), and the broadcast batch shape."""
     start, goal = _as_poses("start", start), _as_poses("goal", goal)
-    shape = np.broadcast_shapes(start.shape, goal.shape)[:-1]
-    # writable C-contiguous (N, 3) arrays: one compiled signature for every caller
-    start = np.require(np.broadcast_to(start, shape + (3,)).reshape(-1, 3), requirements=("C", "W"))
-    goal = np.require(np.broadcast_to(goal, shape + (3,)).reshape(-1, 3), requirements=("C", "W"))
-    return start, goal, shape
+    if start.shape != goal.shape:  # np.broadcast_* cost ~10 us each: only when needed
+        start, goal = np.broadcast_arrays(start, goal)
+    shape = start.shape[:-1]
+    flat = []
+    for a in (start, goal):
+        a = a.reshape(-1, 3)
+        if not (a.flags.c_contiguous and a.flags.writeable):
+            a = np.array(a, order="C")
+        flat.append(a)
+    return flat[0], flat[1], shape
 
 
 def shortest_length(start, goal, radius: float, max_gear_changes: int | None = None) -> np.ndarray:
