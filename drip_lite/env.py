@@ -15,7 +15,7 @@ Per interaction step (environment.md has the full spec):
    ``out_of_bounds``; the car stops at the first offending sub-pose.
 3. Analytic expansion (on by default, Sec. V-A "all methods enable analytic expansions"): from the
    new pose the Reeds-Shepp paths to the goal are tried in length order (the two shortest and all up
-   to 1.6x the shortest, as HOPE does), checked every 0.5 m, then every 0.1 m on the survivors, with
+   to 1.6x the shortest, as HOPE does), checked every 2 m, 0.5 m, then 0.1 m on the survivors, with
    the full footprint. The first free one that fits in the remaining step budget is driven in chunks of
    <= s_max (one interaction step each, split at cusps); the episode ends as ``success``.
 4. Without expansion, success is the rear-axle pose within ``success_position_tol`` [m] and
@@ -288,7 +288,8 @@ class ParkingCore:
         self.best_overlap = np.zeros(n)
         self.status = np.zeros(n, dtype=np.int64)
         self.history = np.zeros((n, T + 1, 3))  # pose after each interaction step (expansion chunks too)
-        self.expansion_poses: list[np.ndarray | None] = [None] * n  # dense RS path of the last success
+        # dense RS path (poses every 0.1 m) of each env whose current episode ended by the expansion
+        self.expansion_poses: dict[int, np.ndarray] = {}
 
     # -------------------------------------------------------------------------------- reset / observe
     def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
@@ -311,8 +312,8 @@ class ParkingCore:
         self.d0[envs] = np.maximum(d, 1.0)
         self.prev_dist[envs] = d
         self.best_overlap[envs] = self._overlap(self.pose[envs], self.scene_goal[scene_indices])
-        for i in envs.tolist():
-            self.expansion_poses[i] = None
+        for i in self.expansion_poses.keys() & set(envs.tolist()):  # only the few that hold a path
+            del self.expansion_poses[i]
 
     def observe(self, envs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Observation (Sec. V-A) of ``envs`` (default all): bev (K, H, W), lidar (K, 36), target (K, 6),
@@ -905,13 +906,15 @@ def search_plan(
     step_fractions: tuple[float, ...] = (1.0,),
     heuristic: str = "rs",
 ) -> dict:
-    """A simple planner for calibrating the levels: beam search over 10 discrete actions (forward /
-    reverse at full step x 5 steering angles), with the env's analytic expansion at every node.
+    """A simple planner for calibrating the levels (environment.md, "Levels"): beam search over discrete
+    actions (forward / reverse x 5 steering angles x ``step_fractions`` of s_max), with the env's analytic
+    expansion tried at every node.
 
-    Nodes are de-duplicated on a 0.4 m x 0.4 m x 15 deg grid and ranked by the Reeds-Shepp length to
-    the goal (obstacles ignored); the ``beam`` best survive each depth, and the search ends at the first
-    node from which the expansion parks, or after ``max_steps`` interaction steps. Returns success,
-    steps, path length, gear shifts and the trajectory of the found plan (poses after each step).
+    Nodes are de-duplicated on a 0.4 m x 0.4 m x 15 deg grid and ranked by ``heuristic``: 'rs' = the
+    Reeds-Shepp length to the goal ignoring obstacles, anything else = the reward's pose distance d; the
+    ``beam`` best survive each depth. The search ends at the first node from which the expansion parks, or
+    when no node is left within ``max_steps`` interaction steps. Returns success, steps, path length, gear
+    shifts and the trajectory of the found plan (poses after each step).
     """
     config = config or EnvConfig()
     rng = np.random.default_rng(seed)

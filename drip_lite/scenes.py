@@ -2,10 +2,12 @@
 
 The paper evaluates on HOPE's benchmark with scenes "categorized into three difficulty levels,
 normal, medium and hard, according to spatial narrowness following ISO 20900" (Sec. V-A). This
-module rebuilds that benchmark from HOPE's generator figures (issue 4), scaled to the vehicle in
-use: a level fixes the slot's free space beyond the car, the aisle width and the number of random
-extra obstacles (table :data:`LEVELS`). environment.md documents every number and where it comes
-from; notebooks/01_parking_world.ipynb draws them.
+module rebuilds that benchmark after HOPE's generator figures (issue 4): a level fixes the slot's free
+space beyond the car, the aisle width and the number of random extra obstacles (table :data:`LEVELS`).
+Bays use HOPE's figures; parallel slots sit where the paper's car (rear-axle radius 4.81 m) can still
+reach them, since with HOPE's figures (:data:`HOPE_LEVELS`) it cannot. environment.md documents every
+number, the measurements behind the change and how often a random policy parks per level;
+notebooks/01_parking_world.ipynb draws them.
 
 Conventions (shared with :mod:`drip_lite.env`):
 
@@ -348,6 +350,7 @@ def generate_scene(
     ``n_extra`` random rectangular obstacles kept ``mouth_clearance`` away from the slot mouth.
     The start pose is uniform in the aisle (heading uniform for bays, within 25 deg of the lane
     direction for parallel slots) and rejected until its footprint is 0.3 m clear of everything.
+    ``spec`` overrides the level's :class:`LevelSpec` (e.g. ``HOPE_LEVELS["parallel"]["hard"]``).
     """
     spec = level_spec(kind, level, vehicle) if spec is None else spec
     for _ in range(max_tries):
