@@ -3,8 +3,9 @@
 The paper's observation (Sec. V-A, "Following the benchmark") has an ego-centred bird's-eye-view
 occupancy raster (obstacles 1, drivable 0) and radial obstacle distances every 10 deg; an episode
 ends on collision (Sec. III-A asks for collision-free trajectories). Everything here is numpy,
-float64, batched over environments, with no Python loop over environments, poses or obstacles;
-shapely is the reference in tests (tests/test_geometry.py) and in benchmarks/geometry.py.
+float64 (the lidar's ray-edge products run in float32, see :func:`cast_lidar`), batched over
+environments, with no Python loop over environments, poses or obstacles; shapely is the reference
+in tests (tests/test_geometry.py) and in benchmarks/geometry.py.
 
 Shapes and conventions
 ----------------------
@@ -17,6 +18,15 @@ Shapes and conventions
 - Poses are rear-axle poses ``(x [m], y [m], theta [rad])`` as in Sec. III-A. Lidar and raster are
   centred ``origin_offset`` [m] ahead of the pose along the heading; pass
   ``vehicle.centre_offset`` to centre them on the car's rectangle (what the env does).
+
+Choices where the paper is silent
+---------------------------------
+- Lidar (:func:`cast_lidar`): 36 rays, ray 0 along the heading, counter-clockwise, every 10 deg as
+  Sec. V-A says; range 10 m as in HOPE; distance from the sensor point (the env puts it at the car's
+  centre) to the first obstacle point, clipped at the range; 0 when the sensor is inside an obstacle.
+- BEV (:func:`rasterize_bev`): 64 x 64 cells of 0.25 m (16 m x 16 m), centred on the sensor point,
+  heading up (row 0 farthest ahead), the car's left on the image's left (column 0); a cell is 1 when
+  its centre lies in an obstacle. The car itself is not drawn: the raster holds the scene only.
 
 Touching counts as collision
 ----------------------------
@@ -36,6 +46,7 @@ import numpy as np
 __all__ = [
     "BEV_RESOLUTION",
     "BEV_SHAPE",
+    "LIDAR_GRAZE",
     "LIDAR_MAX_RANGE",
     "LIDAR_RAYS",
     "TOUCH_TOLERANCE",
@@ -90,10 +101,10 @@ def _scene_obstacles(obstacles: np.ndarray, mask: np.ndarray, n_envs: int) -> tu
             f"mask has shape {mask.shape} and dtype {mask.dtype}; expected bool {obstacles.shape[:2]} "
             "(True where the obstacle is real, False for padding)"
         )
-    valid = obstacles[mask]
-    if not np.isfinite(valid).all():
-        raise ValueError("obstacles holds NaN or inf in an entry that mask marks valid")
-    if not mask.all():
+    finite = np.isfinite(obstacles)
+    if not finite.all():
+        if not finite.reshape(*mask.shape, 8).all(-1)[mask].all():
+            raise ValueError("obstacles holds NaN or inf in an entry that mask marks valid")
         # Padding may hold anything; a finite stand-in keeps NaN out of min/max reductions.
         obstacles = np.where(mask[..., None, None], obstacles, 0.0)
     return obstacles, mask
@@ -130,7 +141,7 @@ def _unit_edge_normals(xs: np.ndarray, ys: np.ndarray, n_edges: int) -> tuple[np
     vertex coordinates xs, ys (4, K); zero for a zero-length edge."""
     ex = np.roll(xs, -1, axis=0)[:n_edges] - xs[:n_edges]
     ey = np.roll(ys, -1, axis=0)[:n_edges] - ys[:n_edges]
-    length = np.hypot(ex, ey)
+    length = np.sqrt(ex * ex + ey * ey)
     # A zero axis projects everything to 0: a gap of 0, never separating, so degenerate edges are harmless.
     length[length == 0] = 1.0
     return ey / length, -ex / length
@@ -138,10 +149,10 @@ def _unit_edge_normals(xs: np.ndarray, ys: np.ndarray, n_edges: int) -> tuple[np
 
 def _shadows(axis_x: np.ndarray, axis_y: np.ndarray, xs: np.ndarray, ys: np.ndarray):
     """Lowest and highest projection (A, K) of the 4 vertices (4, K) on each unit axis (A, K)."""
-    p = axis_x[:, None, :] * xs[None] + axis_y[:, None, :] * ys[None]  # (A, 4, K)
-    # Explicit pairwise min/max: numpy reductions over a length-4 axis are several times slower.
-    low = np.minimum(np.minimum(p[:, 0], p[:, 1]), np.minimum(p[:, 2], p[:, 3]))
-    high = np.maximum(np.maximum(p[:, 0], p[:, 1]), np.maximum(p[:, 2], p[:, 3]))
+    low = high = axis_x * xs[0] + axis_y * ys[0]
+    for k in range(1, 4):  # 4 vertices: (A, K) operations beat an (A, 4, K) array and a reduction
+        p = axis_x * xs[k] + axis_y * ys[k]
+        low, high = np.minimum(low, p), np.maximum(high, p)
     return low, high
 
 
@@ -185,33 +196,129 @@ def _bounding_circles(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centres, np.sqrt((offsets**2).sum(-1).max(-1))
 
 
+def _boxes(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Axis-aligned bounding boxes (x_min, y_min, x_max, y_max), each (...), of quads (..., 4, 2)."""
+    x, y = quads[..., 0], quads[..., 1]
+    x_min = np.minimum(np.minimum(x[..., 0], x[..., 1]), np.minimum(x[..., 2], x[..., 3]))
+    x_max = np.maximum(np.maximum(x[..., 0], x[..., 1]), np.maximum(x[..., 2], x[..., 3]))
+    y_min = np.minimum(np.minimum(y[..., 0], y[..., 1]), np.minimum(y[..., 2], y[..., 3]))
+    y_max = np.maximum(np.maximum(y[..., 0], y[..., 1]), np.maximum(y[..., 2], y[..., 3]))
+    return x_min, y_min, x_max, y_max
+
+
+def _vertex_rows(quads: np.ndarray) -> np.ndarray:
+    """(8, L) contiguous rows x0, y0, x1, y1, x2, y2, x3, y3 of quads (L, 4, 2): arithmetic on whole
+    rows is several times faster than on strided columns."""
+    return np.ascontiguousarray(quads.reshape(-1, 8).T)
+
+
+def _rows_are_parallelograms(rows: np.ndarray) -> bool:
+    """:func:`_is_parallelogram` on vertex rows (8, L)."""
+    if rows.shape[1] == 0:
+        return True
+    gap = np.maximum(
+        np.abs(rows[0] + rows[4] - rows[2] - rows[6]), np.abs(rows[1] + rows[5] - rows[3] - rows[7])
+    )
+    return bool(gap.max() <= 1e-12 * (1.0 + np.abs(rows).max()))
+
+
+def _parallelogram_table(rows: np.ndarray) -> np.ndarray:
+    """Per parallelogram, from its vertex rows (8, L), the fields (14, L) the pair test needs: centre
+    (2), half edge vectors h1 = (v1 - v0) / 2 and h2 = (v3 - v0) / 2 (4), unit normals a1 of h1 and a2
+    of h2 (4), and its own shadow on a1 and on a2 (4). One column per shape, so a gather by pair gives
+    contiguous rows."""
+    x0, y0, x1, y1, x2, y2, x3, y3 = rows
+    cx, cy = (x0 + x2) / 2, (y0 + y2) / 2
+    h1x, h1y = (x1 - x0) / 2, (y1 - y0) / 2
+    h2x, h2y = (x3 - x0) / 2, (y3 - y0) / 2
+    table = [cx, cy, h1x, h1y, h2x, h2y]
+    shadows = []
+    for ax_, ay_, ox, oy in ((h1x, h1y, h2x, h2y), (h2x, h2y, h1x, h1y)):
+        length = np.sqrt(ax_ * ax_ + ay_ * ay_)
+        length[length == 0] = 1.0
+        nx, ny = ay_ / length, -ax_ / length
+        reach, mid = np.abs(ox * nx + oy * ny), cx * nx + cy * ny
+        table += [nx, ny]
+        shadows += [mid - reach, mid + reach]
+    return np.stack(table + shadows)
+
+
+def _quad_table(rows: np.ndarray, n_axes: int) -> np.ndarray:
+    """Per convex quad, from its vertex rows (8, L), the fields (8 + 4 n_axes, L) of the pair test:
+    vertices xs (4) and ys (4), then for its first ``n_axes`` edge normals the unit normal (2) and
+    the quad's own shadow on it (2)."""
+    xs, ys = rows[0::2], rows[1::2]  # (4, L)
+    nx, ny = _unit_edge_normals(xs, ys, n_axes)
+    low, high = _shadows(nx, ny, xs, ys)
+    return np.concatenate([xs, ys, nx, ny, low, high])
+
+
+def _parallelograms_hit_quads(feet: np.ndarray, quads: np.ndarray, n_axes: int) -> np.ndarray:
+    """Separating-axis test on gathered pairs: ``feet`` (14, K) from :func:`_parallelogram_table`,
+    ``quads`` (8 + 4 n_axes, K) from :func:`_quad_table` -> bool (K,), touching included.
+
+    A parallelogram's shadow on a unit axis n is centre.n +- (|h1.n| + |h2.n|), so on the quad's own
+    axes only the footprint needs projecting, and on the footprint's two axes only the quad's vertices.
+    """
+    cx, cy, h1x, h1y, h2x, h2y, a1x, a1y, a2x, a2y, lo1, hi1, lo2, hi2 = feet
+    xs, ys = quads[0:4], quads[4:8]
+    nx, ny = quads[8 : 8 + n_axes], quads[8 + n_axes : 8 + 2 * n_axes]
+    low, high = quads[8 + 2 * n_axes : 8 + 3 * n_axes], quads[8 + 3 * n_axes :]
+    mid = cx * nx + cy * ny  # (n_axes, K)
+    reach = np.abs(h1x * nx + h1y * ny) + np.abs(h2x * nx + h2y * ny)
+    separated = ((mid - reach - high > TOUCH_TOLERANCE) | (low - mid - reach > TOUCH_TOLERANCE)).any(axis=0)
+    for ax, ay, lo, hi in ((a1x, a1y, lo1, hi1), (a2x, a2y, lo2, hi2)):
+        p = ax * xs + ay * ys  # (4, K) quad vertices on the footprint axis
+        p_low = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+        p_high = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+        separated |= (p_low - hi > TOUCH_TOLERANCE) | (lo - p_high > TOUCH_TOLERANCE)
+    return ~separated
+
+
 def footprints_collide(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Does any valid obstacle of env n intersect footprint p? -> bool (N, P).
 
-    ``footprints (N, P, 4, 2)`` are car rectangles (``Vehicle.footprint``; any convex quad works),
-    ``obstacles (N, M, 4, 2)`` with ``mask (N, M)`` the scenes' obstacles (module docstring).
+    ``footprints (N, P, 4, 2)`` are car rectangles (``Vehicle.footprint``; any convex quad works, a
+    non-parallelogram takes a slower general path), ``obstacles (N, M, 4, 2)`` with ``mask (N, M)``
+    the scenes' obstacles (module docstring). Touching counts, as in :func:`quads_intersect`.
 
-    Pairs whose bounding circles are apart cannot touch and are dropped first, so the separating-axis
-    test runs only on the few (footprint, obstacle) pairs that are near each other; that is what makes
-    checking many sample poses of a Reeds-Shepp path per env affordable. An obstacle entirely inside
-    the footprint, or a footprint entirely inside an obstacle, collides (no axis separates them).
+    Pairs whose axis-aligned bounding boxes are apart cannot touch and are dropped first (boxes are
+    tight on the axis-aligned walls and kerbs of a parking lot, where bounding circles of a long wall
+    reach everything), so the separating-axis test runs only on the few (footprint, obstacle) pairs
+    near each other; that is what makes checking many sample poses of a Reeds-Shepp path per env
+    affordable. An obstacle entirely inside the footprint, or a footprint entirely inside an
+    obstacle, collides (no axis separates them).
     """
     footprints = _as_quads(footprints, "footprints", lead="N, P")
     if not np.isfinite(footprints).all():
         raise ValueError("footprints holds NaN or inf; expected finite corner coordinates [m]")
     n_envs, n_poses = footprints.shape[:2]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
-    foot_centres, foot_radii = _bounding_circles(footprints)  # (N, P, 2), (N, P)
-    obst_centres, obst_radii = _bounding_circles(obstacles)  # (N, M, 2), (N, M)
-    dx = foot_centres[:, :, None, 0] - obst_centres[:, None, :, 0]  # (N, P, M) [m]
-    dy = foot_centres[:, :, None, 1] - obst_centres[:, None, :, 1]
-    reach = foot_radii[:, :, None] + obst_radii[:, None, :] + TOUCH_TOLERANCE
-    near = (dx * dx + dy * dy <= reach * reach) & mask[:, None, :]
+    n_obstacles = obstacles.shape[1]
+    fx0, fy0, fx1, fy1 = _boxes(footprints)  # (N, P) each
+    ox0, oy0, ox1, oy1 = _boxes(obstacles)  # (N, M) each
+    tol = TOUCH_TOLERANCE
+    near = fx0[:, :, None] <= ox1[:, None, :] + tol
+    near &= ox0[:, None, :] <= fx1[:, :, None] + tol
+    near &= fy0[:, :, None] <= oy1[:, None, :] + tol
+    near &= oy0[:, None, :] <= fy1[:, :, None] + tol
+    near &= mask[:, None, :]
     env, pose, obstacle = np.nonzero(near)
-    hit = _sat_intersect(footprints[env, pose], obstacles[env, obstacle])
-    collide = np.zeros((n_envs, n_poses), dtype=bool)
-    collide[env[hit], pose[hit]] = True
-    return collide
+    foot_index = env * n_poses + pose
+    obstacle_index = env * n_obstacles + obstacle
+    foot_rows = _vertex_rows(footprints)
+    obstacle_rows = _vertex_rows(obstacles)
+    if _rows_are_parallelograms(foot_rows):
+        n_axes = 2 if _rows_are_parallelograms(obstacle_rows[:, mask.ravel()]) else 4
+        feet = np.take(_parallelogram_table(foot_rows), foot_index, axis=1)
+        quads = np.take(_quad_table(obstacle_rows, n_axes), obstacle_index, axis=1)
+        hit = _parallelograms_hit_quads(feet, quads, n_axes)
+    else:
+        flat_feet, flat_obstacles = footprints.reshape(-1, 4, 2), obstacles.reshape(-1, 4, 2)
+        hit = _sat_intersect(flat_feet[foot_index], flat_obstacles[obstacle_index])
+    collide = np.zeros(n_envs * n_poses, dtype=bool)
+    collide[foot_index[hit]] = True
+    return collide.reshape(n_envs, n_poses)
 
 
 def points_in_quads(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
@@ -307,6 +414,27 @@ def convex_overlap_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 # --- lidar ----------------------------------------------------------------------------------------
 
 
+LIDAR_GRAZE = 1e-5
+"""[m] a ray passing this close to an obstacle corner counts as hitting it; covers the float32 rounding
+of the ray-edge test (about 1e-7 x 20 m), so no ray slips between two edges that share a corner"""
+
+
+def _compact_columns(keep: np.ndarray, *fields: np.ndarray) -> tuple[int, tuple[np.ndarray, ...]]:
+    """Per row of ``keep (N, E)``, the kept entries of each field (N, E) moved to the front and cut to
+    the largest kept count E' in the batch, returned transposed as (E', N) with zeros where a row has
+    fewer entries; returns (E', (kept (E', N), *fields))."""
+    rank = np.cumsum(keep, axis=1) - 1  # position of each kept entry in its row
+    width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
+    rows, cols = np.nonzero(keep)
+    slots = rank[rows, cols]
+    out = []
+    for field in (keep, *fields):
+        packed = np.zeros((width, keep.shape[0]), dtype=field.dtype)
+        packed[slots, rows] = field[rows, cols]
+        out.append(packed)
+    return width, tuple(out)
+
+
 def cast_lidar(
     poses: np.ndarray,
     obstacles: np.ndarray,
@@ -319,13 +447,18 @@ def cast_lidar(
 
     Ray j leaves the sensor (``origin_offset`` [m] ahead of the rear axle; pass
     ``vehicle.centre_offset`` for the car's centre) at heading + 2 pi j / n_rays: ray 0 looks straight
-    ahead, the rays go counter-clockwise (ray n_rays/4 looks left). Each reading is the distance to the
-    first obstacle edge on the ray, or ``max_range`` when none is nearer. A sensor inside an obstacle
-    reads the distance to where each ray leaves it (that pose is a collision anyway).
+    ahead, the rays go counter-clockwise (ray n_rays/4 looks left). Each reading is the distance from
+    the sensor to the first obstacle point on the ray, or ``max_range`` when none is nearer; a sensor
+    inside an obstacle (boundary included) reads 0 on every ray. A ray passing within
+    ``LIDAR_GRAZE`` = 10 um of a corner counts as touching it.
 
-    Every ray meets every edge in one pair of batched matrix products: with p an edge start relative
-    to the sensor, e the edge vector and d the ray direction, o + t d = p + u e solves to
-    t = (p x e) / (d x e), u = (p x d) / (d x e); a hit needs t >= 0 and 0 <= u <= 1.
+    Seen from outside a convex obstacle, a ray first meets one of the edges facing the sensor, so the
+    others (about half) and every obstacle whose bounding box is out of range are dropped before the
+    ray-edge products. With p an edge start relative to the sensor, e the edge vector, d the ray
+    direction and o(e) = (e_y, -e_x) the outward normal of a counter-clockwise edge, o + t d = p + u e
+    solves to t = (p x e) / (d . o(e)), u = (p x d) / (d . o(e)); a facing edge (p x e <= 0) is hit when
+    d . o(e) < 0 and 0 <= u <= 1, and then t >= 0. The products over (edge, ray, env) run in float32
+    with envs on the fast axis; the geometry before them is float64.
     """
     poses = _as_poses(poses)
     if isinstance(n_rays, bool) or not isinstance(n_rays, int | np.integer) or n_rays < 1:
@@ -335,28 +468,46 @@ def cast_lidar(
     n_envs = poses.shape[0]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
     origins = _sensor_origins(poses, origin_offset)  # (N, 2)
-    angles = poses[:, 2, None] + (2 * np.pi / n_rays) * np.arange(n_rays)  # (N, R) [rad]
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (N, R, 2)
 
-    starts = (obstacles - origins[:, None, None, :]).reshape(n_envs, -1, 2)  # (N, E, 2) relative [m]
-    edges = (np.roll(obstacles, -1, axis=-2) - obstacles).reshape(n_envs, -1, 2)  # (N, E, 2)
-    edge_valid = np.repeat(mask, 4, axis=1)  # (N, E)
-    # Obstacles out of reach (bounding circle beyond max_range) can never be hit: mark their edges.
-    centres, radii = _bounding_circles(obstacles)
-    reachable = np.hypot(*(centres - origins[:, None, :]).transpose(2, 0, 1)) - radii <= max_range
-    edge_valid &= np.repeat(reachable, 4, axis=1)
+    starts = obstacles - origins[:, None, None, :]  # (N, M, 4, 2) edge starts relative to the sensor [m]
+    edges = np.roll(obstacles, -1, axis=-2) - obstacles  # (N, M, 4, 2)
+    # Orientation +1 counter-clockwise, -1 clockwise: multiplying by it makes every quad read as CCW.
+    # A zero-area quad (a segment) counts as CCW: its edges run both ways, so one of them faces the sensor.
+    area = _signed_area(obstacles)  # (N, M)
+    orientation = np.where(area < 0, -1.0, 1.0)[..., None]  # (N, M, 1)
+    start_x_edge = orientation * (
+        starts[..., 0] * edges[..., 1] - starts[..., 1] * edges[..., 0]
+    )  # (N, M, 4)
+    # The sensor is inside a (CCW) convex quad when it is left of, or on, every edge line.
+    inside = ((start_x_edge >= 0).all(-1) & (area != 0) & mask).any(-1)  # (N,)
+    x_min, y_min, x_max, y_max = _boxes(starts)  # (N, M) boxes relative to the sensor
+    box_gap_x = np.maximum(np.maximum(x_min, -x_max), 0.0)
+    box_gap_y = np.maximum(np.maximum(y_min, -y_max), 0.0)
+    in_range = box_gap_x**2 + box_gap_y**2 <= max_range**2  # (N, M)
+    keep = (start_x_edge <= 0) & (mask & in_range)[..., None]  # facing: the sensor is not left of the edge
+    _, (keep, px, py, ex, ey, sx) = _compact_columns(
+        keep.reshape(n_envs, -1),
+        (orientation * starts[..., 0]).reshape(n_envs, -1),
+        (orientation * starts[..., 1]).reshape(n_envs, -1),
+        (orientation * edges[..., 0]).reshape(n_envs, -1),
+        (orientation * edges[..., 1]).reshape(n_envs, -1),
+        start_x_edge.reshape(n_envs, -1),
+    )  # each (E', N); the zero padding has e = 0, so d . o(e) = 0: never a hit
 
-    # d x e = d_x e_y - d_y e_x and p x d = d . (-p_y, p_x), both as (N, R, 2) @ (N, 2, E).
-    denom = directions @ np.stack([edges[..., 1], -edges[..., 0]], axis=1)  # (N, R, E)
-    num_u = directions @ np.stack([-starts[..., 1], starts[..., 0]], axis=1)  # (N, R, E)
-    num_t = (starts[..., 0] * edges[..., 1] - starts[..., 1] * edges[..., 0])[:, None, :]  # (N, 1, E)
+    f32 = np.float32
+    angles = poses[:, 2] + (2 * np.pi / n_rays) * np.arange(n_rays)[:, None]  # (R, N) [rad]
+    dx, dy = np.cos(angles).astype(f32)[None], np.sin(angles).astype(f32)[None]  # (1, R, N)
+    px, py, ex, ey, sx = (v.astype(f32)[:, None, :] for v in (px, py, ex, ey, sx))  # (E', 1, N)
+    facing = dx * ey - dy * ex  # d . o(e), (E', R, N)
+    along = dy * px - dx * py  # p x d = u (d . o(e))
+    graze = f32(LIDAR_GRAZE)
+    miss = (facing >= 0) | (along > graze) | (along < facing - graze)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / denom  # inf on rays parallel to an edge: u, t become inf/nan and fail the checks
-        u = num_u * inv
-        t = num_t * inv
-    hit = (u >= 0) & (u <= 1) & (t >= 0) & edge_valid[:, None, :]
-    distance = np.where(hit, t, np.inf).min(axis=-1, initial=np.inf)
-    return np.minimum(distance, max_range).astype(np.float32)
+        t = sx / facing  # [m]; inf or nan only where missed
+    # fmax ignores the nan of a missed 0 / 0; a missed ray gets at least 2 max_range, then min over edges.
+    distance = np.fmax(t, miss * f32(2 * max_range)).min(axis=0).T  # (N, R)
+    distance = np.where(inside[:, None], f32(0.0), np.minimum(distance, f32(max_range)))
+    return distance.astype(np.float32)
 
 
 # --- BEV raster -----------------------------------------------------------------------------------
@@ -402,55 +553,68 @@ def rasterize_bev(
     resolution: float = BEV_RESOLUTION,
     origin_offset: float = 0.0,
 ) -> np.ndarray:
-    """Ego-centred occupancy raster (N, H, W) uint8 (Sec. V-A): 1 where the cell centre lies inside
-    (boundary included) a valid obstacle, else 0. Orientation as in :func:`bev_cell_centres`.
+    """Ego-centred occupancy raster (N, H, W) uint8 (Sec. V-A): 1 where the cell centre lies inside a
+    valid obstacle, else 0. Orientation as in :func:`bev_cell_centres`. A centre exactly on an edge
+    is decided by the half-open rule of scan-line filling (inside on the top and left edges as the
+    raster is drawn, outside on the bottom and right ones), which differs from shapely's closed test
+    only on that measure-zero set.
 
-    Scan-line fill, no per-cell polygon test: in raster coordinates (row, column) each convex quad
-    meets the line through a row's cell centres in one interval; the interval's ends are the crossings
-    of its edges with that line. Only the rows an obstacle spans are visited, then each interval is
-    written as +1/-1 into a difference array whose running sum along the row marks covered cells.
+    Scan-line fill with winding numbers, no per-cell polygon test: in raster coordinates (row,
+    column) every edge crosses the vertical lines through the cell centres of the columns it spans,
+    once each. At each crossing it adds +1 (an edge on the quad's upper side) or -1 (lower side) to
+    the first cell centre at or below the crossing, in a per-column difference array; the running sum
+    down the column is then the number of obstacles covering the cell. Only edges with the columns
+    they span are visited, so the work grows with the obstacles' extent in the raster, not with
+    H x W x M; the running sum is one vector addition per raster row over all envs at once.
     """
     poses = _as_poses(poses)
     height, width = _check_raster(shape, resolution)
     n_envs = poses.shape[0]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
+    n_obstacles = obstacles.shape[1]
     origins = _sensor_origins(poses, origin_offset)
     cos, sin = np.cos(poses[:, 2])[:, None, None], np.sin(poses[:, 2])[:, None, None]
-    rel = obstacles - origins[:, None, None, :]  # (N, M, 4, 2) [m]
-    forward = rel[..., 0] * cos + rel[..., 1] * sin  # ego frame [m]
-    left = -rel[..., 0] * sin + rel[..., 1] * cos
-    rows = (height - 1) / 2 - forward / resolution  # continuous raster coordinates: cell centres at integers
-    cols = (width - 1) / 2 - left / resolution
-
-    first_row = np.maximum(np.ceil(rows.min(-1)), 0).astype(np.int64)  # (N, M)
-    last_row = np.minimum(np.floor(rows.max(-1)), height - 1).astype(np.int64)
-    in_view = mask & (cols.max(-1) >= 0) & (cols.min(-1) <= width - 1)
-    n_rows = np.where(in_view, last_row - first_row + 1, 0).clip(min=0).ravel()  # rows spanned per obstacle
-    quad = np.repeat(np.arange(n_rows.size), n_rows)  # one entry per (obstacle, row) it spans
-    row = first_row.ravel()[quad] + np.arange(quad.size) - np.repeat(np.cumsum(n_rows) - n_rows, n_rows)
-
-    r0 = rows.reshape(-1, 4)[quad]  # (T, 4) edge start rows
-    c0 = cols.reshape(-1, 4)[quad]
-    r1, c1 = np.roll(r0, -1, axis=-1), np.roll(c0, -1, axis=-1)
-    line = row[:, None].astype(np.float64)
-    crosses = (np.minimum(r0, r1) <= line) & (line <= np.maximum(r0, r1)) & (r0 != r1)
+    rel_x = obstacles[..., 0] - origins[:, 0, None, None]  # (N, M, 4) [m]
+    rel_y = obstacles[..., 1] - origins[:, 1, None, None]
+    # continuous raster coordinates of the vertices: cell centres sit at integers
+    rows = (height - 1) / 2 - (rel_x * cos + rel_y * sin) / resolution  # forward is up
+    cols = (width - 1) / 2 - (rel_y * cos - rel_x * sin) / resolution  # left is left
+    # (row, column) = -(forward, left) / resolution + const is a half-turn of the world frame, so a
+    # counter-clockwise obstacle stays counter-clockwise; its edges running leftwards (c1 < c0) are its
+    # upper side: entering, +1. Clockwise obstacles swap the signs, zero-area ones add nothing.
+    orientation = np.sign(_signed_area(obstacles))  # (N, M)
+    r_low, _, r_high, _ = _boxes(np.stack([rows, cols], axis=-1))
+    in_view = (mask & (r_high >= 0) & (r_low <= height - 1)).repeat(4)  # above the view: +1 and -1 cancel
+    r0, c0 = rows.reshape(-1), cols.reshape(-1)  # edge k of quad q starts at vertex 4 q + k
+    r1 = np.roll(rows, -1, axis=-1).reshape(-1)
+    c1 = np.roll(cols, -1, axis=-1).reshape(-1)
+    # columns j with min(c0, c1) <= j < max(c0, c1): half-open, so a shared vertex is crossed once
+    first = np.maximum(np.ceil(np.minimum(c0, c1)), 0)
+    last = np.minimum(np.ceil(np.maximum(c0, c1)) - 1, width - 1)
+    count = np.where(in_view, last - first + 1, 0).clip(min=0).astype(np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        at = c0 + (line - r0) * (c1 - c0) / (r1 - r0)
-    col_lo = np.where(crosses, at, np.inf).min(-1)
-    col_hi = np.where(crosses, at, -np.inf).max(-1)
-    # A row through a vertex only (or along a horizontal edge) has no crossing edge with r0 != r1 on
-    # one side; the vertices on the line then give the interval.
-    on_line = r0 == line
-    col_lo = np.minimum(col_lo, np.where(on_line, c0, np.inf).min(-1))
-    col_hi = np.maximum(col_hi, np.where(on_line, c0, -np.inf).max(-1))
-    j_lo = np.maximum(np.ceil(col_lo), 0)
-    j_hi = np.minimum(np.floor(col_hi), width - 1)
-    filled = j_lo <= j_hi
-    env = quad[filled] // obstacles.shape[1]
-    base = (env * height + row[filled]) * (width + 1)
-    size = n_envs * height * (width + 1)
-    marks = np.bincount(base + j_lo[filled].astype(np.int64), minlength=size) - np.bincount(
-        base + j_hi[filled].astype(np.int64) + 1, minlength=size
+        slope = (r1 - r0) / (c1 - c0)  # rows per column; only edges with c1 != c0 have entries
+    env = np.arange(r0.size) // (4 * n_obstacles)
+    shift = first - (
+        np.cumsum(count) - count
+    )  # entry k (counted over all edges) of an edge: column k + shift
+    # Per edge, what its entries need, repeated once per entry in one pass: with k the entry's running
+    # index, its column is k + shift, its crossing row r0 + (k + shift - c0) slope, and its cell in the
+    # (row, env, column) difference array row (N W) + (env W + shift) + k.
+    table = np.stack(
+        [r0, shift - c0, slope, env * width + shift, -np.sign(c1 - c0) * orientation.repeat(4)], -1
     )
-    covered = np.cumsum(marks.reshape(n_envs, height, width + 1)[..., :width], axis=-1) > 0
-    return covered.astype(np.uint8)
+    start_row, offset, slope_, base, weight = np.repeat(table, count, axis=0).T
+    k = np.arange(start_row.size, dtype=np.float64)
+    row = np.clip(np.ceil(start_row + (k + offset) * slope_), 0, height)  # first cell centre at or below
+    marks = np.zeros((height + 1) * n_envs * width, dtype=np.int16)
+    np.add.at(marks, (row * (n_envs * width) + base + k).astype(np.int64), weight.astype(np.int16))
+    marks = marks.reshape(height + 1, n_envs, width)
+    raster = np.empty((n_envs, height, width), dtype=np.uint8)
+    covered = raster.view(bool)
+    winding = marks[0].copy()
+    np.greater(winding, 0, out=covered[:, 0])
+    for row_index in range(1, height):  # running sum down the columns: one (N, W) addition per row
+        winding += marks[row_index]
+        np.greater(winding, 0, out=covered[:, row_index])
+    return raster

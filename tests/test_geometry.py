@@ -302,13 +302,13 @@ def test_overlap_area_agrees_with_shapely():
 
 def lidar_reference(poses, obstacles, mask, n_rays, max_range, origin_offset):
     """shapely: each ray a segment of length max_range; the reading is the distance from the sensor to
-    the nearest point where it meets any obstacle boundary."""
+    the nearest point it shares with any obstacle (0 when the sensor is inside one)."""
     origins = poses[:, :2] + origin_offset * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
     angles = poses[:, 2, None] + 2 * np.pi * np.arange(n_rays) / n_rays
     tips = origins[:, None] + max_range * np.stack([np.cos(angles), np.sin(angles)], -1)
     rays = shapely.linestrings(np.stack([np.broadcast_to(origins[:, None], tips.shape), tips], axis=-2))
-    boundaries = shapely.boundary(shapely.polygons(np.where(mask[..., None, None], obstacles, 0.0)))
-    hits = shapely.intersection(rays[:, :, None], boundaries[:, None, :])
+    polygons = shapely_hulls(np.where(mask[..., None, None], obstacles, 0.0))  # a segment stays a segment
+    hits = shapely.intersection(rays[:, :, None], polygons[:, None, :])
     distance = shapely.distance(shapely.points(origins)[:, None, None], hits)  # NaN where no hit
     distance = np.where(np.isnan(distance) | ~mask[:, None, :], np.inf, distance).min(-1)
     return np.minimum(distance, max_range)
@@ -324,13 +324,23 @@ def test_lidar_agrees_with_shapely_ray_intersection():
         ],
         axis=1,
     )
+    obstacles[:, ::3] = obstacles[:, ::3, ::-1]  # clockwise ones too
+    ends = rng.uniform(-9, 9, (n_envs, 2, 2))
+    obstacles[:, 1] = ends[:, [0, 1, 1, 0]]  # a zero-width segment in every scene
     mask = rng.uniform(size=obstacles.shape[:2]) < 0.8
+    mask[:, 0] = True
     poses = random_poses(rng, n_envs, spread=6.0)
     for n_rays, max_range, offset in [(36, 10.0, PAPER_SUV.centre_offset), (7, 4.0, 0.0)]:
+        # five sensors placed inside an obstacle: they read 0
+        sensor_in_obstacle = obstacles[:5, 0].mean(axis=1)
+        poses[:5, :2] = sensor_in_obstacle - offset * np.column_stack(
+            [np.cos(poses[:5, 2]), np.sin(poses[:5, 2])]
+        )
         got = cast_lidar(poses, obstacles, mask, n_rays=n_rays, max_range=max_range, origin_offset=offset)
         assert got.shape == (n_envs, n_rays) and got.dtype == np.float32
         reference = lidar_reference(poses, obstacles, mask, n_rays, max_range, offset)
         np.testing.assert_allclose(got, reference, atol=1e-5)  # float32 of <= 10 m: ~1e-6 m rounding
+        assert (reference[:5] == 0).all() and (reference[5:] > 0).mean() > 0.8
         assert 0.2 < (reference < max_range).mean() < 0.95  # hits and misses both present
 
 

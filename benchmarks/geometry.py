@@ -1,0 +1,218 @@
+"""Throughput of drip_lite.geometry next to a shapely reference, measured side by side on one core.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/geometry.py [--envs 256] [--repeat 7]
+
+Scenes are synthetic bay-parking lots built here (so the numbers do not move when the scene
+generator changes): a row of 4 parked cars with a free slot in the middle, a row of 4 across a 7 m
+aisle, 4 boundary walls and 0-3 random posts/boxes, i.e. 12-15 obstacles padded to M = 15 with the
+mask. Poses are the paper's SUV in the aisle; the P = 50 poses per env lie along a random
+constant-curvature arc (what a Reeds-Shepp sample or a sub-stepped action checks). Each figure is
+the best of ``--repeat`` runs; the shapely side loops over envs and is vectorised inside an env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import shapely
+
+from drip_lite.geometry import cast_lidar, footprints_collide, rasterize_bev
+from drip_lite.vehicle import PAPER_SUV, step_poses
+
+
+def rectangle(cx, cy, length, width, heading):
+    """(..., 4, 2) CCW rectangles centred at (cx, cy) [m] with ``length`` along ``heading`` [rad]."""
+    local = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    lx, ly = local[:, 0] * np.asarray(length)[..., None], local[:, 1] * np.asarray(width)[..., None]
+    cos, sin = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    return np.stack(
+        [np.asarray(cx)[..., None] + cos * lx - sin * ly, np.asarray(cy)[..., None] + sin * lx + cos * ly], -1
+    )
+
+
+def synthetic_lots(rng: np.random.Generator, n_envs: int):
+    """obstacles (N, 15, 4, 2), mask (N, 15): bay lots around a slot at the origin (module docstring)."""
+    car_l, car_w = PAPER_SUV.length, PAPER_SUV.width
+    slot_w = car_w + rng.uniform(0.4, 1.2, n_envs)  # [m] bay width, ISO-20900-like range
+    aisle = 7.0  # [m]
+    jitter = lambda: rng.uniform(-0.15, 0.15, n_envs)  # noqa: E731  [m] parked cars are not aligned
+    quads = []
+    for side in (-2, -1, 1, 2):  # parked cars left and right of the slot, bay orientation (heading up)
+        cx = np.sign(side) * (slot_w / 2 + (abs(side) - 0.5) * slot_w) + jitter()
+        quads.append(
+            rectangle(cx, car_l / 2 + jitter(), np.full(n_envs, car_l), car_w, np.pi / 2 + jitter() / 3)
+        )
+    for k in range(4):  # the row across the aisle
+        cx = (k - 1.5) * slot_w + jitter()
+        quads.append(
+            rectangle(cx, car_l + aisle + car_l / 2 + jitter(), np.full(n_envs, car_l), car_w, np.pi / 2)
+        )
+    top = 2 * car_l + aisle
+    walls = [
+        (0.0, -0.25, 30.0, 0.5, 0.0),
+        (0.0, top + 0.25, 30.0, 0.5, 0.0),
+        (-15.25, top / 2, top, 0.5, np.pi / 2),
+    ]
+    walls.append((15.25, top / 2, top, 0.5, np.pi / 2))
+    for cx, cy, length, width, heading in walls:
+        quads.append(
+            rectangle(
+                np.full(n_envs, cx),
+                np.full(n_envs, cy),
+                np.full(n_envs, length),
+                width,
+                np.full(n_envs, heading),
+            )
+        )
+    for _ in range(3):  # random posts and boxes in the aisle
+        quads.append(
+            rectangle(
+                rng.uniform(-12, 12, n_envs),
+                rng.uniform(car_l + 1.0, car_l + aisle - 1.0, n_envs),
+                rng.uniform(0.2, 1.5, n_envs),
+                rng.uniform(0.2, 1.0, n_envs),
+                rng.uniform(-np.pi, np.pi, n_envs),
+            )
+        )
+    obstacles = np.stack(quads, axis=1)
+    mask = np.ones(obstacles.shape[:2], dtype=bool)
+    mask[:, -3:] = rng.uniform(size=(n_envs, 3)) < 0.5  # 0-3 extras per scene
+    return obstacles, mask
+
+
+def aisle_poses(rng: np.random.Generator, n_envs: int, n_poses: int) -> np.ndarray:
+    """(N, P, 3) rear-axle poses along a random arc of 5 m starting in the aisle."""
+    # along the aisle (x), either way, within 0.6 rad: most poses are free, some touch a parked car
+    heading = rng.choice([0.0, np.pi], n_envs) + rng.uniform(-0.6, 0.6, n_envs)
+    start = np.column_stack([rng.uniform(-8, 8, n_envs), rng.uniform(7.0, 9.0, n_envs), heading])
+    steer = rng.uniform(-PAPER_SUV.max_steer, PAPER_SUV.max_steer, n_envs)
+    lengths = rng.choice([-1.0, 1.0], n_envs)[:, None] * np.linspace(0.0, 5.0, n_poses)  # [m]
+    return step_poses(start[:, None, :], lengths, steer[:, None], PAPER_SUV)
+
+
+def best_time(fn, repeat: int) -> float:
+    fn()  # warm up caches and lazy imports
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def shapely_collide(footprints, obstacles, mask):
+    out = np.zeros(footprints.shape[:2], dtype=bool)
+    for env in range(footprints.shape[0]):
+        feet = shapely.polygons(footprints[env])
+        obst = shapely.polygons(obstacles[env][mask[env]])
+        out[env] = shapely.intersects(feet[:, None], obst[None, :]).any(axis=1)
+    return out
+
+
+def shapely_lidar(poses, obstacles, mask, n_rays=36, max_range=10.0, offset=0.0):
+    origins = poses[:, :2] + offset * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    out = np.empty((poses.shape[0], n_rays))
+    for env in range(poses.shape[0]):
+        angles = poses[env, 2] + 2 * np.pi * np.arange(n_rays) / n_rays
+        tips = origins[env] + max_range * np.column_stack([np.cos(angles), np.sin(angles)])
+        rays = shapely.linestrings(np.stack([np.broadcast_to(origins[env], tips.shape), tips], axis=1))
+        scene = shapely.union_all(shapely.polygons(obstacles[env][mask[env]]))
+        distance = shapely.distance(shapely.points(origins[env]), shapely.intersection(rays, scene))
+        out[env] = np.where(np.isnan(distance), max_range, distance)
+    return out
+
+
+def shapely_bev(cell_centres, obstacles, mask):
+    out = np.empty(cell_centres.shape[:3], dtype=np.uint8)
+    for env in range(cell_centres.shape[0]):
+        scene = shapely.union_all(shapely.polygons(obstacles[env][mask[env]]))
+        out[env] = shapely.intersects_xy(scene, cell_centres[env, ..., 0], cell_centres[env, ..., 1])
+    return out
+
+
+def report(
+    title: str, unit: str, count: int, ours: float, reference: float | None, ref_name: str, agree: str
+):
+    print(title)
+    print(f"  drip_lite (batched numpy)   {count / ours:12,.0f} {unit}/s   {ours * 1e3:8.3f} ms per call")
+    if reference is not None:
+        print(f"  {ref_name:27s} {count / reference:12,.0f} {unit}/s   {reference * 1e3:8.3f} ms per call")
+        print(f"  ratio                       {reference / ours:12.1f}x   {agree}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, default=256)
+    parser.add_argument("--repeat", type=int, default=7)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    n_envs = args.envs
+    obstacles, mask = synthetic_lots(rng, n_envs)
+    offset = PAPER_SUV.centre_offset
+    threads = os.environ.get("OMP_NUM_THREADS", "unset")
+    print(
+        f"drip_lite.geometry benchmark: N = {n_envs} envs, M = {obstacles.shape[1]} obstacles "
+        f"({mask.sum(1).mean():.1f} valid on average), OMP_NUM_THREADS={threads}, best of {args.repeat}\n"
+    )
+
+    for n_poses in (1, 50):
+        poses = aisle_poses(rng, n_envs, n_poses)
+        feet = PAPER_SUV.footprint(poses)
+        ours = footprints_collide(feet, obstacles, mask)
+        reference = shapely_collide(feet, obstacles, mask)
+        t_ours = best_time(lambda feet=feet: footprints_collide(feet, obstacles, mask), args.repeat)
+        t_ref = best_time(lambda feet=feet: shapely_collide(feet, obstacles, mask), max(1, args.repeat // 3))
+        agree = f"{int((ours != reference).sum())} disagreements, {ours.mean():.1%} colliding"
+        report(
+            f"footprints_collide  P = {n_poses}",
+            "footprints",
+            n_envs * n_poses,
+            t_ours,
+            t_ref,
+            "shapely (loop over envs)",
+            agree,
+        )
+
+    poses = aisle_poses(rng, n_envs, 1)[:, 0]
+    lidar = cast_lidar(poses, obstacles, mask, origin_offset=offset)
+    t_ours = best_time(lambda: cast_lidar(poses, obstacles, mask, origin_offset=offset), args.repeat)
+    reference = shapely_lidar(poses, obstacles, mask, offset=offset)
+    t_ref = best_time(lambda: shapely_lidar(poses, obstacles, mask, offset=offset), 1)
+    agree = f"max |difference| {np.abs(lidar - reference).max():.2g} m"
+    report("cast_lidar  36 rays, 10 m", "scans", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree)
+
+    from drip_lite.geometry import bev_cell_centres
+
+    bev = rasterize_bev(poses, obstacles, mask, origin_offset=offset)
+    t_ours = best_time(lambda: rasterize_bev(poses, obstacles, mask, origin_offset=offset), args.repeat)
+    centres = bev_cell_centres(poses, origin_offset=offset)
+    reference = shapely_bev(centres, obstacles, mask)
+    t_ref = best_time(lambda: shapely_bev(centres, obstacles, mask), 1)
+    agree = f"{int((bev != reference).sum())} of {bev.size:,} cells differ, {bev.mean():.1%} occupied"
+    report(
+        "rasterize_bev  64 x 64 @ 0.25 m", "rasters", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree
+    )
+
+    # What one batched env step spends here: a 5-sub-step collision check plus the observation.
+    feet = PAPER_SUV.footprint(aisle_poses(rng, n_envs, 5))
+
+    def observation_step(k=slice(None)):
+        footprints_collide(feet[k], obstacles[k], mask[k])
+        cast_lidar(poses[k], obstacles[k], mask[k], origin_offset=offset)
+        rasterize_bev(poses[k], obstacles[k], mask[k], origin_offset=offset)
+
+    t_batch = best_time(observation_step, args.repeat)
+    t_single = best_time(lambda: observation_step(slice(0, 1)), args.repeat * 20)
+    print("collision (5 sub-steps) + lidar + BEV, per env step")
+    for label, seconds, count in (
+        (f"batched N = {n_envs}", t_batch, n_envs),
+        ("single env N = 1", t_single, 1),
+    ):
+        print(f"  {label:27s} {seconds * 1e3:8.3f} ms   = {count / seconds:10,.0f} env-steps/s")
+
+
+if __name__ == "__main__":
+    main()
