@@ -21,6 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, before numpy loads a 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import itertools  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
 
@@ -32,6 +33,7 @@ from drip_lite import reeds_shepp as rs  # noqa: E402
 RADIUS = 2.5  # [m]
 EXTENT = 12.0  # [m], poses in [-EXTENT, EXTENT]^2
 TOLERANCE = 1e-9  # [m], agreement with the reference
+POOL = 65536  # distinct poses cycled through at every N
 
 
 def random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -105,11 +107,13 @@ def main() -> None:
     print("-" * (len(head) + 48))
     compared = disagree = 0
     for n in (1, 64, 4096, 65536):
-        start, goal = random_poses(rng, n), random_poses(rng, n)
-        t_fast, c_fast = best_times(lambda s=start, g=goal: rs.shortest_length(s, g, RADIUS), repeats)
-        t_np = best_time(
-            lambda s=start, g=goal: rs._shortest_length_numpy(s, g, RADIUS), max(2, repeats // 2)
-        )
+        # distinct batches in turn: repeating one small batch would let the branch predictor
+        # learn its poses and flatter the small-N figures
+        batches = [(random_poses(rng, n), random_poses(rng, n)) for _ in range(max(1, POOL // n))]
+        start, goal = batches[0]
+        turn = itertools.cycle(batches)
+        t_fast, c_fast = best_times(lambda t=turn: rs.shortest_length(*next(t), RADIUS), repeats)
+        t_np = best_time(lambda t=turn: rs._shortest_length_numpy(*next(t), RADIUS), max(2, repeats // 2))
         cells = [f"{n:>7}", f"{rate(n, t_fast):>17}", f"{rate(n, c_fast):>10}", f"{rate(n, t_np):>14}"]
         if ref is None:
             cells += [f"{'(rsplan absent)':>18}", f"{'-':>12}", f"{t_np / t_fast:10.1f}x", f"{0:>8}", "-"]
@@ -136,14 +140,18 @@ def main() -> None:
         print("rsplan not installed (`pip install -e .[reference]`): no reference column")
 
     # single queries, as the environment makes them (one pose pair, Python floats)
-    s1, g1 = tuple(random_poses(rng, 1)[0]), tuple(random_poses(rng, 1)[0])
+    pairs = [
+        (tuple(a), tuple(b)) for a, b in zip(random_poses(rng, 4096), random_poses(rng, 4096), strict=True)
+    ]
+    q = itertools.cycle(pairs)
     print()
-    print("single query (one pose pair)")
+    print("single query (one pose pair of Python floats; 4096 distinct pairs in turn)")
     for name, fn in (
-        ("shortest_length", lambda: rs.shortest_length(s1, g1, RADIUS)),
-        ("shortest_length(max_gear_changes=1)", lambda: rs.shortest_length(s1, g1, RADIUS, 1)),
-        ("shortest_path", lambda: rs.shortest_path(s1, g1, RADIUS)),
-        ("all_paths", lambda: rs.all_paths(s1, g1, RADIUS)),
+        ("shortest_length", lambda: rs.shortest_length(*next(q), RADIUS)),
+        ("shortest_length(max_gear_changes=1)", lambda: rs.shortest_length(*next(q), RADIUS, 1)),
+        ("shortest_path", lambda: rs.shortest_path(*next(q), RADIUS)),
+        ("shortest_path(max_gear_changes=1)", lambda: rs.shortest_path(*next(q), RADIUS, 1)),
+        ("all_paths", lambda: rs.all_paths(*next(q), RADIUS)),
     ):
         print(f"  {name:<38} {best_time(fn, repeats) * 1e6:8.1f} us")
 

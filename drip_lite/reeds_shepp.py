@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["Path", "all_paths", "sample", "shortest_length", "shortest_path"]
+__all__ = ["Path", "all_paths", "candidates", "sample", "shortest_length", "shortest_path"]
 
 PI = math.pi
 TWO_PI = 2.0 * math.pi
@@ -620,16 +620,29 @@ def _k_shortest_lengths(start, goal, radius, mg, out):
 
 
 @njit(cache=True)
-def _k_record(start, goal, radius, rec):
-    """rec (44, 8) <- (valid, 5 base segments [R], gear changes, length [R]) of every evaluation."""
-    rec[:] = 0.0
-    x, y, phi = _k_normalise(start[0], start[1], start[2], goal[0], goal[1], goal[2], 1.0 / radius)
-    _k_pose(x, y, phi, 2, rec)
-    return rec
+def _k_record(start, goal, radius, order, sign, segs, valid, gears, length):
+    """Every evaluation from start[i] to goal[i] (arrays (N, 3)), unpruned, in final form:
+    segs[i, j] (5,) signed lengths [m] in driving order (those under EPS·R set to 0), valid[i, j],
+    gears[i, j] and length[i, j] [m]. order/sign (44, 5) map base segments to driving order."""
+    rec = np.empty((44, 8))
+    inv_radius = 1.0 / radius
+    for i in range(start.shape[0]):
+        rec[:] = 0.0
+        x, y, phi = _k_normalise(
+            start[i, 0], start[i, 1], start[i, 2], goal[i, 0], goal[i, 1], goal[i, 2], inv_radius
+        )
+        _k_pose(x, y, phi, 2, rec)
+        for j in range(44):
+            valid[i, j] = rec[j, 0] > 0.0
+            gears[i, j] = int(rec[j, 6])
+            length[i, j] = rec[j, 7] * radius
+            for m in range(5):
+                q = rec[j, 1 + order[j, m]] * sign[j, m]
+                segs[i, j, m] = q * radius if abs(q) > EPS else 0.0
 
 
 def _kernel_slots() -> tuple[_Evaluation, ...]:
-    """The evaluation behind each row of `_k_record`, in the order `_k_pose` fills them."""
+    """The evaluation behind each of the 44 rows of `_k_record`, in the order `_k_pose` fills them."""
     by_name = {f.__name__: (f, kinds, bw) for f, kinds, bw in _BASE}
     groups = [  # (formula, vector reflected?, number of variants); vectors as in _k_pose
         ("_lsl", False, 2), ("_lsl", True, 2), ("_lsr", False, 2), ("_lsr", True, 2),
@@ -670,12 +683,20 @@ _SLOT_ORDER, _SLOT_SIGN = _slot_transforms()
 _SLOT_KINDS = tuple(ev.kinds for ev in KERNEL_SLOTS)
 
 
+def _records(start: np.ndarray, goal: np.ndarray, radius: float):
+    """Segments (N, 44, 5) [m] in driving order, valid (N, 44), gear changes (N, 44) and lengths
+    (N, 44) [m] of every evaluation, for checked (N, 3) pose arrays (see `_k_record`)."""
+    n = start.shape[0]
+    segs, valid = np.empty((n, 44, MAX_SEGMENTS)), np.empty((n, 44), dtype=np.bool_)
+    gears, length = np.empty((n, 44), dtype=np.int64), np.empty((n, 44))
+    _k_record(start, goal, radius, _SLOT_ORDER, _SLOT_SIGN, segs, valid, gears, length)
+    return segs, valid, gears, length
+
+
 def _record(start: np.ndarray, goal: np.ndarray, radius: float):
-    """Segments (44, 5) in units of R in driving order, valid (44,), gear changes (44,) and
-    lengths (44,) [R] of every evaluation, for one pose pair."""
-    rec = _k_record(start, goal, radius, np.empty((44, 8)))
-    segs = np.take_along_axis(rec[:, 1:6], _SLOT_ORDER, axis=1) * _SLOT_SIGN
-    return segs, rec[:, 0] > 0.0, rec[:, 6], rec[:, 7]
+    """`_records` of one pose pair (3,), without the batch axis."""
+    segs, valid, gears, length = _records(start.reshape(1, 3), goal.reshape(1, 3), radius)
+    return segs[0], valid[0], gears[0], length[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -855,26 +876,41 @@ def _single_pair(start, goal) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _to_path(segs: np.ndarray, kinds: tuple[int, ...], radius: float) -> Path:
+    """Path of one evaluation: segments [m] in driving order, zero-length ones left out."""
     return Path(
-        segments=tuple(
-            (KINDS[k], float(s * radius)) for k, s in zip(kinds, segs.tolist(), strict=False) if s != 0.0
-        ),
+        segments=tuple((KINDS[k], s) for k, s in zip(kinds, segs.tolist(), strict=False) if s != 0.0),
         radius=radius,
     )
 
 
 def _words(start, goal, radius: float):
-    """Valid evaluations of one pose pair: segments (44, 5) [R] with those shorter than EPS
-    zeroed, valid (44,), gear changes (44,), lengths (44,) [R], and the checked radius [m]."""
+    """Every evaluation of one pose pair: segments (44, 5) [m], valid (44,), gear changes (44,),
+    lengths (44,) [m], and the checked radius [m]."""
     radius = _check_radius(radius)
     start, goal = _single_pair(start, goal)
-    segs, valid, gears, length = _record(start, goal, radius)
-    segs[np.abs(segs) <= EPS] = 0.0
-    return segs, valid, gears, length, radius
+    return (*_record(start, goal, radius), radius)
 
 
 def _rank(path: Path) -> tuple[float, int, int]:
     return path.length, path.gear_changes, len(path.segments)
+
+
+KERNEL_KINDS = np.array([list(k) + [_S] * (MAX_SEGMENTS - len(k)) for k in _SLOT_KINDS])
+"""Kinds (44, 5) of the words that `candidates` returns, indices into KINDS (padding: 'S')."""
+
+
+def candidates(start, goal, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every one of the 44 evaluations (all 48 words) for batches of pose pairs, unpruned.
+
+    start, goal: arrays (..., 3) of poses, broadcast against each other; radius R [m].
+    Returns (segments (..., 44, 5) signed lengths [m] in driving order, 0-padded; kinds (44, 5)
+    = KERNEL_KINDS; valid (..., 44)). Segments shorter than EPS·R are 0. The batched form of `all_paths`
+    for vectorised callers (the environment's analytic expansion), one compiled loop.
+    """
+    radius = _check_radius(radius)
+    start, goal, shape = _broadcast_poses(start, goal)
+    segs, valid, _, _ = _records(start, goal, radius)
+    return segs.reshape(shape + (44, MAX_SEGMENTS)), KERNEL_KINDS, valid.reshape(shape + (44,))
 
 
 def all_paths(start, goal, radius: float) -> list[Path]:
@@ -888,7 +924,7 @@ def all_paths(start, goal, radius: float) -> list[Path]:
     paths = sorted((_to_path(segs[j], _SLOT_KINDS[j], radius) for j in np.flatnonzero(valid)), key=_rank)
     unique, seen = [], set()
     for path in paths:
-        key = tuple((k, round(s / radius, 9)) for k, s in path.segments)
+        key = tuple((k, round(s / radius, 9)) for k, s in path.segments)  # same motion, same key
         if key not in seen:
             seen.add(key)
             unique.append(path)

@@ -70,8 +70,9 @@ def candidates(impl: str, goals: np.ndarray):
     if impl == "numpy":
         segs, valid = rs._candidates_numpy(goals[:, 0], goals[:, 1], goals[:, 2])
         return segs, valid, rs.EVALUATIONS
-    records = [rs._record(np.zeros(3), g, 1.0)[:2] for g in goals]
-    return np.stack([r[0] for r in records]), np.stack([r[1] for r in records]), rs.KERNEL_SLOTS
+    segs, kinds, valid = rs.candidates(np.zeros(3), goals, 1.0)
+    assert kinds.tolist() == [list(ev.kinds) + [rs._S] * (5 - len(ev.kinds)) for ev in rs.KERNEL_SLOTS]
+    return segs, valid, rs.KERNEL_SLOTS
 
 
 def word_of(kinds, segs) -> str:
@@ -105,6 +106,22 @@ def test_every_valid_evaluation_lands_on_its_goal(impl):
                 tuple((rs.KINDS[k], float(x)) for k, x in zip(ev.kinds, segs[i, j], strict=False)), 1.0
             )
             assert pose_error(path.end([0.0, 0.0, 0.0]), goals[i]) < 1e-9, (j, ev, goals[i])
+
+
+def test_batched_candidates_land_from_any_start_and_match_all_paths():
+    rng = np.random.default_rng(SEED)
+    start, goal, r = random_poses(rng, 300).reshape(3, 100, 3), random_poses(rng, 300).reshape(3, 100, 3), 2.2
+    segs, kinds, valid = rs.candidates(start, goal, r)
+    assert segs.shape == (3, 100, 44, 5) and valid.shape == (3, 100, 44) and kinds.shape == (44, 5)
+    for i, j in zip(*np.nonzero(valid.any(axis=-1)), strict=True):
+        rows = np.flatnonzero(valid[i, j])
+        for q in rows:
+            path = rs.Path(
+                tuple((rs.KINDS[k], float(x)) for k, x in zip(kinds[q], segs[i, j, q], strict=True)), r
+            )
+            assert pose_error(path.end(start[i, j]), goal[i, j]) < 1e-9
+        best = min(np.abs(segs[i, j, rows]).sum(axis=-1))
+        assert best == pytest.approx(rs.all_paths(start[i, j], goal[i, j], r)[0].length, abs=1e-9)
 
 
 def lattice_goals() -> np.ndarray:
