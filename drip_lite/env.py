@@ -323,30 +323,57 @@ class ParkingCore:
         envs = slice(None) if envs is None else envs
         idx, pose = self.scene[envs], self.pose[envs]
         off = self.vehicle.centre_offset
-        reach = max(c.lidar_range, 0.5 * math.hypot(*c.bev_shape) * c.bev_resolution)  # [m]
-        obstacles, mask = self._nearby(idx, pose, off, reach)
+        bev_reach = 0.5 * math.hypot(*c.bev_shape) * c.bev_resolution  # [m] centre to raster corner
+        obstacles, mask = self._nearby(idx, pose, off, bev_reach, with_outside=True)
         bev = geometry.rasterize_bev(
             pose, obstacles, mask, shape=c.bev_shape, resolution=c.bev_resolution, origin_offset=off
         )
+        # lidar: obstacles within range from geometry.cast_lidar, the map edge analytically (fewer edges)
+        obstacles, mask = self._nearby(idx, pose, off, c.lidar_range, with_outside=False)
         lidar = geometry.cast_lidar(
             pose, obstacles, mask, n_rays=c.lidar_rays, max_range=c.lidar_range, origin_offset=off
         )
+        lidar = np.minimum(lidar, self._map_edge_distance(idx, pose, off)).astype(np.float32)
         return {
             "bev": bev.astype(np.float32),
             "lidar": np.asarray(lidar, dtype=np.float32),
             "target": self.target(pose, self.scene_goal[idx]),
         }
 
-    def _nearby(self, idx: np.ndarray, pose: np.ndarray, offset: float, reach: float):
-        """The view obstacles of scenes ``idx`` that may be seen from the sensor (bounding circle within
-        ``reach`` [m]), compacted to the largest count in the batch (fewer edges for lidar and BEV)."""
+    def _nearby(self, idx: np.ndarray, pose: np.ndarray, offset: float, reach: float, with_outside: bool):
+        """The obstacles of scenes ``idx`` that may be seen from the sensor (bounding circle within
+        ``reach`` [m]), compacted to the largest count in the batch (fewer edges for lidar and BEV);
+        ``with_outside`` adds the four quads that cover everything outside the map."""
+        m_all = self.scene_view_obstacles.shape[1] if with_outside else self.scene_obstacles.shape[1]
         sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
-        gap = np.hypot(*(self.view_centres[idx] - sensor[:, None]).transpose(2, 0, 1)) - self.view_radii[idx]
-        keep = (gap <= reach) & self.scene_view_mask[idx]
+        centres, radii = self.view_centres[idx, :m_all], self.view_radii[idx, :m_all]
+        gap = np.hypot(*(centres - sensor[:, None]).transpose(2, 0, 1)) - radii
+        keep = (gap <= reach) & self.scene_view_mask[idx, :m_all]
         m = max(int(keep.sum(1).max()), 1)
         order = np.argsort(~keep, axis=1, kind="stable")[:, :m]
         obstacles = np.take_along_axis(self.scene_view_obstacles[idx], order[..., None, None], axis=1)
         return obstacles, np.take_along_axis(keep, order, axis=1)
+
+    def _map_edge_distance(self, idx: np.ndarray, pose: np.ndarray, offset: float) -> np.ndarray:
+        """(K, rays) distance [m] along each lidar ray from the sensor to the map rectangle's edge
+        (0 when the sensor is outside the map)."""
+        c = self.config
+        sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
+        angles = pose[:, 2:3] + (2 * np.pi / c.lidar_rays) * np.arange(c.lidar_rays)
+        b = self.scene_bounds[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dx, dy = np.cos(angles), np.sin(angles)
+            tx = np.where(
+                dx > 0,
+                (b[:, 2:3] - sensor[:, :1]) / dx,
+                np.where(dx < 0, (b[:, 0:1] - sensor[:, :1]) / dx, np.inf),
+            )
+            ty = np.where(
+                dy > 0,
+                (b[:, 3:4] - sensor[:, 1:]) / dy,
+                np.where(dy < 0, (b[:, 1:2] - sensor[:, 1:]) / dy, np.inf),
+            )
+        return np.maximum(np.minimum(tx, ty), 0.0)
 
     @staticmethod
     def target(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -315,3 +315,30 @@ def test_rgb_array_render(scenes):
     env.reset(seed=0)
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+
+
+def test_lidar_and_bev_agree_with_shapely(scenes):
+    """Lidar: first crossing of each ray with an obstacle or the map edge (shapely), clipped to 10 m.
+    BEV: a cell is 1 exactly where its centre is inside an obstacle or outside the map."""
+    from drip_lite import geometry
+
+    env = make_vector_env(6, scenes=scenes, seed=9)
+    obs, _ = env.reset(seed=9)
+    core = env.core
+    centres = geometry.bev_cell_centres(
+        core.pose, shape=(32, 32), resolution=0.5, origin_offset=PAPER_SUV.centre_offset
+    )
+    for i in range(6):
+        s = scenes[int(core.scene[i])]
+        sensor = PAPER_SUV.centres(core.pose[i])
+        world = shapely.union_all([Polygon(q) for q in s.obstacles] + [box(*s.bounds).exterior])
+        for j, d in enumerate(obs["lidar"][i]):
+            a = core.pose[i, 2] + j * np.pi / 18
+            ray = shapely.LineString([sensor, sensor + 10 * np.array([np.cos(a), np.sin(a)])])
+            hit = ray.intersection(world)
+            ref = 10.0 if hit.is_empty else min(10.0, shapely.Point(sensor).distance(hit))
+            assert abs(d - ref) < 1e-3, (i, j, d, ref)
+        pts = shapely.points(centres[i].reshape(-1, 2))
+        occupied = shapely.intersects(pts, shapely.union_all([Polygon(q) for q in s.obstacles]))
+        occupied |= ~shapely.intersects(pts, box(*s.bounds))
+        assert np.mean(occupied.reshape(32, 32) == obs["bev"][i].astype(bool)) > 0.995
