@@ -74,6 +74,10 @@ BEV_RESOLUTION = 0.25
 """[m] per cell side: 64 x 0.25 m = 16 m square, the car (4.5 m) and about two car lengths around"""
 
 
+_NEXT = [1, 2, 3, 0]
+"""index of vertex k + 1 around a quad; one fancy index is cheaper than np.roll on small arrays"""
+
+
 # --- input checks ---------------------------------------------------------------------------------
 
 
@@ -139,8 +143,8 @@ def _is_parallelogram(quads: np.ndarray) -> bool:
 def _unit_edge_normals(xs: np.ndarray, ys: np.ndarray, n_edges: int) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals (n_edges, K) of the first ``n_edges`` edges v_k -> v_{k+1} of quads given as
     vertex coordinates xs, ys (4, K); zero for a zero-length edge."""
-    ex = np.roll(xs, -1, axis=0)[:n_edges] - xs[:n_edges]
-    ey = np.roll(ys, -1, axis=0)[:n_edges] - ys[:n_edges]
+    ex = xs[_NEXT[:n_edges]] - xs[:n_edges]
+    ey = ys[_NEXT[:n_edges]] - ys[:n_edges]
     length = np.sqrt(ex * ex + ey * ey)
     # A zero axis projects everything to 0: a gap of 0, never separating, so degenerate edges are harmless.
     length[length == 0] = 1.0
@@ -353,8 +357,11 @@ def quads_are_convex(quads: np.ndarray, ccw: bool = True) -> np.ndarray:
 
 
 def _signed_area(quads: np.ndarray) -> np.ndarray:
-    x, y = quads[..., 0], quads[..., 1]
-    return 0.5 * (x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y).sum(-1)
+    """Signed area (...) [m^2] of quads (..., 4, 2), > 0 counter-clockwise: half the cross product of the
+    diagonals, (v2 - v0) x (v3 - v1) / 2, which is the shoelace sum regrouped for four vertices."""
+    d1 = quads[..., 2, :] - quads[..., 0, :]
+    d2 = quads[..., 3, :] - quads[..., 1, :]
+    return 0.5 * (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
 
 
 def convex_overlap_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -419,20 +426,16 @@ LIDAR_GRAZE = 1e-5
 of the ray-edge test (about 1e-7 x 20 m), so no ray slips between two edges that share a corner"""
 
 
-def _compact_columns(keep: np.ndarray, *fields: np.ndarray) -> tuple[int, tuple[np.ndarray, ...]]:
-    """Per row of ``keep (N, E)``, the kept entries of each field (N, E) moved to the front and cut to
-    the largest kept count E' in the batch, returned transposed as (E', N) with zeros where a row has
-    fewer entries; returns (E', (kept (E', N), *fields))."""
+def _compact_columns(keep: np.ndarray, fields: np.ndarray) -> np.ndarray:
+    """Per row of ``keep (N, E)``, the kept entries of each of ``fields (F, N, E)`` moved to the front
+    and cut to the largest kept count E' in the batch, returned as (F, E', N) with zeros where a row
+    has fewer entries (one scatter for all fields)."""
     rank = np.cumsum(keep, axis=1) - 1  # position of each kept entry in its row
     width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
     rows, cols = np.nonzero(keep)
-    slots = rank[rows, cols]
-    out = []
-    for field in (keep, *fields):
-        packed = np.zeros((width, keep.shape[0]), dtype=field.dtype)
-        packed[slots, rows] = field[rows, cols]
-        out.append(packed)
-    return width, tuple(out)
+    packed = np.zeros((fields.shape[0], width, keep.shape[0]), dtype=fields.dtype)
+    packed[:, rank[rows, cols], rows] = fields[:, rows, cols]
+    return packed
 
 
 def cast_lidar(
@@ -470,7 +473,7 @@ def cast_lidar(
     origins = _sensor_origins(poses, origin_offset)  # (N, 2)
 
     starts = obstacles - origins[:, None, None, :]  # (N, M, 4, 2) edge starts relative to the sensor [m]
-    edges = np.roll(obstacles, -1, axis=-2) - obstacles  # (N, M, 4, 2)
+    edges = obstacles[..., _NEXT, :] - obstacles  # (N, M, 4, 2)
     # Orientation +1 counter-clockwise, -1 clockwise: multiplying by it makes every quad read as CCW.
     # A zero-area quad (a segment) counts as CCW: its edges run both ways, so one of them faces the sensor.
     area = _signed_area(obstacles)  # (N, M)
@@ -485,19 +488,20 @@ def cast_lidar(
     box_gap_y = np.maximum(np.maximum(y_min, -y_max), 0.0)
     in_range = box_gap_x**2 + box_gap_y**2 <= max_range**2  # (N, M)
     keep = (start_x_edge <= 0) & (mask & in_range)[..., None]  # facing: the sensor is not left of the edge
-    _, (keep, px, py, ex, ey, sx) = _compact_columns(
-        keep.reshape(n_envs, -1),
-        (orientation * starts[..., 0]).reshape(n_envs, -1),
-        (orientation * starts[..., 1]).reshape(n_envs, -1),
-        (orientation * edges[..., 0]).reshape(n_envs, -1),
-        (orientation * edges[..., 1]).reshape(n_envs, -1),
-        start_x_edge.reshape(n_envs, -1),
-    )  # each (E', N); the zero padding has e = 0, so d . o(e) = 0: never a hit
+    fields = np.stack(
+        [orientation * starts[..., 0], orientation * starts[..., 1], orientation * edges[..., 0]]
+        + [orientation * edges[..., 1], start_x_edge]
+    ).reshape(5, n_envs, -1)
+    # (E', N) each, float32 from here; the zero padding has e = 0, so d . o(e) = 0: never a hit
+    px, py, ex, ey, sx = _compact_columns(keep.reshape(n_envs, -1), fields).astype(np.float32)[:, :, None, :]
 
     f32 = np.float32
-    angles = poses[:, 2] + (2 * np.pi / n_rays) * np.arange(n_rays)[:, None]  # (R, N) [rad]
-    dx, dy = np.cos(angles).astype(f32)[None], np.sin(angles).astype(f32)[None]  # (1, R, N)
-    px, py, ex, ey, sx = (v.astype(f32)[:, None, :] for v in (px, py, ex, ey, sx))  # (E', 1, N)
+    # ray directions by the angle-sum formulas: two trig calls per env instead of two per ray
+    ray_angles = (2 * np.pi / n_rays) * np.arange(n_rays)[:, None]  # (R, 1) [rad] from the heading
+    cos_h, sin_h = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    cos_r, sin_r = np.cos(ray_angles), np.sin(ray_angles)
+    dx = (cos_h * cos_r - sin_h * sin_r).astype(f32)[None]  # (1, R, N)
+    dy = (sin_h * cos_r + cos_h * sin_r).astype(f32)[None]
     facing = dx * ey - dy * ex  # d . o(e), (E', R, N)
     along = dy * px - dx * py  # p x d = u (d . o(e))
     graze = f32(LIDAR_GRAZE)
@@ -586,8 +590,8 @@ def rasterize_bev(
     r_low, _, r_high, _ = _boxes(np.stack([rows, cols], axis=-1))
     in_view = (mask & (r_high >= 0) & (r_low <= height - 1)).repeat(4)  # above the view: +1 and -1 cancel
     r0, c0 = rows.reshape(-1), cols.reshape(-1)  # edge k of quad q starts at vertex 4 q + k
-    r1 = np.roll(rows, -1, axis=-1).reshape(-1)
-    c1 = np.roll(cols, -1, axis=-1).reshape(-1)
+    r1 = rows[..., _NEXT].reshape(-1)
+    c1 = cols[..., _NEXT].reshape(-1)
     # columns j with min(c0, c1) <= j < max(c0, c1): half-open, so a shared vertex is crossed once
     first = np.maximum(np.ceil(np.minimum(c0, c1)), 0)
     last = np.minimum(np.ceil(np.maximum(c0, c1)) - 1, width - 1)
@@ -610,6 +614,9 @@ def rasterize_bev(
     marks = np.zeros((height + 1) * n_envs * width, dtype=np.int16)
     np.add.at(marks, (row * (n_envs * width) + base + k).astype(np.int64), weight.astype(np.int16))
     marks = marks.reshape(height + 1, n_envs, width)
+    if n_envs * width <= 2048:  # few envs: one cumulative sum beats a Python loop over the rows
+        winding = np.cumsum(marks[:height], axis=0, dtype=np.int16)
+        return np.ascontiguousarray((winding > 0).transpose(1, 0, 2)).view(np.uint8)
     raster = np.empty((n_envs, height, width), dtype=np.uint8)
     covered = raster.view(bool)
     winding = marks[0].copy()

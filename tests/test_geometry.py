@@ -400,6 +400,28 @@ def test_bev_heading_points_up_and_left_is_left():
     assert turned[8:12, 30:34].all() and turned[30:34, 44:48].all() and turned.sum() == 32
 
 
+def test_batched_calls_equal_one_env_at_a_time():
+    # The batch is one array program; N = 1 takes other code paths (a cumulative sum in the raster,
+    # fewer compacted edges in the lidar), so the two must agree exactly.
+    rng = np.random.default_rng(15)
+    n_envs = 40
+    obstacles = rectangles(rng, n_envs * 10, spread=8.0).reshape(n_envs, 10, 4, 2)
+    mask = rng.uniform(size=(n_envs, 10)) < 0.8
+    poses = random_poses(rng, n_envs * 6, spread=6.0).reshape(n_envs, 6, 3)
+    footprints = PAPER_SUV.footprint(poses)
+    offset = PAPER_SUV.centre_offset
+    bev = rasterize_bev(poses[:, 0], obstacles, mask, origin_offset=offset)
+    lidar = cast_lidar(poses[:, 0], obstacles, mask, origin_offset=offset)
+    collide = footprints_collide(footprints, obstacles, mask)
+    for env in range(n_envs):
+        one = slice(env, env + 1)
+        args = (obstacles[one], mask[one])
+        np.testing.assert_array_equal(bev[one], rasterize_bev(poses[one, 0], *args, origin_offset=offset))
+        np.testing.assert_array_equal(lidar[one], cast_lidar(poses[one, 0], *args, origin_offset=offset))
+        np.testing.assert_array_equal(collide[one], footprints_collide(footprints[one], *args))
+    assert 0.05 < bev.mean() < 0.5 and 0.05 < collide.mean() < 0.95
+
+
 @pytest.mark.parametrize(
     "kwargs, message",
     [
