@@ -172,8 +172,7 @@ def test_footprints_hit_agrees_with_shapely():
     lx, ly = local[:, 0] * sizes[..., :1], local[:, 1] * sizes[..., 1:]
     quads = np.stack([centres[..., :1] + c * lx - s * ly, centres[..., 1:] + s * lx + c * ly], -1)
     mask = rng.uniform(size=(n, 3)) < 0.8
-    boxes = np.concatenate([quads.min(-2), quads.max(-2)], -1)
-    got = footprints_hit(fp, quads, boxes, mask)[:, 0]
+    got = footprints_hit(fp, quads, mask)[:, 0]
     ref = np.array(
         [
             any(Polygon(fp[i, 0]).intersects(Polygon(quads[i, m])) for m in range(3) if mask[i, m])
@@ -265,9 +264,7 @@ def test_expansion_reaches_the_slot_exactly_when_a_free_path_exists():
         core = ParkingCore([scene], len(poses), PAPER_SUV, config)
         core.reset(np.arange(len(poses)), np.zeros(len(poses), dtype=int))
         fp = PAPER_SUV.footprint(poses)[:, None]
-        free = ~footprints_hit(
-            fp, core.scene_obstacles[core.scene], core.scene_boxes[core.scene], core.scene_mask[core.scene]
-        )[:, 0]
+        free = ~footprints_hit(fp, core.scene_obstacles[core.scene], core.scene_mask[core.scene])[:, 0]
         free &= (fp[:, 0, :, 0].min(-1) > scene.bounds[0]) & (fp[:, 0, :, 0].max(-1) < scene.bounds[2])
         free &= (fp[:, 0, :, 1].min(-1) > scene.bounds[1]) & (fp[:, 0, :, 1].max(-1) < scene.bounds[3])
         rows = np.flatnonzero(free)[:40]
