@@ -61,6 +61,7 @@ __all__ = [
     "PAPER_SUV_REAR_AXLE_RADIUS",
     "Vehicle",
     "arc_poses",
+    "body_ray_lengths",
     "point_travel_per_metre",
     "rear_axle_radius_from_curb_radius",
     "step_poses",
@@ -170,6 +171,32 @@ class Vehicle:
         poses = _as_poses(poses, "poses")
         offset = self.centre_offset  # [m] along the heading
         return poses[..., :2] + offset * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)
+
+
+def body_ray_lengths(vehicle: Vehicle, n_rays: int = 36, origin_offset: float | None = None) -> np.ndarray:
+    """Distance (n_rays,) [m] from the sensor to the car's own body edge along each lidar ray of
+    :func:`drip_lite.geometry.cast_lidar` (ray j at heading + 2 pi j / n_rays, counter-clockwise).
+
+    The sensor sits ``origin_offset`` [m] ahead of the rear axle (default: the rectangle's centre,
+    ``vehicle.centre_offset``) and must lie inside the body. Subtracting these lengths from a lidar
+    scan gives the clearance between the body and the obstacles, the form in which HOPE feeds its
+    lidar to the policy. Each ray leaves the rectangle through the nearer of the two slab walls it
+    heads for: t = min((x_wall - x0) / cos, (y_wall - y0) / sin).
+    """
+    if isinstance(n_rays, bool) or not isinstance(n_rays, int | np.integer) or n_rays < 1:
+        raise ValueError(f"n_rays is {n_rays!r}; expected a positive integer")
+    offset = vehicle.centre_offset if origin_offset is None else float(origin_offset)
+    rear, front = -vehicle.rear_overhang, vehicle.wheelbase + vehicle.front_overhang  # [m] body frame
+    if not (rear < offset < front):
+        raise ValueError(
+            f"origin_offset is {offset!r} m; expected a sensor inside the body ({rear}, {front})"
+        )
+    angles = 2 * np.pi * np.arange(n_rays) / n_rays
+    cos, sin = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore"):
+        along = np.where(cos > 0, (front - offset) / cos, np.where(cos < 0, (rear - offset) / cos, np.inf))
+        across = np.where(sin != 0, (vehicle.width / 2) / np.abs(sin), np.inf)
+    return np.minimum(along, across)
 
 
 def rear_axle_radius_from_curb_radius(curb_radius: float, wheelbase: float, track_width: float) -> float:

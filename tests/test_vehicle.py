@@ -14,6 +14,7 @@ from drip_lite.vehicle import (
     PAPER_SUV_REAR_AXLE_RADIUS,
     Vehicle,
     arc_poses,
+    body_ray_lengths,
     point_travel_per_metre,
     rear_axle_radius_from_curb_radius,
     step_poses,
@@ -262,3 +263,18 @@ def test_substeps_for_refuses_a_non_positive_bound():
     with pytest.raises(ValueError, match="max_point_travel"):
         substeps_for(1.0, 0.0, PAPER_SUV, 0.0)
     assert substeps_for(np.array([0.0, 1.0]), 0.0, PAPER_SUV, 0.25).tolist() == [1, 4]
+
+
+@pytest.mark.parametrize("offset", [None, 0.0, -0.5])
+def test_body_ray_lengths_reach_the_body_edge(offset):
+    vehicle = PAPER_SUV
+    lengths = body_ray_lengths(vehicle, 36, offset)
+    x0 = vehicle.centre_offset if offset is None else offset
+    body = shapely.Polygon(vehicle.footprint(np.zeros(3))).exterior
+    for j, length in enumerate(lengths):
+        a = 2 * np.pi * j / 36
+        ray = shapely.LineString([(x0, 0.0), (x0 + 10 * np.cos(a), 10 * np.sin(a))])
+        assert length == pytest.approx(shapely.Point(x0, 0.0).distance(ray.intersection(body)), abs=1e-12)
+    assert lengths[0] == pytest.approx(vehicle.length - vehicle.rear_overhang - x0)
+    with pytest.raises(ValueError, match="inside the body"):
+        body_ray_lengths(vehicle, 36, origin_offset=5.0)
