@@ -46,7 +46,6 @@ import numpy as np
 __all__ = [
     "BEV_RESOLUTION",
     "BEV_SHAPE",
-    "LIDAR_GRAZE",
     "LIDAR_MAX_RANGE",
     "LIDAR_RAYS",
     "TOUCH_TOLERANCE",
@@ -76,6 +75,7 @@ BEV_RESOLUTION = 0.25
 
 _NEXT = [1, 2, 3, 0]
 """index of vertex k + 1 around a quad; one fancy index is cheaper than np.roll on small arrays"""
+_NEXT_ARRAY = np.array(_NEXT)
 
 
 # --- input checks ---------------------------------------------------------------------------------
@@ -200,14 +200,21 @@ def _bounding_circles(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centres, np.sqrt((offsets**2).sum(-1).max(-1))
 
 
+def _min4(values: np.ndarray) -> np.ndarray:
+    """Minimum over a last axis of length 4; numpy's reduction over so short an axis is several times
+    slower than three elementwise minimums."""
+    return np.minimum(np.minimum(values[..., 0], values[..., 1]), np.minimum(values[..., 2], values[..., 3]))
+
+
+def _max4(values: np.ndarray) -> np.ndarray:
+    """Maximum over a last axis of length 4 (see :func:`_min4`)."""
+    return np.maximum(np.maximum(values[..., 0], values[..., 1]), np.maximum(values[..., 2], values[..., 3]))
+
+
 def _boxes(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Axis-aligned bounding boxes (x_min, y_min, x_max, y_max), each (...), of quads (..., 4, 2)."""
     x, y = quads[..., 0], quads[..., 1]
-    x_min = np.minimum(np.minimum(x[..., 0], x[..., 1]), np.minimum(x[..., 2], x[..., 3]))
-    x_max = np.maximum(np.maximum(x[..., 0], x[..., 1]), np.maximum(x[..., 2], x[..., 3]))
-    y_min = np.minimum(np.minimum(y[..., 0], y[..., 1]), np.minimum(y[..., 2], y[..., 3]))
-    y_max = np.maximum(np.maximum(y[..., 0], y[..., 1]), np.maximum(y[..., 2], y[..., 3]))
-    return x_min, y_min, x_max, y_max
+    return _min4(x), _min4(y), _max4(x), _max4(y)
 
 
 def _vertex_rows(quads: np.ndarray) -> np.ndarray:
@@ -421,23 +428,6 @@ def convex_overlap_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 # --- lidar ----------------------------------------------------------------------------------------
 
 
-LIDAR_GRAZE = 1e-5
-"""[m] a ray passing this close to an obstacle corner counts as hitting it; covers the float32 rounding
-of the ray-edge test (about 1e-7 x 20 m), so no ray slips between two edges that share a corner"""
-
-
-def _compact_columns(keep: np.ndarray, fields: np.ndarray) -> np.ndarray:
-    """Per row of ``keep (N, E)``, the kept entries of each of ``fields (F, N, E)`` moved to the front
-    and cut to the largest kept count E' in the batch, returned as (F, E', N) with zeros where a row
-    has fewer entries (one scatter for all fields)."""
-    rank = np.cumsum(keep, axis=1) - 1  # position of each kept entry in its row
-    width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
-    rows, cols = np.nonzero(keep)
-    packed = np.zeros((fields.shape[0], width, keep.shape[0]), dtype=fields.dtype)
-    packed[:, rank[rows, cols], rows] = fields[:, rows, cols]
-    return packed
-
-
 def cast_lidar(
     poses: np.ndarray,
     obstacles: np.ndarray,
@@ -452,16 +442,15 @@ def cast_lidar(
     ``vehicle.centre_offset`` for the car's centre) at heading + 2 pi j / n_rays: ray 0 looks straight
     ahead, the rays go counter-clockwise (ray n_rays/4 looks left). Each reading is the distance from
     the sensor to the first obstacle point on the ray, or ``max_range`` when none is nearer; a sensor
-    inside an obstacle (boundary included) reads 0 on every ray. A ray passing within
-    ``LIDAR_GRAZE`` = 10 um of a corner counts as touching it.
+    inside an obstacle (boundary included) reads 0 on every ray.
 
-    Seen from outside a convex obstacle, a ray first meets one of the edges facing the sensor, so the
-    others (about half) and every obstacle whose bounding box is out of range are dropped before the
-    ray-edge products. With p an edge start relative to the sensor, e the edge vector, d the ray
-    direction and o(e) = (e_y, -e_x) the outward normal of a counter-clockwise edge, o + t d = p + u e
-    solves to t = (p x e) / (d . o(e)), u = (p x d) / (d . o(e)); a facing edge (p x e <= 0) is hit when
-    d . o(e) < 0 and 0 <= u <= 1, and then t >= 0. The products over (edge, ray, env) run in float32
-    with envs on the fast axis; the geometry before them is float64.
+    No ray is tested against an edge it cannot hit. Seen from outside a convex obstacle, a ray first
+    meets one of the edges facing the sensor, and a facing edge from p to q is met exactly by the rays
+    whose direction lies in the angle (less than pi) that the edge subtends, from the direction of q
+    counter-clockwise to that of p. So each facing edge of an obstacle within range yields the index
+    range of the rays it meets, (edge, ray) pairs are enumerated from those ranges, and each pair's
+    distance along the ray to the edge line, t = (p x e) / (d x e), is folded into the reading with
+    a scatter-minimum. Neighbouring edges share the vertex angle, so no ray slips between them.
     """
     poses = _as_poses(poses)
     if isinstance(n_rays, bool) or not isinstance(n_rays, int | np.integer) or n_rays < 1:
@@ -472,45 +461,56 @@ def cast_lidar(
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
     origins = _sensor_origins(poses, origin_offset)  # (N, 2)
 
-    starts = obstacles - origins[:, None, None, :]  # (N, M, 4, 2) edge starts relative to the sensor [m]
-    edges = obstacles[..., _NEXT, :] - obstacles  # (N, M, 4, 2)
+    x = obstacles[..., 0] - origins[:, 0, None, None]  # (N, M, 4) vertices relative to the sensor [m]
+    y = obstacles[..., 1] - origins[:, 1, None, None]
+    x_next, y_next = x[..., _NEXT], y[..., _NEXT]
     # Orientation +1 counter-clockwise, -1 clockwise: multiplying by it makes every quad read as CCW.
     # A zero-area quad (a segment) counts as CCW: its edges run both ways, so one of them faces the sensor.
     area = _signed_area(obstacles)  # (N, M)
-    orientation = np.where(area < 0, -1.0, 1.0)[..., None]  # (N, M, 1)
-    start_x_edge = orientation * (
-        starts[..., 0] * edges[..., 1] - starts[..., 1] * edges[..., 0]
-    )  # (N, M, 4)
+    orientation = np.where(area < 0, -1.0, 1.0)  # (N, M)
+    # p x e = p x (q - p) = p x q for an edge p -> q relative to the sensor; < 0: the sensor is right of it
+    start_x_edge = orientation[..., None] * (x * y_next - y * x_next)  # (N, M, 4), as if CCW
     # The sensor is inside a (CCW) convex quad when it is left of, or on, every edge line.
-    inside = ((start_x_edge >= 0).all(-1) & (area != 0) & mask).any(-1)  # (N,)
-    x_min, y_min, x_max, y_max = _boxes(starts)  # (N, M) boxes relative to the sensor
-    box_gap_x = np.maximum(np.maximum(x_min, -x_max), 0.0)
-    box_gap_y = np.maximum(np.maximum(y_min, -y_max), 0.0)
-    in_range = box_gap_x**2 + box_gap_y**2 <= max_range**2  # (N, M)
-    keep = (start_x_edge <= 0) & (mask & in_range)[..., None]  # facing: the sensor is not left of the edge
-    fields = np.stack(
-        [orientation * starts[..., 0], orientation * starts[..., 1], orientation * edges[..., 0]]
-        + [orientation * edges[..., 1], start_x_edge]
-    ).reshape(5, n_envs, -1)
-    # (E', N) each, float32 from here; the zero padding has e = 0, so d . o(e) = 0: never a hit
-    px, py, ex, ey, sx = _compact_columns(keep.reshape(n_envs, -1), fields).astype(np.float32)[:, :, None, :]
+    left_of = start_x_edge >= 0
+    inside = (left_of[..., 0] & left_of[..., 1] & left_of[..., 2] & left_of[..., 3] & (area != 0) & mask).any(
+        -1
+    )
+    box_gap_x = np.maximum(np.maximum(_min4(x), -_max4(x)), 0.0)  # (N, M) box distance to the sensor
+    box_gap_y = np.maximum(np.maximum(_min4(y), -_max4(y)), 0.0)
+    in_range = box_gap_x**2 + box_gap_y**2 <= max_range**2
+    # Facing: the sensor strictly right of the (CCW) edge line; an edge seen end-on adds nothing that
+    # its neighbours do not.
+    facing = (start_x_edge < 0) & (mask & in_range)[..., None]  # (N, M, 4)
 
-    f32 = np.float32
-    # ray directions by the angle-sum formulas: two trig calls per env instead of two per ray
-    ray_angles = (2 * np.pi / n_rays) * np.arange(n_rays)[:, None]  # (R, 1) [rad] from the heading
-    cos_h, sin_h = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    cos_r, sin_r = np.cos(ray_angles), np.sin(ray_angles)
-    dx = (cos_h * cos_r - sin_h * sin_r).astype(f32)[None]  # (1, R, N)
-    dy = (sin_h * cos_r + cos_h * sin_r).astype(f32)[None]
-    facing = dx * ey - dy * ex  # d . o(e), (E', R, N)
-    along = dy * px - dx * py  # p x d = u (d . o(e))
-    graze = f32(LIDAR_GRAZE)
-    miss = (facing >= 0) | (along > graze) | (along < facing - graze)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = sx / facing  # [m]; inf or nan only where missed
-    # fmax ignores the nan of a missed 0 / 0; a missed ray gets at least 2 max_range, then min over edges.
-    distance = np.fmax(t, miss * f32(2 * max_range)).min(axis=0).T  # (N, R)
-    distance = np.where(inside[:, None], f32(0.0), np.minimum(distance, f32(max_range)))
+    env, obstacle, edge = np.nonzero(facing)
+    flat = np.flatnonzero(facing)
+    ccw = orientation[env, obstacle] > 0
+    # the facing edge as if counter-clockwise, from p to q
+    px = np.where(ccw, x.ravel()[flat], x_next.ravel()[flat])
+    py = np.where(ccw, y.ravel()[flat], y_next.ravel()[flat])
+    qx = np.where(ccw, x_next.ravel()[flat], x.ravel()[flat])
+    qy = np.where(ccw, y_next.ravel()[flat], y.ravel()[flat])
+    step = 2 * np.pi / n_rays  # [rad] between rays
+    angle_q = np.arctan2(qy, qx)
+    from_q = np.mod(angle_q - poses[env, 2], 2 * np.pi) / step  # ray coordinate of q's direction
+    span = np.mod(np.arctan2(py, px) - angle_q, 2 * np.pi) / step  # rays from q round to p, < n_rays / 2
+    first = np.ceil(from_q - 1e-9)  # the 1e-9 ray-steps make neighbours share a ray through their vertex
+    count = (np.floor(from_q + span + 1e-9) - first + 1).clip(min=0).astype(np.int64)
+    # (edge, ray) pairs: ray index first + k for k < count, modulo n_rays
+    pair = np.repeat(np.arange(env.size), count)
+    ray = (first - (np.cumsum(count) - count))[pair] + np.arange(pair.size)
+    slot = env[pair] * n_rays + ray.astype(np.int64) % n_rays  # (env, ray) reading it folds into
+    # ray directions by the angle-sum formulas: two trig calls per env, a gather per pair
+    ray_angles = step * np.arange(n_rays)
+    cos_h, sin_h = np.cos(poses[:, 2, None]), np.sin(poses[:, 2, None])
+    cos_d = (cos_h * np.cos(ray_angles) - sin_h * np.sin(ray_angles)).ravel()[slot]
+    sin_d = (sin_h * np.cos(ray_angles) + cos_h * np.sin(ray_angles)).ravel()[slot]
+    cross_d_e = cos_d * (qy - py)[pair] - sin_d * (qx - px)[pair]  # d x e < 0 on a facing edge
+    t = start_x_edge.ravel()[flat][pair] / cross_d_e  # [m] along the ray to the edge line, >= 0
+    distance = np.full(n_envs * n_rays, float(max_range))
+    np.minimum.at(distance, slot, t)
+    distance = distance.reshape(n_envs, n_rays)
+    distance[inside] = 0.0
     return distance.astype(np.float32)
 
 
