@@ -9,7 +9,8 @@ Prints, measured in one run on the same random poses (R = 2.5 m, both poses unif
 - the reference, rsplan (pure Python, one query at a time; timed on up to 2000 of the N poses,
   since its cost per query does not depend on N), and the ratios,
 - how many of the compared poses disagree with the reference by more than 1e-9 m,
-- single-query latency of shortest_length / shortest_path / all_paths, and sample throughput.
+- single-query latency of shortest_length / shortest_path / all_paths, the batched
+  candidates() throughput, and sample throughput.
 Each figure is the best of several repeats (timing noise on a shared machine only adds time).
 """
 
@@ -154,6 +155,16 @@ def main() -> None:
         ("all_paths", lambda: rs.all_paths(*next(q), RADIUS)),
     ):
         print(f"  {name:<38} {best_time(fn, repeats) * 1e6:8.1f} us")
+
+    # candidates: every evaluation for a batch, as the environment's expansion uses it
+    n = 4096
+    start, goal = random_poses(rng, n), random_poses(rng, n)
+    t_c = best_time(lambda: rs.candidates(start, goal, RADIUS), repeats)
+    x, y, phi = rs._normalise(start, goal, RADIUS)
+    t_cn = best_time(lambda: rs._candidates_numpy(x, y, phi), max(2, repeats // 2))
+    print()
+    print(f"candidates (all 44 evaluations, unpruned), N = {n}")
+    print(f"  drip_lite (numba) {rate(n, t_c)}   numpy version {rate(n, t_cn)}   ratio {t_cn / t_c:.1f}x")
 
     # sample: poses every 0.1 m along shortest paths
     step = 0.1  # [m]

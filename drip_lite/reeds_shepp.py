@@ -6,6 +6,28 @@ radius R is one of 48 *words* built from arcs C ∈ {L, R} of radius R and strai
 with at most two gear changes ("|" marks a cusp). The DRIP paper uses them for the analytic
 expansion (Sec. V-A) and for the one-gear-change test of the case-study figure (b-1).
 
+API
+---
+- ``shortest_length(start, goal, R, max_gear_changes=None)``: batched lengths [m] over (..., 3)
+  poses, one compiled loop (numba); ``np.inf`` where no word meets a gear-change limit.
+- ``shortest_path(start, goal, R, max_gear_changes=None)``: one ``Path`` (or None under a limit
+  that no word meets; the case-study figure of the paper uses ``max_gear_changes=1``).
+- ``all_paths(start, goal, R)``: every valid word as a ``Path``, shortest first.
+- ``candidates(start, goal, R)``: the batched, array form of all_paths (segments, kinds, valid).
+- ``sample(path, start, step)``: poses (N, 3) along a path, at most ``step`` metres apart.
+- ``Path(segments, radius)``: ``.length`` [m], ``.gear_changes``, ``.word``, ``.end(start)``.
+
+Choices the paper leaves open
+-----------------------------
+- A gear-change limit selects among the 48 words with R&S's arc ranges, not among all paths
+  with that many cusps. Cusps per word: CSC 0; CC|C, C|CC, CCu|CuC, C|C(π/2)SC, CSC(π/2)|C 1;
+  C|C|C, C|CuCu|C, C|C(π/2)SC(π/2)|C 2 (fewer where a reversing arc has length 0). So with
+  ``max_gear_changes=0`` only CSC words qualify (a forward-only Dubins CCC path is not an R&S
+  word) and some poses have no answer.
+- Segments shorter than EPS·R are dropped from a Path; words that then drive the same segments
+  are listed once by all_paths. Ties in length go to fewer gear changes, then fewer segments.
+- ``sample`` cuts each segment into equal pieces, so joints and cusps are always samples.
+
 Conventions (used everywhere in this module)
 --------------------------------------------
 - A pose is ``(x, y, θ)`` in metres and radians, θ measured counter-clockwise from +x.
@@ -18,7 +40,8 @@ Conventions (used everywhere in this module)
 
 The 48 words and where they come from
 -------------------------------------
-Nine base formulas of R&S Sec. 8 give a base word; three symmetries of R&S Sec. 7 give the rest:
+The formulas 8.1-8.4 and 8.7-8.11 of R&S Sec. 8 (eight functions below; 8.3 and 8.4 share one)
+give a base word each; three symmetries of R&S Sec. 7 give the rest:
 
 - *timeflip* ``(x, y, φ) -> (-x, y, -φ)``: drive the word in the opposite gear (all signs flip),
 - *reflect* ``(x, y, φ) -> (x, -y, -φ)``: mirror the word (L <-> R),

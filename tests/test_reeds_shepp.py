@@ -246,6 +246,17 @@ def test_length_is_bounded_below_by_distance_and_turn():
     assert np.all(length >= r * turn - 1e-9)
 
 
+def test_headings_are_taken_modulo_two_pi():
+    rng = np.random.default_rng(SEED)
+    start, goal = random_poses(rng, 500), random_poses(rng, 500)
+    base = rs.shortest_length(start, goal, 2.0)
+    for k in (1, -1, 3, 50):
+        turned_start, turned_goal = start.copy(), goal.copy()
+        turned_start[:, 2] += 2 * math.pi * k
+        turned_goal[:, 2] -= 2 * math.pi * (k + 1)
+        np.testing.assert_allclose(rs.shortest_length(turned_start, turned_goal, 2.0), base, atol=1e-9)
+
+
 def test_batched_shapes_broadcast():
     rng = np.random.default_rng(SEED)
     goals = random_poses(rng, 12).reshape(3, 4, 3)
