@@ -105,6 +105,17 @@ def main() -> None:
     if steps:
         print(f"  planner steps when successful: median {np.median(steps):.0f}, max {max(steps)}")
 
+    t0 = time.perf_counter()
+    hard = [i for i in picked if scenes[i].level == "hard"]
+    wide = [search_plan(scenes[i], beam=128, step_fractions=(1.0, 0.5, 0.25), seed=args.seed) for i in hard]
+    took = time.perf_counter() - t0
+    for kind in ("bay", "parallel"):
+        won = [w["success"] for i, w in zip(hard, wide, strict=True) if scenes[i].kind == kind]
+        print(
+            f"  wider search (beam 128, steps 1 / 0.5 / 0.25 s_max), hard {kind}: {sum(won)}/{len(won)}"
+            f" ({took:.0f} s for both)"
+        )
+
     print(
         "HOPE's parallel figures with the paper's car (rear-axle radius "
         f"{PAPER_SUV.min_turning_radius:.2f} m):"

@@ -321,6 +321,8 @@ class ParkingCore:
         ``reach`` [m]), compacted to the largest count in the batch (fewer edges for lidar and BEV);
         ``with_outside`` adds the four quads that cover everything outside the map."""
         m_all = self.scene_view_obstacles.shape[1] if with_outside else self.scene_obstacles.shape[1]
+        if len(idx) <= 16:  # compaction pays only for large batches
+            return self.scene_view_obstacles[idx, :m_all], self.scene_view_mask[idx, :m_all]
         sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
         centres, radii = self.view_centres[idx, :m_all], self.view_radii[idx, :m_all]
         gap = np.hypot(*(centres - sensor[:, None]).transpose(2, 0, 1)) - radii
@@ -437,7 +439,7 @@ class ParkingCore:
                     self.used_expansion[ok] = True
         status[(status == RUNNING) & (self.steps >= c.max_steps)] = TIMEOUT
         self.status = status
-        # 5. reward
+        # 4. reward
         r = c.reward
         dist = self._distance(self.pose, goal)
         overlap = self._overlap(self.pose, goal)
