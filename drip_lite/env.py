@@ -131,17 +131,12 @@ def outside_bounds(footprints: np.ndarray, bounds: np.ndarray) -> np.ndarray:
 def rs_candidates(
     start: np.ndarray, goal: np.ndarray, radius: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """All Reeds-Shepp candidates from start (B, 3) to goal (B, 3), batched.
+    """All Reeds-Shepp candidates from start (B, 3) to goal (B, 3), batched (:func:`reeds_shepp.candidates`).
 
     Returns segment lengths (B, 44, 5) [m] signed (negative = reverse), kinds (44, 5) int in
-    ``reeds_shepp.KINDS`` order, valid (B, 44). Uses the RS module's batched kernel (issue 3).
+    ``reeds_shepp.KINDS`` order, valid (B, 44).
     """
-    x, y, phi = reeds_shepp._normalise(start, goal, radius)
-    segs, valid = reeds_shepp._candidates_numpy(x.reshape(-1), y.reshape(-1), phi.reshape(-1))
-    kinds = np.array(
-        [list(ev.kinds) + [reeds_shepp._S] * (5 - len(ev.kinds)) for ev in reeds_shepp.EVALUATIONS]
-    )
-    return segs * radius, kinds, valid
+    return reeds_shepp.candidates(start, goal, radius)
 
 
 def _segment_sign(s: np.ndarray) -> np.ndarray:
@@ -203,10 +198,13 @@ def sample_paths(
     return _advance(pose0, np.take_along_axis(kinds, seg, axis=1), signed, radius)
 
 
+_KIND_L, _KIND_R = reeds_shepp.KINDS.index("L"), reeds_shepp.KINDS.index("R")
+
+
 def _advance(pose: np.ndarray, kind: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray:
     """Poses after signed arc length s [m] of segment kind (0 L, 1 R, 2 S; reeds_shepp.KINDS)."""
     x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
-    turn = np.where(kind == reeds_shepp._L, 1.0, np.where(kind == reeds_shepp._R, -1.0, 0.0))
+    turn = np.where(kind == _KIND_L, 1.0, np.where(kind == _KIND_R, -1.0, 0.0))
     straight = turn == 0.0
     th1 = th + turn * s / radius
     safe = np.where(straight, 1.0, turn)
