@@ -598,21 +598,28 @@ def rasterize_bev(
     count = np.where(in_view, last - first + 1, 0).clip(min=0).astype(np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = (r1 - r0) / (c1 - c0)  # rows per column; only edges with c1 != c0 have entries
-    env = np.arange(r0.size) // (4 * n_obstacles)
-    shift = first - (
-        np.cumsum(count) - count
-    )  # entry k (counted over all edges) of an edge: column k + shift
-    # Per edge, what its entries need, repeated once per entry in one pass: with k the entry's running
-    # index, its column is k + shift, its crossing row r0 + (k + shift - c0) slope, and its cell in the
-    # (row, env, column) difference array row (N W) + (env W + shift) + k.
-    table = np.stack(
-        [r0, shift - c0, slope, env * width + shift, -np.sign(c1 - c0) * orientation.repeat(4)], -1
-    )
-    start_row, offset, slope_, base, weight = np.repeat(table, count, axis=0).T
-    k = np.arange(start_row.size, dtype=np.float64)
-    row = np.clip(np.ceil(start_row + (k + offset) * slope_), 0, height)  # first cell centre at or below
+    live = np.flatnonzero(count)  # edges with at least one crossing
+    count = count[live]
+    env = live // (4 * n_obstacles)
+    # entry k (a running index over all entries) of an edge lies in column k + shift
+    shift = first[live] - (np.cumsum(count) - count)
+    # Per edge, what its entries need, repeated once per entry in one pass: entry k crosses row
+    # r0 + (k + shift - c0) slope and lands in cell row (N W) + (env W + shift) + k of the
+    # (row, env, column) difference array, with weight +1 (upper edge) or -1 (lower edge).
+    weight = (-np.sign(c1 - c0) * orientation.repeat(4))[live]
+    r0, slope = r0[live], slope[live]
+    table = np.stack([r0 + (shift - c0[live]) * slope, slope, env * width + shift, weight], -1)
+    row_at_zero, slope_, base, weight = np.repeat(table, count, axis=0).T
+    k = np.arange(row_at_zero.size, dtype=np.float64)
+    cell = k * slope_  # in place from here: one T-sized buffer instead of a fresh one per operation
+    cell += row_at_zero
+    np.ceil(cell, out=cell)
+    np.clip(cell, 0, height, out=cell)  # first cell centre at or below the crossing
+    cell *= n_envs * width
+    cell += base
+    cell += k
     marks = np.zeros((height + 1) * n_envs * width, dtype=np.int16)
-    np.add.at(marks, (row * (n_envs * width) + base + k).astype(np.int64), weight.astype(np.int16))
+    np.add.at(marks, cell.astype(np.int64), weight.astype(np.int16))
     marks = marks.reshape(height + 1, n_envs, width)
     if n_envs * width <= 2048:  # few envs: one cumulative sum beats a Python loop over the rows
         winding = np.cumsum(marks[:height], axis=0, dtype=np.int16)
