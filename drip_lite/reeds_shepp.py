@@ -848,8 +848,8 @@ class Path:
 
     @property
     def gear_changes(self) -> int:
-        """Number of cusps: sign changes between consecutive segments."""
-        signs = [s > 0 for _, s in self.segments]
+        """Number of cusps: sign changes between consecutive segments (zero-length ones skipped)."""
+        signs = [s > 0 for _, s in self.segments if s != 0.0]
         return sum(a != b for a, b in zip(signs, signs[1:], strict=False))
 
     @property

@@ -290,6 +290,14 @@ def test_gear_changes_counts_cusps():
     assert rs.Path((("L", 1.0), ("R", -1.0), ("L", 1.0)), 1.0).gear_changes == 2
     assert rs.Path((("L", -1.0), ("R", -1.0), ("S", 3.0)), 1.0).gear_changes == 1
     assert rs.Path((), 1.0).gear_changes == 0
+    assert rs.Path((("L", 1.0), ("S", 0.0), ("R", 1.0)), 1.0).gear_changes == 0
+
+
+def test_straight_ahead_and_behind_is_a_straight_segment():
+    for x in (0.3, 4.0, -2.5):
+        path = rs.shortest_path((1.0, 1.0, 0.5), (1.0 + x * math.cos(0.5), 1.0 + x * math.sin(0.5), 0.5), 2.0)
+        assert path.length == pytest.approx(abs(x), abs=1e-12)
+        assert path.segments == (("S", pytest.approx(x, abs=1e-12)),)
 
 
 def test_every_pose_has_a_path_with_two_gear_changes_at_most():
