@@ -328,9 +328,10 @@ def _candidates_numpy(x: np.ndarray, y: np.ndarray, phi: np.ndarray) -> tuple[np
 # computed once and only where a word can still beat the best one found so far.
 #
 # Why numba: the numpy version above runs every formula on every pose (44 evaluations, ~20 array
-# passes each, most of them atan2/asin/acos); it reaches ~60k poses/s, far from the 1M/s the
-# environment needs, and a single query costs ~1.6 ms of numpy call overhead. A scalar loop can
-# skip work per pose, which array code cannot:
+# passes each, most of them atan2/asin/acos); it reaches ~0.1M poses/s, far from the 1M/s the
+# environment needs, and a single query costs ~1 ms of numpy call overhead (numbers from
+# benchmarks/reeds_shepp.py, which prints both versions). A scalar loop can skip work per pose,
+# which array code cannot:
 #
 # 1. Shared polar coordinates. Every formula sees the goal through one of two circle-centre
 #    differences, "minus" (x - sin φ, y - 1 + cos φ) and "plus" (x + sin φ, y - 1 - cos φ). Under
