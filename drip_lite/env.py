@@ -139,6 +139,20 @@ def rs_candidates(
     return reeds_shepp.candidates(start, goal, radius)
 
 
+def reaches_goal(
+    start: np.ndarray, goal: np.ndarray, segs: np.ndarray, kinds: np.ndarray, radius: float, tol: float = 1e-6
+) -> np.ndarray:
+    """(B, C) bool: driving candidate segs (B, C, 5) with kinds (C, 5) from start (B, 3) ends within ``tol``
+    [m, rad] of goal (B, 3). The expansion puts the car exactly on the goal, so it only trusts paths that
+    get there; a disagreement would be a Reeds-Shepp bug, and this keeps it from becoming a fake success."""
+    pose = np.broadcast_to(start[:, None, :], segs.shape[:-1] + (3,))
+    kinds = np.broadcast_to(kinds, segs.shape)
+    for k in range(segs.shape[-1]):
+        pose = _advance(pose, kinds[..., k], segs[..., k], radius)
+    err = np.hypot(pose[..., 0] - goal[:, None, 0], pose[..., 1] - goal[:, None, 1])
+    return (err <= tol) & (np.abs(wrap_angle(pose[..., 2] - goal[:, None, 2])) <= tol)
+
+
 def _segment_sign(s: np.ndarray) -> np.ndarray:
     return np.where(s > 1e-9, 1, np.where(s < -1e-9, -1, 0))
 
@@ -469,6 +483,7 @@ class ParkingCore:
         idx = self.scene[envs]
         start, goal = self.pose[envs], self.scene_goal[idx]
         segs, kinds, valid = rs_candidates(start, goal, self.radius)  # (K, 44, 5), (44, 5), (K, 44)
+        valid &= reaches_goal(start, goal, segs, kinds, self.radius)  # a guard: the car must end on the goal
         length = np.where(valid, np.abs(segs).sum(-1), np.inf)
         order = np.argsort(length, axis=1, kind="stable")
         length = np.take_along_axis(length, order, 1)
@@ -1019,6 +1034,7 @@ def remaining_rs_length(
     core = ParkingCore([scene], 1, vehicle, config, analytic_expansion=False)
     goal = np.broadcast_to(scene.goal, poses.shape)
     segs, kinds, valid = rs_candidates(poses, goal, core.radius)
+    valid &= reaches_goal(poses, goal, segs, kinds, core.radius)
     if max_gear_changes is not None:
         valid &= gear_changes_of(segs) <= max_gear_changes
     length = np.where(valid, np.abs(segs).sum(-1), np.inf)

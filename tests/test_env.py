@@ -339,3 +339,29 @@ def test_lidar_and_bev_agree_with_shapely(scenes):
         occupied = shapely.intersects(pts, shapely.union_all([Polygon(q) for q in s.obstacles]))
         occupied |= ~shapely.intersects(pts, box(*s.bounds))
         assert np.mean(occupied.reshape(32, 32) == obs["bev"][i].astype(bool)) > 0.995
+
+
+def test_expansion_refuses_a_path_that_does_not_end_on_the_goal(scenes, monkeypatch):
+    """If the Reeds-Shepp module handed over segments that end elsewhere, the expansion must not call it a
+    success (the car would jump onto the goal)."""
+    import drip_lite.env as env_module
+
+    scene = next(s for s in scenes if s.kind == "bay")
+    heading = np.array([np.cos(scene.goal[2]), np.sin(scene.goal[2]), 0.0])
+    in_front = scene.goal + 3.0 * heading  # 3 m straight out of the slot: reversing in is free
+    core = ParkingCore([scene], 1)
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = in_front
+    assert (core.expand(np.array([0])) >= 0).all()  # the true paths work
+
+    real = env_module.rs_candidates
+
+    def overshooting(start, goal, radius):
+        segs, kinds, valid = real(start, goal, radius)
+        return segs * 1.01, kinds, valid  # every path drives 1 % too far
+
+    monkeypatch.setattr(env_module, "rs_candidates", overshooting)
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = in_front
+    assert (core.expand(np.array([0])) == -1).all()
+    np.testing.assert_array_equal(core.pose[0], in_front)
