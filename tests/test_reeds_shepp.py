@@ -179,9 +179,11 @@ def test_consecutive_samples_are_kinematically_feasible(start, goal, r, step):
     chord = np.hypot(*np.diff(poses[:, :2], axis=0).T)
     dtheta = np.abs((np.diff(poses[:, 2]) + math.pi) % (2 * math.pi) - math.pi)
     assert np.all(chord <= step + 1e-9)  # a chord is never longer than its arc
-    assert np.all(dtheta <= step / r + 1e-9)
-    # an arc of turning radius r and heading change dθ has chord 2 r sin(dθ / 2)
-    assert np.all(chord >= 2 * r * np.sin(dtheta / 2) - 1e-9)
+    assert np.all(dtheta <= step / r + 1e-9)  # an arc of radius r turns by arc / r
+    # every step is one motion of the car: straight (dθ = 0), or an arc of radius r whose
+    # chord is 2 r sin(dθ / 2)
+    straight = dtheta < 1e-12
+    assert np.allclose(chord[~straight], 2 * r * np.sin(dtheta[~straight] / 2), rtol=0, atol=1e-9)
 
 
 def test_sample_spacing_matches_the_arc_length():
