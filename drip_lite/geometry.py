@@ -193,13 +193,6 @@ def quads_intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _sat_intersect(a, b).reshape(shape)
 
 
-def _bounding_circles(quads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centre (..., 2) = vertex mean and radius (...) = farthest vertex: a circle holding the quad."""
-    centres = quads.mean(axis=-2)
-    offsets = quads - centres[..., None, :]
-    return centres, np.sqrt((offsets**2).sum(-1).max(-1))
-
-
 def _min4(values: np.ndarray) -> np.ndarray:
     """Minimum over a last axis of length 4; numpy's reduction over so short an axis is several times
     slower than three elementwise minimums."""
@@ -396,7 +389,6 @@ def convex_overlap_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     for k in range(4):
         p, q = b[:, k, None, :], b[:, (k + 1) % 4, None, :]  # (K, 1, 2) clip line p -> q
         edge = q - p
-
         edge_length = np.hypot(edge[..., 0], edge[..., 1])
         edge = edge / np.where(edge_length > 0, edge_length, 1.0)[..., None]
 
@@ -601,18 +593,22 @@ def rasterize_bev(
     live = np.flatnonzero(count)  # edges with at least one crossing
     count = count[live]
     env = live // (4 * n_obstacles)
-    # entry k (a running index over all entries) of an edge lies in column k + shift
-    shift = first[live] - (np.cumsum(count) - count)
-    # Per edge, what its entries need, repeated once per entry in one pass: entry k crosses row
-    # r0 + (k + shift - c0) slope and lands in cell row (N W) + (env W + shift) + k of the
-    # (row, env, column) difference array, with weight +1 (upper edge) or -1 (lower edge).
+    start = np.cumsum(count) - count  # running index of each edge's first entry
+    # Per edge, what its entries need, repeated once per entry in one pass. Entry k of an edge (k a
+    # running index over all entries, j = k - start its index along the edge) lies in column
+    # first + j, crosses that column's centre line at row r_first + j slope, and lands in cell
+    # row (N W) + (env W + first - start) + k of the (row, env, column) difference array with
+    # weight +1 (upper edge) or -1 (lower edge). Counting rows from the edge's own first column keeps
+    # the product small: j slope is bounded by the edge's row extent, even for a nearly vertical edge.
     weight = (-np.sign(c1 - c0) * orientation.repeat(4))[live]
-    r0, slope = r0[live], slope[live]
-    table = np.stack([r0 + (shift - c0[live]) * slope, slope, env * width + shift, weight], -1)
-    row_at_zero, slope_, base, weight = np.repeat(table, count, axis=0).T
-    k = np.arange(row_at_zero.size, dtype=np.float64)
-    cell = k * slope_  # in place from here: one T-sized buffer instead of a fresh one per operation
-    cell += row_at_zero
+    first, slope = first[live], slope[live]
+    r_first = r0[live] + (first - c0[live]) * slope  # row of the crossing in the edge's first column
+    table = np.stack([r_first, slope, start, env * width + first - start, weight], -1)
+    r_first, slope, start, base, weight = np.repeat(table, count, axis=0).T
+    k = np.arange(r_first.size, dtype=np.float64)
+    cell = k - start  # in place from here: one T-sized buffer instead of a fresh one per operation
+    cell *= slope
+    cell += r_first
     np.ceil(cell, out=cell)
     np.clip(cell, 0, height, out=cell)  # first cell centre at or below the crossing
     cell *= n_envs * width

@@ -384,6 +384,25 @@ def test_bev_agrees_with_shapely_point_in_polygon():
         assert 0.02 < got.mean() < 0.6
 
 
+@pytest.mark.parametrize("heading", [0.0, 1e-15, -3e-13, np.pi / 2 + 1e-13, np.pi])
+def test_bev_of_axis_aligned_boxes_at_nearly_axis_aligned_headings(heading):
+    # Edges then run (nearly) along the raster's columns: steep slopes, where a crossing computed far
+    # from its edge would lose its digits.
+    boxes = np.array(
+        [
+            [[1.1, -2.3], [4.7, -2.3], [4.7, 0.3], [1.1, 0.3]],
+            [[-6.2, 2.05], [7.3, 2.05], [7.3, 2.6], [-6.2, 2.6]],
+        ]
+    )[None]
+    mask = np.ones((1, 2), bool)
+    pose = np.array([[0.03, -0.07, heading]])
+    got = rasterize_bev(pose, boxes, mask)[0]
+    centres = bev_cell_centres(pose)[0]
+    scene = shapely.union_all(shapely.polygons(boxes[0]))
+    np.testing.assert_array_equal(got, shapely.intersects_xy(scene, centres[..., 0], centres[..., 1]))
+    assert got.sum() > 100
+
+
 def test_bev_heading_points_up_and_left_is_left():
     ahead = np.array([[3.0, -0.5], [4.0, -0.5], [4.0, 0.5], [3.0, 0.5]])  # 3..4 m ahead, centred
     left = np.array([[-0.5, 5.0], [0.5, 5.0], [0.5, 6.0], [-0.5, 6.0]])  # 5..6 m to the left
