@@ -411,7 +411,9 @@ def _k_lsl(rho, th, ph, best, mg, rec, slot):
     record = rec.shape[0] > 0
     for k in range(2):
         phi = ph[k]
-        if not record and rho + (phi if phi >= 0.0 else phi + TWO_PI) >= best:
+        # t + v = φ mod 2π in [0, 2π), except that t, v may be -EPS: a φ just below 0 may
+        # still give t + v ~ 0, so it gets no credit
+        if not record and rho + (max(phi, 0.0) if phi > -1e-9 else phi + TWO_PI) >= best:
             continue
         t = _k_nonneg(th[k])
         v = _k_nonneg(phi - t)

@@ -131,12 +131,20 @@ def lattice_goals() -> np.ndarray:
     return np.array(grid, dtype=float)
 
 
+def cut_goals(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Goals seen from the origin with headings on or within rounding of the cuts at 0 and ±π,
+    where wrapped arcs flip between 0 and 2π or between π and -π."""
+    near = [0.0, 1e-15, -1e-15, -1e-13, -1e-10, math.pi, -math.pi, math.pi - 1e-15, -math.pi + 1e-15]
+    return np.column_stack([rng.uniform(-6.0, 6.0, (n, 2)), rng.choice(near, n)])
+
+
 @pytest.mark.parametrize("max_gear_changes", [None, 0, 1, 2])
 def test_kernel_agrees_with_the_numpy_version(max_gear_changes):
     # the kernel prunes words by lower bounds; the numpy version evaluates all of them
     rng = np.random.default_rng(SEED)
-    start = np.concatenate([random_poses(rng, 20_000), np.zeros((len(lattice_goals()), 3))])
-    goal = np.concatenate([random_poses(rng, 20_000), lattice_goals()])
+    special = np.concatenate([lattice_goals(), cut_goals(rng, 2000)])
+    start = np.concatenate([random_poses(rng, 20_000), np.zeros_like(special)])
+    goal = np.concatenate([random_poses(rng, 20_000), special])
     for r in (1.0, 2.5):
         fast = rs.shortest_length(start, goal, r, max_gear_changes)
         slow = rs._shortest_length_numpy(start, goal, r, max_gear_changes)
@@ -384,9 +392,10 @@ def test_shortest_length_agrees_with_rsplan_on_random_and_degenerate_poses():
     rng = np.random.default_rng(SEED)
     n, r = 10_000, 2.5
     start, goal = random_poses(rng, n), random_poses(rng, n)
-    lattice = lattice_goals() * r  # on the formulas' boundaries at this radius
-    start = np.concatenate([start, [s for s, _ in DEGENERATE], np.zeros_like(lattice)])
-    goal = np.concatenate([goal, [g for _, g in DEGENERATE], lattice])
+    special = np.concatenate([lattice_goals(), cut_goals(rng, 500)])
+    special[:, :2] *= r  # the lattice sits on the formulas' boundaries at this radius
+    start = np.concatenate([start, [s for s, _ in DEGENERATE], np.zeros_like(special)])
+    goal = np.concatenate([goal, [g for _, g in DEGENERATE], special])
     ours = rs.shortest_length(start, goal, r)
     ref = np.array([reference_length(a, b, r) for a, b in zip(start, goal, strict=True)])
     diff = np.abs(ours - ref)
