@@ -54,6 +54,7 @@ __all__ = [
     "convex_overlap_area",
     "footprints_collide",
     "points_in_quads",
+    "poses_collide",
     "quads_are_convex",
     "quads_intersect",
     "rasterize_bev",
@@ -279,29 +280,141 @@ def _parallelograms_hit_quads(feet: np.ndarray, quads: np.ndarray, n_axes: int) 
     return ~separated
 
 
+def _rectangles_hit_quads(
+    rects: np.ndarray, half_length: float, half_width: float, quads: np.ndarray, n_axes: int
+):
+    """Separating-axis test on gathered pairs of car rectangles and quads -> bool (K,), touching
+    included. ``rects`` (4, K) = centre x, y and cos, sin of the heading; the half extents are the
+    same for every rectangle; ``quads`` (8 + 4 n_axes, K) from :func:`_quad_table`. The rectangle's
+    axes are its heading (c, s) and its normal (s, -c), on which its shadow is centre +- half extent."""
+    cx, cy, cos, sin = rects
+    xs, ys = quads[0:4], quads[4:8]
+    nx, ny = quads[8 : 8 + n_axes], quads[8 + n_axes : 8 + 2 * n_axes]
+    low, high = quads[8 + 2 * n_axes : 8 + 3 * n_axes], quads[8 + 3 * n_axes :]
+    mid = cx * nx + cy * ny  # (n_axes, K) the rectangle on the quad's own axes
+    reach = half_length * np.abs(cos * nx + sin * ny) + half_width * np.abs(cos * ny - sin * nx)
+    separated = ((mid - reach - high > TOUCH_TOLERANCE) | (low - mid - reach > TOUCH_TOLERANCE)).any(axis=0)
+    for ax, ay, half in ((cos, sin, half_length), (sin, -cos, half_width)):
+        p = ax * xs + ay * ys  # (4, K) quad vertices on the rectangle's axis
+        centre = ax * cx + ay * cy
+        p_low = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+        p_high = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+        separated |= (p_low - centre - half > TOUCH_TOLERANCE) | (centre - half - p_high > TOUCH_TOLERANCE)
+    return ~separated
+
+
+def _pack_rows(keep: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``keep (N, E)``, the kept entries of ``values (N, E, ...)`` moved to the front and cut
+    to the largest kept count E' in the batch: returns (packed (N, E', ...), mask (N, E')), padding
+    zero and masked out."""
+    rank = np.cumsum(keep, axis=1) - 1  # position of each kept entry in its row
+    width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
+    rows, cols = np.nonzero(keep)
+    slots = rank[rows, cols]
+    packed = np.zeros((keep.shape[0], width, *values.shape[2:]), dtype=values.dtype)
+    packed[rows, slots] = values[rows, cols]
+    packed_mask = np.zeros((keep.shape[0], width), dtype=bool)
+    packed_mask[rows, slots] = True
+    return packed, packed_mask
+
+
 def footprints_collide(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Does any valid obstacle of env n intersect footprint p? -> bool (N, P).
 
     ``footprints (N, P, 4, 2)`` are car rectangles (``Vehicle.footprint``; any convex quad works, a
     non-parallelogram takes a slower general path), ``obstacles (N, M, 4, 2)`` with ``mask (N, M)``
     the scenes' obstacles (module docstring). Touching counts, as in :func:`quads_intersect`.
+    :func:`poses_collide` gives the same answer for car poses without building the corners.
 
     Pairs whose axis-aligned bounding boxes are apart cannot touch and are dropped first (boxes are
     tight on the axis-aligned walls and kerbs of a parking lot, where bounding circles of a long wall
-    reach everything), so the separating-axis test runs only on the few (footprint, obstacle) pairs
-    near each other; that is what makes checking many sample poses of a Reeds-Shepp path per env
-    affordable. An obstacle entirely inside the footprint, or a footprint entirely inside an
-    obstacle, collides (no axis separates them).
+    reach everything); with 8 or more poses per env the obstacles away from the box around all of
+    an env's footprints go first. So the separating-axis test runs only on the few (footprint,
+    obstacle) pairs near each other; that is what makes checking many sample poses of a Reeds-Shepp
+    path per env affordable. An obstacle entirely inside the footprint, or a footprint entirely
+    inside an obstacle, collides (no axis separates them).
     """
     footprints = _as_quads(footprints, "footprints", lead="N, P")
     if not np.isfinite(footprints).all():
         raise ValueError("footprints holds NaN or inf; expected finite corner coordinates [m]")
     n_envs, n_poses = footprints.shape[:2]
+    rows = _vertex_rows(footprints)  # (8, N P)
+    xs, ys = rows[0::2], rows[1::2]
+    boxes = [
+        np.minimum(np.minimum(xs[0], xs[1]), np.minimum(xs[2], xs[3])),
+        np.minimum(np.minimum(ys[0], ys[1]), np.minimum(ys[2], ys[3])),
+        np.maximum(np.maximum(xs[0], xs[1]), np.maximum(xs[2], xs[3])),
+        np.maximum(np.maximum(ys[0], ys[1]), np.maximum(ys[2], ys[3])),
+    ]
+    pair_test = None  # general quads: the full separating-axis test
+    if _rows_are_parallelograms(rows):
+        table = _parallelogram_table(rows)
+
+        def pair_test(foot_index, quads, n_axes):
+            return _parallelograms_hit_quads(np.take(table, foot_index, axis=1), quads, n_axes)
+
+    return _collide_core(
+        n_poses, [b.reshape(n_envs, n_poses) for b in boxes], pair_test, footprints, obstacles, mask
+    )
+
+
+def poses_collide(
+    poses: np.ndarray, vehicle, obstacles: np.ndarray, mask: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
+    """Does the car at rear-axle pose p of env n touch a valid obstacle of env n? -> bool (N, P).
+
+    ``poses (N, P, 3)`` (x [m], y [m], theta [rad]); ``vehicle`` a :class:`drip_lite.vehicle.Vehicle`;
+    ``margin`` [m] grows the body on every side (:meth:`Vehicle.footprint`). The same answer as
+    ``footprints_collide(vehicle.footprint(poses, margin), obstacles, mask)`` (tests check it), but the
+    rectangle's centre, half edges, axes and box come straight from the pose, which saves building and
+    transposing the corners: the cheaper call for the many sample poses of a path.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[-1] != 3:
+        raise ValueError(f"poses has shape {poses.shape}; expected (N, P, 3) = (x [m], y [m], theta [rad])")
+    if not np.isfinite(poses).all():
+        raise ValueError("poses holds NaN or inf; expected finite (x [m], y [m], theta [rad])")
+    if not (np.isfinite(margin) and margin > -min(vehicle.width, vehicle.length) / 2):
+        raise ValueError(f"margin is {margin!r}; expected a finite number above -width/2 [m]")
+    n_envs, n_poses = poses.shape[:2]
+    x, y, theta = np.moveaxis(poses, -1, 0).reshape(3, -1)
+    cos, sin = np.cos(theta), np.sin(theta)
+    half_length, half_width = vehicle.length / 2 + margin, vehicle.width / 2 + margin  # [m]
+    cx, cy = x + vehicle.centre_offset * cos, y + vehicle.centre_offset * sin  # rectangle centre
+    reach_x = half_length * np.abs(cos) + half_width * np.abs(sin)  # half extents of the box [m]
+    reach_y = half_length * np.abs(sin) + half_width * np.abs(cos)
+    boxes = [cx - reach_x, cy - reach_y, cx + reach_x, cy + reach_y]
+    rects = np.stack([cx, cy, cos, sin])  # (4, N P): all the pair test needs of each car
+
+    def pair_test(foot_index, quads, n_axes):
+        return _rectangles_hit_quads(
+            np.take(rects, foot_index, axis=1), half_length, half_width, quads, n_axes
+        )
+
+    return _collide_core(
+        n_poses, [b.reshape(n_envs, n_poses) for b in boxes], pair_test, None, obstacles, mask
+    )
+
+
+def _collide_core(n_poses, foot_boxes, pair_test, footprints, obstacles, mask) -> np.ndarray:
+    """Shared body of :func:`footprints_collide` and :func:`poses_collide`: footprint boxes (4 arrays
+    (N, P)) and ``pair_test(foot_index, quad_fields, n_axes) -> hit``, or None for the general
+    separating-axis test on the quads ``footprints (N, P, 4, 2)``."""
+    fx0, fy0, fx1, fy1 = foot_boxes
+    n_envs = fx0.shape[0]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
     n_obstacles = obstacles.shape[1]
-    fx0, fy0, fx1, fy1 = _boxes(footprints)  # (N, P) each
-    ox0, oy0, ox1, oy1 = _boxes(obstacles)  # (N, M) each
     tol = TOUCH_TOLERANCE
+    if n_poses >= 8:
+        # Many poses per env (a sampled path): first drop, per env, the obstacles away from the box
+        # around all its footprints, so the (env, pose, obstacle) grid below only spans the rest.
+        ox0, oy0, ox1, oy1 = _boxes(obstacles)
+        near_path = mask & (ox0 <= fx1.max(1, keepdims=True) + tol) & (fx0.min(1, keepdims=True) <= ox1 + tol)
+        near_path &= (oy0 <= fy1.max(1, keepdims=True) + tol) & (fy0.min(1, keepdims=True) <= oy1 + tol)
+        if near_path.sum(1).max(initial=0) < n_obstacles:
+            obstacles, mask = _pack_rows(near_path, obstacles)
+            n_obstacles = obstacles.shape[1]
+    ox0, oy0, ox1, oy1 = _boxes(obstacles)  # (N, M) each
     near = fx0[:, :, None] <= ox1[:, None, :] + tol
     near &= ox0[:, None, :] <= fx1[:, :, None] + tol
     near &= fy0[:, :, None] <= oy1[:, None, :] + tol
@@ -310,13 +423,11 @@ def footprints_collide(footprints: np.ndarray, obstacles: np.ndarray, mask: np.n
     env, pose, obstacle = np.nonzero(near)
     foot_index = env * n_poses + pose
     obstacle_index = env * n_obstacles + obstacle
-    foot_rows = _vertex_rows(footprints)
-    obstacle_rows = _vertex_rows(obstacles)
-    if _rows_are_parallelograms(foot_rows):
+    if pair_test is not None:
+        obstacle_rows = _vertex_rows(obstacles)
         n_axes = 2 if _rows_are_parallelograms(obstacle_rows[:, mask.ravel()]) else 4
-        feet = np.take(_parallelogram_table(foot_rows), foot_index, axis=1)
         quads = np.take(_quad_table(obstacle_rows, n_axes), obstacle_index, axis=1)
-        hit = _parallelograms_hit_quads(feet, quads, n_axes)
+        hit = pair_test(foot_index, quads, n_axes)
     else:
         flat_feet, flat_obstacles = footprints.reshape(-1, 4, 2), obstacles.reshape(-1, 4, 2)
         hit = _sat_intersect(flat_feet[foot_index], flat_obstacles[obstacle_index])

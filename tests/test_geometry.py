@@ -13,6 +13,7 @@ from drip_lite.geometry import (
     convex_overlap_area,
     footprints_collide,
     points_in_quads,
+    poses_collide,
     quads_are_convex,
     quads_intersect,
     rasterize_bev,
@@ -230,6 +231,30 @@ def test_scene_collision_with_padding_matches_shapely_per_env():
     np.testing.assert_array_equal(got, reference)
     assert 0.1 < got.mean() < 0.9  # both outcomes are exercised
     assert not footprints_collide(footprints, obstacles, np.zeros_like(mask)).any()
+
+
+@pytest.mark.parametrize("n_poses, margin", [(3, 0.0), (40, 0.0), (40, 0.3)])
+def test_poses_collide_equals_footprints_collide_and_shapely(n_poses, margin):
+    rng = np.random.default_rng(8 + n_poses)
+    n_envs = 40
+    obstacles = np.concatenate(
+        [
+            rectangles(rng, n_envs * 8, spread=8.0).reshape(n_envs, 8, 4, 2),
+            ellipse_quads(rng, n_envs * 4, half_axes=(0.05, 1.5), spread=8.0).reshape(n_envs, 4, 4, 2),
+        ],
+        axis=1,
+    )
+    mask = rng.uniform(size=(n_envs, 12)) < 0.7
+    poses = random_poses(rng, n_envs * n_poses, spread=8.0).reshape(n_envs, n_poses, 3)
+    got = poses_collide(poses, PAPER_SUV, obstacles, mask, margin=margin)
+    footprints = PAPER_SUV.footprint(poses, margin=margin)
+    np.testing.assert_array_equal(got, footprints_collide(footprints, obstacles, mask))
+    reference = np.zeros_like(got)
+    for env in range(n_envs):
+        scene = shapely.union_all(shapely.polygons(obstacles[env][mask[env]]))
+        reference[env] = shapely.intersects(shapely.polygons(footprints[env]), scene)
+    np.testing.assert_array_equal(got, reference)
+    assert 0.1 < got.mean() < 0.9
 
 
 @pytest.mark.parametrize(
