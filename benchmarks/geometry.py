@@ -5,9 +5,10 @@
 Scenes are synthetic bay-parking lots built here (so the numbers do not move when the scene
 generator changes): a row of 4 parked cars with a free slot in the middle, a row of 4 across a 7 m
 aisle, 4 boundary walls and 0-3 random posts/boxes, i.e. 12-15 obstacles padded to M = 15 with the
-mask. Poses are the paper's SUV in the aisle; the P = 50 poses per env lie along a random
-constant-curvature arc (what a Reeds-Shepp sample or a sub-stepped action checks). Each figure is
-the best of ``--repeat`` runs; the shapely side loops over envs and is vectorised inside an env.
+mask. Poses are the paper's SUV in the aisle; the P = 50 or 150 poses per env lie along a random
+5 m constant-curvature arc (what the sub-steps of an action or a Reeds-Shepp path's samples check).
+Each figure is the best of ``--repeat`` runs; the shapely side loops over envs and is vectorised
+inside an env. The ratio line reads shapely time / drip_lite time.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import time
 import numpy as np
 import shapely
 
-from drip_lite.geometry import cast_lidar, footprints_collide, rasterize_bev
+from drip_lite.geometry import bev_cell_centres, cast_lidar, footprints_collide, poses_collide, rasterize_bev
 from drip_lite.vehicle import PAPER_SUV, step_poses
 
 
@@ -158,23 +159,28 @@ def main() -> None:
         f"({mask.sum(1).mean():.1f} valid on average), OMP_NUM_THREADS={threads}, best of {args.repeat}\n"
     )
 
-    for n_poses in (1, 50):
+    for n_poses in (1, 50, 150):
         poses = aisle_poses(rng, n_envs, n_poses)
         feet = PAPER_SUV.footprint(poses)
         ours = footprints_collide(feet, obstacles, mask)
+        from_poses = poses_collide(poses, PAPER_SUV, obstacles, mask)
         reference = shapely_collide(feet, obstacles, mask)
         t_ours = best_time(lambda feet=feet: footprints_collide(feet, obstacles, mask), args.repeat)
+        t_poses = best_time(lambda poses=poses: poses_collide(poses, PAPER_SUV, obstacles, mask), args.repeat)
         t_ref = best_time(lambda feet=feet: shapely_collide(feet, obstacles, mask), max(1, args.repeat // 3))
-        agree = f"{int((ours != reference).sum())} disagreements, {ours.mean():.1%} colliding"
-        report(
-            f"footprints_collide  P = {n_poses}",
-            "footprints",
-            n_envs * n_poses,
-            t_ours,
-            t_ref,
-            "shapely (loop over envs)",
-            agree,
+        agree = (
+            f"{int((ours != reference).sum())} + {int((from_poses != reference).sum())} disagreements, "
+            f"{ours.mean():.1%} colliding"
         )
+        count = n_envs * n_poses
+        print(f"collision  P = {n_poses} poses per env ({count:,} footprints)")
+        for name, seconds in (
+            ("footprints_collide", t_ours),
+            ("poses_collide", t_poses),
+            ("shapely (loop over envs)", t_ref),
+        ):
+            print(f"  {name:27s} {count / seconds:12,.0f} footprints/s   {seconds * 1e3:8.3f} ms per call")
+        print(f"  ratio                       {t_ref / t_ours:6.1f}x / {t_ref / t_poses:.1f}x   {agree}")
 
     poses = aisle_poses(rng, n_envs, 1)[:, 0]
     lidar = cast_lidar(poses, obstacles, mask, origin_offset=offset)
@@ -183,8 +189,6 @@ def main() -> None:
     t_ref = best_time(lambda: shapely_lidar(poses, obstacles, mask, offset=offset), 1)
     agree = f"max |difference| {np.abs(lidar - reference).max():.2g} m"
     report("cast_lidar  36 rays, 10 m", "scans", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree)
-
-    from drip_lite.geometry import bev_cell_centres
 
     bev = rasterize_bev(poses, obstacles, mask, origin_offset=offset)
     t_ours = best_time(lambda: rasterize_bev(poses, obstacles, mask, origin_offset=offset), args.repeat)
