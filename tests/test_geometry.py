@@ -170,8 +170,9 @@ def test_fast_collision_agrees_with_shapely_on_135k_cases():
     assert len(a) >= 100_000
     # Pairwise through the batched entry point the env uses (one env per pair, P = M = 1)...
     ours = footprints_collide(a[:, None], b[:, None], np.ones((len(a), 1), dtype=bool))[:, 0]
-    # ...and through the broadcasting one.
+    # ...and through the broadcasting one, either way round.
     np.testing.assert_array_equal(quads_intersect(a, b), ours)
+    np.testing.assert_array_equal(quads_intersect(b, a), ours)
     hull_a, hull_b = shapely_hulls(a), shapely_hulls(b)
     reference = shapely.intersects(hull_a, hull_b)
     missed = reference & ~ours
