@@ -8,7 +8,7 @@ the transition is the kinematic model
 with L the wheelbase. The action of Sec. V-A is a *path increment* s = v dt and a steering angle delta.
 Eq. (2) is an Euler step; at constant steering the exact solution is an arc of constant curvature
 kappa = tan(delta) / L, which :func:`step_poses` integrates in closed form (a straight line when
-delta = 0, without dividing by zero). Derived in notebooks/01_parking_world.ipynb, "Kinematics".
+delta = 0, without dividing by zero). Pictured in notebooks/01_parking_world.ipynb (kinematics).
 
 Vehicle used for the reproduction (``PAPER_SUV``)
 --------------------------------------------------
@@ -26,15 +26,16 @@ The remaining numbers are ours, stated so they can be changed in one place:
 - overhangs: HOPE's car splits its 1.889 m of overhang 0.960 front : 0.929 rear; the same split of
   this car's 4.52 - 2.80 = 1.72 m gives rear 0.846 m, front 0.874 m.
 
-In the bicycle model the outer front wheel sits at (L, -(R + T/2)) from the turning centre's
-perpendicular, so the curb radius is R_curb = sqrt((R + T/2)^2 + L^2) and the rear-axle radius is
+The turning centre lies on the rear-axle line, R to the side of the rear-axle centre; the outer
+front wheel is L ahead of that line and R + T/2 to the side, so the curb radius is
+R_curb = sqrt((R + T/2)^2 + L^2) and the rear-axle radius is
 
     R = sqrt(R_curb^2 - L^2) - T/2 = sqrt(6.27^2 - 2.80^2) - 0.80 = 5.610 - 0.800 = 4.810 m,
 
 i.e. a maximum (bicycle) steering angle delta_max = atan(L / R) = atan(2.80 / 4.810) = 0.5272 rad
 (30.2 deg). For comparison, other readings of the same 6.27 m: at the rear-axle centre R = 6.27 m
-(delta_max = 0.420 rad); at the outer front body corner (wall-to-wall) R = 4.15 m; at the vehicle's
-geometric centre R = 6.11 m. HOPE's own car (``HOPE_VEHICLE``, 4.69 x 1.94 m, L = 2.8 m,
+(delta_max = 0.420 rad); at the outer front body corner (wall-to-wall) R = 4.15 m; at the body's
+centre (1.41 m ahead of the rear axle) R = 6.11 m. HOPE's own car (``HOPE_VEHICLE``, 4.69 x 1.94 m, L = 2.8 m,
 delta_max = 0.75 rad) turns on R = 3.00 m at the rear axle, much tighter than either reading.
 :func:`rear_axle_radius_from_curb_radius` is the formula above; ``PAPER_SUV`` is built with it.
 
@@ -43,10 +44,15 @@ Sub-steps and swept collisions
 A step is collision-checked on poses along its arc (:func:`arc_poses`). Checking poses alone can let
 a corner jump over a thin obstacle, so the spacing is bounded by the travel of the *farthest* point of
 the footprint, rotation included (:func:`point_travel_per_metre`, :func:`substeps_for`): if no point of
-the car moves more than d between consecutive checked poses, then every footprint in between lies
-within d / 2 of one of the two checked footprints, so an obstacle the continuous sweep touches but
-no checked pose touches comes within d / 2 of a checked footprint (checking footprints inflated by
-``margin = d / 2`` never misses a collision).
+the car moves more than d between consecutive checked poses, then, because on one arc every point
+has covered the same fraction of its own path, every footprint in between lies within d / 2 of one
+of the two checked footprints. So an obstacle that the continuous sweep touches but no checked pose
+touches comes within d / 2 of a checked footprint, and checking the start pose and every sub-pose
+with footprints inflated by ``margin = d / 2`` never misses a collision (at the price of reporting
+some near misses). Without the inflation, a corner can jump right across an obstacle only if the
+obstacle is thinner than d along the corner's path, and whatever part of an obstacle a missed sweep
+touches lies within d / 2 of a checked footprint; so keep d below the thinnest obstacle of the
+scenes and read d / 2 as the collision check's resolution.
 """
 
 from __future__ import annotations
