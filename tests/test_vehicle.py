@@ -278,3 +278,39 @@ def test_body_ray_lengths_reach_the_body_edge(offset):
     assert lengths[0] == pytest.approx(vehicle.length - vehicle.rear_overhang - x0)
     with pytest.raises(ValueError, match="inside the body"):
         body_ray_lengths(vehicle, 36, origin_offset=5.0)
+
+
+def test_substeps_with_half_spacing_margin_never_miss_what_a_dense_sweep_hits():
+    # The guarantee of the module docstring, end to end: thin posts near random arcs; the truth is a
+    # dense sweep (400 sub-poses), the check is the start pose plus substeps_for's sub-poses with the
+    # footprint inflated by d / 2.
+    from drip_lite.geometry import footprints_collide
+
+    rng = np.random.default_rng(5)
+    n, spacing = 3000, 0.25  # [m] d, the prototype's spacing that let corners cut through
+    poses, step_length, steer = random_steps(rng, n, PAPER_SUV)
+    step_length = np.sign(step_length) * rng.uniform(0.5, 2.0, n)  # [m]
+    dense = np.concatenate([poses[:, None], arc_poses(poses, step_length, steer, PAPER_SUV, 400)], axis=1)
+    # posts 2-10 cm wide dropped within 15 cm of where a corner passes at a random moment of the step:
+    # the grazes between two checked poses that a check can miss
+    moment = rng.integers(1, 400, n)
+    corner = PAPER_SUV.footprint(dense[np.arange(n), moment])[np.arange(n), rng.integers(0, 4, n)]
+    size = rng.uniform(0.02, 0.1, (n, 1, 1))
+    square = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+    post = corner[:, None, :] + rng.uniform(-0.15, 0.15, (n, 1, 2)) + size * square
+    obstacles, mask = post[:, None], np.ones((n, 1), bool)
+    truth = footprints_collide(PAPER_SUV.footprint(dense), obstacles, mask).any(axis=1)
+    # each row checked with its own substeps_for count (grouped by count to stay batched)
+    per_row = substeps_for(step_length, steer, PAPER_SUV, spacing)
+    inflated, plain = np.zeros(n, bool), np.zeros(n, bool)
+    for k in np.unique(per_row):
+        rows = per_row == k
+        sub = arc_poses(poses[rows], step_length[rows], steer[rows], PAPER_SUV, int(k))
+        sub = np.concatenate([poses[rows, None], sub], axis=1)
+        args = (obstacles[rows], mask[rows])
+        inflated[rows] = footprints_collide(PAPER_SUV.footprint(sub, margin=spacing / 2), *args).any(axis=1)
+        plain[rows] = footprints_collide(PAPER_SUV.footprint(sub), *args).any(axis=1)
+    assert not (truth & ~inflated).any()
+    # Without the margin, checks d apart do miss some grazes: the margin is not decoration.
+    assert (truth & ~plain).any()
+    assert 0.1 < truth.mean() < 0.9
