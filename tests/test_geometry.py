@@ -483,3 +483,15 @@ def test_bad_raster_input_is_refused_with_a_message(kwargs, message):
 def test_nan_pose_is_refused_by_lidar():
     with pytest.raises(ValueError, match="poses holds NaN"):
         cast_lidar(np.array([[np.nan, 0.0, 0.0]]), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool))
+
+
+@pytest.mark.parametrize("n_envs, n_obstacles, n_poses", [(3, 0, 4), (0, 5, 4), (2, 3, 0)])
+def test_empty_batches_and_scenes_give_empty_or_free_answers(n_envs, n_obstacles, n_poses):
+    obstacles = np.zeros((n_envs, n_obstacles, 4, 2))
+    mask = np.zeros((n_envs, n_obstacles), bool)
+    poses = np.zeros((n_envs, n_poses, 3))
+    assert not footprints_collide(PAPER_SUV.footprint(poses), obstacles, mask).any()
+    assert poses_collide(poses, PAPER_SUV, obstacles, mask).shape == (n_envs, n_poses)
+    assert (cast_lidar(poses[:, 0] if n_poses else np.zeros((n_envs, 3)), obstacles, mask) == 10.0).all()
+    assert rasterize_bev(np.zeros((n_envs, 3)), obstacles, mask).shape == (n_envs, 64, 64)
+    assert not rasterize_bev(np.zeros((n_envs, 3)), obstacles, mask).any()
