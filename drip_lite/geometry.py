@@ -698,6 +698,9 @@ def rasterize_bev(
     # columns j with min(c0, c1) <= j < max(c0, c1): half-open, so a shared vertex is crossed once
     first = np.maximum(np.ceil(np.minimum(c0, c1)), 0)
     last = np.minimum(np.ceil(np.maximum(c0, c1)) - 1, width - 1)
+    # An edge wholly below the raster would only mark the spare row H: skip it. (One wholly above still
+    # counts: its +1 or -1 at row 0 carries its obstacle's cover into the view.)
+    in_view &= np.minimum(r0, r1) <= height - 1
     count = np.where(in_view, last - first + 1, 0).clip(min=0).astype(np.int64)
     with np.errstate(divide="ignore", invalid="ignore"):
         slope = (r1 - r0) / (c1 - c0)  # rows per column; only edges with c1 != c0 have entries
