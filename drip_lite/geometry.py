@@ -405,9 +405,10 @@ def _collide_core(n_poses, foot_boxes, pair_test, footprints, obstacles, mask) -
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
     n_obstacles = obstacles.shape[1]
     tol = TOUCH_TOLERANCE
-    if n_poses >= 8:
+    if n_poses >= 8 and n_envs * n_poses * n_obstacles >= 20_000:
         # Many poses per env (a sampled path): first drop, per env, the obstacles away from the box
-        # around all its footprints, so the (env, pose, obstacle) grid below only spans the rest.
+        # around all its footprints, so the (env, pose, obstacle) grid below only spans the rest
+        # (not worth its dozen numpy calls on a small batch).
         ox0, oy0, ox1, oy1 = _boxes(obstacles)
         near_path = mask & (ox0 <= fx1.max(1, keepdims=True) + tol) & (fx0.min(1, keepdims=True) <= ox1 + tol)
         near_path &= (oy0 <= fy1.max(1, keepdims=True) + tol) & (fy0.min(1, keepdims=True) <= oy1 + tol)
@@ -425,7 +426,13 @@ def _collide_core(n_poses, foot_boxes, pair_test, footprints, obstacles, mask) -
     obstacle_index = env * n_obstacles + obstacle
     if pair_test is not None:
         obstacle_rows = _vertex_rows(obstacles)
-        n_axes = 2 if _rows_are_parallelograms(obstacle_rows[:, mask.ravel()]) else 4
+        # Parallelogram obstacles need only 2 of their 4 axes; on a small batch the check costs more
+        # than it saves.
+        n_axes = (
+            4
+            if obstacle_rows.shape[1] < 1024 or not _rows_are_parallelograms(obstacle_rows[:, mask.ravel()])
+            else 2
+        )
         quads = np.take(_quad_table(obstacle_rows, n_axes), obstacle_index, axis=1)
         hit = pair_test(foot_index, quads, n_axes)
     else:
