@@ -7,6 +7,14 @@ float64 (the lidar's ray-edge products run in float32, see :func:`cast_lidar`), 
 environments, with no Python loop over environments, poses or obstacles; shapely is the reference
 in tests (tests/test_geometry.py) and in benchmarks/geometry.py.
 
+What is here
+------------
+- collision: :func:`quads_intersect` (pairs, broadcasting), :func:`footprints_collide` (car corners
+  against a scene's obstacles), :func:`poses_collide` (the same from rear-axle poses, cheapest for
+  many sample poses); :func:`points_in_quads`, :func:`quads_are_convex`;
+- :func:`convex_overlap_area` (footprint vs. slot, for an overlap reward);
+- observation: :func:`cast_lidar`, :func:`rasterize_bev` and its cell centres :func:`bev_cell_centres`.
+
 Shapes and conventions
 ----------------------
 - A *quad* is a convex quadrilateral ``(..., 4, 2)``; vertices go around it in order. The collision,
@@ -697,8 +705,9 @@ def rasterize_bev(
     # counter-clockwise obstacle stays counter-clockwise; its edges running leftwards (c1 < c0) are its
     # upper side: entering, +1. Clockwise obstacles swap the signs, zero-area ones add nothing.
     orientation = np.sign(_signed_area(obstacles))  # (N, M)
-    r_low, _, r_high, _ = _boxes(np.stack([rows, cols], axis=-1))
-    in_view = (mask & (r_high >= 0) & (r_low <= height - 1)).repeat(4)  # above the view: +1 and -1 cancel
+    in_view = (mask & (_max4(rows) >= 0) & (_min4(rows) <= height - 1)).repeat(
+        4
+    )  # above the view: +1 and -1 cancel
     r0, c0 = rows.reshape(-1), cols.reshape(-1)  # edge k of quad q starts at vertex 4 q + k
     r1 = rows[..., _NEXT].reshape(-1)
     c1 = cols[..., _NEXT].reshape(-1)
