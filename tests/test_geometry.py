@@ -184,6 +184,21 @@ def test_fast_collision_agrees_with_shapely_on_135k_cases():
     assert np.all(gaps <= TOUCH_TOLERANCE), (
         f"false collisions up to {gaps.max():.3g} m in {set(names[extra])}"
     )
+    # The car families again through the rectangle paths the env runs: the batch of car footprints
+    # (parallelograms), and poses_collide on the poses the footprints come from.
+    car = ~np.isin(names, ["random quads", "shared vertex", "shared edge"])
+    one = np.ones((int(car.sum()), 1), dtype=bool)
+    np.testing.assert_array_equal(footprints_collide(a[car, None], b[car, None], one)[:, 0], ours[car])
+    heading = np.arctan2(*(a[car, 1] - a[car, 0])[:, ::-1].T)
+    rear_axle = (a[car, 0] + a[car, 3]) / 2 + PAPER_SUV.rear_overhang * np.column_stack(
+        [np.cos(heading), np.sin(heading)]
+    )
+    poses = np.column_stack([rear_axle, heading])[:, None]
+    np.testing.assert_array_equal(poses_collide(poses, PAPER_SUV, b[car, None], one)[:, 0], ours[car])
+    boxes = names == "car vs rectangle"  # parallelogram obstacles too: the two-axis path
+    np.testing.assert_array_equal(
+        footprints_collide(a[boxes, None], b[boxes, None], one[: boxes.sum()])[:, 0], ours[boxes]
+    )
     always_touching = ("shared vertex", "shared edge", "obstacle inside car", "car inside obstacle")
     for name in cases:
         family = reference[names == name]
