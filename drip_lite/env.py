@@ -254,10 +254,6 @@ class ParkingCore:
         self.scene_view_obstacles, self.scene_view_mask = _with_outside(
             arrays["obstacles"], arrays["mask"], arrays["bounds"]
         )
-        self.view_centres = self.scene_view_obstacles.mean(axis=-2)  # (S, M + 4, 2) [m]
-        self.view_radii = np.linalg.norm(
-            self.scene_view_obstacles - self.view_centres[..., None, :], axis=-1
-        ).max(-1)
         # overlap samples: a 7 x 3 grid over the body [m, body frame]
         gx = np.linspace(-vehicle.rear_overhang, vehicle.length - vehicle.rear_overhang, 9)[1:-1]
         gy = np.linspace(-vehicle.width / 2, vehicle.width / 2, 5)[1:-1]
@@ -311,38 +307,30 @@ class ParkingCore:
         envs = slice(None) if envs is None else envs
         idx, pose = self.scene[envs], self.pose[envs]
         off = self.vehicle.centre_offset
-        bev_reach = 0.5 * math.hypot(*c.bev_shape) * c.bev_resolution  # [m] centre to raster corner
-        obstacles, mask = self._nearby(idx, pose, off, bev_reach, with_outside=True)
+        # geometry drops obstacles out of reach itself; a compaction here measured no faster
         bev = geometry.rasterize_bev(
-            pose, obstacles, mask, shape=c.bev_shape, resolution=c.bev_resolution, origin_offset=off
+            pose,
+            self.scene_view_obstacles[idx],
+            self.scene_view_mask[idx],
+            shape=c.bev_shape,
+            resolution=c.bev_resolution,
+            origin_offset=off,
         )
-        # lidar: obstacles within range from geometry.cast_lidar, the map edge analytically (fewer edges)
-        obstacles, mask = self._nearby(idx, pose, off, c.lidar_range, with_outside=False)
+        # lidar: the obstacles from geometry.cast_lidar, the map edge analytically (four quads fewer)
         lidar = geometry.cast_lidar(
-            pose, obstacles, mask, n_rays=c.lidar_rays, max_range=c.lidar_range, origin_offset=off
+            pose,
+            self.scene_obstacles[idx],
+            self.scene_mask[idx],
+            n_rays=c.lidar_rays,
+            max_range=c.lidar_range,
+            origin_offset=off,
         )
-        lidar = np.minimum(lidar, self._map_edge_distance(idx, pose, off)).astype(np.float32)
+        lidar = np.minimum(lidar, self._map_edge_distance(idx, pose, off))
         return {
             "bev": bev.astype(np.float32),
-            "lidar": np.asarray(lidar, dtype=np.float32),
+            "lidar": lidar.astype(np.float32),
             "target": self.target(pose, self.scene_goal[idx]),
         }
-
-    def _nearby(self, idx: np.ndarray, pose: np.ndarray, offset: float, reach: float, with_outside: bool):
-        """The obstacles of scenes ``idx`` that may be seen from the sensor (bounding circle within
-        ``reach`` [m]), compacted to the largest count in the batch (fewer edges for lidar and BEV);
-        ``with_outside`` adds the four quads that cover everything outside the map."""
-        m_all = self.scene_view_obstacles.shape[1] if with_outside else self.scene_obstacles.shape[1]
-        if len(idx) <= 16:  # compaction pays only for large batches
-            return self.scene_view_obstacles[idx, :m_all], self.scene_view_mask[idx, :m_all]
-        sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
-        centres, radii = self.view_centres[idx, :m_all], self.view_radii[idx, :m_all]
-        gap = np.hypot(*(centres - sensor[:, None]).transpose(2, 0, 1)) - radii
-        keep = (gap <= reach) & self.scene_view_mask[idx, :m_all]
-        m = max(int(keep.sum(1).max()), 1)
-        order = np.argsort(~keep, axis=1, kind="stable")[:, :m]
-        obstacles = np.take_along_axis(self.scene_view_obstacles[idx], order[..., None, None], axis=1)
-        return obstacles, np.take_along_axis(keep, order, axis=1)
 
     def _map_edge_distance(self, idx: np.ndarray, pose: np.ndarray, offset: float) -> np.ndarray:
         """(K, rays) distance [m] along each lidar ray from the sensor to the map rectangle's edge
