@@ -365,3 +365,45 @@ def test_expansion_refuses_a_path_that_does_not_end_on_the_goal(scenes, monkeypa
     core.pose[0] = in_front
     assert (core.expand(np.array([0])) == -1).all()
     np.testing.assert_array_equal(core.pose[0], in_front)
+
+
+def test_vector_env_matches_single_env_and_autoresets(scenes):
+    """N = 1 of the vector env is the single env; when the episode ends the returned observation is the
+    next episode's first and infos['final_obs'] holds the terminal one (same-step autoreset)."""
+    single = ParkingEnv(scenes=scenes)
+    vec = make_vector_env(1, scenes=scenes, seed=0)
+    rng = np.random.default_rng(4)
+    for k in (0, 5, 11):
+        obs_s, _ = single.reset(options={"scene_index": k})
+        obs_v, _ = vec.reset(options={"scene_indices": [k]})
+        for key in obs_s:
+            np.testing.assert_array_equal(obs_s[key], obs_v[key][0])
+        for _ in range(50):
+            a = rng.uniform(-1, 1, 2)
+            obs_s, r_s, term_s, trunc_s, info_s = single.step(a)
+            obs_v, r_v, term_v, trunc_v, info_v = vec.step(a[None])
+            assert r_s == pytest.approx(r_v[0]) and term_s == term_v[0] and trunc_s == trunc_v[0]
+            if term_s or trunc_s:
+                for key in obs_s:
+                    np.testing.assert_array_equal(obs_s[key], info_v["final_obs"][key][0])
+                assert info_v["_success"][0] and info_v["termination"][0] == info_s["termination"]
+                assert info_v["steps"][0] == info_s["steps"] and vec.core.steps[0] == 0  # already reset
+                break
+            for key in obs_s:
+                np.testing.assert_array_equal(obs_s[key], obs_v[key][0])
+
+
+def test_reward_signs_follow_the_outcome(scenes):
+    """Success pays the +10 bonus, collisions the -5 penalty; shaping terms stay small beside them."""
+    env = make_vector_env(64, scenes=scenes, seed=3)
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    seen = {"success": [], "collision": []}
+    for _ in range(60):
+        _, reward, term, trunc, infos = env.step(rng.uniform(-1, 1, (64, 2)))
+        if infos:
+            for i in np.flatnonzero(infos["_termination"]):
+                if infos["termination"][i] in seen:
+                    seen[infos["termination"][i]].append(reward[i])
+    assert seen["success"] and seen["collision"]
+    assert min(seen["success"]) > 5.0 and max(seen["collision"]) < -3.0
