@@ -118,6 +118,31 @@ def footprints_hit(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarr
     return geometry.footprints_collide(footprints, obstacles, mask)
 
 
+def poses_hit(poses: np.ndarray, vehicle: Vehicle, obstacles: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(B, P) bool: the car at rear-axle poses (B, P, 3) touches one of its row's obstacles
+    (:func:`drip_lite.geometry.poses_collide`: the same test as :func:`footprints_hit` on
+    ``vehicle.footprint(poses)``, built from the poses directly, cheaper for many path samples)."""
+    return geometry.poses_collide(poses, vehicle, obstacles, mask)
+
+
+def poses_outside_bounds(poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray) -> np.ndarray:
+    """(B, P) bool: the car at poses (B, P, 3) leaves the map rectangle bounds (B, 4). A convex footprint
+    lies inside an axis-aligned rectangle exactly when its bounding box does."""
+    cos, sin = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    cx = poses[..., 0] + vehicle.centre_offset * cos  # rectangle centre [m]
+    cy = poses[..., 1] + vehicle.centre_offset * sin
+    hl, hw = vehicle.length / 2, vehicle.width / 2
+    reach_x = hl * np.abs(cos) + hw * np.abs(sin)  # half extents of the footprint's box [m]
+    reach_y = hl * np.abs(sin) + hw * np.abs(cos)
+    b = bounds[:, None, :]
+    return (
+        (cx - reach_x < b[..., 0])
+        | (cy - reach_y < b[..., 1])
+        | (cx + reach_x > b[..., 2])
+        | (cy + reach_y > b[..., 3])
+    )
+
+
 def outside_bounds(footprints: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     """(B, P) bool: a corner of footprint (B, P, 4, 2) lies outside the map rectangle bounds (B, 4)."""
     x, y = footprints[..., 0], footprints[..., 1]
@@ -402,9 +427,8 @@ class ParkingCore:
         # 2. drive the arc, checking sub-poses
         n_sub = int(substeps_for(step_length, steer, v, c.substep_travel).max())
         sub = arc_poses(self.pose, step_length, steer, v, n_sub)  # (N, n_sub, 3)
-        fp = v.footprint(sub)  # (N, n_sub, 4, 2)
-        oob = outside_bounds(fp, self.scene_bounds[idx])
-        hit = footprints_hit(fp, self.scene_obstacles[idx], self.scene_mask[idx])
+        oob = poses_outside_bounds(sub, v, self.scene_bounds[idx])
+        hit = poses_hit(sub, v, self.scene_obstacles[idx], self.scene_mask[idx])
         bad = oob | hit
         any_bad = bad.any(axis=1)
         first = np.where(any_bad, bad.argmax(axis=1), n_sub - 1)
@@ -521,9 +545,8 @@ class ParkingCore:
 
     def _path_free(self, scene_idx, start, segs, kinds, step) -> np.ndarray:
         poses = sample_paths(start, segs, kinds, self.radius, step)  # (Q, n, 3)
-        fp = self.vehicle.footprint(poses)
-        bad = outside_bounds(fp, self.scene_bounds[scene_idx])
-        bad |= footprints_hit(fp, self.scene_obstacles[scene_idx], self.scene_mask[scene_idx])
+        bad = poses_outside_bounds(poses, self.vehicle, self.scene_bounds[scene_idx])
+        bad |= poses_hit(poses, self.vehicle, self.scene_obstacles[scene_idx], self.scene_mask[scene_idx])
         return ~bad.any(axis=1)
 
     def _record_expansion(self, envs, start, segs, kinds, n_chunks) -> None:

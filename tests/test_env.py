@@ -407,3 +407,19 @@ def test_reward_signs_follow_the_outcome(scenes):
                     seen[infos["termination"][i]].append(reward[i])
     assert seen["success"] and seen["collision"]
     assert min(seen["success"]) > 5.0 and max(seen["collision"]) < -3.0
+
+
+def test_pose_based_checks_match_footprint_based_ones():
+    from drip_lite.env import outside_bounds, poses_hit, poses_outside_bounds
+
+    rng = np.random.default_rng(5)
+    poses = np.c_[rng.uniform(-14, 14, (400, 2)), rng.uniform(-np.pi, np.pi, 400)].reshape(4, 100, 3)
+    bounds = np.array([[-12.0, -3.0, 12.0, 9.0]] * 4)
+    fp = PAPER_SUV.footprint(poses)
+    np.testing.assert_array_equal(poses_outside_bounds(poses, PAPER_SUV, bounds), outside_bounds(fp, bounds))
+    scene = generate_scenes(4, seed=8)
+    obstacles = np.stack([s.obstacles[:9] for s in scene])
+    mask = np.ones(obstacles.shape[:2], dtype=bool)
+    np.testing.assert_array_equal(
+        poses_hit(poses, PAPER_SUV, obstacles, mask), footprints_hit(fp, obstacles, mask)
+    )
