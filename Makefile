@@ -9,7 +9,7 @@ PROFILE ?= full
 #   make test TORCH_PIP_ARGS="--index-url https://download.pytorch.org/whl/cpu"
 TORCH_PIP_ARGS ?=
 # A hung notebook cell fails after this many seconds instead of passing silently.
-CELL_TIMEOUT ?= 900
+CELL_TIMEOUT ?= 300
 STAMP   := $(VENV)/.installed
 
 .PHONY: test unit nbval reproduce lab lint clean-venv
@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev,reference]" || echo "reference extra unavailable: cross-check tests will be skipped"
 	touch $(STAMP)
 
-test: unit nbval
+test: lint unit nbval
 
 unit: $(STAMP)
 	$(PY) -m pytest tests -q
