@@ -4,7 +4,9 @@
 
 Prints batched N = 256 env steps/s with the full observation (expansion off / tried at every step),
 the single-env step time without expansion, and highway-env's parking-v0 steps/s if it is installed
-(``.venv/bin/pip install highway-env``; not a project dependency).
+(``.venv/bin/pip install highway-env``; not a project dependency). Each drip_lite figure is measured
+with the compiled geometry kernels (the default, ``EnvConfig.geometry_kernel = "numba"``) and, next to
+it in the same run, with the numpy array programs (``"numpy"``); both give identical episodes.
 Goals: >= 20,000 steps/s (expansion off), >= 2,000 (expansion on), <= 0.5 ms per single-env step.
 """
 
@@ -18,11 +20,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from drip_lite.env import ParkingEnv, make_vector_env, resolve_scenes  # noqa: E402
+from drip_lite.env import EnvConfig, ParkingEnv, make_vector_env, resolve_scenes  # noqa: E402
 
 
-def batched_steps_per_s(scenes, n_envs: int, expansion: bool, seconds: float) -> tuple[float, dict]:
-    env = make_vector_env(n_envs, scenes=scenes, seed=0, analytic_expansion=expansion)
+def batched_steps_per_s(
+    scenes, n_envs: int, expansion: bool, seconds: float, kernel: str = "numba"
+) -> tuple[float, dict]:
+    config = EnvConfig(geometry_kernel=kernel)
+    env = make_vector_env(n_envs, scenes=scenes, seed=0, analytic_expansion=expansion, config=config)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, size=(64, n_envs, 2))
@@ -58,8 +63,8 @@ def breakdown_ms(scenes, n_envs: int, expansion: bool, repeats: int = 20) -> dic
     return {"step": step_s / repeats * 1e3, "observe": obs_s / repeats * 1e3}
 
 
-def single_step_ms(scenes, seconds: float) -> float:
-    env = ParkingEnv(scenes=scenes, analytic_expansion=False)
+def single_step_ms(scenes, seconds: float, kernel: str = "numba") -> float:
+    env = ParkingEnv(scenes=scenes, analytic_expansion=False, config=EnvConfig(geometry_kernel=kernel))
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, size=(256, 2))
@@ -99,9 +104,13 @@ def main() -> None:
     args = parser.parse_args()
     scenes = resolve_scenes(args.scenes)
     n = args.n_envs
+    single_step_ms(scenes, 0.2)  # compile (or load) the kernels before timing anything
     off, off_stats = batched_steps_per_s(scenes, n, False, args.seconds)
+    off_np, _ = batched_steps_per_s(scenes, n, False, args.seconds, kernel="numpy")
     on, on_stats = batched_steps_per_s(scenes, n, True, args.seconds)
+    on_np, _ = batched_steps_per_s(scenes, n, True, args.seconds, kernel="numpy")
     single = single_step_ms(scenes, args.seconds)
+    single_np = single_step_ms(scenes, args.seconds, kernel="numpy")
     parts_off = breakdown_ms(scenes, n, False)
     parts_on = breakdown_ms(scenes, n, True)
     hw = highway_env_steps_per_s(args.seconds)
@@ -111,11 +120,13 @@ def main() -> None:
     )
     print(f"  batched N={n}, expansion off      {off:10,.0f} env steps/s   (goal >= 20,000)  {off_stats}")
     print(f"  batched N={n}, expansion every step {on:8,.0f} env steps/s   (goal >= 2,000)   {on_stats}")
+    print(f"    same, numpy geometry kernels: expansion off {off_np:,.0f}, expansion every step {on_np:,.0f}")
     print(
         f"  where the time goes, ms per batched call (N={n}): dynamics+collision {parts_off['step']:.1f}, "
         f"with expansion {parts_on['step']:.1f}; observation (bev+lidar+target) {parts_off['observe']:.1f}"
     )
     print(f"  single env, expansion off         {single:10.3f} ms/step       (goal <= 0.5 ms)")
+    print(f"    same with numpy geometry kernels {single_np:9.3f} ms/step")
     if hw is None:
         print("  highway-env parking-v0            not installed")
     else:

@@ -8,7 +8,9 @@ aisle, 4 boundary walls and 0-3 random posts/boxes, i.e. 12-15 obstacles padded 
 mask. Poses are the paper's SUV in the aisle; the P = 50 or 150 poses per env lie along a random
 5 m constant-curvature arc (what the sub-steps of an action or a Reeds-Shepp path's samples check).
 Each figure is the best of ``--repeat`` runs; the shapely side loops over envs and is vectorised
-inside an env. The ratio line reads shapely time / drip_lite time.
+inside an env. ``poses_collide``, ``cast_lidar`` and ``rasterize_bev`` are timed with both of their
+implementations (``kernel="numba"``, the default, and ``kernel="numpy"``, the array programs). The
+ratio line reads shapely time / drip_lite time (the default kernel).
 """
 
 from __future__ import annotations
@@ -135,10 +137,20 @@ def shapely_bev(cell_centres, obstacles, mask):
 
 
 def report(
-    title: str, unit: str, count: int, ours: float, reference: float | None, ref_name: str, agree: str
+    title: str,
+    unit: str,
+    count: int,
+    ours: float,
+    reference: float | None,
+    ref_name: str,
+    agree: str,
+    ours_numpy: float | None = None,
 ):
     print(title)
-    print(f"  drip_lite (batched numpy)   {count / ours:12,.0f} {unit}/s   {ours * 1e3:8.3f} ms per call")
+    print(f"  drip_lite (numba kernel)    {count / ours:12,.0f} {unit}/s   {ours * 1e3:8.3f} ms per call")
+    if ours_numpy is not None:
+        rate, ms = count / ours_numpy, ours_numpy * 1e3
+        print(f"  drip_lite (numpy arrays)    {rate:12,.0f} {unit}/s   {ms:8.3f} ms per call")
     if reference is not None:
         print(f"  {ref_name:27s} {count / reference:12,.0f} {unit}/s   {reference * 1e3:8.3f} ms per call")
         print(f"  ratio                       {reference / ours:12.1f}x   {agree}")
@@ -167,6 +179,9 @@ def main() -> None:
         reference = shapely_collide(feet, obstacles, mask)
         t_ours = best_time(lambda feet=feet: footprints_collide(feet, obstacles, mask), args.repeat)
         t_poses = best_time(lambda poses=poses: poses_collide(poses, PAPER_SUV, obstacles, mask), args.repeat)
+        t_poses_np = best_time(
+            lambda poses=poses: poses_collide(poses, PAPER_SUV, obstacles, mask, kernel="numpy"), args.repeat
+        )
         t_ref = best_time(lambda feet=feet: shapely_collide(feet, obstacles, mask), max(1, args.repeat // 3))
         agree = (
             f"{int((ours != reference).sum())} + {int((from_poses != reference).sum())} disagreements, "
@@ -176,7 +191,8 @@ def main() -> None:
         print(f"collision  P = {n_poses} poses per env ({count:,} footprints)")
         for name, seconds in (
             ("footprints_collide", t_ours),
-            ("poses_collide", t_poses),
+            ("poses_collide (numba)", t_poses),
+            ("poses_collide (numpy)", t_poses_np),
             ("shapely (loop over envs)", t_ref),
         ):
             print(f"  {name:27s} {count / seconds:12,.0f} footprints/s   {seconds * 1e3:8.3f} ms per call")
@@ -185,37 +201,53 @@ def main() -> None:
     poses = aisle_poses(rng, n_envs, 1)[:, 0]
     lidar = cast_lidar(poses, obstacles, mask, origin_offset=offset)
     t_ours = best_time(lambda: cast_lidar(poses, obstacles, mask, origin_offset=offset), args.repeat)
+    t_np = best_time(
+        lambda: cast_lidar(poses, obstacles, mask, origin_offset=offset, kernel="numpy"), args.repeat
+    )
     reference = shapely_lidar(poses, obstacles, mask, offset=offset)
     t_ref = best_time(lambda: shapely_lidar(poses, obstacles, mask, offset=offset), 1)
     agree = f"max |difference| {np.abs(lidar - reference).max():.2g} m"
-    report("cast_lidar  36 rays, 10 m", "scans", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree)
+    report(
+        "cast_lidar  36 rays, 10 m", "scans", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree, t_np
+    )
 
     bev = rasterize_bev(poses, obstacles, mask, origin_offset=offset)
     t_ours = best_time(lambda: rasterize_bev(poses, obstacles, mask, origin_offset=offset), args.repeat)
+    t_np = best_time(
+        lambda: rasterize_bev(poses, obstacles, mask, origin_offset=offset, kernel="numpy"), args.repeat
+    )
     centres = bev_cell_centres(poses, origin_offset=offset)
     reference = shapely_bev(centres, obstacles, mask)
     t_ref = best_time(lambda: shapely_bev(centres, obstacles, mask), 1)
     agree = f"{int((bev != reference).sum())} of {bev.size:,} cells differ, {bev.mean():.1%} occupied"
     report(
-        "rasterize_bev  64 x 64 @ 0.25 m", "rasters", n_envs, t_ours, t_ref, "shapely (loop over envs)", agree
+        "rasterize_bev  64 x 64 @ 0.25 m",
+        "rasters",
+        n_envs,
+        t_ours,
+        t_ref,
+        "shapely (loop over envs)",
+        agree,
+        t_np,
     )
 
     # What one batched env step spends here: a 5-sub-step collision check plus the observation.
-    feet = PAPER_SUV.footprint(aisle_poses(rng, n_envs, 5))
+    sub = aisle_poses(rng, n_envs, 5)
 
-    def observation_step(k=slice(None)):
-        footprints_collide(feet[k], obstacles[k], mask[k])
-        cast_lidar(poses[k], obstacles[k], mask[k], origin_offset=offset)
-        rasterize_bev(poses[k], obstacles[k], mask[k], origin_offset=offset)
+    def observation_step(k=slice(None), kernel="numba"):
+        poses_collide(sub[k], PAPER_SUV, obstacles[k], mask[k], kernel=kernel)
+        cast_lidar(poses[k], obstacles[k], mask[k], origin_offset=offset, kernel=kernel)
+        rasterize_bev(poses[k], obstacles[k], mask[k], origin_offset=offset, kernel=kernel)
 
-    t_batch = best_time(observation_step, args.repeat)
-    t_single = best_time(lambda: observation_step(slice(0, 1)), args.repeat * 20)
-    print("collision (5 sub-steps) + lidar + BEV, per env step")
-    for label, seconds, count in (
-        (f"batched N = {n_envs}", t_batch, n_envs),
-        ("single env N = 1", t_single, 1),
-    ):
-        print(f"  {label:27s} {seconds * 1e3:8.3f} ms   = {count / seconds:10,.0f} env-steps/s")
+    print("poses_collide (5 sub-steps) + lidar + BEV, per env step")
+    for kernel in ("numba", "numpy"):
+        t_batch = best_time(lambda kernel=kernel: observation_step(kernel=kernel), args.repeat)
+        t_single = best_time(lambda kernel=kernel: observation_step(slice(0, 1), kernel), args.repeat * 20)
+        for label, seconds, count in (
+            (f"batched N = {n_envs} ({kernel})", t_batch, n_envs),
+            (f"single env N = 1 ({kernel})", t_single, 1),
+        ):
+            print(f"  {label:27s} {seconds * 1e3:8.3f} ms   = {count / seconds:10,.0f} env-steps/s")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,10 @@
 """The parking environment of Sec. V-A: gymnasium ``ParkingEnv`` and a batched ``make_vector_env``.
 
 One numpy core (:class:`ParkingCore`) steps N cars at once; the single env is its N = 1 case and the
-vector env hands it whole batches, so there is no Python loop over environments in the hot path.
+vector env hands it whole batches, so there is no Python loop over environments in the hot path. Lidar,
+BEV, sub-step collision, the map-edge tests and the overlap term run as numba kernels inside that core
+(``EnvConfig.geometry_kernel``; "numpy" gives the array programs, with identical episodes), which is
+what brings the N = 1 step under 0.5 ms (environment.md, "Throughput").
 
 Per interaction step (environment.md has the full spec):
 
@@ -37,6 +40,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from drip_lite import geometry, reeds_shepp
 from drip_lite.scenes import Scene, generate_scenes, load_scenes, scene_arrays
@@ -103,6 +107,10 @@ class EnvConfig:
     """but always at least this many (the shortest ones)"""
     expansion_max_paths: int = 8
     """and at most this many"""
+    geometry_kernel: str = "numba"
+    """implementation of lidar, BEV, pose collision, the map-edge tests and the overlap term
+    (``geometry.KERNELS``): "numba" compiled loops, or "numpy" array programs; identical episodes, the
+    numpy ones slower (benchmarks/env.py prints both)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
 
 
@@ -118,17 +126,27 @@ def footprints_hit(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarr
     return geometry.footprints_collide(footprints, obstacles, mask)
 
 
-def poses_hit(poses: np.ndarray, vehicle: Vehicle, obstacles: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def poses_hit(
+    poses: np.ndarray, vehicle: Vehicle, obstacles: np.ndarray, mask: np.ndarray, kernel: str = "numba"
+) -> np.ndarray:
     """(B, P) bool: the car at rear-axle poses (B, P, 3) touches one of its row's obstacles
     (:func:`drip_lite.geometry.poses_collide`: the same test as :func:`footprints_hit` on
     ``vehicle.footprint(poses)``, built from the poses directly, cheaper for many path samples)."""
-    return geometry.poses_collide(poses, vehicle, obstacles, mask)
+    return geometry.poses_collide(poses, vehicle, obstacles, mask, kernel=kernel)
 
 
-def poses_outside_bounds(poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray) -> np.ndarray:
+def poses_outside_bounds(
+    poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray, kernel: str = "numba"
+) -> np.ndarray:
     """(B, P) bool: the car at poses (B, P, 3) leaves the map rectangle bounds (B, 4). A convex footprint
-    lies inside an axis-aligned rectangle exactly when its bounding box does."""
+    lies inside an axis-aligned rectangle exactly when its bounding box does. ``kernel``: "numba" (a
+    compiled loop, :func:`_k_outside_bounds`) or "numpy"; the same answers."""
     cos, sin = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    if kernel == "numba":
+        out = np.empty(poses.shape[:-1], dtype=bool)
+        hl, hw = vehicle.length / 2, vehicle.width / 2
+        _k_outside_bounds(poses, cos, sin, float(vehicle.centre_offset), float(hl), float(hw), bounds, out)
+        return out
     cx = poses[..., 0] + vehicle.centre_offset * cos  # rectangle centre [m]
     cy = poses[..., 1] + vehicle.centre_offset * sin
     hl, hw = vehicle.length / 2, vehicle.width / 2
@@ -141,6 +159,50 @@ def poses_outside_bounds(poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray
         | (cx + reach_x > b[..., 2])
         | (cy + reach_y > b[..., 3])
     )
+
+
+@njit(cache=True)
+def _k_outside_bounds(poses, cos_t, sin_t, centre_offset, hl, hw, bounds, out):
+    """:func:`poses_outside_bounds` as a loop over (B, P), the same formulas; cos / sin of the headings
+    come from numpy (module docstring of drip_lite.geometry, "compiled kernels")."""
+    for b in range(poses.shape[0]):
+        x0, y0, x1, y1 = bounds[b, 0], bounds[b, 1], bounds[b, 2], bounds[b, 3]
+        for p in range(poses.shape[1]):
+            cos, sin = cos_t[b, p], sin_t[b, p]
+            cx = poses[b, p, 0] + centre_offset * cos
+            cy = poses[b, p, 1] + centre_offset * sin
+            reach_x = hl * abs(cos) + hw * abs(sin)
+            reach_y = hl * abs(sin) + hw * abs(cos)
+            out[b, p] = cx - reach_x < x0 or cy - reach_y < y0 or cx + reach_x > x1 or cy + reach_y > y1
+
+
+@njit(cache=True)
+def _k_map_edge(x, y, cos_h, sin_h, offset, dx, dy, bounds, out):
+    """:meth:`ParkingCore._map_edge_distance` as a loop: rear axles x, y (K,) with heading cos / sin,
+    ray directions dx, dy (K, R), map rectangles (K, 4); writes (K, R) [m] into ``out``. Minimum and
+    maximum are numpy's (the first argument on ties), so even a -0.0 comes out the same."""
+    for n in range(x.shape[0]):
+        sx, sy = x[n] + offset * cos_h[n], y[n] + offset * sin_h[n]  # sensor [m]
+        for j in range(dx.shape[1]):
+            cx, cy = dx[n, j], dy[n, j]
+            tx = (bounds[n, 2] - sx) / cx if cx > 0 else ((bounds[n, 0] - sx) / cx if cx < 0 else np.inf)
+            ty = (bounds[n, 3] - sy) / cy if cy > 0 else ((bounds[n, 1] - sy) / cy if cy < 0 else np.inf)
+            t = tx if tx <= ty else ty
+            out[n, j] = t if t >= 0.0 else 0.0
+
+
+@njit(cache=True)
+def _k_overlap(x, y, cos_p, sin_p, gx, gy, cos_g, sin_g, bx, by, x_low, x_high, half_width, out):
+    """:meth:`ParkingCore._overlap` as a loop over (K, samples), the same formulas; writes (K,)."""
+    for n in range(x.shape[0]):
+        c, s, gc, gs = cos_p[n], sin_p[n], cos_g[n], sin_g[n]
+        count = 0
+        for k in range(bx.shape[0]):
+            rx = x[n] + c * bx[k] - s * by[k] - gx[n]
+            ry = y[n] + s * bx[k] + c * by[k] - gy[n]
+            lx, ly = gc * rx + gs * ry, -gs * rx + gc * ry
+            count += lx >= x_low and lx <= x_high and abs(ly) <= half_width
+        out[n] = count / bx.shape[0]
 
 
 def outside_bounds(footprints: np.ndarray, bounds: np.ndarray) -> np.ndarray:
@@ -270,6 +332,9 @@ class ParkingCore:
             raise ValueError("scenes is empty; expected at least one Scene")
         self.scenes = list(scenes)
         self.vehicle, self.config = vehicle, config or EnvConfig()
+        kernel = self.config.geometry_kernel
+        if kernel not in geometry.KERNELS:
+            raise ValueError(f"EnvConfig.geometry_kernel is {kernel!r}; expected one of {geometry.KERNELS}")
         self.analytic_expansion = bool(analytic_expansion)
         self.radius = vehicle.min_turning_radius  # RS turning radius of the rear-axle centre [m]
         arrays = scene_arrays(self.scenes)
@@ -297,6 +362,7 @@ class ParkingCore:
         self.best_overlap = np.zeros(n)
         self.status = np.zeros(n, dtype=np.int64)
         self.history = np.zeros((n, T + 1, 3))  # pose after each interaction step (expansion chunks too)
+        self._rows = np.arange(n)
         # dense RS path (poses every 0.1 m) of each env whose current episode ended by the expansion
         self.expansion_poses: dict[int, np.ndarray] = {}
 
@@ -340,6 +406,7 @@ class ParkingCore:
             shape=c.bev_shape,
             resolution=c.bev_resolution,
             origin_offset=off,
+            kernel=c.geometry_kernel,
         )
         # lidar: the obstacles from geometry.cast_lidar, the map edge analytically (four quads fewer)
         lidar = geometry.cast_lidar(
@@ -349,6 +416,7 @@ class ParkingCore:
             n_rays=c.lidar_rays,
             max_range=c.lidar_range,
             origin_offset=off,
+            kernel=c.geometry_kernel,
         )
         lidar = np.minimum(lidar, self._map_edge_distance(idx, pose, off))
         return {
@@ -361,9 +429,24 @@ class ParkingCore:
         """(K, rays) distance [m] along each lidar ray from the sensor to the map rectangle's edge
         (0 when the sensor is outside the map)."""
         c = self.config
-        sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
         angles = pose[:, 2:3] + (2 * np.pi / c.lidar_rays) * np.arange(c.lidar_rays)
         b = self.scene_bounds[idx]
+        if c.geometry_kernel == "numba":
+            out = np.empty(angles.shape)
+            heading = pose[:, 2]
+            _k_map_edge(
+                pose[:, 0],
+                pose[:, 1],
+                np.cos(heading),
+                np.sin(heading),
+                offset,
+                np.cos(angles),
+                np.sin(angles),
+                b,
+                out,
+            )
+            return out
+        sensor = pose[:, :2] + offset * np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1)
         with np.errstate(divide="ignore", invalid="ignore"):
             dx, dy = np.cos(angles), np.sin(angles)
             tx = np.where(
@@ -398,13 +481,33 @@ class ParkingCore:
 
     def _overlap(self, pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Fraction of body sample points of the car at pose that lie inside the goal footprint."""
+        v = self.vehicle
+        if self.config.geometry_kernel == "numba":
+            out = np.empty(len(pose))
+            p, g = pose[:, 2], goal[:, 2]
+            _k_overlap(
+                pose[:, 0],
+                pose[:, 1],
+                np.cos(p),
+                np.sin(p),
+                goal[:, 0],
+                goal[:, 1],
+                np.cos(g),
+                np.sin(g),
+                self.body_samples[:, 0],
+                self.body_samples[:, 1],
+                -v.rear_overhang,
+                v.length - v.rear_overhang,
+                v.width / 2,
+                out,
+            )
+            return out
         c, s = np.cos(pose[:, 2:3]), np.sin(pose[:, 2:3])
         bx, by = self.body_samples[:, 0], self.body_samples[:, 1]
         wx, wy = pose[:, 0:1] + c * bx - s * by, pose[:, 1:2] + s * bx + c * by
         gc, gs = np.cos(goal[:, 2:3]), np.sin(goal[:, 2:3])
         rx, ry = wx - goal[:, 0:1], wy - goal[:, 1:2]
         lx, ly = gc * rx + gs * ry, -gs * rx + gc * ry
-        v = self.vehicle
         inside = (lx >= -v.rear_overhang) & (lx <= v.length - v.rear_overhang) & (np.abs(ly) <= v.width / 2)
         return inside.mean(axis=-1)
 
@@ -427,12 +530,12 @@ class ParkingCore:
         # 2. drive the arc, checking sub-poses
         n_sub = int(substeps_for(step_length, steer, v, c.substep_travel).max())
         sub = arc_poses(self.pose, step_length, steer, v, n_sub)  # (N, n_sub, 3)
-        oob = poses_outside_bounds(sub, v, self.scene_bounds[idx])
-        hit = poses_hit(sub, v, self.scene_obstacles[idx], self.scene_mask[idx])
+        oob = poses_outside_bounds(sub, v, self.scene_bounds[idx], c.geometry_kernel)
+        hit = poses_hit(sub, v, self.scene_obstacles[idx], self.scene_mask[idx], c.geometry_kernel)
         bad = oob | hit
         any_bad = bad.any(axis=1)
         first = np.where(any_bad, bad.argmax(axis=1), n_sub - 1)
-        rows = np.arange(self.n)
+        rows = self._rows
         self.pose = sub[rows, first]
         self.pose[:, 2] = wrap_angle(self.pose[:, 2])
         self.path_length += np.abs(step_length) * (first + 1) / n_sub
@@ -441,9 +544,7 @@ class ParkingCore:
         self.last_dir = np.where(direction != 0, direction, self.last_dir)
         self.steps += 1
         self.history[rows, np.minimum(self.steps, c.max_steps)] = self.pose
-        status = np.zeros(self.n, dtype=np.int64)
-        status[any_bad & hit[rows, first]] = COLLISION
-        status[any_bad & ~hit[rows, first]] = OUT_OF_BOUNDS
+        status = np.where(any_bad, np.where(hit[rows, first], COLLISION, OUT_OF_BOUNDS), RUNNING)
         pos_err = np.hypot(*(self.pose[:, :2] - goal[:, :2]).T)
         head_err = np.abs(wrap_angle(self.pose[:, 2] - goal[:, 2]))
         arrived = (
@@ -472,14 +573,11 @@ class ParkingCore:
             + r.progress * (self.prev_dist - dist) / self.d0
             + r.overlap * np.maximum(overlap - self.best_overlap, 0.0)
         )
-        reward += np.select(
-            [status == SUCCESS, status == COLLISION, status == OUT_OF_BOUNDS, status == TIMEOUT],
-            [r.success, r.collision, r.out_of_bounds, r.timeout],
-            0.0,
-        )
+        terminal = np.array([0.0, r.success, r.collision, r.out_of_bounds, r.timeout])  # by TERMINATIONS
+        reward += terminal[status]
         self.prev_dist = dist
         self.best_overlap = np.maximum(self.best_overlap, overlap)
-        terminated = (status == SUCCESS) | (status == COLLISION) | (status == OUT_OF_BOUNDS)
+        terminated = (status >= SUCCESS) & (status <= OUT_OF_BOUNDS)
         truncated = status == TIMEOUT
         return reward, terminated, truncated
 
@@ -545,8 +643,16 @@ class ParkingCore:
 
     def _path_free(self, scene_idx, start, segs, kinds, step) -> np.ndarray:
         poses = sample_paths(start, segs, kinds, self.radius, step)  # (Q, n, 3)
-        bad = poses_outside_bounds(poses, self.vehicle, self.scene_bounds[scene_idx])
-        bad |= poses_hit(poses, self.vehicle, self.scene_obstacles[scene_idx], self.scene_mask[scene_idx])
+        bad = poses_outside_bounds(
+            poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel
+        )
+        bad |= poses_hit(
+            poses,
+            self.vehicle,
+            self.scene_obstacles[scene_idx],
+            self.scene_mask[scene_idx],
+            self.config.geometry_kernel,
+        )
         return ~bad.any(axis=1)
 
     def _record_expansion(self, envs, start, segs, kinds, n_chunks) -> None:

@@ -5,7 +5,9 @@ occupancy raster (obstacles 1, drivable 0) and radial obstacle distances every 1
 ends on collision (Sec. III-A asks for collision-free trajectories). Everything here is numpy,
 float64 (the lidar's ray-edge products run in float32, see :func:`cast_lidar`), batched over
 environments, with no Python loop over environments, poses or obstacles; shapely is the reference
-in tests (tests/test_geometry.py) and in benchmarks/geometry.py.
+in tests (tests/test_geometry.py) and in benchmarks/geometry.py. :func:`cast_lidar`,
+:func:`rasterize_bev` and :func:`poses_collide` also come as compiled loops (numba) with the same
+results, used by default (``kernel="numba"``; section "compiled kernels" at the end of this file).
 
 What is here
 ------------
@@ -50,9 +52,11 @@ reported as colliding, and a pair reported colliding is never more than 1e-9 m a
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "BEV_RESOLUTION",
+    "KERNELS",
     "BEV_SHAPE",
     "LIDAR_MAX_RANGE",
     "LIDAR_RAYS",
@@ -367,7 +371,12 @@ def footprints_collide(footprints: np.ndarray, obstacles: np.ndarray, mask: np.n
 
 
 def poses_collide(
-    poses: np.ndarray, vehicle, obstacles: np.ndarray, mask: np.ndarray, margin: float = 0.0
+    poses: np.ndarray,
+    vehicle,
+    obstacles: np.ndarray,
+    mask: np.ndarray,
+    margin: float = 0.0,
+    kernel: str = "numba",
 ) -> np.ndarray:
     """Does the car at rear-axle pose p of env n touch a valid obstacle of env n? -> bool (N, P).
 
@@ -376,7 +385,9 @@ def poses_collide(
     ``footprints_collide(vehicle.footprint(poses, margin), obstacles, mask)`` (tests check it), but the
     rectangle's centre, half edges, axes and box come straight from the pose, which saves building and
     transposing the corners: the cheaper call for the many sample poses of a path.
+    ``kernel``: "numba" (default, a compiled loop) or "numpy" (the array program); same answers.
     """
+    _check_kernel(kernel)
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[-1] != 3:
         raise ValueError(f"poses has shape {poses.shape}; expected (N, P, 3) = (x [m], y [m], theta [rad])")
@@ -388,6 +399,23 @@ def poses_collide(
     x, y, theta = np.moveaxis(poses, -1, 0).reshape(3, -1)
     cos, sin = np.cos(theta), np.sin(theta)
     half_length, half_width = vehicle.length / 2 + margin, vehicle.width / 2 + margin  # [m]
+    if kernel == "numba":
+        obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
+        shape = (n_envs, n_poses)
+        out = np.empty(shape, dtype=bool)
+        _k_poses_collide(
+            x.reshape(shape),
+            y.reshape(shape),
+            cos.reshape(shape),
+            sin.reshape(shape),
+            float(vehicle.centre_offset),
+            float(half_length),
+            float(half_width),
+            obstacles,
+            mask,
+            out,
+        )
+        return out
     cx, cy = x + vehicle.centre_offset * cos, y + vehicle.centre_offset * sin  # rectangle centre
     reach_x = half_length * np.abs(cos) + half_width * np.abs(sin)  # half extents of the box [m]
     reach_y = half_length * np.abs(sin) + half_width * np.abs(cos)
@@ -553,6 +581,7 @@ def cast_lidar(
     n_rays: int = LIDAR_RAYS,
     max_range: float = LIDAR_MAX_RANGE,
     origin_offset: float = 0.0,
+    kernel: str = "numba",
 ) -> np.ndarray:
     """Radial obstacle distances (N, n_rays) float32 [m] (Sec. V-A, "every 10 deg" for 36 rays).
 
@@ -569,7 +598,10 @@ def cast_lidar(
     range of the rays it meets, (edge, ray) pairs are enumerated from those ranges, and each pair's
     distance along the ray to the edge line, t = (p x e) / (d x e), is folded into the reading with
     a scatter-minimum. Neighbouring edges share the vertex angle, so no ray slips between them.
+    ``kernel``: "numba" (default) runs this as a compiled loop over (env, obstacle, facing edge,
+    ray), "numpy" as the array program; the readings are identical.
     """
+    _check_kernel(kernel)
     poses = _as_poses(poses)
     if isinstance(n_rays, bool) or not isinstance(n_rays, int | np.integer) or n_rays < 1:
         raise ValueError(f"n_rays is {n_rays!r}; expected a positive integer")
@@ -581,6 +613,24 @@ def cast_lidar(
 
     x = obstacles[..., 0] - origins[:, 0, None, None]  # (N, M, 4) vertices relative to the sensor [m]
     y = obstacles[..., 1] - origins[:, 1, None, None]
+    if kernel == "numba":
+        ray_angles = 2 * np.pi / n_rays * np.arange(n_rays)
+        out = np.empty((n_envs, n_rays))
+        _k_lidar(
+            x,
+            y,
+            np.arctan2(y, x),  # numpy's arctan2 is not libm's to the last bit: the kernel takes these
+            poses[:, 2],
+            np.cos(poses[:, 2]),
+            np.sin(poses[:, 2]),
+            obstacles,
+            mask,
+            np.cos(ray_angles),
+            np.sin(ray_angles),
+            float(max_range),
+            out,
+        )
+        return out.astype(np.float32)
     x_next, y_next = x[..., _NEXT], y[..., _NEXT]
     # Orientation +1 counter-clockwise, -1 clockwise: multiplying by it makes every quad read as CCW.
     # A zero-area quad (a segment) counts as CCW: its edges run both ways, so one of them faces the sensor.
@@ -674,6 +724,7 @@ def rasterize_bev(
     shape: tuple[int, int] = BEV_SHAPE,
     resolution: float = BEV_RESOLUTION,
     origin_offset: float = 0.0,
+    kernel: str = "numba",
 ) -> np.ndarray:
     """Ego-centred occupancy raster (N, H, W) uint8 (Sec. V-A): 1 where the cell centre lies inside a
     valid obstacle, else 0. Orientation as in :func:`bev_cell_centres`. A centre exactly on an edge
@@ -688,11 +739,31 @@ def rasterize_bev(
     down the column is then the number of obstacles covering the cell. Only edges with the columns
     they span are visited, so the work grows with the obstacles' extent in the raster, not with
     H x W x M; the running sum is one vector addition per raster row over all envs at once.
+    ``kernel``: "numba" (default) runs the same fill as a compiled loop, "numpy" as the array
+    program; the rasters are identical.
     """
+    _check_kernel(kernel)
     poses = _as_poses(poses)
     height, width = _check_raster(shape, resolution)
     n_envs = poses.shape[0]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
+    if kernel == "numba":
+        if not np.isfinite(origin_offset):
+            raise ValueError(f"origin_offset is {origin_offset!r}; expected a finite distance [m]")
+        theta = poses[:, 2]
+        raster = np.empty((n_envs, height, width), dtype=np.uint8)
+        _k_bev(
+            poses[:, 0],
+            poses[:, 1],
+            np.cos(theta),
+            np.sin(theta),
+            float(origin_offset),
+            obstacles,
+            mask,
+            float(resolution),
+            raster,
+        )
+        return raster
     n_obstacles = obstacles.shape[1]
     origins = _sensor_origins(poses, origin_offset)
     cos, sin = np.cos(poses[:, 2])[:, None, None], np.sin(poses[:, 2])[:, None, None]
@@ -758,3 +829,224 @@ def rasterize_bev(
         winding += marks[row_index]
         np.greater(winding, 0, out=covered[:, row_index])
     return raster
+
+
+# --- compiled kernels (numba) ---------------------------------------------------------------------
+#
+# Why: at N = 1 the array programs above spend ~100-130 us each (lidar, raster, sub-step collision)
+# in numpy's per-call overhead on arrays of a few dozen entries, and the single env must step in
+# 0.5 ms (issue 4). The kernels are the same formulas evaluated in the same order, as scalar loops
+# over (env, obstacle, edge) or (env, pose, obstacle), and they beat the array programs on a batch
+# too (benchmarks/geometry.py prints both), so they serve every N. Trigonometry of the headings and
+# ray angles comes from numpy in the callers, so that both versions see identical inputs: they agree
+# bit for bit (tests/test_geometry.py compares them on random cases). ``kernel="numpy"`` selects the
+# array programs. Compiled on first use and cached next to this file (``cache=True``).
+
+KERNELS = ("numba", "numpy")
+"""implementations of :func:`cast_lidar`, :func:`rasterize_bev`, :func:`poses_collide`"""
+
+
+def _check_kernel(kernel: str) -> None:
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel is {kernel!r}; expected one of {KERNELS}")
+
+
+@njit(cache=True)
+def _k_signed_area(q):
+    """:func:`_signed_area` of one quad (4, 2)."""
+    return 0.5 * ((q[2, 0] - q[0, 0]) * (q[3, 1] - q[1, 1]) - (q[2, 1] - q[0, 1]) * (q[3, 0] - q[1, 0]))
+
+
+@njit(cache=True)
+def _k_min4(a, b, c, d):
+    return min(min(a, b), min(c, d))
+
+
+@njit(cache=True)
+def _k_max4(a, b, c, d):
+    return max(max(a, b), max(c, d))
+
+
+@njit(cache=True)
+def _k_lidar(x, y, vertex_angle, theta, cos_h, sin_h, obstacles, mask, cos_r, sin_r, max_range, out):
+    """:func:`cast_lidar`'s array program as loops over (env, obstacle, facing edge, ray): vertices
+    (N, M, 4) relative to the sensor and their directions ``arctan2(y, x)``, headings theta (N,) with
+    cos / sin, cos / sin of the ray angles (R,); writes the distances (N, R) float64 into ``out``."""
+    n_envs, n_obstacles = mask.shape
+    n_rays = cos_r.shape[0]
+    step = 2 * np.pi / n_rays  # [rad] between rays
+    two_pi = 2 * np.pi
+    cross = np.empty(4)
+    for n in range(n_envs):
+        for j in range(n_rays):
+            out[n, j] = max_range
+        inside = False
+        for m in range(n_obstacles):
+            if not mask[n, m]:
+                continue
+            xs, ys = x[n, m], y[n, m]
+            area = _k_signed_area(obstacles[n, m])
+            orientation = -1.0 if area < 0 else 1.0  # as if counter-clockwise
+            left = True
+            for k in range(4):
+                k1 = (k + 1) % 4
+                cross[k] = orientation * (xs[k] * ys[k1] - ys[k] * xs[k1])  # p x q
+                left = left and cross[k] >= 0
+            if left and area != 0:
+                inside = True
+            gap_x = max(max(_k_min4(xs[0], xs[1], xs[2], xs[3]), -_k_max4(xs[0], xs[1], xs[2], xs[3])), 0.0)
+            gap_y = max(max(_k_min4(ys[0], ys[1], ys[2], ys[3]), -_k_max4(ys[0], ys[1], ys[2], ys[3])), 0.0)
+            if not gap_x**2 + gap_y**2 <= max_range**2:
+                continue
+            for k in range(4):
+                if not cross[k] < 0:  # facing: the sensor strictly right of the edge line
+                    continue
+                k1 = (k + 1) % 4
+                a, b = (k, k1) if orientation > 0 else (k1, k)  # the edge from p = a to q = b
+                angle_q = vertex_angle[n, m, b]
+                from_q = np.mod(angle_q - theta[n], two_pi) / step
+                span = np.mod(vertex_angle[n, m, a] - angle_q, two_pi) / step
+                first = np.ceil(from_q - 1e-9)
+                count = int(max(np.floor(from_q + span + 1e-9) - first + 1, 0.0))
+                ex, ey = xs[b] - xs[a], ys[b] - ys[a]
+                for i in range(count):
+                    ray = int(first + i) % n_rays
+                    cos_d = cos_h[n] * cos_r[ray] - sin_h[n] * sin_r[ray]
+                    sin_d = sin_h[n] * cos_r[ray] + cos_h[n] * sin_r[ray]
+                    t = cross[k] / (cos_d * ey - sin_d * ex)  # [m] along the ray to the edge line
+                    if t < out[n, ray]:
+                        out[n, ray] = t
+        if inside:
+            for j in range(n_rays):
+                out[n, j] = 0.0
+
+
+@njit(cache=True)
+def _k_bev(x0, y0, cos_h, sin_h, offset, obstacles, mask, resolution, out):
+    """:func:`_rasterize_bev_numpy` as loops (same vertex coordinates, crossings and winding sums);
+    writes the raster (N, H, W) uint8 into ``out``, a per-column difference array per env."""
+    n_envs, n_obstacles = mask.shape
+    height, width = out.shape[1], out.shape[2]
+    rows = np.empty(5)
+    cols = np.empty(5)
+    marks = np.zeros((height + 1, width), dtype=np.int16)
+    for n in range(n_envs):
+        marks[:] = 0
+        ox = x0[n] + offset * cos_h[n]
+        oy = y0[n] + offset * sin_h[n]
+        cos, sin = cos_h[n], sin_h[n]
+        for m in range(n_obstacles):
+            if not mask[n, m]:
+                continue
+            quad = obstacles[n, m]
+            for k in range(4):
+                rel_x, rel_y = quad[k, 0] - ox, quad[k, 1] - oy
+                rows[k] = (height - 1) / 2 - (rel_x * cos + rel_y * sin) / resolution
+                cols[k] = (width - 1) / 2 - (rel_y * cos - rel_x * sin) / resolution
+            rows[4], cols[4] = rows[0], cols[0]
+            if not (_k_max4(rows[0], rows[1], rows[2], rows[3]) >= 0):
+                continue
+            if not (_k_min4(rows[0], rows[1], rows[2], rows[3]) <= height - 1):
+                continue
+            orientation = np.sign(_k_signed_area(quad))
+            for k in range(4):
+                r0, c0, r1, c1 = rows[k], cols[k], rows[k + 1], cols[k + 1]
+                if not (min(r0, r1) <= height - 1):
+                    continue
+                first = max(np.ceil(min(c0, c1)), 0.0)
+                last = min(np.ceil(max(c0, c1)) - 1, width - 1)
+                count = int(max(last - first + 1, 0.0))
+                if count == 0:
+                    continue
+                slope = (r1 - r0) / (c1 - c0)  # rows per column
+                weight = np.int16(-np.sign(c1 - c0) * orientation)
+                r_first = r0 + (first - c0) * slope
+                col = int(first)
+                for j in range(count):
+                    cell = min(max(np.ceil(j * slope + r_first), 0.0), float(height))
+                    marks[int(cell), col + j] += weight
+        for c in range(width):
+            winding = np.int16(0)
+            for r in range(height):
+                winding += marks[r, c]
+                out[n, r, c] = 1 if winding > 0 else 0
+
+
+@njit(cache=True)
+def _k_poses_collide(x, y, cos_t, sin_t, centre_offset, half_length, half_width, obstacles, mask, out):
+    """:func:`poses_collide` as loops: rear axles x, y (N, P) with heading cos / sin (N, P); the bounding
+    test, then the rectangle-vs-quad separating-axis test of :func:`_rectangles_hit_quads` on the 4
+    edge normals of each obstacle; writes bool (N, P) into ``out``."""
+    n_envs, n_poses = x.shape
+    n_obstacles = mask.shape[1]
+    tol = TOUCH_TOLERANCE
+    table = np.empty((n_obstacles, 20))  # per obstacle: box (4), normals x (4), y (4), low (4), high (4)
+    for n in range(n_envs):
+        for m in range(n_obstacles):
+            if not mask[n, m]:
+                continue
+            q = obstacles[n, m]
+            table[m, 0] = _k_min4(q[0, 0], q[1, 0], q[2, 0], q[3, 0])
+            table[m, 1] = _k_min4(q[0, 1], q[1, 1], q[2, 1], q[3, 1])
+            table[m, 2] = _k_max4(q[0, 0], q[1, 0], q[2, 0], q[3, 0])
+            table[m, 3] = _k_max4(q[0, 1], q[1, 1], q[2, 1], q[3, 1])
+            for k in range(4):
+                ex = q[(k + 1) % 4, 0] - q[k, 0]
+                ey = q[(k + 1) % 4, 1] - q[k, 1]
+                length = np.sqrt(ex * ex + ey * ey)
+                if length == 0:
+                    length = 1.0
+                nx, ny = ey / length, -ex / length
+                low = high = nx * q[0, 0] + ny * q[0, 1]
+                for v in range(1, 4):
+                    p = nx * q[v, 0] + ny * q[v, 1]
+                    low, high = min(low, p), max(high, p)
+                table[m, 4 + k], table[m, 8 + k], table[m, 12 + k], table[m, 16 + k] = nx, ny, low, high
+        for i in range(n_poses):
+            cos, sin = cos_t[n, i], sin_t[n, i]
+            cx, cy = x[n, i] + centre_offset * cos, y[n, i] + centre_offset * sin
+            reach_x = half_length * abs(cos) + half_width * abs(sin)
+            reach_y = half_length * abs(sin) + half_width * abs(cos)
+            fx0, fy0, fx1, fy1 = cx - reach_x, cy - reach_y, cx + reach_x, cy + reach_y
+            hit = False
+            for m in range(n_obstacles):
+                if not mask[n, m]:
+                    continue
+                if not (
+                    fx0 <= table[m, 2] + tol
+                    and table[m, 0] <= fx1 + tol
+                    and fy0 <= table[m, 3] + tol
+                    and table[m, 1] <= fy1 + tol
+                ):
+                    continue
+                separated = False
+                for k in range(4):  # the obstacle's own axes
+                    nx, ny = table[m, 4 + k], table[m, 8 + k]
+                    mid = cx * nx + cy * ny
+                    reach = half_length * abs(cos * nx + sin * ny) + half_width * abs(cos * ny - sin * nx)
+                    if mid - reach - table[m, 16 + k] > tol or table[m, 12 + k] - mid - reach > tol:
+                        separated = True
+                        break
+                if separated:
+                    continue
+                q = obstacles[n, m]
+                for axis in range(2):  # the car's heading and its normal
+                    if axis == 0:
+                        ax, ay, half = cos, sin, half_length
+                    else:
+                        ax, ay, half = sin, -cos, half_width
+                    p0 = ax * q[0, 0] + ay * q[0, 1]
+                    p1 = ax * q[1, 0] + ay * q[1, 1]
+                    p2 = ax * q[2, 0] + ay * q[2, 1]
+                    p3 = ax * q[3, 0] + ay * q[3, 1]
+                    centre = ax * cx + ay * cy
+                    if (
+                        _k_min4(p0, p1, p2, p3) - centre - half > tol
+                        or centre - half - _k_max4(p0, p1, p2, p3) > tol
+                    ):
+                        separated = True
+                        break
+                if not separated:
+                    hit = True
+                    break
+            out[n, i] = hit

@@ -423,3 +423,38 @@ def test_pose_based_checks_match_footprint_based_ones():
     np.testing.assert_array_equal(
         poses_hit(poses, PAPER_SUV, obstacles, mask), footprints_hit(fp, obstacles, mask)
     )
+
+
+@pytest.mark.parametrize("expansion", [False, True])
+def test_numba_and_numpy_geometry_kernels_give_identical_episodes(scenes, expansion):
+    """EnvConfig.geometry_kernel picks compiled loops or numpy array programs for lidar, BEV and pose
+    collision; observations, rewards and episode ends agree exactly, expansion included."""
+    envs = [
+        make_vector_env(
+            16, scenes=scenes, seed=7, analytic_expansion=expansion, config=EnvConfig(geometry_kernel=k)
+        )
+        for k in ("numba", "numpy")
+    ]
+    first = [env.reset(seed=7)[0] for env in envs]
+    for key in first[0]:
+        np.testing.assert_array_equal(first[0][key], first[1][key])
+    rng = np.random.default_rng(9)
+    ended = 0
+    for _ in range(40):
+        actions = rng.uniform(-1, 1, (16, 2))
+        (obs_a, r_a, term_a, trunc_a, info_a), (obs_b, r_b, term_b, trunc_b, info_b) = (
+            env.step(actions) for env in envs
+        )
+        for key in obs_a:
+            np.testing.assert_array_equal(obs_a[key], obs_b[key])
+        np.testing.assert_array_equal(r_a, r_b)
+        np.testing.assert_array_equal(term_a, term_b)
+        np.testing.assert_array_equal(trunc_a, trunc_b)
+        np.testing.assert_array_equal(envs[0].core.pose, envs[1].core.pose)
+        ended += int((term_a | trunc_a).sum())
+    assert ended > 10
+
+
+def test_unknown_geometry_kernel_is_refused(scenes):
+    with pytest.raises(ValueError, match="geometry_kernel"):
+        ParkingEnv(scenes=scenes, config=EnvConfig(geometry_kernel="cuda"))

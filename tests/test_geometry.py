@@ -510,3 +510,72 @@ def test_empty_batches_and_scenes_give_empty_or_free_answers(n_envs, n_obstacles
     assert (cast_lidar(poses[:, 0] if n_poses else np.zeros((n_envs, 3)), obstacles, mask) == 10.0).all()
     assert rasterize_bev(np.zeros((n_envs, 3)), obstacles, mask).shape == (n_envs, 64, 64)
     assert not rasterize_bev(np.zeros((n_envs, 3)), obstacles, mask).any()
+
+
+# --- compiled kernels vs array programs -------------------------------------------------------------
+
+
+def kernel_test_scenes(rng: np.random.Generator, n_envs: int, spread: float = 9.0):
+    """Obstacles (n_envs, 14, 4, 2) with mask: rectangles, ellipse quads, clockwise ones, a zero-width
+    segment, a zero-area point and an axis-aligned box per scene, padding with NaN."""
+    obstacles = np.concatenate(
+        [
+            rectangles(rng, n_envs * 6, spread=spread).reshape(n_envs, 6, 4, 2),
+            ellipse_quads(rng, n_envs * 6, half_axes=(0.02, 3.0), spread=spread).reshape(n_envs, 6, 4, 2),
+            np.zeros((n_envs, 2, 4, 2)),
+        ],
+        axis=1,
+    )
+    obstacles[:, ::3] = obstacles[:, ::3, ::-1]  # clockwise
+    ends = rng.uniform(-spread, spread, (n_envs, 2, 2))
+    obstacles[:, 1] = ends[:, [0, 1, 1, 0]]  # a segment
+    obstacles[:, 12] = rng.uniform(-spread, spread, (n_envs, 1, 2))  # a point
+    low = rng.uniform(-spread, spread, (n_envs, 2))
+    high = low + rng.uniform(0.1, 4.0, (n_envs, 2))
+    obstacles[:, 13] = np.stack(  # axis-aligned box: edges along the raster at headings k pi / 2
+        [low, np.column_stack([high[:, 0], low[:, 1]]), high, np.column_stack([low[:, 0], high[:, 1]])], 1
+    )
+    mask = rng.uniform(size=obstacles.shape[:2]) < 0.85
+    mask[:, 0] = True
+    obstacles[~mask] = np.nan  # padding may hold anything
+    return obstacles, mask
+
+
+@pytest.mark.parametrize("n_envs", [1, 3, 50])
+def test_numba_kernels_equal_the_numpy_array_programs_exactly(n_envs):
+    rng = np.random.default_rng(40 + n_envs)
+    for trial in range(12 if n_envs > 1 else 60):
+        obstacles, mask = kernel_test_scenes(rng, n_envs)
+        poses = random_poses(rng, n_envs, spread=7.0)
+        if trial % 4 == 0:
+            poses[:, 2] = rng.integers(-4, 5, n_envs) * np.pi / 2  # axis-aligned headings
+        offset = PAPER_SUV.centre_offset if trial % 2 else 0.0
+        if trial % 5 == 1:  # a sensor inside an obstacle
+            heading = np.array([np.cos(poses[0, 2]), np.sin(poses[0, 2])])
+            poses[0, :2] = obstacles[0, 0].mean(axis=0) - offset * heading
+        for n_rays, max_range in [(36, 10.0), (7, 4.0)]:
+            args = (poses, obstacles, mask, n_rays, max_range, offset)
+            np.testing.assert_array_equal(
+                cast_lidar(*args, kernel="numba"), cast_lidar(*args, kernel="numpy")
+            )
+        for shape, resolution in [((32, 32), 0.5), ((30, 45), 0.4)]:
+            args = (poses, obstacles, mask, shape, resolution, offset)
+            np.testing.assert_array_equal(
+                rasterize_bev(*args, kernel="numba"), rasterize_bev(*args, kernel="numpy")
+            )
+        n_poses = int(rng.integers(1, 30))
+        sub = poses[:, None, :] + rng.normal(scale=[0.5, 0.5, 0.3], size=(n_envs, n_poses, 3))
+        for margin in (0.0, 0.2):
+            args = (sub, PAPER_SUV, obstacles, mask, margin)
+            got = poses_collide(*args, kernel="numba")
+            np.testing.assert_array_equal(got, poses_collide(*args, kernel="numpy"))
+            np.testing.assert_array_equal(
+                got, footprints_collide(PAPER_SUV.footprint(sub, margin), obstacles, mask)
+            )
+
+
+def test_unknown_kernel_is_refused_with_a_message():
+    with pytest.raises(ValueError, match="kernel is 'cuda'"):
+        cast_lidar(np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), kernel="cuda")
+    with pytest.raises(ValueError, match="kernel is 'fortran'"):
+        rasterize_bev(np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), kernel="fortran")
