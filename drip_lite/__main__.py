@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from drip_lite.config import PROFILES
 
@@ -19,12 +20,44 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (argparse names the flag in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer; expected a positive number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not positive; expected a number of scenes >= 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    """argparse type: an integer >= 0 (numpy's default_rng([seed, i]) takes no negative entropy)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer; expected a seed >= 0") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative; expected a seed >= 0")
+    return value
+
+
+def _scene_file(text: str) -> str:
+    """argparse type: a path a scene file can be written to (not a directory, parent not a file)."""
+    path = Path(text)
+    if not text:
+        raise argparse.ArgumentTypeError("is empty; expected the path of a JSON file")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; expected the path of a JSON file")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: {parent} is a file, not a directory")
+    return text
+
+
 def _cmd_scenes(args: argparse.Namespace) -> int:
     from drip_lite.scenes import generate_scenes, save_scenes, split_levels
 
-    if args.n <= 0:
-        print(f"--n is {args.n}; expected a positive number of scenes", file=sys.stderr)
-        return 2
     scenes = generate_scenes(args.n, args.seed, split=args.split, progress=True)
     meta = {
         "split": args.split,
@@ -32,7 +65,11 @@ def _cmd_scenes(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "command": f"python -m drip_lite scenes --split {args.split} --n {args.n} --seed {args.seed}",
     }
-    save_scenes(scenes, args.out, meta=meta)
+    try:
+        save_scenes(scenes, args.out, meta=meta)
+    except OSError as e:
+        print(f"drip-lite scenes: could not write --out {args.out}: {e}", file=sys.stderr)
+        return 1
     levels = split_levels(args.split, args.n)
     counts = ", ".join(f"{lvl} {levels.count(lvl)}" for lvl in ("normal", "medium", "hard"))
     print(f"wrote {len(scenes)} scenes ({counts}; bay and parallel alternating) to {args.out}")
@@ -54,9 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="name of the split; 'test' has equal thirds per level, "
         "any other name the paper's 2:3:2 (hard : medium : normal)",
     )
-    p.add_argument("--n", type=int, required=True, help="number of scenes")
-    p.add_argument("--seed", type=int, required=True, help="seed; scene i draws from default_rng([seed, i])")
-    p.add_argument("--out", required=True, help="output JSON file")
+    p.add_argument("--n", type=_positive_int, required=True, help="number of scenes (>= 1)")
+    p.add_argument(
+        "--seed", type=_seed, required=True, help="seed >= 0; scene i draws from default_rng([seed, i])"
+    )
+    p.add_argument(
+        "--out", type=_scene_file, required=True, help="output JSON file (written whole or not at all)"
+    )
     p.set_defaults(func=_cmd_scenes)
     return parser
 

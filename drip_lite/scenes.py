@@ -18,10 +18,13 @@ Conventions (shared with :mod:`drip_lite.env`):
   outside it ends an episode as ``out_of_bounds``;
 * the slot lies on the line y = 0 with its mouth towards +y (the aisle); the goal pose is the car
   centred in the slot: reversed in for a bay (heading +y, so the car backs in), along the kerb for a
-  parallel slot (heading +x).
+  parallel slot (heading +x). The env relies on this frame (its ``target`` observation takes the
+  mouth direction to be world +y), so loading refuses any other (:class:`Scene`).
 
-shapely builds and validates scenes (start and goal footprints free and inside the map, the goal
-footprint inside the slot, every polygon convex and CCW); the fast batched checks live elsewhere.
+shapely builds and validates generated scenes (:func:`validate_scene`: start and goal footprints free
+and inside the map, the goal footprint inside the slot, every polygon convex and CCW). Loading runs the
+same checks batched in numpy with :mod:`drip_lite.geometry` (:func:`scene_problems`), so a file that
+:func:`validate_scene` would reject never reaches the env.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +42,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
+from drip_lite import geometry
 from drip_lite.vehicle import PAPER_SUV, Vehicle
 
 SCHEMA_VERSION = 1
@@ -49,6 +54,15 @@ LEVEL_NAMES: tuple[str, ...] = ("normal", "medium", "hard")
 COORD_DECIMALS = 3
 """scene files store coordinates in mm (3 decimals), headings with 4 decimals [rad]"""
 HEADING_DECIMALS = 4
+
+GOAL_HEADINGS: dict[str, float] = {"bay": math.pi / 2, "parallel": 0.0}
+"""goal heading [rad] of each kind in the scene frame (:class:`Scene`): a bay is reversed into (the car
+faces +y, out of the slot), a parallel slot is entered along the kerb (the car faces +x)"""
+HEADING_TOLERANCE = 1e-3
+"""[rad] how far a stored goal heading may sit from :data:`GOAL_HEADINGS` (files store 1e-4 rad)"""
+FRAME_TOLERANCE = 1e-6
+"""[m] how far a slot edge may sit from the axis-aligned frame of :class:`Scene` (files store mm, and
+the generator's slot corners are exact on that grid)"""
 
 
 @dataclass(frozen=True)
@@ -117,6 +131,22 @@ class Scene:
     """One parking task: a map, obstacles, a start pose and a slot with its goal pose (Sec. V-A).
 
     Arrays are float64; poses are rear-axle ``(x [m], y [m], theta [rad])`` (Sec. III-A).
+
+    The scene frame (what :func:`generate_scene` builds and what :func:`load_scenes` / :meth:`from_dict`
+    enforce, because :class:`drip_lite.env.ParkingEnv` takes the slot's mouth direction to be world +y
+    in its ``target`` observation):
+
+    * the slot is an axis-aligned rectangle ``[x0, x1] x [0, depth]``: its back edge on y = 0 (kerb or
+      wall behind it), its mouth the edge y = depth, opening towards +y into the aisle, and the map
+      reaches further beyond the mouth than behind the back edge;
+    * the goal heading is :data:`GOAL_HEADINGS` of the kind: pi/2 for a bay (reversed in, facing +y),
+      0 for a parallel slot (along the kerb, facing +x), within :data:`HEADING_TOLERANCE`;
+    * obstacles and the slot are strictly convex quadrilaterals with counter-clockwise corners (the
+      separating-axis test of :mod:`drip_lite.geometry` assumes convex obstacles);
+    * the start and goal footprints lie inside the map and touch no obstacle, and the goal footprint
+      lies inside the slot (:func:`scene_problems`, the same checks as :func:`validate_scene`).
+
+    A rotated or mirrored scene is refused with a message rather than loaded with a wrong observation.
     """
 
     kind: str
@@ -152,51 +182,134 @@ class Scene:
         }
 
     @classmethod
-    def from_dict(cls, d: Any, index: int = 0) -> Scene:
-        """Parse one scene; a malformed one raises ValueError naming ``scene {index}`` and the field."""
-        if not isinstance(d, dict):
-            raise ValueError(
-                f"scene {index}: expected an object with fields kind, level, start, goal, "
-                f"slot, obstacles, bounds; got {type(d).__name__}"
-            )
-        for field in ("kind", "level", "start", "goal", "slot", "obstacles", "bounds"):
-            if field not in d:
-                raise ValueError(f"scene {index}: field '{field}' is missing")
-        kind, level = d["kind"], d["level"]
-        if kind not in KINDS:
-            raise ValueError(f"scene {index}: field 'kind' is {kind!r}; expected one of {', '.join(KINDS)}")
-        if level not in LEVEL_NAMES:
-            raise ValueError(
-                f"scene {index}: field 'level' is {level!r}; expected one of {', '.join(LEVEL_NAMES)}"
-            )
-        start = _array_field(d, "start", (3,), index, "a pose [x, y, theta]")
-        goal = _array_field(d, "goal", (3,), index, "a pose [x, y, theta]")
-        slot = _array_field(d, "slot", (4, 2), index, "4 corners [[x, y], ...]")
-        obstacles = _array_field(d, "obstacles", (None, 4, 2), index, "a list of 4-corner polygons")
-        bounds = _array_field(d, "bounds", (4,), index, "[xmin, ymin, xmax, ymax]")
-        if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
-            raise ValueError(
-                f"scene {index}: field 'bounds' is {bounds.tolist()}; expected xmin < xmax and ymin < ymax"
-            )
-        if _signed_area(slot) <= 0:
-            raise ValueError(
-                f"scene {index}: field 'slot' is not a counter-clockwise polygon of positive area"
-            )
-        areas = _signed_area(obstacles) if len(obstacles) else np.zeros(0)
-        if np.any(areas <= 0):
-            bad = int(np.flatnonzero(areas <= 0)[0])
-            raise ValueError(
-                f"scene {index}: field 'obstacles[{bad}]' is not a counter-clockwise polygon of positive area"
-            )
-        return cls(kind, level, start, goal, slot, obstacles.reshape(-1, 4, 2), bounds)
+    def from_dict(cls, d: Any, index: int = 0, vehicle: Vehicle = PAPER_SUV) -> Scene:
+        """Parse and validate one scene; anything malformed or invalid raises a ValueError naming
+        ``scene {index}`` and the field or problem (the checks of :class:`Scene`, with ``vehicle``'s
+        footprint). :func:`load_scenes` runs the same checks batched over a file."""
+        scene = _parse_scene(d, index)
+        problems = scene_problems([scene], vehicle)[0]
+        if problems:
+            raise ValueError(f"scene {index}: {'; '.join(problems)}")
+        return scene
+
+
+def _parse_scene(d: Any, index: int) -> Scene:
+    """One scene from its dict: fields, strict JSON-number types, shapes, finiteness, convex CCW quads
+    and the scene frame (:class:`Scene`); the footprint checks are :func:`scene_problems`."""
+    if not isinstance(d, dict):
+        raise ValueError(
+            f"scene {index}: expected an object with fields kind, level, start, goal, "
+            f"slot, obstacles, bounds; got {type(d).__name__}"
+        )
+    for field in ("kind", "level", "start", "goal", "slot", "obstacles", "bounds"):
+        if field not in d:
+            raise ValueError(f"scene {index}: field '{field}' is missing")
+    kind, level = d["kind"], d["level"]
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise ValueError(f"scene {index}: field 'kind' is {kind!r}; expected one of {', '.join(KINDS)}")
+    if not isinstance(level, str) or level not in LEVEL_NAMES:
+        raise ValueError(
+            f"scene {index}: field 'level' is {level!r}; expected one of {', '.join(LEVEL_NAMES)}"
+        )
+    start = _array_field(d, "start", (3,), index, "a pose [x, y, theta]")
+    goal = _array_field(d, "goal", (3,), index, "a pose [x, y, theta]")
+    slot = _array_field(d, "slot", (4, 2), index, "4 corners [[x, y], ...]")
+    obstacles = _array_field(d, "obstacles", (None, 4, 2), index, "a list of 4-corner polygons")
+    bounds = _array_field(d, "bounds", (4,), index, "[xmin, ymin, xmax, ymax]")
+    if not (bounds[0] < bounds[2] and bounds[1] < bounds[3]):
+        raise ValueError(
+            f"scene {index}: field 'bounds' is {bounds.tolist()}; expected xmin < xmax and ymin < ymax"
+        )
+    if _signed_area(slot) <= 0:
+        raise ValueError(f"scene {index}: field 'slot' is not a counter-clockwise polygon of positive area")
+    if not geometry.quads_are_convex(slot):
+        raise ValueError(f"scene {index}: field 'slot' is not a convex quadrilateral")
+    obstacles = obstacles.reshape(-1, 4, 2)
+    areas = _signed_area(obstacles)
+    if np.any(areas <= 0):
+        bad = int(np.flatnonzero(areas <= 0)[0])
+        raise ValueError(
+            f"scene {index}: field 'obstacles[{bad}]' is not a counter-clockwise polygon of positive area"
+        )
+    convex = geometry.quads_are_convex(obstacles)
+    if not convex.all():
+        bad = int(np.flatnonzero(~convex)[0])
+        raise ValueError(
+            f"scene {index}: field 'obstacles[{bad}]' is not a convex quadrilateral "
+            f"(corners {obstacles[bad].tolist()}); the collision test assumes convex obstacles"
+        )
+    problem = _frame_problem(kind, slot, goal, bounds)
+    if problem:
+        raise ValueError(f"scene {index}: {problem}")
+    return Scene(kind, level, start, goal, slot, obstacles, bounds)
+
+
+def _frame_problem(kind: str, slot: np.ndarray, goal: np.ndarray, bounds: np.ndarray) -> str | None:
+    """Why a scene is not in the frame of :class:`Scene` (axis-aligned slot on y = 0 with its mouth
+    towards +y, the kind's goal heading), or None."""
+    edges = np.roll(slot, -1, axis=0) - slot
+    if not np.all(np.min(np.abs(edges), axis=1) <= FRAME_TOLERANCE):
+        return (
+            f"field 'slot' is {slot.tolist()}; expected an axis-aligned rectangle (a rotated scene "
+            "would give the env a wrong mouth direction: its mouth must face +y)"
+        )
+    y0, y1 = slot[:, 1].min(), slot[:, 1].max()
+    if abs(y0) > FRAME_TOLERANCE:
+        return (
+            f"field 'slot' spans y = {y0:g} .. {y1:g}; expected its back edge on y = 0 "
+            "and its mouth towards +y"
+        )
+    if bounds[3] - y1 <= 0.0 - bounds[1]:
+        return (
+            f"field 'bounds' is {bounds.tolist()}: the map reaches further behind the slot (y < 0) than "
+            f"beyond its mouth (y > {y1:g}); expected the aisle on the +y side of the slot"
+        )
+    want = GOAL_HEADINGS[kind]
+    off = abs(math.remainder(float(goal[2]) - want, 2 * math.pi))
+    if off > HEADING_TOLERANCE:
+        return (
+            f"field 'goal' has heading {float(goal[2]):.4f} rad; a {kind} goal faces {want:.4f} rad "
+            f"({'reversed in, facing the mouth (+y)' if kind == 'bay' else 'along the kerb (+x)'})"
+        )
+    return None
+
+
+def _first_non_number(value: Any) -> tuple[bool, Any]:
+    """(True, leaf) for the first leaf of nested lists that is not a JSON number, else (False, None).
+
+    bool (a JSON true / false) and str ("3.95") are not numbers, though numpy would convert both."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        t = type(v)
+        if t is float or t is int:
+            continue
+        if t is list or t is tuple:
+            stack.extend(v)
+        elif isinstance(v, np.ndarray):
+            if v.dtype.kind not in "iuf":
+                return True, v
+        elif isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.integer | np.floating):
+            return True, v
+    return False, None
 
 
 def _array_field(d: dict, field: str, shape: tuple, index: int, what: str) -> np.ndarray:
-    """``d[field]`` as a finite float64 array of ``shape`` (None = any length), or a ValueError."""
+    """``d[field]`` as a finite float64 array of ``shape`` (None = any length), or a ValueError.
+
+    Only JSON numbers count: a string such as "3.95" or a boolean is refused, not converted."""
+    bad, leaf = _first_non_number(d[field])
+    if bad:
+        shown = (
+            f"array of {leaf.dtype}" if isinstance(leaf, np.ndarray) else f"{leaf!r} ({type(leaf).__name__})"
+        )
+        raise ValueError(
+            f"scene {index}: field '{field}' is not numeric: it holds {shown}; expected {what} of numbers"
+        )
     try:
         a = np.asarray(d[field], dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"scene {index}: field '{field}' is not numeric; expected {what}") from None
+        raise ValueError(f"scene {index}: field '{field}' is not a regular array; expected {what}") from None
     if field == "obstacles" and a.size == 0:
         a = a.reshape(0, 4, 2)
     ok = a.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, a.shape, strict=True))
@@ -225,8 +338,15 @@ def _check_choice(name: str, value: str, choices: Sequence[str]) -> str:
 def save_scenes(
     scenes: Sequence[Scene], path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV, meta: dict | None = None
 ) -> None:
-    """Write ``scenes`` as compact JSON with the schema version (via a temporary file, then rename)."""
+    """Write ``scenes`` as compact JSON with the schema version.
+
+    The file appears whole or not at all: the JSON goes to a uniquely named temporary file next to
+    ``path`` (so concurrent writers never share one), which then replaces ``path`` atomically; on any
+    failure the temporary file is removed and an existing ``path`` is left as it was.
+    """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory; expected the path of a scene file to write")
     doc = {
         "schema_version": SCHEMA_VERSION,
         "vehicle": {"length": vehicle.length, "width": vehicle.width},
@@ -234,15 +354,30 @@ def save_scenes(
         "scenes": [s.to_dict() for s in scenes],
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(doc, f, separators=(",", ":"))
-    os.replace(tmp, path)
+    tmp = tempfile.NamedTemporaryFile(
+        "w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False
+    )
+    try:
+        with tmp as f:
+            json.dump(doc, f, separators=(",", ":"))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp.name, 0o666 & ~umask)  # the mode open() would give, not mkstemp's 0600
+        os.replace(tmp.name, path)
+    except BaseException:
+        Path(tmp.name).unlink(missing_ok=True)
+        raise
 
 
-def load_scenes(path: str | os.PathLike) -> list[Scene]:
-    """Read a scene file written by :func:`save_scenes`; malformed content raises a ValueError that
-    names the scene index and the field (for example ``scene 3: field 'slot' has shape (3, 2)``)."""
+def load_scenes(path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV) -> list[Scene]:
+    """Read and validate a scene file written by :func:`save_scenes`.
+
+    Malformed or invalid content raises a ValueError that names the scene index and the field or the
+    problem (``scene 3: field 'slot' has shape (3, 2)``, ``scene 3: start footprint overlaps an
+    obstacle``): every check of :class:`Scene`, footprints with ``vehicle``'s body. The footprint
+    checks run batched over the whole file (:func:`scene_problems`), about 0.1 s for the 1,400
+    training scenes, so there is no switch to skip them.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"scene file {path} does not exist")
@@ -251,27 +386,84 @@ def load_scenes(path: str | os.PathLike) -> list[Scene]:
             doc = json.load(f)
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
-    return scenes_from_document(doc, source=str(path))
+    return scenes_from_document(doc, source=str(path), vehicle=vehicle)
 
 
-def scenes_from_document(doc: Any, source: str = "scene file") -> list[Scene]:
-    """Parse the JSON document of a scene file (see :func:`load_scenes`)."""
+def scenes_from_document(doc: Any, source: str = "scene file", vehicle: Vehicle = PAPER_SUV) -> list[Scene]:
+    """Parse and validate the JSON document of a scene file (see :func:`load_scenes`)."""
     if not isinstance(doc, dict) or "scenes" not in doc:
         raise ValueError(f"{source}: expected an object with 'schema_version' and 'scenes'")
     version = doc.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise ValueError(
-            f"{source}: field 'schema_version' is {version!r}; this drip_lite reads version {SCHEMA_VERSION}"
+            f"{source}: field 'schema_version' is {version!r}; this drip_lite reads version {SCHEMA_VERSION} "
+            "(an integer)"
         )
     if not isinstance(doc["scenes"], list):
         raise ValueError(f"{source}: field 'scenes' must be a list")
     scenes = []
     for i, d in enumerate(doc["scenes"]):
         try:
-            scenes.append(Scene.from_dict(d, index=i))
+            scenes.append(_parse_scene(d, index=i))
         except ValueError as e:
             raise ValueError(f"{source}: {e}") from None
+    bad = [(i, p) for i, p in enumerate(scene_problems(scenes, vehicle)) if p]
+    if bad:
+        i, problems = bad[0]
+        more = f" (and {len(bad) - 1} more invalid scenes)" if len(bad) > 1 else ""
+        raise ValueError(f"{source}: scene {i}: {'; '.join(problems)}{more}")
     return scenes
+
+
+def scene_problems(scenes: Sequence[Scene], vehicle: Vehicle = PAPER_SUV) -> list[list[str]]:
+    """Problems of each scene (empty list = valid): the checks of :func:`validate_scene`, batched in
+    numpy with :mod:`drip_lite.geometry` instead of shapely, in the same words.
+
+    Checks: the slot and every obstacle are strictly convex CCW quadrilaterals; the scene frame of
+    :class:`Scene`; the goal footprint lies inside the slot (within 1e-6 m, as :func:`validate_scene`)
+    and the map and touches no obstacle; the start footprint lies inside the map and touches no
+    obstacle. Touching counts as overlap, as in shapely's ``intersects`` (geometry's module docstring).
+    """
+    problems: list[list[str]] = [[] for _ in scenes]
+    if not scenes:
+        return problems
+    arrays = scene_arrays(scenes, max_obstacles=max(1, max(len(s.obstacles) for s in scenes)))
+    obstacles, mask = arrays["obstacles"], arrays["mask"]
+    slot_ok = geometry.quads_are_convex(arrays["slot"])
+    obstacle_ok = geometry.quads_are_convex(obstacles) | ~mask
+    poses = np.stack([arrays["goal"], arrays["start"]], axis=1)  # (S, 2, 3): goal, start
+    feet = vehicle.footprint(poses)  # (S, 2, 4, 2) [m]
+    b = arrays["bounds"][:, None, None, :]
+    inside_map = (
+        (feet[..., 0] >= b[..., 0])
+        & (feet[..., 1] >= b[..., 1])
+        & (feet[..., 0] <= b[..., 2])
+        & (feet[..., 1] <= b[..., 3])
+    ).all(-1)  # (S, 2); the map is a rectangle and a footprint convex, so its corners decide
+    overlaps = geometry.footprints_collide(feet, obstacles, mask)  # (S, 2)
+    slot = arrays["slot"]
+    edge = np.roll(slot, -1, axis=1) - slot  # (S, 4, 2)
+    rel = feet[:, 0, :, None, :] - slot[:, None, :, :]  # (S, corner, edge, 2) goal corners vs slot edges
+    left = (edge[:, None, :, 0] * rel[..., 1] - edge[:, None, :, 1] * rel[..., 0]) / np.hypot(
+        edge[..., 0], edge[..., 1]
+    )[:, None, :]  # signed distance [m] to the left of each edge, i.e. inside a CCW slot
+    goal_in_slot = (left >= -1e-6).all(axis=(1, 2))
+    for i, scene in enumerate(scenes):
+        p = problems[i]
+        if not slot_ok[i]:
+            p.append("slot is not a convex CCW quadrilateral")
+        p.extend(f"obstacles[{k}] is not a convex CCW quadrilateral" for k in np.flatnonzero(~obstacle_ok[i]))
+        for j, name in ((0, "goal"), (1, "start")):
+            if not inside_map[i, j]:
+                p.append(f"{name} footprint leaves the map")
+            if overlaps[i, j]:
+                p.append(f"{name} footprint overlaps an obstacle")
+        if not goal_in_slot[i]:
+            p.append("goal footprint is not inside the slot")
+        frame = _frame_problem(scene.kind, scene.slot, scene.goal, scene.bounds)
+        if frame:
+            p.append(frame)
+    return problems
 
 
 # ----------------------------------------------------------------------------------------------- shapes
@@ -520,7 +712,10 @@ def _finish(
     else:
         return None
     scene = Scene(kind, level, start, goal, slot, np.stack(b.obstacles), bounds)
-    scene = Scene.from_dict(scene.to_dict())  # round as the file will, then validate what is stored
+    try:  # round as the file will, then validate what is stored: as load_scenes will, and with shapely
+        scene = Scene.from_dict(scene.to_dict(), vehicle=vehicle)
+    except ValueError:
+        return None
     problems = validate_scene(scene, vehicle)
     return None if problems else scene
 
@@ -530,7 +725,8 @@ def validate_scene(scene: Scene, vehicle: Vehicle = PAPER_SUV) -> list[str]:
 
     Checks: every obstacle and the slot are convex CCW quadrilaterals of positive area; the goal
     footprint lies inside the slot and the map and touches no obstacle; the start footprint lies
-    inside the map and touches no obstacle.
+    inside the map and touches no obstacle; the scene frame of :class:`Scene`. The reference for
+    :func:`scene_problems`, which :func:`load_scenes` runs.
     """
     problems = []
     for name, quad in [("slot", scene.slot)] + [
@@ -549,6 +745,9 @@ def validate_scene(scene: Scene, vehicle: Vehicle = PAPER_SUV) -> list[str]:
             problems.append(f"{name} footprint overlaps an obstacle")
     if not Polygon(scene.slot).buffer(1e-6).contains(Polygon(vehicle.footprint(scene.goal))):
         problems.append("goal footprint is not inside the slot")
+    frame = _frame_problem(scene.kind, scene.slot, scene.goal, scene.bounds)
+    if frame:
+        problems.append(frame)
     return problems
 
 

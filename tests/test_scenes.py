@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
+import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -11,14 +14,17 @@ from shapely.geometry import Polygon
 
 from drip_lite.__main__ import main
 from drip_lite.scenes import (
+    GOAL_HEADINGS,
     KINDS,
     LEVEL_NAMES,
     SCHEMA_VERSION,
+    Scene,
     generate_scene,
     generate_scenes,
     level_spec,
     load_scenes,
     save_scenes,
+    scene_problems,
     split_levels,
     validate_scene,
 )
@@ -161,3 +167,270 @@ def test_shipped_scene_sets(name, n, per_level):
     assert (levels.count("hard"), levels.count("medium"), levels.count("normal")) == per_level
     for s in scenes[:: max(n // 40, 1)]:
         assert validate_scene(s) == []
+
+
+# --------------------------------------------------------------------------- validation on load
+
+
+def _centroid(quad):
+    return [float(np.mean([c[0] for c in quad])), float(np.mean([c[1] for c in quad]))]
+
+
+def _dart(quad):
+    """``quad`` with its third corner pulled inside: still counter-clockwise, no longer convex."""
+    q = np.array(quad)
+    q[2] = q[0] + 0.25 * (q[2] - q[0])
+    return q.tolist()
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        # the rear axle on an obstacle's centre: the footprint overlaps it
+        (
+            lambda d: d["scenes"][3].__setitem__("start", _centroid(d["scenes"][3]["obstacles"][2]) + [0.0]),
+            "scene 3: start footprint overlaps an obstacle",
+        ),
+        (
+            lambda d: d["scenes"][2]["start"].__setitem__(0, d["scenes"][2]["bounds"][2] + 1.0),
+            "scene 2: start footprint leaves the map",
+        ),
+        (
+            lambda d: d["scenes"][1]["goal"].__setitem__(0, d["scenes"][1]["goal"][0] + 1.5),
+            "scene 1: goal footprint",
+        ),
+        (lambda d: d["scenes"][1]["start"].__setitem__(0, "3.95"), "scene 1: field 'start' is not numeric"),
+        (lambda d: d["scenes"][4]["goal"].__setitem__(2, True), "scene 4: field 'goal' is not numeric"),
+        (
+            lambda d: d["scenes"][0]["obstacles"][1][0].__setitem__(1, False),
+            "scene 0: field 'obstacles' is not",
+        ),
+        (lambda d: d["scenes"][2]["bounds"].__setitem__(3, None), "scene 2: field 'bounds' is not numeric"),
+        (lambda d: d.__setitem__("schema_version", True), "field 'schema_version' is True"),
+        (lambda d: d.__setitem__("schema_version", 1.0), "field 'schema_version' is 1.0"),
+        (
+            lambda d: d["scenes"][0]["obstacles"].__setitem__(2, _dart(d["scenes"][0]["obstacles"][2])),
+            "scene 0: field 'obstacles[2]' is not a convex quadrilateral",
+        ),
+        (
+            lambda d: d["scenes"][3].__setitem__("slot", _dart(d["scenes"][3]["slot"])),
+            "scene 3: field 'slot' is not a convex quadrilateral",
+        ),
+    ],
+)
+def test_invalid_scene_file_is_refused_naming_scene_and_problem(tmp_path, mutate, message):
+    path = _write(tmp_path, mutate)
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        load_scenes(path)
+
+
+def test_from_dict_validates_a_single_scene_too():
+    d = generate_scenes(2, seed=2)[0].to_dict()
+    d["start"] = _centroid(d["obstacles"][2]) + [0.0]
+    with pytest.raises(ValueError, match="scene 7: start footprint overlaps an obstacle"):
+        Scene.from_dict(d, index=7)
+
+
+def _moved(scene, rng):
+    """``scene`` with its start moved at random and, sometimes, its goal moved across the slot."""
+    start = scene.start + rng.normal(0.0, [3.0, 3.0, 1.0])
+    goal = scene.goal + (rng.normal(0.0, [0.6, 0.6, 0.0]) if rng.uniform() < 0.3 else 0.0)
+    return Scene(scene.kind, scene.level, start, goal, scene.slot, scene.obstacles, scene.bounds)
+
+
+def test_batched_validation_agrees_with_shapely_validate_scene():
+    rng = np.random.default_rng(0)
+    base = generate_scenes(12, seed=11)
+    cases = base + [_moved(s, rng) for s in base for _ in range(25)]
+    batched = scene_problems(cases)
+    for scene, problems in zip(cases, batched, strict=True):
+        assert sorted(problems) == sorted(validate_scene(scene))
+    # both valid and invalid cases of each kind of problem were exercised
+    flat = [p for ps in batched for p in ps]
+    for problem in ("start footprint overlaps an obstacle", "start footprint leaves the map"):
+        assert problem in flat
+    assert "goal footprint is not inside the slot" in flat
+    assert sum(not ps for ps in batched) > len(base)
+
+
+# --------------------------------------------------------------------------- the scene frame
+
+
+def _transformed(d, f, heading):
+    """Scene dict ``d`` with every point mapped by ``f`` and headings by ``heading``."""
+    pose = lambda p: [*f(p[:2]), heading(p[2])]  # noqa: E731
+    quads = lambda qs: [[f(c) for c in q] for q in qs]  # noqa: E731
+    x0, y0, x1, y1 = d["bounds"]
+    corners = [f(c) for c in ([x0, y0], [x1, y0], [x1, y1], [x0, y1])]
+    xs, ys = [c[0] for c in corners], [c[1] for c in corners]
+    out = dict(d, start=pose(d["start"]), goal=pose(d["goal"]), slot=[f(c) for c in d["slot"]])
+    out["obstacles"] = quads(d["obstacles"])
+    out["bounds"] = [min(xs), min(ys), max(xs), max(ys)]
+    return out
+
+
+def _rotate(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return lambda p: [c * p[0] - s * p[1], s * p[0] + c * p[1]]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_generated_scenes_are_in_the_frame_the_env_assumes(kind):
+    for i in range(4):
+        scene = generate_scene(kind, LEVEL_NAMES[i % 3], np.random.default_rng([5, i]))
+        xs, ys = scene.slot[:, 0], scene.slot[:, 1]
+        assert ys.min() == 0.0  # back edge on the kerb / wall line
+        assert set(np.round(xs, 6)) == {round(xs.min(), 6), round(xs.max(), 6)}  # axis-aligned
+        assert set(np.round(ys, 6)) == {0.0, round(ys.max(), 6)}
+        assert scene.start[1] > ys.max()  # the car starts beyond the mouth: the aisle is at +y
+        assert scene.goal[2] == pytest.approx(GOAL_HEADINGS[kind], abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("kind", "angle", "message"),
+    [
+        ("bay", math.pi / 2, "expected its back edge on y = 0"),
+        ("parallel", math.pi, "expected its back edge on y = 0"),
+        ("bay", math.radians(20), "expected an axis-aligned rectangle"),
+        ("parallel", math.radians(-5), "expected an axis-aligned rectangle"),
+    ],
+)
+def test_rotated_scene_is_refused(kind, angle, message):
+    scene = generate_scene(kind, "normal", np.random.default_rng([9, 0]))
+    d = _transformed(scene.to_dict(), _rotate(angle), lambda h: h + angle)
+    # the rotated scene is otherwise sound: shapely finds nothing wrong with its footprints
+    rotated = Scene(
+        kind,
+        "normal",
+        np.array(d["start"]),
+        np.array(d["goal"]),
+        np.array(d["slot"]),
+        np.array(d["obstacles"]),
+        np.array(d["bounds"]),
+    )
+    assert [p for p in validate_scene(rotated) if "footprint" in p] == []
+    with pytest.raises(ValueError, match=f"scene 5: field 'slot'.*{message}"):
+        Scene.from_dict(d, index=5)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_mirrored_scene_with_the_aisle_at_minus_y_is_refused(kind):
+    scene = generate_scene(kind, "normal", np.random.default_rng([9, 1]))
+    depth = float(scene.slot[:, 1].max())
+    d = _transformed(scene.to_dict(), lambda p: [p[0], depth - p[1]], lambda h: -h)
+    # mirroring reverses the corner order; restore CCW so only the frame is wrong
+    d["slot"] = d["slot"][::-1]
+    d["obstacles"] = [q[::-1] for q in d["obstacles"]]
+    with pytest.raises(ValueError, match="aisle on the \\+y side"):
+        Scene.from_dict(d)
+
+
+@pytest.mark.parametrize(("kind", "heading"), [("bay", -math.pi / 2), ("bay", 0.0), ("parallel", math.pi)])
+def test_goal_heading_other_than_the_kinds_convention_is_refused(kind, heading):
+    d = generate_scene(kind, "normal", np.random.default_rng([9, 2])).to_dict()
+    d["goal"][2] = heading
+    with pytest.raises(ValueError, match=f"scene 0: field 'goal' has heading .*a {kind} goal faces"):
+        Scene.from_dict(d)
+
+
+def test_shipped_sets_load_with_full_validation():
+    for name in ("train", "val", "test"):
+        path = DATA / f"{name}.json"
+        if path.exists():
+            assert all(not p for p in scene_problems(load_scenes(path)))
+
+
+# --------------------------------------------------------------------------- writing files
+
+
+def test_failing_save_leaves_no_file_behind(tmp_path):
+    scenes = generate_scenes(2, seed=1)
+    with pytest.raises(TypeError):
+        save_scenes(scenes, tmp_path / "new.json", meta={"bad": object()})  # fails while writing
+    assert os.listdir(tmp_path) == []
+
+
+def test_failing_save_keeps_the_old_file_and_removes_its_temporary(tmp_path, monkeypatch):
+    scenes = generate_scenes(2, seed=1)
+    path = tmp_path / "s.json"
+    save_scenes(scenes, path)
+    before = path.read_bytes()
+
+    def refuse(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("drip_lite.scenes.os.replace", refuse)
+    with pytest.raises(OSError, match="disk full"):
+        save_scenes(scenes[:1], path)
+    assert os.listdir(tmp_path) == ["s.json"]
+    assert path.read_bytes() == before
+
+
+def test_save_to_a_directory_is_refused_without_leftovers(tmp_path):
+    (tmp_path / "out").mkdir()
+    with pytest.raises(IsADirectoryError, match="is a directory"):
+        save_scenes(generate_scenes(1, seed=1), tmp_path / "out")
+    assert sorted(os.listdir(tmp_path)) == ["out"] and os.listdir(tmp_path / "out") == []
+
+
+def test_concurrent_saves_to_one_path_do_not_collide(tmp_path):
+    sets = [generate_scenes(3, seed=s) for s in range(4)]
+    path = tmp_path / "s.json"
+    errors = []
+
+    def write(scenes):
+        try:
+            for _ in range(5):
+                save_scenes(scenes, path)
+        except Exception as e:  # noqa: BLE001 - collected for the assertion below
+            errors.append(e)
+
+    threads = [threading.Thread(target=write, args=(s,)) for s in sets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert os.listdir(tmp_path) == ["s.json"]
+    loaded = [s.to_dict() for s in load_scenes(path)]
+    assert loaded in [[s.to_dict() for s in scenes] for scenes in sets]
+
+
+def test_saved_file_gets_the_usual_permissions(tmp_path):
+    path = tmp_path / "s.json"
+    save_scenes(generate_scenes(1, seed=1), path)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+# --------------------------------------------------------------------------- the scenes command
+
+
+@pytest.mark.parametrize(
+    ("flags", "flag"),
+    [
+        (["--n", "3", "--seed", "-1"], "--seed"),
+        (["--n", "3", "--seed", "x"], "--seed"),
+        (["--n", "0", "--seed", "1"], "--n"),
+        (["--n", "-4", "--seed", "1"], "--n"),
+    ],
+)
+def test_scenes_command_refuses_bad_numbers_naming_the_flag(tmp_path, capsys, flags, flag):
+    out = tmp_path / "s.json"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["scenes", "--split", "val", *flags, "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert f"argument {flag}:" in capsys.readouterr().err
+    assert os.listdir(tmp_path) == []
+
+
+def test_scenes_command_refuses_a_directory_as_out_without_leftovers(tmp_path, capsys):
+    target = tmp_path / "out"
+    target.mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        main(["scenes", "--split", "val", "--n", "2", "--seed", "1", "--out", str(target)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --out:" in err and "is a directory" in err
+    assert sorted(os.listdir(tmp_path)) == ["out"] and os.listdir(target) == []
