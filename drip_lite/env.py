@@ -19,10 +19,13 @@ Per interaction step (environment.md has the full spec):
 3. Analytic expansion (on by default, Sec. V-A "all methods enable analytic expansions"): from the
    new pose the Reeds-Shepp paths to the goal are tried in length order (the two shortest and all up
    to 1.6x the shortest, as HOPE does), checked every 2 m, 0.5 m, then 0.1 m on the survivors, with
-   the full footprint. The first free one that fits in the remaining step budget is driven in chunks of
-   <= s_max (one interaction step each, split at cusps); the episode ends as ``success``.
-4. Without expansion, success is the rear-axle pose within ``success_position_tol`` [m] and
-   ``success_heading_tol`` [rad] of the goal. After ``max_steps`` steps (50, Sec. V-A) it is ``timeout``.
+   the full footprint; the last pass bounds the travel of every footprint point by 0.1 m and inflates the
+   footprint by 0.05 m, so a driven path never touches an obstacle. The first free one that fits in the
+   remaining step budget is driven in chunks of <= s_max (one interaction step each, split at cusps);
+   the episode ends as ``success``.
+4. Otherwise success is the rear-axle pose within ``success_position_tol`` [m] and
+   ``success_heading_tol`` [rad] of the goal with the whole footprint inside the slot. After
+   ``max_steps`` steps (50, Sec. V-A) it is ``timeout``.
 
 Observation (Sec. V-A): ``bev`` ego-centred occupancy raster (obstacles and everything outside the map
 are 1), ``lidar`` 36 obstacle distances every 10 deg, ``target`` the slot's configuration in the ego
@@ -44,7 +47,7 @@ from numba import njit
 
 from drip_lite import geometry, reeds_shepp
 from drip_lite.scenes import Scene, generate_scenes, load_scenes, scene_arrays
-from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, substeps_for, wrap_angle
+from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, point_travel_per_metre, substeps_for, wrap_angle
 
 DEFAULT_SCENES = Path(__file__).resolve().parent.parent / "data" / "scenes" / "train.json"
 TERMINATIONS: tuple[str, ...] = ("running", "success", "collision", "out_of_bounds", "timeout")
@@ -100,7 +103,10 @@ class EnvConfig:
     """lidar distances are clipped here [m]"""
     expansion_check_steps: tuple[float, ...] = (2.0, 0.5, 0.1)
     """sample spacing [m] of the expansion's collision passes, coarse to fine; each pass checks only the
-    paths that survived the previous one, and the last (<= 0.1 m, issue 4) decides"""
+    paths that survived the previous one. The last one decides and is stricter than its number: it spaces
+    samples so that no footprint point (rotation included) moves more than this between two of them
+    (about 0.07 m of rear-axle arc at full lock) and inflates the footprint by half of it, so a path it
+    passes never touches an obstacle between samples either (conservative by at most 0.05 m)"""
     expansion_length_ratio: float = 1.6
     """try the RS paths up to this multiple of the shortest (HOPE)"""
     expansion_min_paths: int = 2
@@ -136,20 +142,20 @@ def poses_hit(
 
 
 def poses_outside_bounds(
-    poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray, kernel: str = "numba"
+    poses: np.ndarray, vehicle: Vehicle, bounds: np.ndarray, kernel: str = "numba", margin: float = 0.0
 ) -> np.ndarray:
-    """(B, P) bool: the car at poses (B, P, 3) leaves the map rectangle bounds (B, 4). A convex footprint
-    lies inside an axis-aligned rectangle exactly when its bounding box does. ``kernel``: "numba" (a
-    compiled loop, :func:`_k_outside_bounds`) or "numpy"; the same answers."""
+    """(B, P) bool: the car at poses (B, P, 3), its body grown by ``margin`` [m] on every side, leaves the
+    map rectangle bounds (B, 4). A convex footprint lies inside an axis-aligned rectangle exactly when its
+    bounding box does. ``kernel``: "numba" (a compiled loop, :func:`_k_outside_bounds`) or "numpy"; the
+    same answers."""
     cos, sin = np.cos(poses[..., 2]), np.sin(poses[..., 2])
+    hl, hw = vehicle.length / 2 + margin, vehicle.width / 2 + margin  # half extents of the body [m]
     if kernel == "numba":
         out = np.empty(poses.shape[:-1], dtype=bool)
-        hl, hw = vehicle.length / 2, vehicle.width / 2
         _k_outside_bounds(poses, cos, sin, float(vehicle.centre_offset), float(hl), float(hw), bounds, out)
         return out
     cx = poses[..., 0] + vehicle.centre_offset * cos  # rectangle centre [m]
     cy = poses[..., 1] + vehicle.centre_offset * sin
-    hl, hw = vehicle.length / 2, vehicle.width / 2
     reach_x = hl * np.abs(cos) + hw * np.abs(sin)  # half extents of the footprint's box [m]
     reach_y = hl * np.abs(sin) + hw * np.abs(cos)
     b = bounds[:, None, :]
@@ -314,6 +320,16 @@ def _advance(pose: np.ndarray, kind: np.ndarray, s: np.ndarray, radius: float) -
     return np.stack([x1, y1, th1], axis=-1)
 
 
+def _with_max_steps(config: EnvConfig | None, max_steps: int | None) -> EnvConfig:
+    """``config`` (default :class:`EnvConfig`) with ``max_steps`` replaced when one is given."""
+    config = config or EnvConfig()
+    if max_steps is None:
+        return config
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ValueError(f"max_steps is {max_steps!r}; expected a positive integer number of steps")
+    return replace(config, max_steps=int(max_steps))
+
+
 # ------------------------------------------------------------------------------------------- the core
 
 
@@ -341,6 +357,7 @@ class ParkingCore:
         self.scene_obstacles, self.scene_mask = arrays["obstacles"], arrays["mask"]
         self.scene_start, self.scene_goal = arrays["start"], arrays["goal"]
         self.scene_bounds = arrays["bounds"]
+        self.scene_slot = arrays["slot"]  # (S, 4, 2) [m]
         self.scene_view_obstacles, self.scene_view_mask = _with_outside(
             arrays["obstacles"], arrays["mask"], arrays["bounds"]
         )
@@ -365,6 +382,8 @@ class ParkingCore:
         self._rows = np.arange(n)
         # dense RS path (poses every 0.1 m) of each env whose current episode ended by the expansion
         self.expansion_poses: dict[int, np.ndarray] = {}
+        # the driven RS path itself: (start (3,), segments (5,) [m], kinds (5,)) per env, for checks
+        self.expansion_paths: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # -------------------------------------------------------------------------------- reset / observe
     def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
@@ -547,10 +566,12 @@ class ParkingCore:
         status = np.where(any_bad, np.where(hit[rows, first], COLLISION, OUT_OF_BOUNDS), RUNNING)
         pos_err = np.hypot(*(self.pose[:, :2] - goal[:, :2]).T)
         head_err = np.abs(wrap_angle(self.pose[:, 2] - goal[:, 2]))
-        arrived = (
-            (status == RUNNING) & (pos_err <= c.success_position_tol) & (head_err <= c.success_heading_tol)
-        )
-        status[arrived] = SUCCESS
+        near = (status == RUNNING) & (pos_err <= c.success_position_tol) & (head_err <= c.success_heading_tol)
+        if near.any():  # ... and parked means inside the slot: every footprint corner within the slot quad
+            e = np.flatnonzero(near)
+            corners = v.footprint(self.pose[e])  # (K, 4, 2) [m]
+            inside = geometry.points_in_quads(corners, self.scene_slot[idx[e]][:, None]).all(axis=-1)
+            status[e[inside]] = SUCCESS
         steps_used = np.ones(self.n, dtype=np.int64)
         # 3. analytic expansion from the post-action pose
         if self.analytic_expansion:
@@ -618,12 +639,17 @@ class ParkingCore:
         if k.size == 0:
             return choice
         free = np.ones(k.size, dtype=bool)
-        for step in c.expansion_check_steps:
+        for p, step in enumerate(c.expansion_check_steps):
             cand = np.flatnonzero(free)
             if cand.size == 0:
                 break
             free[cand] = self._path_free(
-                idx[k[cand]], start[k[cand]], segs[k[cand], j[cand]], kinds[k[cand], j[cand]], step
+                idx[k[cand]],
+                start[k[cand]],
+                segs[k[cand], j[cand]],
+                kinds[k[cand], j[cand]],
+                step,
+                final=p == len(c.expansion_check_steps) - 1,
             )
         # first free candidate per env in length order (k is sorted, j ascending within each k)
         fk, fj = k[free], j[free]
@@ -641,17 +667,31 @@ class ParkingCore:
             self._extra_steps = n_chunks
         return choice
 
-    def _path_free(self, scene_idx, start, segs, kinds, step) -> np.ndarray:
+    def _path_free(self, scene_idx, start, segs, kinds, step, final: bool = False) -> np.ndarray:
+        """(Q,) bool: RS path q (start (Q, 3), segs (Q, 5) [m], kinds (Q, 5)) stays clear of obstacles
+        and inside the map, checked on samples ``step`` [m] of rear-axle arc apart.
+
+        ``final``: the deciding pass. Its samples are spaced so that no footprint point moves more than
+        ``step`` between two of them (the farthest corner at full lock travels ``point_travel_per_metre``
+        ~ 1.42 m per metre of rear-axle arc) and the footprint is inflated by ``step / 2``: every point
+        the body sweeps between two samples then lies inside one of the inflated footprints, so the
+        continuous path is free whenever the check passes (the ``vehicle.substeps_for`` argument).
+        Without it, 0.1 m samples let a corner cut up to ~4 cm into an obstacle unseen."""
+        margin = 0.0
+        if final:
+            travel = float(point_travel_per_metre(self.vehicle.max_steer, self.vehicle))
+            step, margin = step / travel, step / 2
         poses = sample_paths(start, segs, kinds, self.radius, step)  # (Q, n, 3)
         bad = poses_outside_bounds(
-            poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel
+            poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel, margin
         )
-        bad |= poses_hit(
+        bad |= geometry.poses_collide(
             poses,
             self.vehicle,
             self.scene_obstacles[scene_idx],
             self.scene_mask[scene_idx],
-            self.config.geometry_kernel,
+            margin=margin,
+            kernel=self.config.geometry_kernel,
         )
         return ~bad.any(axis=1)
 
@@ -666,7 +706,10 @@ class ParkingCore:
                 self.radius,
                 self.config.expansion_check_steps[-1],
             )[0]
-            self.expansion_poses[e] = np.concatenate([start[row : row + 1], dense])
+            path = np.concatenate([start[row : row + 1], dense])
+            path[:, 2] = wrap_angle(path[:, 2])  # headings in (-pi, pi] like every other pose
+            self.expansion_poses[e] = path
+            self.expansion_paths[e] = (start[row].copy(), segs[row].copy(), kinds[row].copy())
             # chunk ends: same-direction stretches cut into equal pieces of <= s_max
             ends, travelled, run, run_sign = [], 0.0, 0.0, 0
             for s in segs[row]:
@@ -682,7 +725,7 @@ class ParkingCore:
             poses = [_pose_at(start[row], segs[row], kinds[row], arc, t, self.radius) for t in ends]
             base = int(self.steps[e])
             for i, p in enumerate(poses[: int(n_chunks[row])]):
-                self.history[e, min(base + 1 + i, T)] = p
+                self.history[e, min(base + 1 + i, T)] = (p[0], p[1], wrap_angle(p[2]))
 
     def info(self, env: int) -> dict:
         """Episode summary of env ``env`` (DESIGN.md: success, termination, path_length [m], steps,
@@ -796,12 +839,12 @@ class ParkingEnv(gymnasium.Env):
         self,
         scenes=None,
         analytic_expansion: bool = True,
-        max_steps: int = 50,
+        max_steps: int | None = None,
         render_mode: str | None = None,
         vehicle: Vehicle = PAPER_SUV,
         config: EnvConfig | None = None,
     ):
-        config = replace(config or EnvConfig(), max_steps=int(max_steps))
+        config = _with_max_steps(config, max_steps)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode is {render_mode!r}; expected None or 'rgb_array'")
         self.render_mode = render_mode
@@ -875,12 +918,12 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         num_envs: int,
         scenes=None,
         analytic_expansion: bool = True,
-        max_steps: int = 50,
+        max_steps: int | None = None,
         vehicle: Vehicle = PAPER_SUV,
         config: EnvConfig | None = None,
         seed: int | None = None,
     ):
-        config = replace(config or EnvConfig(), max_steps=int(max_steps))
+        config = _with_max_steps(config, max_steps)
         self.num_envs = int(num_envs)
         self.core = ParkingCore(resolve_scenes(scenes), self.num_envs, vehicle, config, analytic_expansion)
         self.config = config
@@ -898,7 +941,18 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
             self._rng = np.random.default_rng(seed)
         options = options or {}
         if "scene_indices" in options:
-            picks = np.asarray(options["scene_indices"], dtype=np.int64).reshape(self.num_envs)
+            picks = np.asarray(options["scene_indices"])
+            n_scenes = len(self.core.scenes)
+            if (
+                picks.shape != (self.num_envs,)
+                or not np.issubdtype(picks.dtype, np.integer)
+                or np.any((picks < 0) | (picks >= n_scenes))
+            ):
+                raise ValueError(
+                    f"options['scene_indices'] is {options['scene_indices']!r}; expected {self.num_envs} "
+                    f"integers in 0..{n_scenes - 1}"
+                )
+            picks = picks.astype(np.int64)
         else:
             picks = self._rng.integers(len(self.core.scenes), size=self.num_envs)
         self.core.reset(np.arange(self.num_envs), picks)
@@ -1162,13 +1216,18 @@ def remaining_rs_length(
         j = np.where(todo, length, np.inf).argmin(axis=1)
         rows = np.flatnonzero(todo.any(axis=1))
         free = np.ones(rows.size, dtype=bool)
-        for step in config.expansion_check_steps:
+        for p, step in enumerate(config.expansion_check_steps):
             cand = np.flatnonzero(free)
             if cand.size == 0:
                 break
             r = rows[cand]
             free[cand] = core._path_free(
-                np.zeros(r.size, dtype=np.int64), poses[r], segs[r, j[r]], kinds[j[r]], step
+                np.zeros(r.size, dtype=np.int64),
+                poses[r],
+                segs[r, j[r]],
+                kinds[j[r]],
+                step,
+                final=p == len(config.expansion_check_steps) - 1,
             )
         best[rows[free]] = length[rows[free], j[rows[free]]]
         todo[rows[free]] = False

@@ -13,6 +13,7 @@ from shapely.geometry import Polygon, box
 import drip_lite  # noqa: F401  (registers the env)
 from drip_lite import reeds_shepp
 from drip_lite.env import (
+    COLLISION,
     RUNNING,
     SUCCESS,
     TERMINATIONS,
@@ -211,15 +212,35 @@ def test_batched_rs_sampling_matches_reeds_shepp_module():
     assert chunk_counts(np.array([1.0, 1.0, -0.2, 0.0, 0.0]), 1.25) == 3  # 2.0 m forward -> 2 chunks, then 1
 
 
-def _reference_expansion(scene, pose, steps_left, config):
-    """Independent check: RS paths from the reeds_shepp module in length order (the 2 shortest and all
-    within 1.6x, at most 8, fitting in the step budget), sampled every 0.05 m, checked with shapely.
-    Returns (free found, smallest clearance [m] among the decisive candidates)."""
-    radius = PAPER_SUV.min_turning_radius
-    paths = reeds_shepp.all_paths(pose, scene.goal, radius)
-    obstacles = shapely.union_all([Polygon(q) for q in scene.obstacles])
-    inner = box(*scene.bounds)
-    clearances = []
+def _sweep_clearance(scene, start, path, spacing=0.01):
+    """Clearance [m] of the car's sweep along ``path`` from ``start`` (shapely, samples ``spacing`` m of
+    rear-axle arc apart, at most 1.5 cm of corner travel): the smallest distance to an obstacle or to the
+    map edge, or -1 when the car overlaps an obstacle or leaves the map somewhere along the path."""
+    poses = reeds_shepp.sample(path, start, spacing)
+    feet = shapely.polygons(PAPER_SUV.footprint(poses))
+    obstacles, inner = _scene_shapes(scene)
+    if shapely.intersects(feet, obstacles).any() or not shapely.within(feet, inner).all():
+        return -1.0
+    return float(min(shapely.distance(feet, obstacles).min(), shapely.distance(feet, inner.exterior).min()))
+
+
+_SHAPES: dict[int, tuple] = {}
+
+
+def _scene_shapes(scene):
+    """Prepared shapely union of a scene's obstacles and its map rectangle (cached per scene)."""
+    if id(scene) not in _SHAPES:
+        obstacles = shapely.union_all([Polygon(q) for q in scene.obstacles])
+        shapely.prepare(obstacles)
+        _SHAPES[id(scene)] = (obstacles, box(*scene.bounds), scene)  # keep scene alive: ids stay unique
+    return _SHAPES[id(scene)][:2]
+
+
+def _reference_candidates(scene, pose, steps_left, config):
+    """Independent list of the candidates the expansion must try: RS paths from the reeds_shepp module in
+    length order (the 2 shortest and all within 1.6x, at most 8), those fitting in the step budget."""
+    paths = reeds_shepp.all_paths(pose, scene.goal, PAPER_SUV.min_turning_radius)
+    out = []
     for rank, path in enumerate(paths[: config.expansion_max_paths]):
         if (
             rank >= config.expansion_min_paths
@@ -228,31 +249,20 @@ def _reference_expansion(scene, pose, steps_left, config):
             break
         segs = np.zeros(5)
         segs[: len(path.segments)] = [s for _, s in path.segments]
-        if chunk_counts(segs, config.max_step_length) > steps_left:
-            continue
-        poses = reeds_shepp.sample(path, pose, 0.05)
-        fps = shapely.polygons(PAPER_SUV.footprint(poses))
-        gap = float(np.min(shapely.distance(fps, obstacles)))
-        outside = float(
-            np.max(
-                [
-                    shapely.distance(shapely.Point(c), inner)
-                    for c in PAPER_SUV.footprint(poses).reshape(-1, 2)[::7]
-                ]
-            )
-        )
-        clearance = gap if outside == 0 else -outside
-        clearances.append(abs(clearance))
-        if clearance > 0 and shapely.intersects(fps, obstacles).sum() == 0 and outside == 0:
-            return True, min(clearances)
-    return False, min(clearances) if clearances else np.inf
+        if chunk_counts(segs, config.max_step_length) <= steps_left:
+            out.append(path)
+    return out
 
 
-def test_expansion_reaches_the_slot_exactly_when_a_free_path_exists():
+def test_expansion_drives_only_collision_free_paths_and_misses_none_with_room_to_spare():
+    """Soundness, without slack: every path the expansion drives keeps the car clear of obstacles and
+    inside the map along its whole sweep (shapely, 5 mm samples). Completeness up to the documented
+    conservatism: where it finds nothing, no candidate path has 6 cm of clearance (its last check inflates
+    the car by 5 cm)."""
     scenes = [s for s in generate_scenes(12, seed=77) if s.level != "hard"][:6]
     rng = np.random.default_rng(3)
     config = EnvConfig()
-    agree, found_any, checked = 0, 0, 0
+    driven, refused, checked = 0, 0, 0
     for k, scene in enumerate(scenes):
         # candidate poses: around the slot mouth, collision-free
         # half of them roughly lined up for a reverse park-in, so that free paths are common
@@ -273,18 +283,109 @@ def test_expansion_reaches_the_slot_exactly_when_a_free_path_exists():
         steps_before = core.steps[rows].copy()
         choice = core.expand(rows)
         for r, ch, before in zip(rows, choice, steps_before, strict=True):
-            ref, clearance = _reference_expansion(scene, poses[r], config.max_steps - before, config)
             checked += 1
             if ch >= 0:
-                found_any += 1
+                driven += 1
                 np.testing.assert_allclose(core.pose[r], scene.goal, atol=1e-6)
                 assert core.steps[r] <= config.max_steps
-            if (ch >= 0) == ref:
-                agree += 1
-            else:  # only a grazing contact may tip the verdict between 0.1 m and 0.05 m sampling
-                assert clearance < 0.03, (k, r, ch, ref, clearance)
-    assert checked >= 150 and found_any >= 10
-    assert agree >= 0.97 * checked
+                start, segs, kinds = core.expansion_paths[int(r)]
+                np.testing.assert_array_equal(start, poses[r])
+                path = reeds_shepp.Path(
+                    tuple(
+                        (reeds_shepp.KINDS[int(kd)], float(sg))
+                        for sg, kd in zip(segs, kinds, strict=True)
+                        if abs(sg) > 1e-12
+                    ),
+                    PAPER_SUV.min_turning_radius,
+                )
+                gap = _sweep_clearance(scene, poses[r], path)
+                assert gap > 0, (k, r, gap)  # not even a graze
+            else:
+                refused += 1
+                best = max(
+                    (
+                        _sweep_clearance(scene, poses[r], p)
+                        for p in _reference_candidates(scene, poses[r], config.max_steps - before, config)
+                    ),
+                    default=-np.inf,
+                )
+                assert best < 0.06, (k, r, best)  # a path with room to spare must not be missed
+    assert checked >= 150 and driven >= 10 and refused >= 10, (checked, driven, refused)
+
+
+def test_step_collision_is_checked_along_the_arc_not_only_at_its_end(scenes):
+    """A thin post that the outer front corner sweeps through in mid-step, outside the start and end
+    footprints, must end the step as a collision (sub-poses keep every footprint point within 0.1 m)."""
+    from drip_lite.vehicle import arc_poses
+
+    scene = scenes[0]
+    car = PAPER_SUV
+    start = np.array([0.0, 20.0, 0.0])  # far from the scene's obstacles; the map is widened below
+    steer = car.max_steer  # full lock left: the front right corner swings out the most
+    sweep = arc_poses(start[None], np.array([1.25]), np.array([steer]), car, 400)[0]  # (400, 3)
+    mid = sweep[199]
+    corner = car.footprint(mid)[1]  # front right corner at mid-step
+    centre = np.array([mid[0], mid[1] + car.min_turning_radius])  # turning centre (left turn)
+    inward = (centre - corner) / np.linalg.norm(centre - corner)
+    post_xy = corner + 0.02 * inward  # 2 cm inside the corner's arc
+    post = np.array(
+        [post_xy + d for d in ([-0.005, -0.005], [0.005, -0.005], [0.005, 0.005], [-0.005, 0.005])]
+    )
+    end = sweep[-1]
+    assert not Polygon(car.footprint(start)).intersects(Polygon(post))
+    assert not Polygon(car.footprint(end)).intersects(Polygon(post))
+    assert Polygon(car.footprint(mid)).intersects(Polygon(post))
+
+    def step_into_post(config):
+        core = ParkingCore([scene], 1, car, config, analytic_expansion=False)
+        core.scene_obstacles[0, 0] = post
+        core.scene_mask[0] = False
+        core.scene_mask[0, 0] = True
+        core.scene_bounds[0] = (-100.0, -100.0, 100.0, 100.0)
+        core.reset(np.array([0]), np.array([0]))
+        core.pose[0] = start
+        core.step(np.array([[1.0, 1.0]]))
+        return core.status[0], core.pose[0]
+
+    status, pose = step_into_post(EnvConfig())
+    assert status == COLLISION
+    assert pose[0] < end[0]  # the car stopped before the end of the arc
+    # the same step checked only at its end would pass through the post: the sub-poses matter
+    status_end_only, _ = step_into_post(EnvConfig(substep_travel=10.0))
+    assert status_end_only != COLLISION
+
+
+def test_success_needs_the_whole_car_inside_the_slot(scenes):
+    """Within the pose tolerance but with a side of the car over the slot's edge is not parked."""
+    scene = min((s for s in scenes if s.kind == "bay"), key=lambda s: np.ptp(s.slot[:, 0]))
+    margin = (np.ptp(scene.slot[:, 0]) - PAPER_SUV.width) / 2  # free space beside the car [m]
+    assert margin + 0.03 <= EnvConfig().success_position_tol
+    results = {}
+    for offset in (margin - 0.03, margin + 0.03):
+        core = ParkingCore([scene], 1, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+        core.reset(np.array([0]), np.array([0]))
+        core.pose[0] = scene.goal + np.array([offset, 0.0, 0.0])  # bays: sideways is along x
+        core.step(np.array([[0.0, 0.0]]))
+        results[offset] = core.status[0]
+    assert results[margin - 0.03] == SUCCESS
+    assert results[margin + 0.03] != SUCCESS
+
+
+def test_max_steps_of_a_config_is_kept_unless_given(scenes):
+    assert ParkingEnv(scenes=scenes, config=EnvConfig(max_steps=20)).core.config.max_steps == 20
+    assert ParkingEnv(scenes=scenes, config=EnvConfig(max_steps=20), max_steps=30).core.config.max_steps == 30
+    assert make_vector_env(2, scenes=scenes, config=EnvConfig(max_steps=7)).core.config.max_steps == 7
+    with pytest.raises(ValueError, match="max_steps"):
+        ParkingEnv(scenes=scenes, max_steps=0)
+
+
+def test_vector_reset_refuses_scene_indices_out_of_range(scenes):
+    env = make_vector_env(2, scenes=scenes, seed=0)
+    for bad in ([-1, 0], [0, len(scenes)], [0], [0.5, 1]):
+        with pytest.raises(ValueError, match="scene_indices"):
+            env.reset(options={"scene_indices": bad})
+    _, info = env.reset(options={"scene_indices": [1, 2]})
+    np.testing.assert_array_equal(info["scene_index"], [1, 2])
 
 
 def test_expansion_episode_reports_info(scenes):
@@ -346,9 +447,17 @@ def test_expansion_refuses_a_path_that_does_not_end_on_the_goal(scenes, monkeypa
     success (the car would jump onto the goal)."""
     import drip_lite.env as env_module
 
-    scene = next(s for s in scenes if s.kind == "bay")
-    heading = np.array([np.cos(scene.goal[2]), np.sin(scene.goal[2]), 0.0])
-    in_front = scene.goal + 3.0 * heading  # 3 m straight out of the slot: reversing in is free
+    def in_front_of(scene):  # 3 m straight out of the slot: reversing in is free, with room to spare
+        heading = np.array([np.cos(scene.goal[2]), np.sin(scene.goal[2]), 0.0])
+        return scene.goal + 3.0 * heading
+
+    def clearance(scene):
+        car = Polygon(PAPER_SUV.footprint(in_front_of(scene)))
+        return min(car.distance(Polygon(q)) for q in scene.obstacles)
+
+    # the expansion's last check inflates the car by 0.05 m, so the test pose keeps 0.1 m from obstacles
+    scene = next(s for s in scenes if s.kind == "bay" and clearance(s) > 0.1)
+    in_front = in_front_of(scene)
     core = ParkingCore([scene], 1)
     core.reset(np.array([0]), np.array([0]))
     core.pose[0] = in_front
