@@ -18,11 +18,11 @@ Per interaction step (environment.md has the full spec):
    ``out_of_bounds``; the car stops at the first offending sub-pose.
 3. Analytic expansion (on by default, Sec. V-A "all methods enable analytic expansions"): from the
    new pose the Reeds-Shepp paths to the goal are tried in length order (the two shortest and all up
-   to 1.6x the shortest, as HOPE does), checked every 2 m, 0.5 m, then 0.1 m on the survivors, with
-   the full footprint; the last pass bounds the travel of every footprint point by 0.1 m and inflates the
-   footprint by 0.05 m, so a driven path never touches an obstacle. The first free one that fits in the
-   remaining step budget is driven in chunks of <= s_max (one interaction step each, split at cusps);
-   the episode ends as ``success``.
+   to 1.6x the shortest, as HOPE does), checked every 2 m, 0.5 m and 0.1 m on the survivors, with
+   the full footprint, then decided by a pass that bounds the travel of every footprint point by 0.02 m
+   and inflates the footprint by 0.01 m, so a driven path never touches an obstacle. The first free one
+   that fits in the remaining step budget is driven in chunks of <= s_max (one interaction step each,
+   split at cusps); the episode ends as ``success``.
 4. Otherwise success is the rear-axle pose within ``success_position_tol`` [m] and
    ``success_heading_tol`` [rad] of the goal with the whole footprint inside the slot. After
    ``max_steps`` steps (50, Sec. V-A) it is ``timeout``.
@@ -101,12 +101,14 @@ class EnvConfig:
     """radial distances, one every 360 / 36 = 10 deg from the heading, counter-clockwise (Sec. V-A)"""
     lidar_range: float = 10.0
     """lidar distances are clipped here [m]"""
-    expansion_check_steps: tuple[float, ...] = (2.0, 0.5, 0.1)
+    expansion_check_steps: tuple[float, ...] = (2.0, 0.5, 0.1, 0.02)
     """sample spacing [m] of the expansion's collision passes, coarse to fine; each pass checks only the
-    paths that survived the previous one. The last one decides and is stricter than its number: it spaces
-    samples so that no footprint point (rotation included) moves more than this between two of them
-    (about 0.07 m of rear-axle arc at full lock) and inflates the footprint by half of it, so a path it
-    passes never touches an obstacle between samples either (conservative by at most 0.05 m)"""
+    paths that survived the previous one (issue 4: at most 0.1 m). The last one decides and is stricter
+    than its number: it spaces samples so that no footprint point (rotation included) moves more than
+    this between two of them (0.014 m of rear-axle arc at full lock) and inflates the footprint by half of
+    it, so a path it passes never touches an obstacle between samples either; it refuses paths that pass
+    closer than 0.01 m (a 0.1 m deciding pass would refuse closer than 0.05 m, which in the tight
+    parallel slots cost the search planner a third of its hard parkings)"""
     expansion_length_ratio: float = 1.6
     """try the RS paths up to this multiple of the shortest (HOPE)"""
     expansion_min_paths: int = 2

@@ -257,8 +257,8 @@ def _reference_candidates(scene, pose, steps_left, config):
 def test_expansion_drives_only_collision_free_paths_and_misses_none_with_room_to_spare():
     """Soundness, without slack: every path the expansion drives keeps the car clear of obstacles and
     inside the map along its whole sweep (shapely, 5 mm samples). Completeness up to the documented
-    conservatism: where it finds nothing, no candidate path has 6 cm of clearance (its last check inflates
-    the car by 5 cm)."""
+    conservatism: where it finds nothing, no candidate path keeps more than 1.5 cm of clearance (its last
+    check inflates the car by 1 cm)."""
     scenes = [s for s in generate_scenes(12, seed=77) if s.level != "hard"][:6]
     rng = np.random.default_rng(3)
     config = EnvConfig()
@@ -309,7 +309,10 @@ def test_expansion_drives_only_collision_free_paths_and_misses_none_with_room_to
                     ),
                     default=-np.inf,
                 )
-                assert best < 0.06, (k, r, best)  # a path with room to spare must not be missed
+                # a path with room to spare must not be missed: the deciding check inflates the car by
+                # half its last spacing (0.01 m); 0.005 m more covers this reference's own 1 cm sampling
+                slack = EnvConfig().expansion_check_steps[-1] / 2 + 0.005
+                assert best < slack, (k, r, best)
     assert checked >= 150 and driven >= 10 and refused >= 10, (checked, driven, refused)
 
 
