@@ -20,26 +20,27 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an integer >= 1 (argparse names the flag in its error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer; expected a positive number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not positive; expected a number of scenes >= 1")
-    return value
+def _int_at_least(low: int, what: str):
+    """argparse type: an integer >= ``low`` (argparse names the flag in its error); ``what`` says what
+    the number is, for the message."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not an integer; expected {what} >= {low}"
+            ) from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is below {low}; expected {what} >= {low}")
+        return value
+
+    return parse
 
 
-def _seed(text: str) -> int:
-    """argparse type: an integer >= 0 (numpy's default_rng([seed, i]) takes no negative entropy)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer; expected a seed >= 0") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; expected a seed >= 0")
-    return value
+# numpy's default_rng([seed, i]) takes no negative entropy, hence seeds >= 0
+_positive_int = _int_at_least(1, "a number of scenes")
+_seed = _int_at_least(0, "a seed")
 
 
 def _scene_file(text: str) -> str:
