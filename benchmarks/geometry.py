@@ -9,8 +9,9 @@ mask. Poses are the paper's SUV in the aisle; the P = 50 or 150 poses per env li
 5 m constant-curvature arc (what the sub-steps of an action or a Reeds-Shepp path's samples check).
 Each figure is the best of ``--repeat`` runs; the shapely side loops over envs and is vectorised
 inside an env. ``poses_collide``, ``cast_lidar`` and ``rasterize_bev`` are timed with both of their
-implementations (``kernel="numba"``, the default, and ``kernel="numpy"``, the array programs). The
-ratio line reads shapely time / drip_lite time (the default kernel).
+implementations (``kernel="numba"``, the default, and ``kernel="numpy"``, the array programs); the BEV
+twice, at 64 x 64 cells of 0.25 m with the centre rule and as the env draws it (32 x 32 of 0.5 m, 3 x 3
+samples per cell). The ratio line reads shapely time / drip_lite time (the default kernel).
 """
 
 from __future__ import annotations
@@ -222,6 +223,32 @@ def main() -> None:
     agree = f"{int((bev != reference).sum())} of {bev.size:,} cells differ, {bev.mean():.1%} occupied"
     report(
         "rasterize_bev  64 x 64 @ 0.25 m",
+        "rasters",
+        n_envs,
+        t_ours,
+        t_ref,
+        "shapely (loop over envs)",
+        agree,
+        t_np,
+    )
+
+    # The env's raster: 32 x 32 cells of 0.5 m, a cell 1 when any of its 3 x 3 sample points is covered
+    # (EnvConfig.bev_supersample); the reference tests the sample points, the 96 x 96 cell centres at
+    # 0.5 / 3 m, with shapely and ORs each 3 x 3 block.
+    env_bev = dict(shape=(32, 32), resolution=0.5, origin_offset=offset, supersample=3)
+    bev = rasterize_bev(poses, obstacles, mask, **env_bev)
+    t_ours = best_time(lambda: rasterize_bev(poses, obstacles, mask, **env_bev), args.repeat)
+    t_np = best_time(lambda: rasterize_bev(poses, obstacles, mask, **env_bev, kernel="numpy"), args.repeat)
+    samples = bev_cell_centres(poses, (96, 96), 0.5 / 3, origin_offset=offset)
+
+    def shapely_bev_supersampled():
+        return shapely_bev(samples, obstacles, mask).reshape(n_envs, 32, 3, 32, 3).max(axis=(2, 4))
+
+    reference = shapely_bev_supersampled()
+    t_ref = best_time(shapely_bev_supersampled, 1)
+    agree = f"{int((bev != reference).sum())} of {bev.size:,} cells differ, {bev.mean():.1%} occupied"
+    report(
+        "rasterize_bev  32 x 32 @ 0.5 m, 3 x 3 samples per cell (the env's)",
         "rasters",
         n_envs,
         t_ours,

@@ -27,8 +27,9 @@ Per interaction step (environment.md has the full spec):
    ``success_heading_tol`` [rad] of the goal with the whole footprint inside the slot. After
    ``max_steps`` steps (50, Sec. V-A) it is ``timeout``.
 
-Observation (Sec. V-A): ``bev`` ego-centred occupancy raster (obstacles and everything outside the map
-are 1), ``lidar`` 36 obstacle distances every 10 deg, ``target`` the slot's configuration in the ego
+Observation (Sec. V-A): ``bev`` ego-centred occupancy raster (a cell is 1 when any of its 3 x 3 sample
+points lies in an obstacle or outside the map, ``EnvConfig.bev_supersample``, so thin walls are never
+missed), ``lidar`` 36 obstacle distances every 10 deg, ``target`` the slot's configuration in the ego
 frame. All float32.
 """
 
@@ -97,6 +98,12 @@ class EnvConfig:
     """BEV raster rows x columns; row 0 is ahead of the car, column 0 on its left"""
     bev_resolution: float = 0.5
     """BEV cell size [m] (32 x 0.5 = a 16 m square around the car's centre)"""
+    bev_supersample: int = 3
+    """s: a BEV cell is 1 when any of its s x s evenly spread sample points lies in an obstacle
+    (``geometry.rasterize_bev``; 1 = the cell centre only). 3 makes every obstacle at least
+    bev_resolution * sqrt(2) / 3 = 0.236 m thick in every direction set a cell at any yaw; the
+    scenes' walls and extra obstacles are 0.3 m thick, and at the centre rule some fell between cell
+    centres (48 of 905 on the test scenes' start views set no cell; environment.md, "Observation")"""
     lidar_rays: int = 36
     """radial distances, one every 360 / 36 = 10 deg from the heading, counter-clockwise (Sec. V-A)"""
     lidar_range: float = 10.0
@@ -353,6 +360,11 @@ class ParkingCore:
         kernel = self.config.geometry_kernel
         if kernel not in geometry.KERNELS:
             raise ValueError(f"EnvConfig.geometry_kernel is {kernel!r}; expected one of {geometry.KERNELS}")
+        s = self.config.bev_supersample
+        if isinstance(s, bool) or not (isinstance(s, int | np.integer) and s >= 1):
+            raise ValueError(
+                f"EnvConfig.bev_supersample is {s!r}; expected an integer >= 1 (sample points per cell side)"
+            )
         self.analytic_expansion = bool(analytic_expansion)
         self.radius = vehicle.min_turning_radius  # RS turning radius of the rear-axle centre [m]
         arrays = scene_arrays(self.scenes)
@@ -414,7 +426,8 @@ class ParkingCore:
     def observe(self, envs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Observation (Sec. V-A) of ``envs`` (default all): bev (K, H, W), lidar (K, 36), target (K, 6),
         float32. BEV and lidar are centred on the car's centre (``vehicle.centre_offset`` ahead of the
-        rear axle), heading up / ray 0 straight ahead."""
+        rear axle), heading up / ray 0 straight ahead; a BEV cell is 1 when any of its
+        ``bev_supersample``^2 sample points lies in an obstacle or outside the map."""
         c = self.config
         envs = slice(None) if envs is None else envs
         idx, pose = self.scene[envs], self.pose[envs]
@@ -428,6 +441,7 @@ class ParkingCore:
             resolution=c.bev_resolution,
             origin_offset=off,
             kernel=c.geometry_kernel,
+            supersample=c.bev_supersample,
         )
         # lidar: the obstacles from geometry.cast_lidar, the map edge analytically (four quads fewer)
         lidar = geometry.cast_lidar(

@@ -36,7 +36,9 @@ Choices where the paper is silent
   centre) to the first obstacle point, clipped at the range; 0 when the sensor is inside an obstacle.
 - BEV (:func:`rasterize_bev`): 64 x 64 cells of 0.25 m (16 m x 16 m), centred on the sensor point,
   heading up (row 0 farthest ahead), the car's left on the image's left (column 0); a cell is 1 when
-  its centre lies in an obstacle. The car itself is not drawn: the raster holds the scene only.
+  its centre lies in an obstacle, or with ``supersample=s`` when any of its s x s evenly spread sample
+  points does (the env takes s = 3 at 0.5 m cells, so that 0.3 m walls are never missed). The car
+  itself is not drawn: the raster holds the scene only.
 
 Touching counts as collision
 ----------------------------
@@ -725,12 +727,23 @@ def rasterize_bev(
     resolution: float = BEV_RESOLUTION,
     origin_offset: float = 0.0,
     kernel: str = "numba",
+    supersample: int = 1,
 ) -> np.ndarray:
-    """Ego-centred occupancy raster (N, H, W) uint8 (Sec. V-A): 1 where the cell centre lies inside a
-    valid obstacle, else 0. Orientation as in :func:`bev_cell_centres`. A centre exactly on an edge
-    is decided by the half-open rule of scan-line filling (inside on the top and left edges as the
-    raster is drawn, outside on the bottom and right ones), which differs from shapely's closed test
-    only on that measure-zero set.
+    """Ego-centred occupancy raster (N, H, W) uint8 (Sec. V-A): 1 where one of the cell's sample points
+    lies inside a valid obstacle, else 0. Orientation as in :func:`bev_cell_centres`.
+
+    ``supersample`` s: the sample points of a cell are the s x s points at ((i + 0.5) / s,
+    (j + 0.5) / s) of the cell, i, j in 0 .. s - 1, spread evenly over it; s = 1 (the default) is the
+    cell centre alone. With s > 1 a cell is 1 when the obstacles cover any of its points, an "any
+    overlap" rule that sees thin obstacles: a band of width w always holds a point of a square lattice
+    of spacing h = resolution / s when w >= h sqrt(2), so every obstacle at least
+    ``resolution * sqrt(2) / s`` thick in every direction sets a cell whatever its yaw (the env uses
+    s = 3 with 0.5 m cells: 0.236 m, below its 0.3 m walls). The sample points are the cell centres
+    of the raster (s H, s W) at resolution / s, so that fine raster is filled as below and each s x s
+    block of it is OR-reduced into one cell (cost about s times the columns crossed and s^2 times
+    the running sums, no per-point test). A point exactly on an edge is decided by the half-open rule
+    of scan-line filling (inside on the top and left edges as the raster is drawn, outside on the
+    bottom and right ones), which differs from shapely's closed test only on that measure-zero set.
 
     Scan-line fill with winding numbers, no per-cell polygon test: in raster coordinates (row,
     column) every edge crosses the vertical lines through the cell centres of the columns it spans,
@@ -745,8 +758,14 @@ def rasterize_bev(
     _check_kernel(kernel)
     poses = _as_poses(poses)
     height, width = _check_raster(shape, resolution)
+    if isinstance(supersample, bool) or not (isinstance(supersample, int | np.integer) and supersample >= 1):
+        raise ValueError(
+            f"supersample is {supersample!r}; expected an integer >= 1 (sample points per cell side)"
+        )
+    s = int(supersample)
     n_envs = poses.shape[0]
     obstacles, mask = _scene_obstacles(obstacles, mask, n_envs)
+    fine_resolution = float(resolution) / s  # [m] between sample points; exactly ``resolution`` at s = 1
     if kernel == "numba":
         if not np.isfinite(origin_offset):
             raise ValueError(f"origin_offset is {origin_offset!r}; expected a finite distance [m]")
@@ -760,10 +779,35 @@ def rasterize_bev(
             float(origin_offset),
             obstacles,
             mask,
-            float(resolution),
+            fine_resolution,
+            s,
             raster,
         )
         return raster
+    fine = _rasterize_bev_numpy(poses, obstacles, mask, height * s, width * s, fine_resolution, origin_offset)
+    if s == 1:
+        return fine
+    rows = fine[:, 0::s].copy()  # OR over each cell's s fine rows, then its s columns (strided ORs
+    for i in range(1, s):  # are ~100x faster than a max over axes (2, 4) of a reshaped view)
+        rows |= fine[:, i::s]
+    raster = rows[:, :, 0::s].copy()
+    for j in range(1, s):
+        raster |= rows[:, :, j::s]
+    return raster
+
+
+def _rasterize_bev_numpy(
+    poses: np.ndarray,
+    obstacles: np.ndarray,
+    mask: np.ndarray,
+    height: int,
+    width: int,
+    resolution: float,
+    origin_offset: float,
+) -> np.ndarray:
+    """The array program of :func:`rasterize_bev` at one sample point per cell (its centre), (N, H, W)
+    uint8; checked inputs. :func:`rasterize_bev` calls it on the fine raster of its sample points."""
+    n_envs = poses.shape[0]
     n_obstacles = obstacles.shape[1]
     origins = _sensor_origins(poses, origin_offset)
     cos, sin = np.cos(poses[:, 2])[:, None, None], np.sin(poses[:, 2])[:, None, None]
@@ -922,14 +966,21 @@ def _k_lidar(x, y, vertex_angle, theta, cos_h, sin_h, obstacles, mask, cos_r, si
 
 
 @njit(cache=True)
-def _k_bev(x0, y0, cos_h, sin_h, offset, obstacles, mask, resolution, out):
-    """:func:`_rasterize_bev_numpy` as loops (same vertex coordinates, crossings and winding sums);
-    writes the raster (N, H, W) uint8 into ``out``, a per-column difference array per env."""
+def _k_bev(x0, y0, cos_h, sin_h, offset, obstacles, mask, resolution, supersample, out):
+    """:func:`_rasterize_bev_numpy` as loops (same vertex coordinates, crossings and winding sums) on
+    the fine raster (s H, s W) of the sample points, ``resolution`` its spacing; writes the raster
+    (N, H, W) uint8 into ``out``, each s x s block of the fine one OR-reduced into a cell. One
+    per-column difference array per env. At s = 1 the running sum goes down each column; at s > 1 it
+    goes row by row over all fine columns at once (vectorisable, measured 3x faster than per column
+    there), the OR over a cell's s fine rows taken before the one over its s columns."""
     n_envs, n_obstacles = mask.shape
-    height, width = out.shape[1], out.shape[2]
+    s = supersample
+    height, width = out.shape[1] * s, out.shape[2] * s  # the fine raster
     rows = np.empty(5)
     cols = np.empty(5)
     marks = np.zeros((height + 1, width), dtype=np.int16)
+    winding = np.zeros(width, dtype=np.int16)
+    covered = np.zeros(width, dtype=np.uint8)  # per fine column: a sample of the current cell row inside
     for n in range(n_envs):
         marks[:] = 0
         ox = x0[n] + offset * cos_h[n]
@@ -965,11 +1016,25 @@ def _k_bev(x0, y0, cos_h, sin_h, offset, obstacles, mask, resolution, out):
                 for j in range(count):
                     cell = min(max(np.ceil(j * slope + r_first), 0.0), float(height))
                     marks[int(cell), col + j] += weight
-        for c in range(width):
-            winding = np.int16(0)
-            for r in range(height):
-                winding += marks[r, c]
-                out[n, r, c] = 1 if winding > 0 else 0
+        if s == 1:  # the cells are the samples: one running sum down each column
+            for c in range(width):
+                running = np.int16(0)
+                for r in range(height):
+                    running += marks[r, c]
+                    out[n, r, c] = 1 if running > 0 else 0
+            continue
+        winding[:] = 0
+        for row in range(out.shape[1]):
+            covered[:] = 0
+            for i in range(row * s, row * s + s):
+                for c in range(width):
+                    winding[c] += marks[i, c]
+                    covered[c] |= winding[c] > 0
+            for column in range(out.shape[2]):
+                hit = np.uint8(0)
+                for c in range(column * s, column * s + s):
+                    hit |= covered[c]
+                out[n, row, column] = hit
 
 
 @njit(cache=True)

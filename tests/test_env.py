@@ -418,17 +418,30 @@ def test_rgb_array_render(scenes):
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
 
 
-def test_lidar_and_bev_agree_with_shapely(scenes):
-    """Lidar: first crossing of each ray with an obstacle or the map edge (shapely), clipped to 10 m.
-    BEV: a cell is 1 exactly where its centre is inside an obstacle or outside the map."""
+def bev_sample_points(poses: np.ndarray, config: EnvConfig) -> np.ndarray:
+    """(N, H, W, s, s, 2) world points [m]: the s x s sample points at ((i + 0.5) / s, (j + 0.5) / s) of
+    each BEV cell (s = config.bev_supersample), around the cell centres of geometry.bev_cell_centres."""
     from drip_lite import geometry
 
+    s, res = config.bev_supersample, config.bev_resolution
+    centres = geometry.bev_cell_centres(poses, config.bev_shape, res, origin_offset=PAPER_SUV.centre_offset)
+    fraction = (0.5 - (np.arange(s) + 0.5) / s) * res  # [m] from the cell centre
+    cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    forward, left = np.stack([cos, sin], -1), np.stack([-sin, cos], -1)
+    offsets = fraction[:, None, None] * forward[:, None, None] + fraction[None, :, None] * left[:, None, None]
+    return centres[:, :, :, None, None] + offsets[:, None, None]  # offsets (N, s, s, 2)
+
+
+def test_lidar_and_bev_agree_with_shapely(scenes):
+    """Lidar: first crossing of each ray with an obstacle or the map edge (shapely), clipped to 10 m.
+    BEV: a cell is 1 exactly where one of its s x s sample points (EnvConfig.bev_supersample, 3) is
+    inside an obstacle or outside the map (was: its centre, before the supersampled rule)."""
     env = make_vector_env(6, scenes=scenes, seed=9)
     obs, _ = env.reset(seed=9)
     core = env.core
-    centres = geometry.bev_cell_centres(
-        core.pose, shape=(32, 32), resolution=0.5, origin_offset=PAPER_SUV.centre_offset
-    )
+    config = EnvConfig()
+    assert config.bev_supersample == 3
+    points = bev_sample_points(core.pose, config)
     for i in range(6):
         s = scenes[int(core.scene[i])]
         sensor = PAPER_SUV.centres(core.pose[i])
@@ -439,10 +452,11 @@ def test_lidar_and_bev_agree_with_shapely(scenes):
             hit = ray.intersection(world)
             ref = 10.0 if hit.is_empty else min(10.0, shapely.Point(sensor).distance(hit))
             assert abs(d - ref) < 1e-3, (i, j, d, ref)
-        pts = shapely.points(centres[i].reshape(-1, 2))
+        pts = shapely.points(points[i].reshape(-1, 2))
         occupied = shapely.intersects(pts, shapely.union_all([Polygon(q) for q in s.obstacles]))
         occupied |= ~shapely.intersects(pts, box(*s.bounds))
-        assert np.mean(occupied.reshape(32, 32) == obs["bev"][i].astype(bool)) > 0.995
+        occupied = occupied.reshape(32, 32, -1).any(axis=-1)
+        assert np.mean(occupied == obs["bev"][i].astype(bool)) > 0.995
 
 
 def test_expansion_refuses_a_path_that_does_not_end_on_the_goal(scenes, monkeypatch):
@@ -570,3 +584,53 @@ def test_numba_and_numpy_geometry_kernels_give_identical_episodes(scenes, expans
 def test_unknown_geometry_kernel_is_refused(scenes):
     with pytest.raises(ValueError, match="geometry_kernel"):
         ParkingEnv(scenes=scenes, config=EnvConfig(geometry_kernel="cuda"))
+
+
+def thin_rectangles_in_view(rng: np.random.Generator, n: int, config: EnvConfig):
+    """Car poses (n, 3) and one random thin rectangle per pose (n, 1, 4, 2): 0.3 m x 0.3 .. 3 m, any yaw,
+    wholly inside the BEV square around the car's centre (a wall piece or a thin extra obstacle)."""
+    half = np.array(config.bev_shape) * config.bev_resolution / 2  # [m] ahead, to the left
+    size = np.column_stack([rng.uniform(0.3, 3.0, n), np.full(n, 0.3)])
+    corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * size[:, None] / 2
+    yaw = rng.uniform(-np.pi, np.pi, (n, 1))
+    local = np.stack(  # in the ego frame (forward, left), centred on the car's centre
+        [
+            corners[..., 0] * np.cos(yaw) - corners[..., 1] * np.sin(yaw),
+            corners[..., 0] * np.sin(yaw) + corners[..., 1] * np.cos(yaw),
+        ],
+        -1,
+    )
+    reach = np.abs(local).max(axis=1)  # (n, 2) half extent along forward, left
+    local += rng.uniform(-1, 1, (n, 1, 2)) * (half - reach - 1e-6)[:, None]
+    poses = np.column_stack([rng.uniform(-20, 20, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    cos, sin = np.cos(poses[:, 2:]), np.sin(poses[:, 2:])
+    centre = poses[:, :2] + PAPER_SUV.centre_offset * np.column_stack([cos, sin])
+    world = (
+        np.stack([local[..., 0] * cos - local[..., 1] * sin, local[..., 0] * sin + local[..., 1] * cos], -1)
+        + centre[:, None]
+    )
+    return poses, world[:, None]
+
+
+def test_bev_sees_every_thin_obstacle_in_view_at_any_yaw():
+    """EnvConfig's BEV (3 x 3 samples per 0.5 m cell: spacing h = 0.167 m) sets a cell for every obstacle
+    at least 0.3 m thick, as a square lattice of spacing h has a point in every band of width
+    h sqrt(2) = 0.236 m; the centre rule (spacing 0.5 m) misses some."""
+    from drip_lite import geometry
+
+    config = EnvConfig()
+    rng = np.random.default_rng(31)
+    poses, quads = thin_rectangles_in_view(rng, 20_000, config)
+    mask = np.ones(quads.shape[:2], bool)
+    args = (poses, quads, mask, config.bev_shape, config.bev_resolution, PAPER_SUV.centre_offset)
+    seen = geometry.rasterize_bev(*args, supersample=config.bev_supersample).any(axis=(1, 2))
+    assert seen.all(), f"{int((~seen).sum())} of {seen.size} thin obstacles set no cell"
+    centre_rule = geometry.rasterize_bev(*args, supersample=1).any(axis=(1, 2))
+    assert (~centre_rule).mean() > 0.05  # measured: 2,427 of 20,000 (12.1 %) set no cell (seed 31)
+    assert config.bev_resolution * np.sqrt(2) / config.bev_supersample < 0.3
+
+
+def test_bad_bev_supersample_is_refused(scenes):
+    for s in (0, 2.0, True):
+        with pytest.raises(ValueError, match="bev_supersample"):
+            ParkingEnv(scenes=scenes, config=EnvConfig(bev_supersample=s))

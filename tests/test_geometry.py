@@ -7,6 +7,7 @@ import pytest
 import shapely
 
 from drip_lite.geometry import (
+    KERNELS,
     TOUCH_TOLERANCE,
     bev_cell_centres,
     cast_lidar,
@@ -402,7 +403,22 @@ def test_lidar_ray_zero_looks_ahead_and_rays_go_counter_clockwise():
 # --- BEV ------------------------------------------------------------------------------------------
 
 
-def test_bev_agrees_with_shapely_point_in_polygon():
+def bev_sample_points(poses, shape, resolution, supersample, origin_offset=0.0) -> np.ndarray:
+    """World coordinates (N, H, W, s, s, 2) [m] of the sample points of each raster cell, from the
+    definition: the points at ((i + 0.5) / s, (j + 0.5) / s) of the cell, i down its rows (backwards),
+    j along its columns (to the car's right), around the cell centres of :func:`bev_cell_centres`."""
+    centres = bev_cell_centres(poses, shape, resolution, origin_offset=origin_offset)
+    fraction = 0.5 - (np.arange(supersample) + 0.5) / supersample  # of a cell, from its centre
+    back, right = fraction[:, None] * resolution, fraction[None, :] * resolution  # [m] ahead, to the left
+    cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    forward, left = np.stack([cos, sin], -1), np.stack([-sin, cos], -1)  # (N, 2) unit vectors
+    offsets = back[None, ..., None] * forward[:, None, None] + right[None, ..., None] * left[:, None, None]
+    return centres[:, :, :, None, None] + offsets[:, None, None]
+
+
+@pytest.mark.parametrize("supersample", [1, 3])
+def test_bev_agrees_with_shapely_point_in_polygon(supersample):
+    # reference: a cell is 1 iff one of its s x s sample points is inside a shapely polygon
     rng = np.random.default_rng(14)
     n_envs = 6
     obstacles = np.concatenate(
@@ -414,15 +430,20 @@ def test_bev_agrees_with_shapely_point_in_polygon():
     )
     mask = rng.uniform(size=obstacles.shape[:2]) < 0.8
     poses = random_poses(rng, n_envs, spread=5.0)
+    offset = PAPER_SUV.centre_offset
     for shape, resolution in [((64, 64), 0.25), ((30, 45), 0.4)]:
-        got = rasterize_bev(poses, obstacles, mask, shape, resolution, origin_offset=PAPER_SUV.centre_offset)
+        got = rasterize_bev(poses, obstacles, mask, shape, resolution, offset, supersample=supersample)
         assert got.shape == (n_envs, *shape) and got.dtype == np.uint8
-        centres = bev_cell_centres(poses, shape, resolution, origin_offset=PAPER_SUV.centre_offset)
+        points = bev_sample_points(poses, shape, resolution, supersample, offset)
         for env in range(n_envs):
             scene = shapely.union_all(shapely.polygons(obstacles[env][mask[env]]))
-            reference = shapely.intersects_xy(scene, centres[env, ..., 0], centres[env, ..., 1])
-            np.testing.assert_array_equal(got[env], reference.astype(np.uint8))
+            inside = shapely.intersects_xy(scene, points[env, ..., 0], points[env, ..., 1])
+            np.testing.assert_array_equal(got[env], inside.any(axis=(-2, -1)).astype(np.uint8))
         assert 0.02 < got.mean() < 0.6
+        centres = bev_cell_centres(poses, shape, resolution, offset)
+        # odd s: the centre is one of the sample points (s = 1: the only one), so no cell is lost
+        np.testing.assert_allclose(points[..., supersample // 2, supersample // 2, :], centres, atol=1e-12)
+        assert np.all(got >= rasterize_bev(poses, obstacles, mask, shape, resolution, offset))
 
 
 @pytest.mark.parametrize("heading", [0.0, 1e-15, -3e-13, np.pi / 2 + 1e-13, np.pi])
@@ -488,11 +509,17 @@ def test_batched_calls_equal_one_env_at_a_time():
         (dict(shape=(64,)), "shape"),
         (dict(resolution=0.0), "resolution"),
         (dict(origin_offset=np.nan), "origin_offset"),
+        (dict(supersample=0), "supersample is 0"),
+        (dict(supersample=1.5), "supersample is 1.5"),
+        (dict(supersample=True), "supersample is True"),
     ],
 )
 def test_bad_raster_input_is_refused_with_a_message(kwargs, message):
-    with pytest.raises(ValueError, match=message):
-        rasterize_bev(np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), **kwargs)
+    for kernel in KERNELS:
+        with pytest.raises(ValueError, match=message):
+            rasterize_bev(
+                np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), kernel=kernel, **kwargs
+            )
 
 
 def test_nan_pose_is_refused_by_lidar():
@@ -560,9 +587,11 @@ def test_numba_kernels_equal_the_numpy_array_programs_exactly(n_envs):
             )
         for shape, resolution in [((32, 32), 0.5), ((30, 45), 0.4)]:
             args = (poses, obstacles, mask, shape, resolution, offset)
-            np.testing.assert_array_equal(
-                rasterize_bev(*args, kernel="numba"), rasterize_bev(*args, kernel="numpy")
-            )
+            for supersample in (1, 2, 3):
+                np.testing.assert_array_equal(
+                    rasterize_bev(*args, kernel="numba", supersample=supersample),
+                    rasterize_bev(*args, kernel="numpy", supersample=supersample),
+                )
         n_poses = int(rng.integers(1, 30))
         sub = poses[:, None, :] + rng.normal(scale=[0.5, 0.5, 0.3], size=(n_envs, n_poses, 3))
         for margin in (0.0, 0.2):
