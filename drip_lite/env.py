@@ -142,12 +142,17 @@ def footprints_hit(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarr
 
 
 def poses_hit(
-    poses: np.ndarray, vehicle: Vehicle, obstacles: np.ndarray, mask: np.ndarray, kernel: str = "numba"
+    poses: np.ndarray,
+    vehicle: Vehicle,
+    obstacles: np.ndarray,
+    mask: np.ndarray,
+    kernel: str = "numba",
+    margin: float = 0.0,
 ) -> np.ndarray:
-    """(B, P) bool: the car at rear-axle poses (B, P, 3) touches one of its row's obstacles
-    (:func:`drip_lite.geometry.poses_collide`: the same test as :func:`footprints_hit` on
-    ``vehicle.footprint(poses)``, built from the poses directly, cheaper for many path samples)."""
-    return geometry.poses_collide(poses, vehicle, obstacles, mask, kernel=kernel)
+    """(B, P) bool: the car at rear-axle poses (B, P, 3), its body grown by ``margin`` [m], touches one of
+    its row's obstacles (:func:`drip_lite.geometry.poses_collide`: the same test as :func:`footprints_hit`
+    on ``vehicle.footprint(poses, margin)``, built from the poses directly, cheaper for many path samples)."""
+    return geometry.poses_collide(poses, vehicle, obstacles, mask, margin=margin, kernel=kernel)
 
 
 def poses_outside_bounds(
@@ -701,13 +706,13 @@ class ParkingCore:
         bad = poses_outside_bounds(
             poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel, margin
         )
-        bad |= geometry.poses_collide(
+        bad |= poses_hit(
             poses,
             self.vehicle,
             self.scene_obstacles[scene_idx],
             self.scene_mask[scene_idx],
-            margin=margin,
-            kernel=self.config.geometry_kernel,
+            self.config.geometry_kernel,
+            margin,
         )
         return ~bad.any(axis=1)
 
