@@ -16,14 +16,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from drip_lite.env import (  # noqa: E402
-    ParkingCore,
-    footprints_hit,
-    outside_bounds,
-    run_policy_episodes,
-    search_plan,
-    success_by_level,
-)
+from drip_lite.env import ParkingCore, footprints_hit, outside_bounds  # noqa: E402
+from drip_lite.evaluate import run_policy_episodes, success_by_level  # noqa: E402
+from drip_lite.planners import search_plan  # noqa: E402
 from drip_lite.scenes import HOPE_LEVELS, LEVEL_NAMES, generate_scene, load_scenes  # noqa: E402
 from drip_lite.vehicle import PAPER_SUV  # noqa: E402
 
