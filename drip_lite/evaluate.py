@@ -1,17 +1,316 @@
 """Evaluation: the one harness every table uses (issue 7; paper Tables II-III).
 
-For now it holds the batched episode runner used to calibrate the levels (environment.md) and the
-success table by kind and level; the policy interface, bootstrap CIs and trajectory metrics join it.
+Every scene of a set x ``trials`` episodes, batched through one :class:`~drip_lite.env.ParkingCore` (a
+row that finishes takes the next queued episode), scored by the env's own success rule under the
+50-step budget. Any policy plugs in through :class:`Policy`: ``act(obs, rng) -> actions`` on the batched
+observation dict, plus an optional ``begin`` hook for planners that see the map.
+
+Metrics (Table III): path length [m] (rear-axle arc length, expansion included), interaction steps,
+gear shifts (sign changes of consecutive non-zero step lengths, the expansion's segments included), each
+as Avg (over successful runs) and Avg-Best (per scene the best successful run, averaged over scenes with
+one); success by level with a 95 % bootstrap CI over scenes (:func:`bootstrap_ci`).
 """
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from drip_lite.env import RUNNING, SUCCESS, ParkingCore
-from drip_lite.scenes import Scene
+from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, EnvConfig, ParkingCore, chunk_counts
+from drip_lite.scenes import LEVEL_NAMES, Scene
+
+EPISODE_KEYS = (
+    "scene",
+    "trial",
+    "success",
+    "termination",
+    "steps",
+    "path_length",
+    "gear_shifts",
+    "used_expansion",
+)
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the harness needs of a policy. ``act`` gets the batched observation dict of all N rows (as
+    :meth:`ParkingCore.observe` returns it) and the harness's seeded generator, and returns (N, 2) actions
+    in [-1, 1]^2 = (step length, steering), normalised. ``begin`` is told when new episodes start in rows
+    ``rows`` on ``scenes[scene_indices]`` (planners plan there; learned policies ignore it)."""
+
+    name: str
+
+    def begin(self, rows: np.ndarray, scenes: Sequence[Scene], scene_indices: np.ndarray) -> None: ...
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray: ...
+
+
+class BasePolicy:
+    """Convenience base: a no-op ``begin``."""
+
+    name = "policy"
+
+    def begin(self, rows: np.ndarray, scenes: Sequence[Scene], scene_indices: np.ndarray) -> None:
+        return None
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError
+
+
+class RandomPolicy(BasePolicy):
+    """Actions uniform in [-1, 1]^2 (the reference row ``random``; environment.md, "Levels")."""
+
+    name = "random"
+
+    def act(self, obs, rng):
+        return rng.uniform(-1.0, 1.0, size=(len(obs["target"]), 2))
+
+
+class ExpansionOnlyPolicy(BasePolicy):
+    """The zero action: the car stands still, so only the Reeds-Shepp shortcut from the start can park
+    (the reference row ``expansion_only``)."""
+
+    name = "expansion_only"
+
+    def act(self, obs, rng):
+        return np.zeros((len(obs["target"]), 2))
+
+
+def run_episodes(
+    policy: Policy,
+    scenes: Sequence[Scene],
+    trials: int = 10,
+    seed: int = 0,
+    wave: int = 256,
+    config: EnvConfig | None = None,
+    analytic_expansion: bool = True,
+    progress: bool = False,
+    keep_trajectories: bool = False,
+) -> dict[str, np.ndarray]:
+    """Run ``trials`` episodes of ``policy`` on every scene, at most ``wave`` at once. Returns per-episode
+    arrays (episode order: scene-major, then trial): scene, trial, success, termination (index into
+    ``env.TERMINATIONS``), steps, path_length [m], gear_shifts, used_expansion; with
+    ``keep_trajectories`` also ``trajectories``, a list of (T + 1, 3) pose arrays (expansion paths
+    densely sampled). The same seed gives the same numbers."""
+    from tqdm import tqdm
+
+    if trials < 1:
+        raise ValueError(f"trials is {trials!r}; expected a positive integer")
+    if not scenes:
+        raise ValueError("scenes is empty; expected at least one Scene")
+    rng = np.random.default_rng(seed)
+    n_ep = len(scenes) * trials
+    queue_scene = np.repeat(np.arange(len(scenes)), trials)
+    queue_trial = np.tile(np.arange(trials), len(scenes))
+    n = min(wave, n_ep)
+    core = ParkingCore(scenes, n, config=config, analytic_expansion=analytic_expansion)
+    out = {k: np.zeros(n_ep, dtype=np.int64) for k in ("steps", "gear_shifts", "termination")}
+    out["path_length"] = np.zeros(n_ep)
+    out["used_expansion"] = np.zeros(n_ep, dtype=bool)
+    trajectories: list = [None] * n_ep
+    episode = np.arange(n)  # episode index each row runs (-1 = idle)
+    core.reset(np.arange(n), queue_scene[:n])
+    policy.begin(np.arange(n), scenes, queue_scene[:n])
+    next_ep = n
+    bar = tqdm(
+        total=n_ep, desc=f"evaluate {getattr(policy, 'name', 'policy')}", unit="ep", disable=not progress
+    )
+    while (episode >= 0).any():
+        actions = np.asarray(policy.act(core.observe(), rng), dtype=np.float64)
+        if actions.shape != (n, 2):
+            raise ValueError(
+                f"policy {policy.name!r} returned actions of shape {actions.shape}; expected ({n}, 2)"
+            )
+        actions = np.where((episode >= 0)[:, None], actions, 0.0)
+        core.step(actions)
+        ended = np.flatnonzero((episode >= 0) & (core.status != RUNNING))
+        if ended.size == 0:
+            continue
+        ep = episode[ended]
+        out["termination"][ep] = core.status[ended]
+        out["steps"][ep] = core.steps[ended]
+        out["path_length"][ep] = core.path_length[ended]
+        out["gear_shifts"][ep] = core.gear_shifts[ended]
+        out["used_expansion"][ep] = core.used_expansion[ended]
+        if keep_trajectories:
+            for row, e in zip(ended.tolist(), ep.tolist(), strict=True):
+                trajectories[e] = episode_trajectory(core, row)
+        bar.update(ended.size)
+        take = min(ended.size, n_ep - next_ep)
+        fresh, idle = ended[:take], ended[take:]
+        episode[fresh] = np.arange(next_ep, next_ep + take)
+        next_ep += take
+        episode[idle] = -1
+        # restart every ended row (idle ones on their old scene, harmless); only fresh rows are told
+        core.reset(
+            ended,
+            np.where(episode[ended] >= 0, queue_scene[np.maximum(episode[ended], 0)], core.scene[ended]),
+        )
+        if take:
+            policy.begin(fresh, scenes, queue_scene[episode[fresh]])
+    bar.close()
+    out["success"] = out["termination"] == SUCCESS
+    out["scene"], out["trial"] = queue_scene, queue_trial
+    if keep_trajectories:
+        out["trajectories"] = trajectories
+    return out
+
+
+def episode_trajectory(core: ParkingCore, row: int) -> np.ndarray:
+    """Rear-axle poses (T, 3) of row's finished episode: the pose after each policy step, then, when the
+    analytic expansion parked it, the Reeds-Shepp path sampled densely (for drawing)."""
+    traj = core.trajectory(row)
+    if core.status[row] == SUCCESS and core.used_expansion[row] and row in core.expansion_paths:
+        _, segs, _ = core.expansion_paths[row]
+        n_chunks = int(chunk_counts(segs[None], core.config.max_step_length)[0])
+        traj = np.concatenate([traj[: len(traj) - n_chunks], core.expansion_poses[row][1:]])
+    return traj
+
+
+def bootstrap_ci(
+    per_scene: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95
+) -> tuple[float, float]:
+    """Percentile bootstrap CI of the mean of ``per_scene`` values (e.g. a scene's success fraction over
+    its trials), resampling scenes with replacement: trials of one scene are not independent, so scenes
+    are the unit. Returns (lo, hi); (nan, nan) for an empty input."""
+    x = np.asarray(per_scene, dtype=np.float64)
+    if x.size == 0:
+        return (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
+    a = (1.0 - level) / 2
+    return (float(np.quantile(means, a)), float(np.quantile(means, 1 - a)))
+
+
+def per_scene_success(results: dict[str, np.ndarray], n_scenes: int) -> np.ndarray:
+    """(S,) success fraction of each scene over its trials."""
+    s = np.bincount(results["scene"], weights=results["success"].astype(float), minlength=n_scenes)
+    c = np.bincount(results["scene"], minlength=n_scenes)
+    return s / np.maximum(c, 1)
+
+
+def trajectory_metrics(results: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Table III: path_length [m], steps, gear_shifts, each {"avg": mean over successful runs, "avg_best":
+    mean over scenes with a success of that scene's best (smallest) successful run}; nan when nothing
+    succeeded."""
+    ok = results["success"]
+    table = {}
+    for key in ("path_length", "steps", "gear_shifts"):
+        v = np.asarray(results[key], dtype=np.float64)
+        avg = float(v[ok].mean()) if ok.any() else float("nan")
+        best = [v[ok & (results["scene"] == s)].min() for s in np.unique(results["scene"][ok])]
+        table[key] = {"avg": avg, "avg_best": float(np.mean(best)) if best else float("nan")}
+    return table
+
+
+def summarize(
+    results: dict[str, np.ndarray],
+    scenes: Sequence[Scene],
+    method: str,
+    trials: int,
+    seed: int,
+    ms_per_step: float = float("nan"),
+) -> dict:
+    """The ``evaluate --json`` document (ARCHITECTURE.md, "evaluate --json writes")."""
+    levels = np.array([s.level for s in scenes])
+    frac = per_scene_success(results, len(scenes))
+    success, ci = {}, {}
+    for name in (*LEVEL_NAMES, "overall"):
+        sel = np.ones(len(scenes), bool) if name == "overall" else levels == name
+        success[name] = float(frac[sel].mean()) if sel.any() else float("nan")
+        ci[name] = list(bootstrap_ci(frac[sel], seed=seed))
+    term = np.bincount(results["termination"], minlength=len(TERMINATIONS)) / len(results["termination"])
+    doc = {
+        "method": method,
+        "scenes": len(scenes),
+        "trials": int(trials),
+        "seed": int(seed),
+        "success_rate": success,
+        "ci95": ci,
+        **trajectory_metrics(results),
+        "ms_per_step": float(ms_per_step),
+        "terminations": {TERMINATIONS[i]: float(term[i]) for i in range(1, len(TERMINATIONS))},
+        "by_kind": {
+            f"{kind}/{lvl}": float(
+                frac[(levels == lvl) & (np.array([s.kind for s in scenes]) == kind)].mean()
+            )
+            for kind in ("bay", "parallel")
+            for lvl in LEVEL_NAMES
+            if ((levels == lvl) & (np.array([s.kind for s in scenes]) == kind)).any()
+        },
+    }
+    return doc
+
+
+def ms_per_step(policy: Policy, scenes: Sequence[Scene], n_calls: int = 50, seed: int = 0) -> float:
+    """Policy inference time per planning step at batch 1 on this CPU [ms] (median of ``n_calls``
+    calls on the first scene's start observation; the env step is not included)."""
+    core = ParkingCore(scenes[:1], 1)
+    core.reset(np.array([0]), np.array([0]))
+    policy.begin(np.array([0]), scenes[:1], np.array([0]))
+    obs = core.observe()
+    rng = np.random.default_rng(seed)
+    policy.act(obs, rng)  # warm-up
+    times = []
+    for _ in range(n_calls):
+        t0 = time.perf_counter()
+        policy.act(obs, rng)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def write_json(doc: dict, path: str | os.PathLike) -> None:
+    """Write ``doc`` whole or not at all (temporary name, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f, indent=1)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+BUILTIN_POLICIES = ("random", "expansion_only", "search", "hybrid_astar")
+
+
+def load_policy(spec: str, **kwargs) -> Policy:
+    """A built-in policy by name (``BUILTIN_POLICIES``) or a checkpoint file (SAC; the diffusion methods
+    join). A missing file or unknown name is refused with the choices."""
+    if spec == "random":
+        return RandomPolicy()
+    if spec == "expansion_only":
+        return ExpansionOnlyPolicy()
+    if spec == "search":
+        from drip_lite.planners import SearchPolicy
+
+        return SearchPolicy(**kwargs)
+    if spec == "hybrid_astar":
+        from drip_lite.planners import HybridAStarPolicy
+
+        return HybridAStarPolicy(**kwargs)
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"--policy {spec!r} is neither a built-in policy ({', '.join(BUILTIN_POLICIES)}) nor an existing "
+            "checkpoint file"
+        )
+    from drip_lite.checkpoints import load_checkpoint_policy
+
+    return load_checkpoint_policy(path, **kwargs)
+
+
+# ------------------------------------------------------------------------------------------- calibration
 
 
 def run_policy_episodes(

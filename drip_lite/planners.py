@@ -40,7 +40,8 @@ def search_plan(
     Reeds-Shepp length to the goal ignoring obstacles, anything else = the reward's pose distance d; the
     ``beam`` best survive each depth. The search ends at the first node from which the expansion parks, or
     when no node is left within ``max_steps`` interaction steps. Returns success, steps, path length, gear
-    shifts and the trajectory of the found plan (poses after each step).
+    shifts, the trajectory of the found plan (poses after each step) and its discrete ``actions`` (P, 2)
+    in [-1, 1]^2, which replayed through a ParkingCore on the scene reproduce the plan.
     """
     config = config or EnvConfig()
     rng = np.random.default_rng(seed)
@@ -55,6 +56,7 @@ def search_plan(
         "gears": np.zeros(1, dtype=np.int64),
         "dir": np.zeros(1, dtype=np.int64),
         "trail": [[scene.start.copy()]],
+        "acts": [[]],
     }
     seen: set = set()
     goal = scene.goal
@@ -80,8 +82,10 @@ def search_plan(
             trail = nodes["trail"][rep[i]] + [
                 p for p in core.trajectory(i)[int(nodes["steps"][rep[i]]) + 1 :]
             ]
+            plan_actions = nodes["acts"][rep[i]] + [actions[i % A].copy()]
             return {
                 "success": True,
+                "actions": np.array(plan_actions).reshape(-1, 2),
                 "steps": int(core.steps[i]),
                 "path_length": float(core.path_length[i]),
                 "gear_shifts": int(core.gear_shifts[i]),
@@ -117,9 +121,11 @@ def search_plan(
             "gears": core.gear_shifts[fresh].copy(),
             "dir": core.last_dir[fresh].copy(),
             "trail": [nodes["trail"][rep[i]] + [core.pose[i].copy()] for i in fresh.tolist()],
+            "acts": [nodes["acts"][rep[i]] + [actions[i % A].copy()] for i in fresh.tolist()],
         }
     return {
         "success": False,
+        "actions": np.zeros((0, 2)),
         "steps": config.max_steps,
         "path_length": float("nan"),
         "gear_shifts": -1,

@@ -1,0 +1,189 @@
+"""Networks of Sec. IV-A: the observation encoder f_phi, the Gaussian actor head of the RL prior, and twin
+critics. The diffusion heads (drip_lite.diffusion) reuse the encoder, so it is its own module with its own
+state dict and a config that a checkpoint carries (a mismatch is refused with both shapes named).
+
+Size (notebook 03, "The encoder"): the paper uses HOPE's pretrained 512-D transformer on a GPU. On a
+2-core CPU the whole SAC update must run at tens of updates per second, so f_phi is a small strided CNN
+over the 32 x 32 BEV (3 convs, 2.9k + 4.6k + 9.2k weights) plus MLPs over lidar and target, fused into a
+``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN (the ablation of notebook 03).
+
+The prior (Eq. (6) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
+a = tanh(u) (SAC's squashing). The diffusion methods need N(mu_RL, sigma_RL^2) in the normalised action
+space; :func:`squashed_moments` gives its exact first two moments per dimension by Gauss-Hermite
+quadrature, mu_RL = E[tanh(u)], sigma_RL = std[tanh(u)] (moment matching; notebook 03 shows how close that
+Gaussian is to the squashed one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+"""bounds of log s(o) of the pre-tanh Gaussian (CleanRL uses [-5, 2]; above 1 tanh saturates anyway)"""
+
+
+@dataclass
+class EncoderConfig:
+    """Shape of f_phi; a checkpoint stores it and loading compares it."""
+
+    bev_shape: tuple[int, int] = (32, 32)
+    """BEV raster rows x columns (EnvConfig.bev_shape)"""
+    lidar_rays: int = 36
+    """lidar distances (EnvConfig.lidar_rays)"""
+    lidar_range: float = 10.0
+    """lidar distances are divided by this [m] (EnvConfig.lidar_range)"""
+    target_dim: int = 6
+    """entries of the target observation"""
+    target_scale: float = 10.0
+    """the target's two position entries are divided by this [m]"""
+    latent_dim: int = 128
+    """size of h = f_phi(o) (the paper: 512 from a pretrained transformer)"""
+    channels: tuple[int, int, int] = (16, 32, 32)
+    """channels of the three stride-2 3x3 convolutions over the BEV"""
+    use_bev: bool = True
+    """False drops the BEV branch (lidar + target only)"""
+
+
+def obs_to_tensor(obs: dict[str, np.ndarray], device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """Batched numpy observation dict (N, ...) -> float32 tensors on ``device``."""
+    return {
+        k: torch.as_tensor(np.asarray(obs[k]), dtype=torch.float32, device=device)
+        for k in ("bev", "lidar", "target")
+    }
+
+
+class ObservationEncoder(nn.Module):
+    """f_phi(o) -> h (Sec. IV-A): CNN over the BEV, MLPs over lidar and target, fused by a linear layer
+    with LayerNorm and ELU."""
+
+    def __init__(self, config: EncoderConfig | None = None):
+        super().__init__()
+        self.config = c = config or EncoderConfig()
+        feats = 0
+        if c.use_bev:
+            c1, c2, c3 = c.channels
+            self.bev = nn.Sequential(
+                nn.Conv2d(1, c1, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Conv2d(c1, c2, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Conv2d(c2, c3, 3, stride=2, padding=1),
+                nn.ReLU(),
+                nn.Flatten(),
+            )
+            with torch.no_grad():
+                feats += self.bev(torch.zeros(1, 1, *c.bev_shape)).shape[1]
+        self.lidar = nn.Sequential(nn.Linear(c.lidar_rays, 128), nn.ReLU())
+        self.target = nn.Sequential(nn.Linear(c.target_dim, 64), nn.ReLU())
+        feats += 128 + 64
+        self.fuse = nn.Sequential(nn.Linear(feats, c.latent_dim), nn.LayerNorm(c.latent_dim), nn.ELU())
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        c = self.config
+        scale = torch.ones(c.target_dim, device=obs["target"].device)
+        scale[:2] = 1.0 / c.target_scale
+        parts = [self.lidar(obs["lidar"] / c.lidar_range), self.target(obs["target"] * scale)]
+        if c.use_bev:
+            parts.insert(0, self.bev(obs["bev"].unsqueeze(1)))
+        return self.fuse(torch.cat(parts, dim=-1))
+
+
+def mlp(inp: int, out: int, hidden: int = 256, layers: int = 2) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods += [nn.Linear(inp if i == 0 else hidden, hidden), nn.ReLU()]
+    mods.append(nn.Linear(hidden, out))
+    return nn.Sequential(*mods)
+
+
+class GaussianActorHead(nn.Module):
+    """h -> (m, log s) of the pre-tanh Gaussian; the action is a = tanh(u), u ~ N(m, s^2)."""
+
+    def __init__(self, latent_dim: int, action_dim: int = 2, hidden: int = 256):
+        super().__init__()
+        self.net = mlp(latent_dim, 2 * action_dim, hidden)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        m, log_s = self.net(h).chunk(2, dim=-1)
+        return m, torch.clamp(log_s, LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action a = tanh(u) and its log-density log pi(a | o) (SAC, Haarnoja et al.
+        2018, Appendix C: log N(u; m, s^2) - sum log(1 - tanh(u)^2))."""
+        m, log_s = self(h)
+        u = m + log_s.exp() * torch.randn_like(m)
+        return squash_with_log_prob(u, m, log_s)
+
+    def log_prob(self, h: torch.Tensor, a: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        """log pi(a | o) of given actions a in (-1, 1) (behaviour cloning on demonstrations)."""
+        m, log_s = self(h)
+        a = a.clamp(-1 + eps, 1 - eps)
+        u = torch.atanh(a)
+        return squash_with_log_prob(u, m, log_s)[1]
+
+
+def squash_with_log_prob(
+    u: torch.Tensor, m: torch.Tensor, log_s: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    a = torch.tanh(u)
+    log_n = -0.5 * ((u - m) / log_s.exp()) ** 2 - log_s - 0.5 * np.log(2 * np.pi)
+    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|
+    log_det = 2.0 * (np.log(2.0) - u - nn.functional.softplus(-2.0 * u))
+    return a, (log_n - log_det).sum(-1)
+
+
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(
+    32
+)  # nodes / weights for E over N(0, 1) (sum w = sqrt(2 pi))
+_GH_W = _GH_W / _GH_W.sum()
+
+
+def squashed_moments(m: torch.Tensor | np.ndarray, log_s: torch.Tensor | np.ndarray):
+    """(mu_RL, sigma_RL) = mean and std of tanh(u), u ~ N(m, exp(log_s)^2), per dimension, by 32-point
+    Gauss-Hermite quadrature (exact to ~1e-7 for the clamped log_s). This is the transform that turns the
+    squashed SAC policy into the Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (6) (RL distribution)."""
+    if isinstance(m, np.ndarray):
+        x = np.tanh(m[..., None] + np.exp(log_s)[..., None] * _GH_X)
+        mu = (x * _GH_W).sum(-1)
+        var = ((x - mu[..., None]) ** 2 * _GH_W).sum(-1)
+        return mu, np.sqrt(np.maximum(var, 1e-12))
+    xs = torch.as_tensor(_GH_X, dtype=m.dtype, device=m.device)
+    ws = torch.as_tensor(_GH_W, dtype=m.dtype, device=m.device)
+    x = torch.tanh(m.unsqueeze(-1) + log_s.exp().unsqueeze(-1) * xs)
+    mu = (x * ws).sum(-1)
+    var = ((x - mu.unsqueeze(-1)) ** 2 * ws).sum(-1)
+    return mu, var.clamp_min(1e-12).sqrt()
+
+
+class TwinCritic(nn.Module):
+    """Q_1(h, a), Q_2(h, a): two MLPs over the latent and the normalised action."""
+
+    def __init__(self, latent_dim: int, action_dim: int = 2, hidden: int = 256):
+        super().__init__()
+        self.q1 = mlp(latent_dim + action_dim, 1, hidden)
+        self.q2 = mlp(latent_dim + action_dim, 1, hidden)
+
+    def forward(self, h: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.cat([h, a], dim=-1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+
+def encoder_config_dict(config: EncoderConfig) -> dict:
+    d = asdict(config)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def encoder_config_from_dict(d: dict) -> EncoderConfig:
+    fields = EncoderConfig.__dataclass_fields__
+    unknown = set(d) - set(fields)
+    if unknown:
+        raise ValueError(f"encoder config has unknown fields {sorted(unknown)}; expected {sorted(fields)}")
+    return EncoderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
