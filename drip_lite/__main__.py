@@ -77,6 +77,77 @@ def _cmd_scenes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _existing_file(text: str) -> str:
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"{text!r} does not exist or is not a file")
+    return text
+
+
+def _cmd_train_sac(args: argparse.Namespace) -> int:
+    from drip_lite.sac import sac_config, train
+
+    cfg = sac_config(args.profile, seed=args.seed, device=args.device)
+    payload = train(cfg, args.out)
+    val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
+    print(
+        f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
+        f"{payload['wall_s'] / 60:.1f} min; validation success {val}"
+    )
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from drip_lite.evaluate import evaluate_policy
+
+    try:
+        doc = evaluate_policy(
+            args.policy,
+            args.scenes,
+            trials=args.trials,
+            seed=args.seed,
+            k_ratio=args.k_ratio,
+            json_out=args.json,
+        )
+    except (FileNotFoundError, ValueError) as e:
+        print(f"drip-lite evaluate: {e}", file=sys.stderr)
+        return 2
+    sr, ci = doc["success_rate"], doc["ci95"]
+    for lvl in ("normal", "medium", "hard", "overall"):
+        print(f"  {lvl:8s} {sr[lvl]:6.1%}   95% CI [{ci[lvl][0]:.1%}, {ci[lvl][1]:.1%}]")
+    print(
+        f"  path length avg {doc['path_length']['avg']:.2f} m, steps avg {doc['steps']['avg']:.1f}, "
+        f"gear shifts avg {doc['gear_shifts']['avg']:.2f}; {doc['ms_per_step']:.2f} ms per step"
+    )
+    return 0
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from drip_lite.evaluate import load_policy
+    from drip_lite.rollouts import collect_rollouts
+    from drip_lite.scenes import load_scenes
+
+    policy = load_policy(args.policy, mode="prior")
+    if not hasattr(policy, "prior"):
+        print(
+            f"drip-lite collect: --policy {args.policy!r} has no Gaussian prior; expected a SAC checkpoint",
+            file=sys.stderr,
+        )
+        return 2
+    summary = collect_rollouts(
+        policy,
+        load_scenes(args.scenes),
+        args.out,
+        rollouts_per_scene=args.rollouts,
+        seed=args.seed,
+        meta={"policy": args.policy, "scenes_file": args.scenes},
+    )
+    print(
+        f"wrote {args.out}: {summary['pairs']} pairs from {summary['episodes']} successful episodes; "
+        f"scenes with a success {summary['scenes_with_success']} of {summary['scenes']}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="drip-lite", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -100,6 +171,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", type=_scene_file, required=True, help="output JSON file (written whole or not at all)"
     )
     p.set_defaults(func=_cmd_scenes)
+
+    p = sub.add_parser("train-sac", help="SAC pretraining of the RL prior (notebook 03)")
+    p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
+    p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.set_defaults(func=_cmd_train_sac)
+
+    p = sub.add_parser("evaluate", help="success by level, CIs and Table III metrics of a policy")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="checkpoint file or built-in name (random, expansion_only, search, hybrid_astar)",
+    )
+    p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
+    p.add_argument("--trials", type=_positive_int, default=10, help="episodes per scene (paper: 10)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--json", default=None, help="write the result document here")
+    p.add_argument("--k-ratio", type=float, default=None, help="k*/K for the diffusion methods")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("collect", help="successful rollouts of the SAC prior (the diffusion dataset)")
+    p.add_argument("--policy", type=_existing_file, required=True, help="SAC checkpoint")
+    p.add_argument("--scenes", type=_existing_file, default="data/scenes/train.json")
+    p.add_argument("--out", type=_scene_file, default="data/rollouts/train.npz")
+    p.add_argument("--rollouts", type=_positive_int, default=4, help="rollouts per scene")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=_cmd_collect)
     return parser
 
 

@@ -281,16 +281,46 @@ def write_json(doc: dict, path: str | os.PathLike) -> None:
         raise
 
 
+def evaluate_policy(
+    policy: str,
+    scenes_file: str,
+    trials: int = 10,
+    seed: int = 0,
+    k_ratio: float | None = None,
+    json_out: str | None = None,
+    progress: bool = True,
+    **policy_kwargs,
+) -> dict:
+    """The ``evaluate`` command: load ``policy`` (:func:`load_policy`), run every scene of
+    ``scenes_file`` x ``trials``, time the policy at batch 1, and return (and write to ``json_out``) the
+    result document."""
+    from drip_lite.scenes import load_scenes
+
+    if k_ratio is not None:
+        if not 0.0 < k_ratio <= 1.0:
+            raise ValueError(f"--k-ratio is {k_ratio!r}; expected a fraction in (0, 1]")
+        policy_kwargs["k_ratio"] = k_ratio
+    pol = load_policy(policy, **policy_kwargs)
+    scenes = load_scenes(scenes_file)
+    res = run_episodes(pol, scenes, trials=trials, seed=seed, progress=progress)
+    method = getattr(pol, "name", str(policy))
+    doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
+    doc["policy"], doc["scenes_file"] = str(policy), str(scenes_file)
+    if json_out:
+        write_json(doc, json_out)
+    return doc
+
+
 BUILTIN_POLICIES = ("random", "expansion_only", "search", "hybrid_astar")
 
 
 def load_policy(spec: str, **kwargs) -> Policy:
     """A built-in policy by name (``BUILTIN_POLICIES``) or a checkpoint file (SAC; the diffusion methods
     join). A missing file or unknown name is refused with the choices."""
-    if spec == "random":
-        return RandomPolicy()
-    if spec == "expansion_only":
-        return ExpansionOnlyPolicy()
+    if spec in ("random", "expansion_only"):
+        if kwargs:
+            raise ValueError(f"policy {spec!r} takes no options; got {sorted(kwargs)}")
+        return RandomPolicy() if spec == "random" else ExpansionOnlyPolicy()
     if spec == "search":
         from drip_lite.planners import SearchPolicy
 

@@ -3,9 +3,9 @@ critics. The diffusion heads (drip_lite.diffusion) reuse the encoder, so it is i
 state dict and a config that a checkpoint carries (a mismatch is refused with both shapes named).
 
 Size (notebook 03, "The encoder"): the paper uses HOPE's pretrained 512-D transformer on a GPU. On a
-2-core CPU the whole SAC update must run at tens of updates per second, so f_phi is a small strided CNN
-over the 32 x 32 BEV (3 convs, 2.9k + 4.6k + 9.2k weights) plus MLPs over lidar and target, fused into a
-``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN (the ablation of notebook 03).
+2-core CPU the whole SAC update must run at tens of updates per second, so f_phi is a small CNN over
+the 32 x 32 BEV (a patch conv and a 3 x 3 conv, 4.9k weights) plus MLPs over lidar and target, fused
+into a ``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN (the ablation of notebook 03).
 
 The prior (Eq. (6) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
 a = tanh(u) (SAC's squashing). The diffusion methods need N(mu_RL, sigma_RL^2) in the normalised action
@@ -42,8 +42,9 @@ class EncoderConfig:
     """the target's two position entries are divided by this [m]"""
     latent_dim: int = 128
     """size of h = f_phi(o) (the paper: 512 from a pretrained transformer)"""
-    channels: tuple[int, int, int] = (16, 32, 32)
-    """channels of the three stride-2 3x3 convolutions over the BEV"""
+    channels: tuple[int, int] = (16, 32)
+    """channels of the BEV CNN: a 4 x 4 stride-4 patch convolution (2 m x 2 m patches), then a 3 x 3
+    stride-2 convolution"""
     use_bev: bool = True
     """False drops the BEV branch (lidar + target only)"""
 
@@ -65,13 +66,13 @@ class ObservationEncoder(nn.Module):
         self.config = c = config or EncoderConfig()
         feats = 0
         if c.use_bev:
-            c1, c2, c3 = c.channels
+            c1, c2 = c.channels
+            # patchify first: on a CPU a stride-4 4x4 conv + one 3x3 conv back-propagates 4.4x faster
+            # than three stride-2 3x3 convs (5.6 vs 24.9 ms at batch 256, 1 thread; notebook 03)
             self.bev = nn.Sequential(
-                nn.Conv2d(1, c1, 3, stride=2, padding=1),
+                nn.Conv2d(1, c1, 4, stride=4),
                 nn.ReLU(),
                 nn.Conv2d(c1, c2, 3, stride=2, padding=1),
-                nn.ReLU(),
-                nn.Conv2d(c2, c3, 3, stride=2, padding=1),
                 nn.ReLU(),
                 nn.Flatten(),
             )

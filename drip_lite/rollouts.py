@@ -81,3 +81,205 @@ def plan_demonstrations(
             _atomic_write_text(out, json.dumps(data))
     _atomic_write_text(out, json.dumps(data))
     return data
+
+
+# ------------------------------------------------------------------------------------------- RL rollouts
+
+DATASET_VERSION = 1
+
+
+def collect_rollouts(
+    policy,
+    scenes: Sequence[Scene],
+    out: str | os.PathLike,
+    rollouts_per_scene: int = 4,
+    seed: int = 0,
+    meta: dict | None = None,
+    progress: bool = True,
+) -> dict:
+    """Roll out ``policy`` (a :class:`drip_lite.sac.SACPolicy`, mode "prior": actions drawn from
+    N(mu_RL, sigma_RL^2) and clipped to the box, Sec. IV-A) ``rollouts_per_scene`` times on every scene,
+    keep only the episodes that park collision-free within the 50-step budget, and write them to ``out``
+    (npz) compactly: per kept step the scene, episode, normalised action, mu_RL, sigma_RL, reward and
+    whether the analytic expansion parked the car right after it. Observations are not stored: the env
+    is deterministic, so :func:`load_rollouts` rebuilds them by replaying the actions (and checks that
+    every replayed episode parks again). Returns the summary stored with it."""
+    from tqdm import tqdm
+
+    from drip_lite.env import RUNNING, SUCCESS, ParkingCore
+
+    rng = np.random.default_rng(seed)
+    queue = np.repeat(np.arange(len(scenes)), rollouts_per_scene)
+    wave = 256
+    kept: dict[str, list] = {
+        k: [] for k in ("scene", "episode", "t", "action", "mu", "sigma", "reward", "expansion")
+    }
+    episode_id, n_success = 0, np.zeros(len(scenes), dtype=np.int64)
+    bar = tqdm(total=len(queue), desc="rollouts", unit="ep", disable=not progress)
+    for begin in range(0, len(queue), wave):
+        picks = queue[begin : begin + wave]
+        n = len(picks)
+        core = ParkingCore(scenes, n)
+        core.reset(np.arange(n), picks)
+        T = core.config.max_steps
+        A, MU, SG, R = (np.zeros((n, T, 2)), np.zeros((n, T, 2)), np.zeros((n, T, 2)), np.zeros((n, T)))
+        n_act = np.zeros(n, dtype=np.int64)
+        live = np.ones(n, bool)
+        final = np.zeros(n, dtype=np.int64)
+        while live.any():
+            obs = core.observe()
+            mu, sigma = policy.prior(obs)
+            a = np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
+            a[~live] = 0.0
+            r, _, _ = core.step(a)
+            rows = np.flatnonzero(live)
+            A[rows, n_act[rows]], MU[rows, n_act[rows]], SG[rows, n_act[rows]] = (
+                a[rows],
+                mu[rows],
+                sigma[rows],
+            )
+            R[rows, n_act[rows]] = r[rows]
+            n_act[rows] += 1
+            ended = live & (core.status != RUNNING)
+            final[ended] = core.status[ended]
+            exp_end = ended & core.used_expansion
+            live &= ~ended
+            for i in np.flatnonzero(ended):
+                if final[i] == SUCCESS:
+                    m = int(n_act[i])
+                    kept["scene"].append(np.full(m, picks[i]))
+                    kept["episode"].append(np.full(m, episode_id))
+                    kept["t"].append(np.arange(m))
+                    kept["action"].append(A[i, :m])
+                    kept["mu"].append(MU[i, :m])
+                    kept["sigma"].append(SG[i, :m])
+                    kept["reward"].append(R[i, :m])
+                    e = np.zeros(m, bool)
+                    e[-1] = bool(exp_end[i])
+                    kept["expansion"].append(e)
+                    n_success[picks[i]] += 1
+                    episode_id += 1
+        bar.update(n)
+        bar.set_postfix(kept=episode_id)
+    bar.close()
+    arrays = {k: np.concatenate(v) if v else np.zeros(0) for k, v in kept.items()}
+    levels = np.array([s.level for s in scenes])
+    summary = {
+        "version": DATASET_VERSION,
+        "pairs": int(len(arrays["action"])),
+        "episodes": int(episode_id),
+        "rollouts_per_scene": int(rollouts_per_scene),
+        "seed": int(seed),
+        "scenes_with_success": {
+            lvl: int(((n_success > 0) & (levels == lvl)).sum()) for lvl in ("normal", "medium", "hard")
+        },
+        "scenes": {lvl: int((levels == lvl).sum()) for lvl in ("normal", "medium", "hard")},
+        "successes": {lvl: int(n_success[levels == lvl].sum()) for lvl in ("normal", "medium", "hard")},
+        **(meta or {}),
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez_compressed(
+            tmp,
+            scene=arrays["scene"].astype(np.int32),
+            episode=arrays["episode"].astype(np.int32),
+            t=arrays["t"].astype(np.int16),
+            action=arrays["action"].astype(np.float32),
+            mu_rl=arrays["mu"].astype(np.float32),
+            sigma_rl=arrays["sigma"].astype(np.float32),
+            reward=arrays["reward"].astype(np.float32),
+            expansion=arrays["expansion"].astype(bool),
+            summary=np.array(json.dumps(summary)),
+        )
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return summary
+
+
+def load_rollouts(
+    path: str | os.PathLike, scenes: Sequence[Scene], check: bool = True
+) -> dict[str, np.ndarray]:
+    """Read a rollout file and rebuild its observations by replaying each episode's actions (all episodes
+    in lockstep through one ParkingCore). Returns per pair: obs (bev uint8, lidar, target), action, mu_rl,
+    sigma_rl, reward, next obs (``next_bev`` ...), done (1 at the last step of an episode: it parked),
+    expansion, scene, episode; and ``summary``. ``check``: refuse the file if a replay does not park
+    (the file does not belong to these scenes, or the env changed)."""
+    from drip_lite.env import SUCCESS, ParkingCore
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"rollout file {str(path)!r} does not exist; build it with `python -m drip_lite collect`"
+        )
+    z = np.load(path, allow_pickle=False)
+    need = {"scene", "episode", "t", "action", "mu_rl", "sigma_rl", "reward", "expansion", "summary"}
+    if not need <= set(z.files):
+        raise ValueError(f"{str(path)!r} is not a rollout file: missing {sorted(need - set(z.files))}")
+    d = {k: z[k] for k in z.files}
+    summary = json.loads(str(d.pop("summary")))
+    if summary.get("version") != DATASET_VERSION:
+        raise ValueError(
+            f"rollout file {str(path)!r} has version {summary.get('version')!r}; expected {DATASET_VERSION}"
+        )
+    if len(d["scene"]) and d["scene"].max() >= len(scenes):
+        raise ValueError(
+            f"rollout file {str(path)!r} refers to scene {int(d['scene'].max())}; "
+            f"only {len(scenes)} scenes given"
+        )
+    ep_ids, first = np.unique(d["episode"], return_index=True)
+    n = len(ep_ids)
+    obs_parts = {
+        k: np.zeros((len(d["action"]), *shape), dt)
+        for k, shape, dt in (
+            ("bev", (32, 32), np.uint8),
+            ("lidar", (36,), np.float32),
+            ("target", (6,), np.float32),
+        )
+    }
+    next_parts = {k: np.zeros_like(v) for k, v in obs_parts.items()}
+    row_of = np.searchsorted(ep_ids, d["episode"])
+    core = ParkingCore(scenes, max(n, 1))
+    if n:
+        core.reset(np.arange(n), d["scene"][first])
+        T = int(d["t"].max()) + 1
+        idx = np.full((n, T), -1)
+        idx[row_of, d["t"]] = np.arange(len(d["action"]))
+        for t in range(T):
+            sel = np.flatnonzero(idx[:, t] >= 0)
+            o = core.observe()
+            a = np.zeros((n, 2))
+            a[sel] = d["action"][idx[sel, t]]
+            core.step(a)
+            o2 = core.observe()
+            for k in obs_parts:
+                obs_parts[k][idx[sel, t]] = o[k][sel]
+                next_parts[k][idx[sel, t]] = o2[k][sel]
+        if check and not (core.status[:n] == SUCCESS).all():
+            bad = int((core.status[:n] != SUCCESS).sum())
+            raise ValueError(
+                f"rollout file {str(path)!r}: {bad} of {n} episodes do not park on replay; wrong scene file?"
+            )
+    # episodes are stored contiguously: the last pair of each is where the car parked
+    last = (
+        np.r_[d["episode"][1:] != d["episode"][:-1], True].astype(np.float32)
+        if n
+        else np.zeros(0, np.float32)
+    )
+    out = {**obs_parts, **{"next_" + k: v for k, v in next_parts.items()}}
+    out.update(
+        action=d["action"],
+        mu_rl=d["mu_rl"],
+        sigma_rl=d["sigma_rl"],
+        reward=d["reward"],
+        done=last,
+        expansion=d["expansion"],
+        scene=d["scene"],
+        episode=d["episode"],
+    )
+    out["summary"] = summary
+    return out

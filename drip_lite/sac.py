@@ -1,0 +1,608 @@
+"""SAC pretraining of the RL prior (Sec. V-A "Pretrain (RL)"; notebook 03 derives and measures it).
+
+One readable loop after CleanRL's ``sac_continuous_action.py``, over the batched env
+(:func:`drip_lite.env.make_vector_env`), with automatic entropy tuning (Haarnoja et al. 2018b).
+
+Key equations (notebook 03, "Key equations"), with h = f_phi(o) and a = tanh(u), u ~ N(m(h), s(h)^2):
+
+* critic:  y = r + gamma (1 - d) [min_j Q'_j(h'_targ, a') - alpha log pi(a' | o')],  a' ~ pi(. | o')
+           L_Q = sum_j (Q_j(h, a) - y)^2
+* actor:   L_pi = alpha log pi(a~ | o) - min_j Q_j(h, a~),  a~ ~ pi(. | o)  (h detached: the encoder
+           learns from the critic only, as in SAC-AE / DrQ)
+* alpha:   L_alpha = -log alpha (log pi(a~ | o) + H_target)
+
+What the prior sees (issue 7, lever (a)): besides its own experience, an optional demonstration set of
+search-planner episodes (``SACConfig.demo_file``): a share ``demo_ratio`` of every batch comes from it
+(as RLPD / SACfD do), and the actor may be pre-trained on it by behaviour cloning (``bc_pretrain_steps``)
+and keep a decaying BC term (``bc_weight``). The prior is then "RL-pretrained with demonstrations";
+notebook 03's ablation shows what each part does.
+
+The prior for the diffusion methods is :meth:`SACAgent.prior`: mu_RL, sigma_RL = the exact mean and std
+of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from drip_lite.checkpoints import load_checkpoint, load_state_checked, save_checkpoint
+from drip_lite.evaluate import BasePolicy
+from drip_lite.nets import (
+    EncoderConfig,
+    GaussianActorHead,
+    ObservationEncoder,
+    TwinCritic,
+    encoder_config_dict,
+    encoder_config_from_dict,
+    obs_to_tensor,
+    squashed_moments,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class SACConfig:
+    """Every number of SAC pretraining (the profiles in :func:`sac_config` change the budget only)."""
+
+    seed: int = 0
+    """one seed for numpy, torch and the env"""
+    total_env_steps: int = 600_000
+    """environment steps (all envs together); the CPU budget lives here and in ``env_steps_per_update``"""
+    num_envs: int = 32
+    """envs stepped together by the batched env"""
+    train_max_steps: int = 50
+    """interaction steps per training episode (evaluation always uses 50, Sec. V-A); HOPE trains longer"""
+    gamma: float = 0.98
+    """discount factor (paper, Table I)"""
+    tau: float = 0.005
+    """Polyak factor of the target encoder + critics"""
+    batch_size: int = 256
+    """transitions per gradient step"""
+    lr: float = 3e-4
+    """Adam learning rate of actor, critics + encoder and alpha (CleanRL's 3e-4 / 1e-3 made alpha collapse)"""
+    buffer_size: int = 400_000
+    """replay capacity [transitions]"""
+    learning_starts: int = 4_000
+    """env steps of uniform-random actions before learning (skipped when the actor is BC-pretrained)"""
+    env_steps_per_update: int = 8
+    """one gradient step per this many env steps (update-to-data ratio 1/8; 93 % of wall time is updates)"""
+    target_entropy: float = -2.0
+    """H_target = -|A| (SAC's heuristic)"""
+    init_alpha: float = 0.1
+    """initial entropy coefficient"""
+    min_log_alpha: float = -7.0
+    """floor of log alpha (the issue measured alpha falling to 0.003 by minute 15 without one)"""
+    demo_file: str | None = None
+    """search-planner plans (``rollouts.plan_demonstrations``) replayed into a demonstration buffer"""
+    demo_ratio: float = 0.25
+    """share of every batch drawn from the demonstrations (0 = off)"""
+    demo_start_prob: float = 0.0
+    """probability that a training episode starts from a pose along a demonstration of its scene instead
+    of the scene's start (a start-pose curriculum from demonstrations, Salimans & Chen 2018); evaluation
+    always starts from the scene's start"""
+    bc_pretrain_steps: int = 0
+    """behaviour-cloning steps of actor + encoder on the demonstrations before RL (0 = off)"""
+    bc_weight: float = 0.0
+    """weight of the BC term -log pi(a_demo | o_demo) in the actor loss, decayed linearly to 0 over
+    ``bc_decay_steps`` updates"""
+    bc_decay_steps: int = 20_000
+    """updates over which bc_weight decays to 0"""
+    eval_every_s: float = 300.0
+    """wall seconds between success checks on the validation scenes"""
+    eval_scenes: int = 140
+    """validation scenes per check (the first N of ``val_scenes``), one sampled episode each"""
+    checkpoint_every_s: float = 300.0
+    """wall seconds between resumable checkpoints"""
+    threads: int = 1
+    """torch intra-op threads (1: on 2 shared cores a second thread made the update 3x slower, the
+    env and other work competing for the other core)"""
+    train_scenes: str = "data/scenes/train.json"
+    val_scenes: str = "data/scenes/val.json"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    device: str = "cpu"
+    """torch device for the networks (the env stays on the CPU)"""
+
+
+def sac_config(profile: str, **overrides) -> SACConfig:
+    """The SAC budget of a profile (``ci``: seconds, ``quick``: minutes, ``full``: the shipped prior,
+    <= 45 min on 2 cores; ``paper``: Table I's 100,000 RL episodes)."""
+    base = SACConfig(
+        demo_file="data/demos/search_train.json",
+        bc_pretrain_steps=2000,
+        bc_weight=1.0,
+        demo_start_prob=0.3,
+        total_env_steps=500_000,
+    )
+    budgets = {
+        "ci": dict(
+            total_env_steps=2_000, learning_starts=256, bc_pretrain_steps=20, eval_every_s=1e9, eval_scenes=8
+        ),
+        "quick": dict(total_env_steps=60_000, bc_pretrain_steps=500, eval_every_s=60.0, eval_scenes=40),
+        "full": dict(),
+        "paper": dict(total_env_steps=100_000 * 30, buffer_size=1_000_000),
+    }
+    if profile not in budgets:
+        raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
+    return replace(base, **{**budgets[profile], **overrides})
+
+
+# ------------------------------------------------------------------------------------------- buffer
+
+
+class ReplayBuffer:
+    """Transitions in numpy (BEV as uint8 0/1: 1 kB per observation)."""
+
+    def __init__(self, capacity: int, bev_shape=(32, 32), lidar_rays: int = 36, target_dim: int = 6):
+        self.capacity, self.size, self.ptr = int(capacity), 0, 0
+        c = self.capacity
+        self.data = {
+            "bev": np.zeros((c, *bev_shape), np.uint8),
+            "lidar": np.zeros((c, lidar_rays), np.float32),
+            "target": np.zeros((c, target_dim), np.float32),
+            "next_bev": np.zeros((c, *bev_shape), np.uint8),
+            "next_lidar": np.zeros((c, lidar_rays), np.float32),
+            "next_target": np.zeros((c, target_dim), np.float32),
+            "action": np.zeros((c, 2), np.float32),
+            "reward": np.zeros(c, np.float32),
+            "done": np.zeros(c, np.float32),
+        }
+
+    def add(self, obs, action, reward, next_obs, done) -> None:
+        n = len(action)
+        idx = (self.ptr + np.arange(n)) % self.capacity
+        for k in ("bev", "lidar", "target"):
+            self.data[k][idx] = obs[k]
+            self.data["next_" + k][idx] = next_obs[k]
+        self.data["action"][idx] = action
+        self.data["reward"][idx] = reward
+        self.data["done"][idx] = done
+        self.ptr = int((self.ptr + n) % self.capacity)
+        self.size = int(min(self.size + n, self.capacity))
+
+    def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        idx = rng.integers(0, self.size, size=n)
+        return {k: v[idx] for k, v in self.data.items()}
+
+
+def replay_plans(plans: dict, scenes, config=None, train_max_steps: int = 50) -> dict[str, np.ndarray]:
+    """Replay stored plans (``{scene index: [[a0, a1], ...]}``) through one ParkingCore, all scenes in
+    lockstep, and return their transitions (obs, action, reward, next obs, done) with the env's reward.
+    Plans that do not park on replay are dropped (none should: the env is deterministic)."""
+    from drip_lite.env import RUNNING, SUCCESS, ParkingCore, _with_max_steps
+
+    keys = sorted(plans, key=int)
+    if not keys:
+        raise ValueError("the demonstration file holds no successful plan")
+    acts = [np.asarray(plans[k], dtype=np.float64).reshape(-1, 2) for k in keys]
+    n, T = len(keys), max(len(a) for a in acts)
+    core = ParkingCore(scenes, n, config=_with_max_steps(config, train_max_steps))
+    core.reset(np.arange(n), np.array([int(k) for k in keys]))
+    rows: dict[str, list] = {k: [] for k in ("obs", "next", "action", "reward", "done", "row", "pose")}
+    live = np.ones(n, bool)
+    obs = core.observe()
+    for t in range(T):
+        a = np.zeros((n, 2))
+        for i in np.flatnonzero(live):
+            a[i] = acts[i][t] if t < len(acts[i]) else 0.0
+        sel = np.flatnonzero(live)
+        rows["pose"].append(core.pose[sel].copy())
+        reward, term, trunc = core.step(a)
+        nxt = core.observe()
+        rows["obs"].append({k: v[sel] for k, v in obs.items()})
+        rows["next"].append({k: v[sel] for k, v in nxt.items()})
+        rows["action"].append(a[sel])
+        rows["reward"].append(reward[sel])
+        rows["done"].append(term[sel].astype(np.float32))
+        rows["row"].append(sel)
+        live &= core.status == RUNNING
+        obs = nxt
+        if not live.any():
+            break
+    parked = core.status == SUCCESS
+    row = np.concatenate(rows["row"])
+    keep = parked[row]
+    out = {k: np.concatenate([o[k] for o in rows["obs"]])[keep] for k in ("bev", "lidar", "target")}
+    out.update(
+        {"next_" + k: np.concatenate([o[k] for o in rows["next"]])[keep] for k in ("bev", "lidar", "target")}
+    )
+    out["action"] = np.concatenate(rows["action"])[keep].astype(np.float32)
+    out["reward"] = np.concatenate(rows["reward"])[keep].astype(np.float32)
+    out["done"] = np.concatenate(rows["done"])[keep]
+    out["bev"], out["next_bev"] = out["bev"].astype(np.uint8), out["next_bev"].astype(np.uint8)
+    out["parked"] = np.array([int(parked.sum()), n])
+    out["pose"] = np.concatenate(rows["pose"])[keep]  # pose before each action [m, m, rad]
+    out["scene"] = np.array([int(k) for k in keys])[row][keep]
+    return out
+
+
+# ------------------------------------------------------------------------------------------- agent
+
+
+class SACAgent(nn.Module):
+    """f_phi + actor head + twin critics, and the target encoder + critics."""
+
+    def __init__(self, encoder_config: EncoderConfig | None = None):
+        super().__init__()
+        self.encoder = ObservationEncoder(encoder_config)
+        d = self.encoder.latent_dim
+        self.actor = GaussianActorHead(d)
+        self.critic = TwinCritic(d)
+        self.target_encoder = ObservationEncoder(encoder_config)
+        self.target_critic = TwinCritic(d)
+        self.target_encoder.load_state_dict(self.encoder.state_dict())
+        self.target_critic.load_state_dict(self.critic.state_dict())
+        for p in (*self.target_encoder.parameters(), *self.target_critic.parameters()):
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def prior(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mu_RL, sigma_RL) of Eq. (6) (RL distribution) in the normalised action space."""
+        m, log_s = self.actor(self.encoder(obs))
+        return squashed_moments(m, log_s)
+
+
+def _batch_tensors(
+    b: dict[str, np.ndarray], device
+) -> tuple[dict, dict, torch.Tensor, torch.Tensor, torch.Tensor]:
+    t = lambda x: torch.as_tensor(x, dtype=torch.float32, device=device)  # noqa: E731
+    obs = {k: t(b[k]) for k in ("bev", "lidar", "target")}
+    nxt = {k: t(b["next_" + k]) for k in ("bev", "lidar", "target")}
+    return obs, nxt, t(b["action"]), t(b["reward"]), t(b["done"])
+
+
+def _concat(a: dict, b: dict | None) -> dict:
+    return a if b is None else {k: np.concatenate([a[k], b[k]]) for k in a}
+
+
+class SACTrainer:
+    """Training state (agent, optimisers, buffers, env, counters) that can be saved and resumed."""
+
+    def __init__(self, cfg: SACConfig, root: Path = ROOT):
+        from drip_lite.env import make_vector_env
+        from drip_lite.scenes import load_scenes
+
+        self.cfg, self.root = cfg, Path(root)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.device = torch.device(cfg.device)
+        self.agent = SACAgent(cfg.encoder).to(self.device)
+        self.opt_actor = torch.optim.Adam(self.agent.actor.parameters(), lr=cfg.lr)
+        self.opt_critic = torch.optim.Adam(
+            [*self.agent.critic.parameters(), *self.agent.encoder.parameters()], lr=cfg.lr
+        )
+        self.log_alpha = torch.tensor(np.log(cfg.init_alpha), dtype=torch.float32, requires_grad=True)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.scenes = load_scenes(self.root / cfg.train_scenes)
+        self.val = load_scenes(self.root / cfg.val_scenes)[: cfg.eval_scenes]
+        self.envs = make_vector_env(
+            cfg.num_envs, scenes=self.scenes, seed=cfg.seed, max_steps=cfg.train_max_steps
+        )
+        self.obs, _ = self.envs.reset(seed=cfg.seed)
+        e = cfg.encoder
+        self.buffer = ReplayBuffer(cfg.buffer_size, e.bev_shape, e.lidar_rays, e.target_dim)
+        self.demos: dict[str, np.ndarray] | None = None
+        if cfg.demo_file:
+            plans = json.loads((self.root / cfg.demo_file).read_text())["plans"]
+            self.demos = replay_plans(plans, self.scenes, train_max_steps=cfg.train_max_steps)
+        self.demo_poses: dict[int, np.ndarray] = {}
+        if self.demos is not None:
+            for sc in np.unique(self.demos["scene"]):
+                self.demo_poses[int(sc)] = self.demos["pose"][self.demos["scene"] == sc]
+        self.env_steps = self.updates = self.bc_steps = 0
+        self.episodes = 0
+        self.recent: list[float] = []  # success of the last episodes (running success rate)
+        self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
+        self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
+
+    # ---------------------------------------------------------------------------------- updates
+    def _sample(self, n: int) -> dict[str, np.ndarray]:
+        if self.demos is None or self.cfg.demo_ratio <= 0:
+            return self.buffer.sample(n, self.rng)
+        n_demo = int(round(n * self.cfg.demo_ratio)) if self.buffer.size else n
+        idx = self.rng.integers(0, len(self.demos["action"]), size=n_demo)
+        demo = {k: self.demos[k][idx] for k in self.buffer.data}
+        return _concat(self.buffer.sample(n - n_demo, self.rng), demo) if n > n_demo else demo
+
+    def bc_step(self) -> float:
+        """One behaviour-cloning step of encoder + actor on the demonstrations: -log pi(a_demo | o)."""
+        idx = self.rng.integers(0, len(self.demos["action"]), size=self.cfg.batch_size)
+        obs = {
+            k: torch.as_tensor(self.demos[k][idx], dtype=torch.float32) for k in ("bev", "lidar", "target")
+        }
+        a = torch.as_tensor(self.demos["action"][idx]).clamp(-0.97, 0.97)
+        h = self.agent.encoder(obs)
+        loss = -self.agent.actor.log_prob(h, a).mean()
+        self.opt_actor.zero_grad()
+        self.opt_critic.zero_grad()
+        loss.backward()
+        self.opt_actor.step()
+        self.opt_critic.step()  # the encoder's optimiser (shared with the critics)
+        self.bc_steps += 1
+        return float(loss.detach())
+
+    def update(self) -> dict[str, float]:
+        cfg, ag = self.cfg, self.agent
+        obs, nxt, a, r, d = _batch_tensors(self._sample(cfg.batch_size), self.device)
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            a2, logp2 = ag.actor.sample(ag.encoder(nxt))
+            q1t, q2t = ag.target_critic(ag.target_encoder(nxt), a2)
+            y = r + cfg.gamma * (1.0 - d) * (torch.min(q1t, q2t) - alpha * logp2)
+        h = ag.encoder(obs)
+        q1, q2 = ag.critic(h, a)
+        critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
+        self.opt_critic.zero_grad()
+        critic_loss.backward()
+        self.opt_critic.step()
+        hd = h.detach()
+        a_pi, logp = ag.actor.sample(hd)
+        q_pi = torch.min(*ag.critic(hd, a_pi))
+        actor_loss = (alpha * logp - q_pi).mean()
+        w_bc = cfg.bc_weight * max(0.0, 1.0 - self.updates / max(cfg.bc_decay_steps, 1))
+        if w_bc > 0 and self.demos is not None:
+            n_demo = int(round(cfg.batch_size * cfg.demo_ratio))
+            if n_demo:  # the demonstration rows sit at the end of the batch (see _sample)
+                a_demo = a[-n_demo:].clamp(-0.97, 0.97)
+                actor_loss = actor_loss - w_bc * ag.actor.log_prob(hd[-n_demo:], a_demo).mean()
+        self.opt_actor.zero_grad()
+        actor_loss.backward()
+        self.opt_actor.step()
+        alpha_loss = -(self.log_alpha * (logp.detach() + cfg.target_entropy)).mean()
+        self.opt_alpha.zero_grad()
+        alpha_loss.backward()
+        self.opt_alpha.step()
+        with torch.no_grad():
+            self.log_alpha.clamp_(min=cfg.min_log_alpha)
+            for net, targ in ((ag.encoder, ag.target_encoder), (ag.critic, ag.target_critic)):
+                for p, pt in zip(net.parameters(), targ.parameters(), strict=True):
+                    pt.mul_(1 - cfg.tau).add_(cfg.tau * p)
+        self.updates += 1
+        return {"critic": critic_loss.item(), "actor": actor_loss.item(), "alpha": alpha.item()}
+
+    # ---------------------------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cfg = self.cfg
+        if self.bc_steps == 0 and self.env_steps < cfg.learning_starts:
+            return self.rng.uniform(-1, 1, size=(cfg.num_envs, 2))
+        m, log_s = self.agent.actor(self.agent.encoder(obs_to_tensor(obs, self.device)))
+        u = m + log_s.exp() * torch.as_tensor(self.rng.standard_normal(m.shape), dtype=torch.float32)
+        return torch.tanh(u).cpu().numpy()
+
+    def env_step(self) -> None:
+        a = self.act(self.obs)
+        nxt, r, term, trunc, infos = self.envs.step(a)
+        real_next = nxt
+        if "final_obs" in infos:
+            real_next = {k: v.copy() for k, v in nxt.items()}
+            done = infos["_final_obs"]
+            for k in real_next:
+                real_next[k][done] = infos["final_obs"][k][done]
+            ended = np.flatnonzero(done)
+            self.recent = (self.recent + infos["success"][ended].astype(float).tolist())[-500:]
+            self.episodes += ended.size
+        self.buffer.add(self.obs, a, r, real_next, term.astype(np.float32))
+        if "final_obs" in infos and self.cfg.demo_start_prob > 0 and self.demo_poses:
+            nxt = self._demo_starts(np.flatnonzero(infos["_final_obs"]), nxt)
+        self.obs = nxt
+        self.env_steps += self.cfg.num_envs
+
+    def _demo_starts(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Move some freshly reset rows to a pose along a demonstration of their scene (the curriculum of
+        ``demo_start_prob``); the reward's reference distance d_0 is taken from the new pose."""
+        core = self.envs.core
+        moved = []
+        for i in rows.tolist():
+            poses = self.demo_poses.get(int(core.scene[i]))
+            if poses is None or self.rng.uniform() >= self.cfg.demo_start_prob:
+                continue
+            core.pose[i] = poses[self.rng.integers(len(poses))]
+            moved.append(i)
+        if not moved:
+            return obs
+        m = np.array(moved)
+        core.history[m, 0] = core.pose[m]
+        goal = core.scene_goal[core.scene[m]]
+        d = core._distance(core.pose[m], goal)
+        core.d0[m], core.prev_dist[m] = np.maximum(d, 1.0), d
+        core.best_overlap[m] = core._overlap(core.pose[m], goal)
+        fresh = core.observe(m)
+        for k in obs:
+            obs[k][m] = fresh[k]
+        return obs
+
+    # ---------------------------------------------------------------------------------- evaluation
+    def validate(self, seed: int = 0) -> dict[str, float]:
+        """Success by level on the first ``eval_scenes`` validation scenes, one sampled episode each."""
+        from drip_lite.evaluate import run_episodes, summarize
+
+        pol = SACPolicy(self.agent.encoder, self.agent.actor, mode="sample", device=self.device)
+        res = run_episodes(pol, self.val, trials=1, seed=seed)
+        return summarize(res, self.val, "sac", 1, seed)["success_rate"]
+
+    # ---------------------------------------------------------------------------------- save / resume
+    def policy_payload(self) -> dict:
+        return {
+            "config": _config_dict(self.cfg),
+            "encoder_config": encoder_config_dict(self.cfg.encoder),
+            "encoder": self.agent.encoder.state_dict(),
+            "actor": self.agent.actor.state_dict(),
+            "critic": self.agent.critic.state_dict(),
+            "log": self.log,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "wall_s": self.wall,
+        }
+
+    def save_resume(self, path: Path) -> None:
+        """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs."""
+        state = {
+            "agent": self.agent.state_dict(),
+            "opt": [o.state_dict() for o in (self.opt_actor, self.opt_critic, self.opt_alpha)],
+            "log_alpha": self.log_alpha.detach().clone(),
+            "torch_rng": torch.get_rng_state(),
+            "counters": (self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall),
+            "recent": self.recent,
+            "log": self.log,
+            "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer)),
+        }
+        save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
+
+    def load_resume(self, path: Path) -> None:
+        ck = load_checkpoint(path, kinds=("sac_resume",))
+        if ck["config"] != _config_dict(self.cfg):
+            raise ValueError(
+                f"resume file {str(path)!r} was written with another SACConfig; delete it to start over"
+            )
+        s = ck["state"]
+        self.agent.load_state_dict(s["agent"])
+        for o, st in zip((self.opt_actor, self.opt_critic, self.opt_alpha), s["opt"], strict=True):
+            o.load_state_dict(st)
+        with torch.no_grad():
+            self.log_alpha.copy_(s["log_alpha"])
+        torch.set_rng_state(s["torch_rng"])
+        self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall = s["counters"]
+        self.recent, self.log = s["recent"], s["log"]
+        self.rng, self.envs, self.obs, self.buffer = pickle.loads(s["pickled"])
+
+
+def _config_dict(cfg: SACConfig) -> dict:
+    d = asdict(cfg)
+    d["encoder"] = encoder_config_dict(cfg.encoder)
+    return d
+
+
+def resume_path(out: Path) -> Path:
+    """Where ``train`` keeps its resumable state for output ``out`` (not shipped: build/)."""
+    return ROOT / "build" / "resume" / (Path(out).name + ".resume")
+
+
+def train(
+    cfg: SACConfig,
+    out: str | Path,
+    progress: bool = True,
+    stop_after_updates: int | None = None,
+    resume: str | Path | None = None,
+) -> dict:
+    """Train SAC with ``cfg`` and write the policy checkpoint ``out``; resumes from the resume file
+    (``resume``, default ``resume_path(out)``) if a run with the same config was killed. The resume file
+    is rewritten every ``checkpoint_every_s`` and deleted at the end. ``stop_after_updates`` saves it and
+    returns early (tests of resumption). Returns the checkpoint payload."""
+    from tqdm import tqdm
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    rpath = Path(resume) if resume is not None else resume_path(out)
+    tr = SACTrainer(cfg)
+    if rpath.exists():
+        tr.load_resume(rpath)
+    t_start = time.perf_counter()
+    wall0 = tr.wall
+    last_ckpt = last_eval = tr.wall
+    bar = tqdm(total=cfg.total_env_steps, initial=tr.env_steps, desc="SAC", unit="step", disable=not progress)
+    while tr.demos is not None and tr.bc_steps < cfg.bc_pretrain_steps:
+        loss = tr.bc_step()
+        if tr.bc_steps % 100 == 0:
+            bar.set_postfix_str(f"BC pretrain {tr.bc_steps}/{cfg.bc_pretrain_steps} nll={loss:.2f}")
+    info: dict[str, float] = {}
+    while tr.env_steps < cfg.total_env_steps:
+        tr.env_step()
+        bar.update(cfg.num_envs)
+        ready = tr.env_steps >= cfg.learning_starts or tr.bc_steps > 0
+        if ready and tr.buffer.size >= cfg.batch_size:
+            n_up = (tr.env_steps // cfg.env_steps_per_update) - tr.updates
+            for _ in range(max(n_up, 0)):
+                info = tr.update()
+        tr.wall = wall0 + time.perf_counter() - t_start
+        if tr.env_steps % (cfg.num_envs * 50) == 0:
+            sr = float(np.mean(tr.recent)) if tr.recent else float("nan")
+            bar.set_postfix(
+                success=f"{sr:.2f}", alpha=f"{info.get('alpha', float('nan')):.3f}", upd=tr.updates
+            )
+            tr.log.append(
+                {
+                    "env_steps": tr.env_steps,
+                    "updates": tr.updates,
+                    "wall_s": round(tr.wall, 1),
+                    "train_success": sr,
+                    **info,
+                }
+            )
+        if tr.wall - last_eval >= cfg.eval_every_s:
+            last_eval = tr.wall
+            val = tr.validate()
+            tr.log.append(
+                {"env_steps": tr.env_steps, "updates": tr.updates, "wall_s": round(tr.wall, 1), "val": val}
+            )
+            tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {val}")
+        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
+            last_ckpt = tr.wall
+            tr.save_resume(rpath)
+            save_checkpoint(out, "sac", tr.policy_payload())
+        if stop_after_updates is not None and tr.updates >= stop_after_updates:
+            tr.save_resume(rpath)
+            bar.close()
+            return tr.policy_payload()
+    bar.close()
+    val = tr.validate()
+    tr.log.append({"env_steps": tr.env_steps, "updates": tr.updates, "wall_s": round(tr.wall, 1), "val": val})
+    payload = tr.policy_payload()
+    save_checkpoint(out, "sac", payload)
+    rpath.unlink(missing_ok=True)
+    return payload
+
+
+# ------------------------------------------------------------------------------------------- policy
+
+
+class SACPolicy(BasePolicy):
+    """The SAC actor as an evaluation policy. ``mode``: "sample" draws a = tanh(u), u ~ N(m, s^2) (the
+    policy as trained; the Table II row); "mean" plays tanh(m); "prior" draws from the Gaussian reading
+    N(mu_RL, sigma_RL^2), clipped to the action box (what the diffusion methods start from)."""
+
+    name = "sac"
+
+    def __init__(
+        self, encoder: ObservationEncoder, actor: GaussianActorHead, mode: str = "sample", device="cpu"
+    ):
+        if mode not in ("sample", "mean", "prior"):
+            raise ValueError(f"mode is {mode!r}; expected 'sample', 'mean' or 'prior'")
+        self.encoder, self.actor, self.mode, self.device = encoder.eval(), actor.eval(), mode, device
+
+    @classmethod
+    def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> SACPolicy:
+        if ck.get("kind") != "sac":
+            raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected 'sac'")
+        enc = ObservationEncoder(encoder_config_from_dict(ck["encoder_config"]))
+        load_state_checked(enc, ck["encoder"], "SAC encoder")
+        actor = GaussianActorHead(enc.latent_dim)
+        load_state_checked(actor, ck["actor"], "SAC actor head")
+        return cls(enc, actor, mode=mode)
+
+    @torch.no_grad()
+    def distribution(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Pre-tanh (m, log s) per row."""
+        m, log_s = self.actor(self.encoder(obs_to_tensor(obs, self.device)))
+        return m.cpu().numpy().astype(np.float64), log_s.cpu().numpy().astype(np.float64)
+
+    def prior(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(mu_RL, sigma_RL) (N, 2) per row: Eq. (6) (RL distribution), by :func:`nets.squashed_moments`."""
+        return squashed_moments(*self.distribution(obs))
+
+    def act(self, obs, rng):
+        m, log_s = self.distribution(obs)
+        if self.mode == "mean":
+            return np.tanh(m)
+        if self.mode == "sample":
+            return np.tanh(m + np.exp(log_s) * rng.standard_normal(m.shape))
+        mu, sigma = squashed_moments(m, log_s)
+        return np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)

@@ -1,0 +1,141 @@
+"""SAC pretraining: a few updates, bit-exact resumption, checkpoints refused when they do not fit, the
+Gaussian reading of the squashed policy, demonstrations replayed."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, squashed_moments
+from drip_lite.sac import SACPolicy, replay_plans, sac_config, train
+from drip_lite.scenes import generate_scenes, save_scenes
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 12-scene training set, 6 validation scenes and planner demonstrations of them."""
+    from drip_lite.planners import search_plan
+
+    root = tmp_path_factory.mktemp("sac")
+    (root / "data" / "scenes").mkdir(parents=True)
+    train_scenes = generate_scenes(12, seed=11, split="test")
+    save_scenes(train_scenes, root / "data" / "scenes" / "train.json")
+    save_scenes(generate_scenes(6, seed=12, split="test"), root / "data" / "scenes" / "val.json")
+    plans = {}
+    for i, s in enumerate(train_scenes):
+        if s.level == "normal":
+            p = search_plan(s, seed=i)
+            if p["success"]:
+                plans[str(i)] = p["actions"].tolist()
+    (root / "demos.json").write_text(json.dumps({"plans": plans}))
+    return root, train_scenes, plans
+
+
+def _cfg(root, **kw):
+    return sac_config(
+        "ci",
+        train_scenes=str(root / "data/scenes/train.json"),
+        val_scenes=str(root / "data/scenes/val.json"),
+        demo_file=str(root / "demos.json"),
+        num_envs=8,
+        total_env_steps=640,
+        learning_starts=64,
+        batch_size=32,
+        buffer_size=2000,
+        bc_pretrain_steps=5,
+        **kw,
+    )
+
+
+def test_sac_trains_a_few_updates_and_writes_a_loadable_checkpoint(tiny, tmp_path):
+    root, _, _ = tiny
+    out = tmp_path / "sac.pt"
+    payload = train(_cfg(root), out, progress=False, resume=tmp_path / "r.resume")
+    assert payload["updates"] == 640 // 8 and payload["env_steps"] == 640
+    ck = load_checkpoint(out, kinds=("sac",))
+    policy = SACPolicy.from_checkpoint(ck)
+    assert not (tmp_path / "r.resume").exists()  # a finished run leaves no resume file
+    res = run_episodes(policy, generate_scenes(3, seed=2), trials=1)
+    assert len(res["success"]) == 3
+
+
+def test_a_killed_run_resumes_bit_exactly(tiny, tmp_path):
+    root, _, _ = tiny
+    cfg = _cfg(root)
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    part = train(cfg, tmp_path / "b.pt", progress=False, stop_after_updates=30, resume=tmp_path / "b.resume")
+    assert part["updates"] < full["updates"] and (tmp_path / "b.resume").exists()
+    rest = train(cfg, tmp_path / "b.pt", progress=False, resume=tmp_path / "b.resume")
+    assert rest["updates"] == full["updates"]
+    for part_name in ("encoder", "actor", "critic"):
+        for k, v in full[part_name].items():
+            torch.testing.assert_close(rest[part_name][k], v, rtol=0, atol=0)
+
+
+def test_resume_with_another_config_is_refused(tiny, tmp_path):
+    root, _, _ = tiny
+    train(_cfg(root), tmp_path / "c.pt", progress=False, stop_after_updates=5, resume=tmp_path / "c.resume")
+    with pytest.raises(ValueError, match="another SACConfig"):
+        train(_cfg(root, gamma=0.9), tmp_path / "c.pt", progress=False, resume=tmp_path / "c.resume")
+
+
+def test_checkpoint_of_another_kind_or_shape_is_refused(tmp_path):
+    enc = ObservationEncoder(EncoderConfig(latent_dim=64))
+    actor = GaussianActorHead(64)
+    from drip_lite.nets import encoder_config_dict
+
+    good = {
+        "encoder_config": encoder_config_dict(EncoderConfig(latent_dim=64)),
+        "encoder": enc.state_dict(),
+        "actor": actor.state_dict(),
+    }
+    save_checkpoint(tmp_path / "dp.pt", "dp_like", good)
+    with pytest.raises(ValueError, match="'dp_like'.*expected one of \\['sac'\\]"):
+        load_checkpoint(tmp_path / "dp.pt", kinds=("sac",))
+    # weights of a 64-D encoder under a config that claims 128-D: both shapes in the message
+    bad = dict(good, encoder_config=encoder_config_dict(EncoderConfig(latent_dim=128)))
+    save_checkpoint(tmp_path / "bad.pt", "sac", bad)
+    with pytest.raises(ValueError, match=r"file \(64.*model \(128"):
+        load_policy(str(tmp_path / "bad.pt"))
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a drip_lite checkpoint"):
+        load_policy(str(tmp_path / "foreign.pt"))
+
+
+def test_squashed_moments_match_monte_carlo_of_the_tanh_gaussian():
+    rng = np.random.default_rng(0)
+    m = rng.uniform(-3, 3, size=(50, 2))
+    log_s = rng.uniform(-4, 1, size=(50, 2))
+    mu, sigma = squashed_moments(m, log_s)
+    u = m[..., None] + np.exp(log_s)[..., None] * rng.standard_normal((50, 2, 200_000))
+    x = np.tanh(u)
+    np.testing.assert_allclose(mu, x.mean(-1), atol=4e-3)
+    np.testing.assert_allclose(sigma, x.std(-1), rtol=1e-2, atol=1e-3)
+    mt, st = squashed_moments(torch.tensor(m), torch.tensor(log_s))
+    np.testing.assert_allclose(mt.numpy(), mu, atol=1e-9)
+    np.testing.assert_allclose(st.numpy(), sigma, atol=1e-9)
+
+
+def test_policy_modes_sample_mean_and_prior_behave_as_documented():
+    enc, actor = ObservationEncoder(), GaussianActorHead(128)
+    obs = {"bev": np.zeros((4, 32, 32)), "lidar": np.full((4, 36), 5.0), "target": np.ones((4, 6))}
+    m, log_s = SACPolicy(enc, actor).distribution(obs)
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(SACPolicy(enc, actor, mode="mean").act(obs, rng), np.tanh(m), atol=1e-12)
+    a = SACPolicy(enc, actor, mode="prior").act(obs, rng)
+    assert np.all(np.abs(a) <= 1.0)
+    with pytest.raises(ValueError, match="mode"):
+        SACPolicy(enc, actor, mode="greedy")
+
+
+def test_replayed_demonstrations_park_and_end_with_done(tiny):
+    _, scenes, plans = tiny
+    assert plans, "the fixture found no plan to replay"
+    demos = replay_plans(plans, scenes)
+    assert demos["parked"][0] == demos["parked"][1] == len(plans)
+    assert demos["done"].sum() == len(plans)  # exactly one terminal transition per plan
+    assert len(demos["action"]) == sum(len(v) for v in plans.values())
+    assert demos["bev"].dtype == np.uint8 and set(np.unique(demos["bev"])) <= {0, 1}
