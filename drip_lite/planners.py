@@ -7,6 +7,9 @@ collision test, expansion and success rule that score every policy.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Sequence
+
 import numpy as np
 
 from drip_lite import reeds_shepp
@@ -40,7 +43,11 @@ def search_plan(
     Reeds-Shepp length to the goal ignoring obstacles, anything else = the reward's pose distance d; the
     ``beam`` best survive each depth. The search ends at the first node from which the expansion parks, or
     when no node is left within ``max_steps`` interaction steps. Returns success, steps, path length, gear
-    shifts and the trajectory of the found plan (poses after each step).
+    shifts, the trajectory of the found plan (poses after each interaction step, start first, expansion
+    chunks included) and its ``actions`` (K, 2) in [-1, 1]^2: replayed through a fresh
+    :class:`ParkingCore` on the scene, the K-th action ends the episode by the env's own expansion (or
+    the success rule) with the same steps and final pose (tests/test_planners.py). A failed search
+    returns no actions.
     """
     config = config or EnvConfig()
     rng = np.random.default_rng(seed)
@@ -55,6 +62,7 @@ def search_plan(
         "gears": np.zeros(1, dtype=np.int64),
         "dir": np.zeros(1, dtype=np.int64),
         "trail": [[scene.start.copy()]],
+        "acts": [[]],
     }
     seen: set = set()
     goal = scene.goal
@@ -86,6 +94,7 @@ def search_plan(
                 "path_length": float(core.path_length[i]),
                 "gear_shifts": int(core.gear_shifts[i]),
                 "trajectory": np.array(trail),
+                "actions": np.array(nodes["acts"][rep[i]] + [actions[i % A]]).reshape(-1, 2),
             }
         alive = np.flatnonzero(status == RUNNING)
         keys = np.stack(
@@ -117,6 +126,7 @@ def search_plan(
             "gears": core.gear_shifts[fresh].copy(),
             "dir": core.last_dir[fresh].copy(),
             "trail": [nodes["trail"][rep[i]] + [core.pose[i].copy()] for i in fresh.tolist()],
+            "acts": [nodes["acts"][rep[i]] + [actions[i % A]] for i in fresh.tolist()],
         }
     return {
         "success": False,
@@ -124,7 +134,95 @@ def search_plan(
         "path_length": float("nan"),
         "gear_shifts": -1,
         "trajectory": np.array(nodes["trail"][0]) if len(nodes["pose"]) else scene.start[None],
+        "actions": np.zeros((0, 2)),
     }
+
+
+class PlanPolicy:
+    """A planner as an evaluation policy (the ``Policy`` protocol of :mod:`drip_lite.evaluate`): it plans
+    in :meth:`begin`, once per scene (the plan is deterministic given the planner's seed, so later trials
+    of a scene reuse it), and :meth:`act` plays each row's plan one interaction step at a time. Run in
+    the same :class:`ParkingCore` the plan was made in, the plan's last action ends the episode by the
+    env's own analytic expansion (or the success rule), so a plan is scored by the same 50-step budget
+    and success rule as every learned policy. A row whose scene has no plan, or whose plan is used up,
+    gets the action (0, 0) (stand still) and ends as a timeout.
+
+    Subclasses define :meth:`plan` (scene -> the dict of :func:`search_plan`). ``plans`` and
+    ``plan_seconds`` hold, per scene, the plan and its wall-clock planning time [s].
+    """
+
+    name = "planner"
+
+    def __init__(self) -> None:
+        self.plans: dict[int, dict] = {}  # id(scene) -> plan
+        self.plan_seconds: dict[int, float] = {}  # id(scene) -> planning time [s]
+        self._keep: dict[int, Scene] = {}  # keeps each planned scene alive so that its id stays unique
+        self._row_actions: dict[int, np.ndarray] = {}  # env row -> (K, 2) actions of its plan
+        self._row_t = np.zeros(0, dtype=np.int64)  # env row -> actions already played
+
+    def plan(self, scene: Scene) -> dict:
+        raise NotImplementedError(f"{type(self).__name__} must define plan(scene) -> dict")
+
+    def plan_for(self, scene: Scene) -> dict:
+        """The (cached) plan of ``scene``."""
+        key = id(scene)
+        if key not in self.plans:
+            t0 = time.perf_counter()
+            self.plans[key] = self.plan(scene)
+            self.plan_seconds[key] = time.perf_counter() - t0
+            self._keep[key] = scene
+        return self.plans[key]
+
+    def begin(self, rows: np.ndarray, scenes: Sequence[Scene], scene_indices: np.ndarray) -> None:
+        """New episodes start in env rows ``rows`` on ``scenes[scene_indices[j]]``: plan them (or reuse)."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        scene_indices = np.asarray(scene_indices, dtype=np.int64).reshape(-1)
+        if rows.shape != scene_indices.shape:
+            raise ValueError(
+                f"begin: {rows.size} rows but {scene_indices.size} scene indices; expected one index per row"
+            )
+        if rows.size and rows.max() >= self._row_t.size:
+            grown = np.zeros(int(rows.max()) + 1, dtype=np.int64)
+            grown[: self._row_t.size] = self._row_t
+            self._row_t = grown
+        for row, i in zip(rows.tolist(), scene_indices.tolist(), strict=True):
+            if not 0 <= i < len(scenes):
+                raise ValueError(f"begin: scene index {i} for row {row}; expected 0 <= i < {len(scenes)}")
+            self._row_actions[row] = self.plan_for(scenes[i])["actions"]
+            self._row_t[row] = 0
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        """(N, 2) actions: the next action of each row's plan ((0, 0) for rows without one)."""
+        n = len(next(iter(obs.values())))
+        out = np.zeros((n, 2))
+        for row, acts in self._row_actions.items():
+            t = int(self._row_t[row])
+            if row < n and t < len(acts):
+                out[row] = acts[t]
+            self._row_t[row] = t + 1
+        return out
+
+
+class SearchPolicy(PlanPolicy):
+    """:func:`search_plan` as an evaluation policy (``--policy search``)."""
+
+    def __init__(
+        self,
+        beam: int = 48,
+        step_fractions: tuple[float, ...] = (1.0, 0.4),
+        seed: int = 0,
+        vehicle: Vehicle = PAPER_SUV,
+        config: EnvConfig | None = None,
+    ) -> None:
+        super().__init__()
+        self.name = "search"
+        self.beam, self.step_fractions, self.seed = beam, tuple(step_fractions), seed
+        self.vehicle, self.config = vehicle, config
+
+    def plan(self, scene: Scene) -> dict:
+        return search_plan(
+            scene, self.beam, self.seed, self.vehicle, self.config, step_fractions=self.step_fractions
+        )
 
 
 def remaining_rs_length(
