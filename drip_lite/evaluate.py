@@ -417,3 +417,86 @@ def success_by_level(scenes: Sequence[Scene], results: dict[str, np.ndarray]) ->
         row["episodes"] = int(sel.sum())
         table[level] = row
     return table
+
+
+# ------------------------------------------------------------------------------------------- reuse
+
+
+def load_or_evaluate(
+    json_path: str | os.PathLike,
+    policy: str,
+    scenes_file: str,
+    trials: int = 10,
+    seed: int = 0,
+    progress: bool = True,
+    **policy_kwargs,
+) -> dict:
+    """The result document at ``json_path`` when it is current (same policy, scene file, trials and seed,
+    and newer than the policy's checkpoint file, if it has one); otherwise evaluate and write it."""
+    path = Path(json_path)
+    if path.exists():
+        doc = json.loads(path.read_text())
+        same = (doc.get("policy"), doc.get("scenes_file"), doc.get("trials"), doc.get("seed")) == (
+            str(policy),
+            str(scenes_file),
+            trials,
+            seed,
+        )
+        ck = Path(policy)
+        fresh = not ck.is_file() or ck.stat().st_mtime <= path.stat().st_mtime
+        if same and fresh:
+            return doc
+    return evaluate_policy(
+        policy, scenes_file, trials=trials, seed=seed, json_out=str(path), progress=progress, **policy_kwargs
+    )
+
+
+# ------------------------------------------------------------------------------------------- case study
+
+
+def action_feasibility(scene: Scene, pose: np.ndarray, actions: np.ndarray, max_gear_changes: int = 1):
+    """For each action (K, 2) taken from ``pose``: the length [m] of the shortest collision-free
+    Reeds-Shepp path with at most ``max_gear_changes`` gear changes from the post-action pose to the goal
+    (inf = infeasible, a colliding action included), and the post-action poses (K, 3). The paper's
+    case-study panels colour actions by this (notebook 01, panel (b-1))."""
+    from drip_lite.planners import remaining_rs_length
+
+    actions = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
+    k = len(actions)
+    core = ParkingCore([scene], k, analytic_expansion=False)
+    core.reset(np.arange(k), np.zeros(k, dtype=np.int64))
+    core.pose[:] = pose
+    core.step(np.clip(actions, -1, 1))
+    remaining = remaining_rs_length(scene, core.pose, max_gear_changes=max_gear_changes)
+    remaining[core.status != RUNNING] = np.inf
+    return remaining, core.pose.copy()
+
+
+def case_study_pose(scene: Scene, n_actions: int = 400, seed: int = 0) -> np.ndarray:
+    """An informative pose for the case-study figures: in the aisle beside the slot, collision-free, where
+    15-60 % of uniform actions allow a one-gear-change park-in (the first such pose on a small grid of
+    headings and positions; notebook 01 uses the same rule)."""
+    from drip_lite import geometry
+    from drip_lite.scenes import level_spec
+    from drip_lite.vehicle import PAPER_SUV
+
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1, 1, size=(n_actions, 2))
+    depth = scene.slot[:, 1].max()
+    aisle = level_spec(scene.kind, scene.level).aisle
+    mask = np.ones((1, len(scene.obstacles)), dtype=bool)
+    pose = None
+    for heading in (0.0, np.pi / 6):  # [rad]
+        for x0 in (0.0, 2.0, 4.0):  # [m]
+            for y_frac in (0.3, 0.5):
+                pose = np.array([x0, depth + y_frac * aisle, heading])
+                foot = PAPER_SUV.footprint(pose)[None, None]
+                if (
+                    len(scene.obstacles)
+                    and geometry.footprints_collide(foot, scene.obstacles[None], mask)[0, 0]
+                ):
+                    continue
+                share = np.isfinite(action_feasibility(scene, pose, actions)[0]).mean()
+                if 0.15 <= share <= 0.6:
+                    return pose
+    return pose
