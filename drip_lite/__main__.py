@@ -122,7 +122,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
-    from drip_lite.evaluate import load_policy
+    from drip_lite.evaluate import load_policy, repo_relative
     from drip_lite.rollouts import collect_rollouts
     from drip_lite.scenes import load_scenes
 
@@ -139,7 +139,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         args.out,
         rollouts_per_scene=args.rollouts,
         seed=args.seed,
-        meta={"policy": args.policy, "scenes_file": args.scenes},
+        meta={"policy": repo_relative(args.policy), "scenes_file": repo_relative(args.scenes)},
     )
     print(
         f"wrote {args.out}: {summary['pairs']} pairs from {summary['episodes']} successful episodes; "

@@ -305,7 +305,7 @@ def evaluate_policy(
     res = run_episodes(pol, scenes, trials=trials, seed=seed, progress=progress)
     method = getattr(pol, "name", str(policy))
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
-    doc["policy"], doc["scenes_file"] = str(policy), str(scenes_file)
+    doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
     if json_out:
         write_json(doc, json_out)
     return doc
@@ -421,6 +421,20 @@ def success_by_level(scenes: Sequence[Scene], results: dict[str, np.ndarray]) ->
 
 # ------------------------------------------------------------------------------------------- reuse
 
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def repo_relative(spec: str | os.PathLike) -> str:
+    """An existing path inside the repository as a path relative to its root (so results written from
+    the CLI and from a notebook name the same file); anything else (a built-in name) unchanged."""
+    p = Path(spec)
+    if p.exists():
+        try:
+            return p.resolve().relative_to(REPO_ROOT).as_posix()
+        except ValueError:
+            return str(p)
+    return str(spec)
+
 
 def load_or_evaluate(
     json_path: str | os.PathLike,
@@ -437,8 +451,8 @@ def load_or_evaluate(
     if path.exists():
         doc = json.loads(path.read_text())
         same = (doc.get("policy"), doc.get("scenes_file"), doc.get("trials"), doc.get("seed")) == (
-            str(policy),
-            str(scenes_file),
+            repo_relative(policy),
+            repo_relative(scenes_file),
             trials,
             seed,
         )

@@ -130,6 +130,8 @@ def collect_rollouts(
             obs = core.observe()
             mu, sigma = policy.prior(obs)
             a = np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
+            # execute exactly what the file stores (float32), so the replay reproduces every episode
+            a = a.astype(np.float32).astype(np.float64)
             a[~live] = 0.0
             r, _, _ = core.step(a)
             rows = np.flatnonzero(live)
@@ -283,3 +285,37 @@ def load_rollouts(
     )
     out["summary"] = summary
     return out
+
+
+def load_or_collect(
+    path: str | os.PathLike,
+    policy_file: str | os.PathLike,
+    scenes_file: str | os.PathLike,
+    rollouts_per_scene: int = 4,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
+    """The rollout file at ``path`` when it is current (same policy file, scene file, rollouts per scene and
+    seed, written after the policy's checkpoint); otherwise collect it again. Returns its summary."""
+    from drip_lite.evaluate import load_policy, repo_relative
+    from drip_lite.scenes import load_scenes
+
+    path, policy_file = Path(path), Path(policy_file)
+    meta = {"policy": repo_relative(policy_file), "scenes_file": repo_relative(scenes_file)}
+    if path.exists() and path.stat().st_mtime >= policy_file.stat().st_mtime:
+        with np.load(path, allow_pickle=False) as z:
+            summary = json.loads(str(z["summary"]))
+        if all(summary.get(k) == v for k, v in meta.items()) and (
+            summary.get("rollouts_per_scene"),
+            summary.get("seed"),
+        ) == (rollouts_per_scene, seed):
+            return summary
+    return collect_rollouts(
+        load_policy(str(policy_file), mode="prior"),
+        load_scenes(scenes_file),
+        path,
+        rollouts_per_scene=rollouts_per_scene,
+        seed=seed,
+        meta=meta,
+        progress=progress,
+    )

@@ -96,6 +96,9 @@ class SACConfig:
     ``bc_decay_steps`` updates"""
     bc_decay_steps: int = 20_000
     """updates over which bc_weight decays to 0"""
+    max_wall_s: float | None = None
+    """stop after this much training wall time [s] even if ``total_env_steps`` is not reached (the
+    equal-wall-time ablations of notebook 03)"""
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes"""
     eval_scenes: int = 140
@@ -514,7 +517,7 @@ def train(
         if tr.bc_steps % 100 == 0:
             bar.set_postfix_str(f"BC pretrain {tr.bc_steps}/{cfg.bc_pretrain_steps} nll={loss:.2f}")
     info: dict[str, float] = {}
-    while tr.env_steps < cfg.total_env_steps:
+    while tr.env_steps < cfg.total_env_steps and (cfg.max_wall_s is None or tr.wall < cfg.max_wall_s):
         tr.env_step()
         bar.update(cfg.num_envs)
         ready = tr.env_steps >= cfg.learning_starts or tr.bc_steps > 0
@@ -606,3 +609,15 @@ class SACPolicy(BasePolicy):
             return np.tanh(m + np.exp(log_s) * rng.standard_normal(m.shape))
         mu, sigma = squashed_moments(m, log_s)
         return np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
+
+
+def load_or_train(path: str | Path, cfg: SACConfig, retrain: bool = False, progress: bool = True) -> dict:
+    """The SAC checkpoint at ``path`` when it exists and was trained with ``cfg`` (and ``retrain`` is
+    False); otherwise train it (resuming a killed run of the same config) and return the new one."""
+    path = Path(path)
+    if path.exists() and not retrain:
+        ck = load_checkpoint(path, kinds=("sac",))
+        if ck["config"] == _config_dict(cfg):
+            return ck
+    train(cfg, path, progress=progress)
+    return load_checkpoint(path, kinds=("sac",))

@@ -1,0 +1,75 @@
+"""Rollout datasets: only successful episodes are kept, the file round-trips by replay, bad files are
+refused, planner demonstrations are resumable."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drip_lite.rollouts import collect_rollouts, load_rollouts, plan_demonstrations
+from drip_lite.scenes import generate_scenes
+
+
+class WidePrior:
+    """A stand-in for the SAC prior: N(0, 0.6^2) per dimension, whatever the observation."""
+
+    def prior(self, obs):
+        n = len(obs["target"])
+        return np.zeros((n, 2)), np.full((n, 2), 0.6)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [s for s in generate_scenes(30, seed=4, split="test") if s.level == "normal"][:6]
+
+
+@pytest.fixture(scope="module")
+def collected(scenes, tmp_path_factory):
+    path = tmp_path_factory.mktemp("roll") / "r.npz"
+    summary = collect_rollouts(WidePrior(), scenes, path, rollouts_per_scene=6, seed=3, progress=False)
+    return path, summary
+
+
+def test_collection_keeps_some_but_not_all_episodes(collected, scenes):
+    _, summary = collected
+    assert 0 < summary["episodes"] < 6 * len(scenes)
+    assert sum(summary["successes"].values()) == summary["episodes"]
+
+
+def test_rollout_file_round_trips_and_every_kept_episode_parks_on_replay(collected, scenes):
+    path, summary = collected
+    ds = load_rollouts(path, scenes, check=True)  # raises if a replayed episode does not park
+    assert len(ds["action"]) == summary["pairs"]
+    assert ds["done"].sum() == summary["episodes"]
+    assert ds["bev"].shape == (summary["pairs"], 32, 32) and ds["next_lidar"].shape == (summary["pairs"], 36)
+    # the next observation of a step is the observation of the following step within an episode
+    same_ep = ds["episode"][1:] == ds["episode"][:-1]
+    np.testing.assert_array_equal(ds["next_target"][:-1][same_ep], ds["target"][1:][same_ep])
+    np.testing.assert_allclose(ds["sigma_rl"], 0.6, rtol=1e-6)  # stored as float32
+    assert np.all(np.abs(ds["action"]) <= 1)
+
+
+def test_a_rollout_file_replayed_on_other_scenes_is_refused(collected):
+    path, _ = collected
+    others = [s for s in generate_scenes(30, seed=99, split="test") if s.level == "normal"][:6]
+    with pytest.raises(ValueError, match="do not park on replay"):
+        load_rollouts(path, others, check=True)
+
+
+def test_missing_or_foreign_rollout_files_are_refused(tmp_path, scenes):
+    with pytest.raises(FileNotFoundError, match="collect"):
+        load_rollouts(tmp_path / "none.npz", scenes)
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not a rollout file"):
+        load_rollouts(tmp_path / "x.npz", scenes)
+
+
+def test_planner_demonstrations_resume_without_replanning(scenes, tmp_path):
+    out = tmp_path / "demos.json"
+    first = plan_demonstrations(scenes, out, indices=[0, 1], progress=False)
+    assert set(first["plans"]) | {str(i) for i in first["failed"]} == {"0", "1"}
+    data = json.loads(out.read_text())
+    data["seconds"]["0"] = -1.0  # a marker: scene 0 must not be planned again
+    out.write_text(json.dumps(data))
+    second = plan_demonstrations(scenes, out, indices=[0, 1, 2], progress=False)
+    assert second["seconds"]["0"] == -1.0 and "2" in second["seconds"]
