@@ -153,6 +153,8 @@ def run_episodes(
             ended,
             np.where(episode[ended] >= 0, queue_scene[np.maximum(episode[ended], 0)], core.scene[ended]),
         )
+        # idle rows sit at the step budget, so the core never tries the expansion for them again
+        core.steps[idle] = core.config.max_steps
         if take:
             policy.begin(fresh, scenes, queue_scene[episode[fresh]])
     bar.close()
