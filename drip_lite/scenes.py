@@ -52,17 +52,18 @@ KINDS: tuple[str, ...] = ("bay", "parallel")
 LEVEL_NAMES: tuple[str, ...] = ("normal", "medium", "hard")
 
 COORD_DECIMALS = 3
-"""scene files store coordinates in mm (3 decimals), headings with 4 decimals [rad]"""
+"""the generator rounds coordinates to mm (3 decimals) and headings to 4 decimals [rad]
+(:meth:`Scene.rounded`) before it validates a scene; files store whatever a scene holds, exactly"""
 HEADING_DECIMALS = 4
 
 GOAL_HEADINGS: dict[str, float] = {"bay": math.pi / 2, "parallel": 0.0}
 """goal heading [rad] of each kind in the scene frame (:class:`Scene`): a bay is reversed into (the car
 faces +y, out of the slot), a parallel slot is entered along the kerb (the car faces +x)"""
 HEADING_TOLERANCE = 1e-3
-"""[rad] how far a stored goal heading may sit from :data:`GOAL_HEADINGS` (files store 1e-4 rad)"""
+"""[rad] how far a goal heading may sit from :data:`GOAL_HEADINGS` (generated ones are rounded to 1e-4 rad)"""
 FRAME_TOLERANCE = 1e-6
-"""[m] how far a slot edge may sit from the axis-aligned frame of :class:`Scene` (files store mm, and
-the generator's slot corners are exact on that grid)"""
+"""[m] how far a slot edge may sit from the axis-aligned frame of :class:`Scene` (the generator's slot
+corners are exact on its mm grid)"""
 
 
 @dataclass(frozen=True)
@@ -165,21 +166,52 @@ class Scene:
     """(4,) map rectangle (xmin, ymin, xmax, ymax) [m]"""
 
     def to_dict(self) -> dict[str, Any]:
-        """Compact JSON-ready dict with rounded floats (mm, 1e-4 rad)."""
+        """JSON-ready dict holding every float exactly, so ``Scene.from_dict(s.to_dict())`` is ``s``
+        bit for bit (JSON writes a float as the shortest decimal that reads back as the same float64).
 
-        def r(a: np.ndarray, d: int = COORD_DECIMALS) -> list:
-            return np.round(np.asarray(a, dtype=np.float64), d).tolist()
+        Why exact and not rounded: a file must load whenever the scene it was written from would. The
+        loader's checks sit on thin boundaries: the goal footprint inside the slot to 1e-6 m, the start
+        and goal footprints not touching any obstacle, the slot axis-aligned to 1e-6 m. Rounding on
+        write moves points by up to 0.5 mm and a heading by up to 5e-5 rad (0.19 mm at the car's front
+        corners), which can carry a scene across any of them: a goal flush with a slot edge leaves the
+        slot, a start 0.2 mm clear of an obstacle touches it. A writer that nudged the goal back inside
+        would repair one of these checks and leave the others; the check allowing for the rounding would
+        accept goals that stick out of the slot. Writing floats exactly leaves nothing to argue: every
+        check sees the same numbers after a save and a load as before.
 
-        pose = lambda p: r(p[:2]) + [round(float(p[2]), HEADING_DECIMALS)]  # noqa: E731
+        Files stay compact because the generator rounds each scene itself (:meth:`rounded`, mm and
+        1e-4 rad) *before* it validates it, so what it validated is what is stored, in short decimals.
+        """
         return {
             "kind": self.kind,
             "level": self.level,
-            "start": pose(self.start),
-            "goal": pose(self.goal),
-            "slot": r(self.slot),
-            "obstacles": r(self.obstacles),
-            "bounds": r(self.bounds),
+            "start": [float(v) for v in self.start],
+            "goal": [float(v) for v in self.goal],
+            "slot": np.asarray(self.slot, dtype=np.float64).tolist(),
+            "obstacles": np.asarray(self.obstacles, dtype=np.float64).tolist(),
+            "bounds": [float(v) for v in self.bounds],
         }
+
+    def rounded(self) -> Scene:
+        """This scene with coordinates rounded to mm and headings to 1e-4 rad (:data:`COORD_DECIMALS`,
+        :data:`HEADING_DECIMALS`), the grid of generated scenes and of the shipped files. Not validated:
+        rounding can move a footprint across a boundary (:meth:`to_dict`), so validate the result."""
+
+        def r(a: np.ndarray) -> np.ndarray:
+            return np.round(np.asarray(a, dtype=np.float64), COORD_DECIMALS)
+
+        def pose(p: np.ndarray) -> np.ndarray:
+            return np.array([*r(p[:2]), round(float(p[2]), HEADING_DECIMALS)])
+
+        return Scene(
+            self.kind,
+            self.level,
+            pose(self.start),
+            pose(self.goal),
+            r(self.slot),
+            r(self.obstacles),
+            r(self.bounds),
+        )
 
     @classmethod
     def from_dict(cls, d: Any, index: int = 0, vehicle: Vehicle = PAPER_SUV) -> Scene:
@@ -712,8 +744,8 @@ def _finish(
     else:
         return None
     scene = Scene(kind, level, start, goal, slot, np.stack(b.obstacles), bounds)
-    try:  # round as the file will, then validate what is stored: as load_scenes will, and with shapely
-        scene = Scene.from_dict(scene.to_dict(), vehicle=vehicle)
+    try:  # round to the files' grid, then validate what is stored: as load_scenes will, and with shapely
+        scene = Scene.from_dict(scene.rounded().to_dict(), vehicle=vehicle)
     except ValueError:
         return None
     problems = validate_scene(scene, vehicle)

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
 from drip_lite.__main__ import main
@@ -83,7 +85,7 @@ def test_split_levels_follow_the_paper_ratio():
     assert len(split_levels("val", 140)) == 140
 
 
-def test_json_round_trip_keeps_rounded_scenes(tmp_path):
+def test_json_round_trip_gives_back_the_generated_scenes_exactly(tmp_path):
     scenes = generate_scenes(4, seed=1)
     path = tmp_path / "s.json"
     save_scenes(scenes, path)
@@ -91,7 +93,7 @@ def test_json_round_trip_keeps_rounded_scenes(tmp_path):
     assert len(loaded) == 4
     for a, b in zip(scenes, loaded, strict=True):
         assert a.to_dict() == b.to_dict()
-        np.testing.assert_allclose(a.obstacles, b.obstacles, atol=5e-4)
+        _assert_same_scene(a, b)
     doc = json.loads(path.read_text())
     assert doc["schema_version"] == SCHEMA_VERSION
     assert not list(tmp_path.glob("*.tmp"))
@@ -434,3 +436,137 @@ def test_scenes_command_refuses_a_directory_as_out_without_leftovers(tmp_path, c
     err = capsys.readouterr().err
     assert "argument --out:" in err and "is a directory" in err
     assert sorted(os.listdir(tmp_path)) == ["out"] and os.listdir(target) == []
+
+
+# --------------------------------------------------------------------------- save / load round trip
+
+
+def _assert_same_scene(a, b):
+    """``a`` and ``b`` hold the same kind, level and bit-identical arrays."""
+    assert (a.kind, a.level) == (b.kind, b.level)
+    for field in ("start", "goal", "slot", "obstacles", "bounds"):
+        x, y = getattr(a, field), getattr(b, field)
+        assert x.shape == y.shape and np.array_equal(x, y), field
+
+
+EDGES = [("left",), ("right",), ("back",), ("mouth",), ("left", "back"), ("right", "mouth")]
+"""slot edges a goal is made flush with: left / right = x0 / x1 (a bay's sides, a parallel slot's rear
+and front end), back = y 0 (the wall behind a bay, the kerb), mouth = the edge towards the aisle"""
+
+
+def _flush_goal_scene(kind, edges, tilt=0.0, shift=0.0):
+    """A generated ``kind`` scene moved ``shift`` [m] along x (a rigid move, as when another generator's
+    scenes are converted into this frame: coordinates off the mm grid), its goal turned ``tilt`` [rad]
+    from the kind's heading and moved until its footprint touches each slot edge in ``edges`` (the
+    extreme corner exactly on the edge). Obstacles the flush footprint touches (the wall behind the
+    slot, a neighbour at the slot's end) are dropped: touching counts as a collision (to 1e-9 m,
+    geometry.TOUCH_TOLERANCE), so the loader would rightly refuse the scene for them."""
+    scene = generate_scene(kind, "normal", np.random.default_rng([13, 0]))
+    at = np.array([shift, 0.0])
+    slot, obstacles = scene.slot + at, scene.obstacles + at
+    start, bounds = scene.start + [shift, 0.0, 0.0], scene.bounds + [shift, 0.0, shift, 0.0]
+    goal = scene.goal + [shift, 0.0, 0.0]
+    goal[2] = GOAL_HEADINGS[kind] + tilt
+    feet = PAPER_SUV.footprint(goal)
+    (sx0, sy0), (sx1, sy1) = slot.min(axis=0), slot.max(axis=0)
+    for edge in edges:
+        if edge == "left":
+            goal[0] += sx0 - feet[:, 0].min()
+        elif edge == "right":
+            goal[0] += sx1 - feet[:, 0].max()
+        elif edge == "back":
+            goal[1] += sy0 - feet[:, 1].min()
+        else:
+            goal[1] += sy1 - feet[:, 1].max()
+    feet = Polygon(PAPER_SUV.footprint(goal))
+    kept = np.array([q for q in obstacles if feet.distance(Polygon(q)) > 1e-6])
+    return Scene(kind, "normal", start, goal, slot, kept, bounds)
+
+
+def _gap_to_edges(scene):
+    """Smallest distance [m] from the goal footprint to each slot edge (left, right, back, mouth)."""
+    feet = PAPER_SUV.footprint(scene.goal)
+    (x0, y0), (x1, y1) = scene.slot.min(axis=0), scene.slot.max(axis=0)
+    return (
+        feet[:, 0].min() - x0,
+        x1 - feet[:, 0].max(),
+        feet[:, 1].min() - y0,
+        y1 - feet[:, 1].max(),
+    )
+
+
+FLUSH_CASES = [
+    (kind, edges, tilt, shift)
+    for kind in KINDS
+    for edges in EDGES
+    for tilt, shift in ((0.0, 0.0), (2.3e-4, 0.0123456789))
+]
+"""every flush edge set of each kind, once in the generator's frame (heading exactly pi/2 or 0, mm grid)
+and once tilted within HEADING_TOLERANCE and shifted off the mm grid (a converted scene)"""
+
+
+@pytest.mark.parametrize(
+    ("kind", "edges", "tilt", "shift"),
+    FLUSH_CASES,
+    ids=[f"{k}-{'+'.join(e)}-{'converted' if t else 'grid'}" for k, e, t, _ in FLUSH_CASES],
+)
+def test_a_goal_flush_with_slot_edges_survives_save_and_load(tmp_path, kind, edges, tilt, shift):
+    scene = _flush_goal_scene(kind, edges, tilt, shift)
+    gaps = dict(zip(("left", "right", "back", "mouth"), _gap_to_edges(scene), strict=True))
+    for edge, gap in gaps.items():  # flush where asked, inside elsewhere
+        assert abs(gap) < 1e-9 if edge in edges else gap > 0.01, (edge, gap)
+    assert scene_problems([scene]) == [[]] and validate_scene(scene) == []  # the loader accepts it
+    path = tmp_path / "flush.json"
+    save_scenes([scene], path)
+    (loaded,) = load_scenes(path)
+    _assert_same_scene(scene, loaded)
+    save_scenes([loaded], tmp_path / "again.json")
+    assert (tmp_path / "again.json").read_bytes() == path.read_bytes()
+
+
+@pytest.mark.parametrize("edges", EDGES, ids=["+".join(e) for e in EDGES])
+def test_rounding_a_flush_bay_goal_to_the_files_grid_pushes_it_out_of_the_slot(edges):
+    """Why files store floats exactly (Scene.to_dict): the generator's 1e-4 rad grid turns a bay goal of
+    heading pi/2 by 3.7e-6 rad, which moves a flush corner 3e-6 to 1.4e-5 m across the edge, beyond the
+    loader's 1e-6 m."""
+    scene = _flush_goal_scene("bay", edges)
+    assert scene_problems([scene]) == [[]]
+    assert "goal footprint is not inside the slot" in scene_problems([scene.rounded()])[0]
+
+
+def test_rounded_keeps_generated_scenes_as_they_are():
+    for scene in generate_scenes(6, seed=21):
+        _assert_same_scene(scene, scene.rounded())
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    kind=st.sampled_from(KINDS),
+    level=st.sampled_from(LEVEL_NAMES),
+    shift=st.floats(-50.0, 50.0, allow_nan=False),
+    goal_move=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1e-3, 1e-3)),
+)
+def test_save_load_save_is_identical_for_generated_and_moved_scenes(
+    tmp_path, seed, kind, level, shift, goal_move
+):
+    """Property: any scene the loader accepts comes back bit-identical and writes the same bytes again;
+    over generated scenes and the same moved rigidly off the grid with the goal moved in the slot."""
+    scene = generate_scene(kind, level, np.random.default_rng(seed))
+    moved = Scene(
+        kind,
+        level,
+        scene.start + [shift, 0.0, 0.0],
+        scene.goal + [shift + goal_move[0], goal_move[1], goal_move[2]],
+        scene.slot + [shift, 0.0],
+        scene.obstacles + [shift, 0.0],
+        scene.bounds + [shift, 0.0, shift, 0.0],
+    )
+    cases = [scene] + [moved] * (scene_problems([moved]) == [[]])
+    first, second = tmp_path / f"first{seed}.json", tmp_path / f"second{seed}.json"
+    save_scenes(cases, first)
+    loaded = load_scenes(first)
+    for a, b in zip(cases, loaded, strict=True):
+        _assert_same_scene(a, b)
+    save_scenes(loaded, second)
+    assert second.read_bytes() == first.read_bytes()
