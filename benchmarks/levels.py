@@ -22,13 +22,30 @@ from drip_lite.planners import search_plan  # noqa: E402
 from drip_lite.scenes import HOPE_LEVELS, LEVEL_NAMES, generate_scene, load_scenes  # noqa: E402
 from drip_lite.vehicle import PAPER_SUV  # noqa: E402
 
+EMPTY = "–"
+"""what a cell with nothing in it prints (no scene of that level and kind), instead of nan% or 0/0"""
+
+
+def rate(value: float, width: int) -> str:
+    """A success rate as a percentage right-aligned in ``width`` characters; :data:`EMPTY` when NaN
+    (``success_by_level`` gives NaN for a cell without episodes)."""
+    return f"{EMPTY:>{width}s}" if np.isnan(value) else f"{value:{width}.1%}"
+
+
+def count(k: int, n: int, sep: str = "/") -> str:
+    """``k/n`` (or ``k of n``), or :data:`EMPTY` when there is nothing to count (n = 0)."""
+    return f"{k}{sep}{n}" if n else EMPTY
+
 
 def print_table(title: str, table: dict) -> None:
     print(title)
     print(f"  {'level':8s} {'bay':>7s} {'parallel':>9s} {'all':>7s} {'episodes':>9s}")
     for level in LEVEL_NAMES:
         row = table[level]
-        print(f"  {level:8s} {row['bay']:7.1%} {row['parallel']:9.1%} {row['all']:7.1%} {row['episodes']:9d}")
+        print(
+            f"  {level:8s} {rate(row['bay'], 7)} {rate(row['parallel'], 9)} {rate(row['all'], 7)} "
+            f"{row['episodes']:9d}"
+        )
 
 
 def lane_poses_with_free_path(scene, step: float = 0.3) -> tuple[int, int]:
@@ -107,7 +124,7 @@ def main() -> None:
     for kind in ("bay", "parallel"):
         won = [w["success"] for i, w in zip(hard, wide, strict=True) if scenes[i].kind == kind]
         print(
-            f"  wider search (beam 128, steps 1 / 0.5 / 0.25 s_max), hard {kind}: {sum(won)}/{len(won)}"
+            f"  wider search (beam 128, steps 1 / 0.5 / 0.25 s_max), hard {kind}: {count(sum(won), len(won))}"
             f" ({took:.0f} s for both)"
         )
 
@@ -120,13 +137,16 @@ def main() -> None:
             generate_scene("parallel", level, np.random.default_rng([99, i]), spec=spec)
             for i in range(args.hope_scenes)
         ]
+        if not hope:
+            print(f"  {level:7s} {EMPTY} (--hope-scenes 0)")
+            continue
         counts = [lane_poses_with_free_path(s) for s in hope]
         wins = [search_plan(s, beam=48, step_fractions=(1.0, 0.4), seed=args.seed)["success"] for s in hope]
         lengths = [s.slot[:, 0].max() - s.slot[:, 0].min() for s in hope]
         print(
             f"  {level:7s} slot {min(lengths):.2f}-{max(lengths):.2f} m: lane poses with a free RS path "
-            f"{sum(c[1] for c in counts)} of {sum(c[0] for c in counts)} free ones; "
-            f"planner parks {sum(wins)}/{len(wins)}"
+            f"{count(sum(c[1] for c in counts), sum(c[0] for c in counts), ' of ')} free ones; "
+            f"planner parks {count(sum(wins), len(wins))}"
         )
 
 
