@@ -3,7 +3,11 @@ expansion) and of a simple search planner, on a shipped scene set; plus the evid
 figures are out of reach for the paper's car (issue 4; numbers quoted in environment.md, "Levels").
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/levels.py [--scenes data/scenes/test.json]
-        [--episodes 20] [--planner-scenes 10] [--seed 0]
+        [--episodes 20] [--planner-scenes 10] [--seed 0] [--kerb-gaps 0.1 0.25 0.45]
+
+``--kerb-gaps`` re-runs the parallel scenes with the goal moved towards or away from the kerb (HOPE draws
+the goal's depth from a range; environment.md, "Differences from HOPE"). Measure it on a freshly generated
+set, never on test.json.
 """
 
 from __future__ import annotations
@@ -19,7 +23,14 @@ import numpy as np  # noqa: E402
 from drip_lite.env import ParkingCore, footprints_hit, outside_bounds  # noqa: E402
 from drip_lite.evaluate import run_policy_episodes, success_by_level  # noqa: E402
 from drip_lite.planners import search_plan  # noqa: E402
-from drip_lite.scenes import HOPE_LEVELS, LEVEL_NAMES, generate_scene, load_scenes  # noqa: E402
+from drip_lite.scenes import (  # noqa: E402
+    HOPE_LEVELS,
+    LEVEL_NAMES,
+    Scene,
+    generate_scene,
+    load_scenes,
+    scene_problems,
+)
 from drip_lite.vehicle import PAPER_SUV  # noqa: E402
 
 EMPTY = "–"
@@ -66,6 +77,55 @@ def lane_poses_with_free_path(scene, step: float = 0.3) -> tuple[int, int]:
     return free.size, int((core.expand(free) >= 0).sum())
 
 
+def with_kerb_gap(scene: Scene, gap: float) -> Scene:
+    """``scene`` (parallel) with its goal moved across the slot so the car's kerb side sits ``gap`` [m]
+    off the kerb (y = 0); the generator centres the car, 0.25 m off the kerb in a W + 0.5 m deep slot.
+    HOPE draws this depth from a range (0.1-0.9 m, median about 0.45 m, measured on HOPE's generator
+    output, issue 7)."""
+    goal = scene.goal.copy()
+    goal[1] = gap + 0.5 * PAPER_SUV.width  # rear-axle centre [m]; heading 0, along the kerb
+    return Scene(scene.kind, scene.level, scene.start, goal, scene.slot, scene.obstacles, scene.bounds)
+
+
+def print_kerb_gaps(scenes: list[Scene], gaps: list[float], args: argparse.Namespace) -> None:
+    """Random play and the planner on the parallel scenes with the goal at each kerb gap, side by side."""
+    parallel = [s for s in scenes if s.kind == "parallel"]
+    print(
+        "parallel goals moved across the slot: kerb gap g = the car's kerb side to the kerb [m] "
+        f"({len(parallel)} parallel scenes; random {args.episodes} episodes per scene; planner beam 48 "
+        f"on {args.planner_scenes} per level; wider = beam 128, steps 1 / 0.5 / 0.25 s_max, "
+        "on the same hard ones)"
+    )
+    levels = (
+        " ".join(f"{lvl:>8s}" for lvl in LEVEL_NAMES) + "  " + " ".join(f"{lvl:>6s}" for lvl in LEVEL_NAMES)
+    )
+    print(f"  {'g [m]':>6s} {'valid':>7s}  {'random + expansion':^26s}  {'planner':^20s}  {'wider':>6s}")
+    print(f"  {'':6s} {'':7s}  {levels}  {'hard':>6s}")
+    for gap in gaps:
+        moved = [with_kerb_gap(s, gap) for s in parallel]
+        ok = [m for m, p in zip(moved, scene_problems(moved), strict=True) if not p]
+        res = run_policy_episodes(ok, episodes_per_scene=args.episodes, seed=args.seed) if ok else None
+        table = success_by_level(ok, res) if ok else {lvl: {"all": float("nan")} for lvl in LEVEL_NAMES}
+        cells = []
+        for level in LEVEL_NAMES:
+            picked = [s for s in ok if s.level == level][: args.planner_scenes]
+            won = [
+                search_plan(s, beam=48, step_fractions=(1.0, 0.4), seed=args.seed)["success"] for s in picked
+            ]
+            cells.append(count(sum(won), len(won)))
+        hard = [s for s in ok if s.level == "hard"][: args.planner_scenes]
+        wide = [
+            search_plan(s, beam=128, step_fractions=(1.0, 0.5, 0.25), seed=args.seed)["success"] for s in hard
+        ]
+        print(
+            f"  {gap:6.2f} {count(len(ok), len(moved)):>7s}  "
+            + " ".join(rate(table[lvl]["all"], 8) for lvl in LEVEL_NAMES)
+            + "  "
+            + " ".join(f"{c:>6s}" for c in cells)
+            + f"  {count(sum(wide), len(wide)):>6s}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -77,6 +137,13 @@ def main() -> None:
     )
     parser.add_argument("--hope-scenes", type=int, default=6, help="HOPE-figure parallel scenes per level")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--kerb-gaps",
+        type=float,
+        nargs="*",
+        default=[],
+        help="also run the parallel scenes with the goal this far off the kerb [m] (e.g. 0.1 0.25 0.45)",
+    )
     args = parser.parse_args()
     scenes = load_scenes(args.scenes)
     print(
@@ -148,6 +215,8 @@ def main() -> None:
             f"{count(sum(c[1] for c in counts), sum(c[0] for c in counts), ' of ')} free ones; "
             f"planner parks {count(sum(wins), len(wins))}"
         )
+    if args.kerb_gaps:
+        print_kerb_gaps(scenes, args.kerb_gaps, args)
 
 
 if __name__ == "__main__":
