@@ -1,13 +1,14 @@
 """Are the levels honest? Success per level of a uniform-random policy (with and without the analytic
-expansion) and of a simple search planner, on a shipped scene set; plus the evidence that HOPE's parallel
-figures are out of reach for the paper's car (issue 4; numbers quoted in environment.md, "Levels").
+expansion) and of a simple search planner, on a scene set; plus HOPE's parallel figures rebuilt in our
+layout with our goal 0.25 m off the kerb (issue 4), the re-creation that environment.md ("How our levels
+relate to HOPE's") compares with HOPE's own scenes (issue 7).
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/levels.py [--scenes data/scenes/test.json]
         [--episodes 20] [--planner-scenes 10] [--seed 0] [--kerb-gaps 0.1 0.25 0.45]
 
 ``--kerb-gaps`` re-runs the parallel scenes with the goal moved towards or away from the kerb (HOPE draws
-the goal's depth from a range; environment.md, "Differences from HOPE"). Measure it on a freshly generated
-set, never on test.json.
+the goal's depth from a range; environment.md, "Goal depth"). Measure it on a freshly generated set, never
+on test.json.
 """
 
 from __future__ import annotations

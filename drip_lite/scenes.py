@@ -4,10 +4,11 @@ The paper evaluates on HOPE's benchmark with scenes "categorized into three diff
 normal, medium and hard, according to spatial narrowness following ISO 20900" (Sec. V-A). This
 module rebuilds that benchmark after HOPE's generator figures (issue 4): a level fixes the slot's free
 space beyond the car, the aisle width and the number of random extra obstacles (table :data:`LEVELS`).
-Bays use HOPE's figures; parallel slots sit where the paper's car (rear-axle radius 4.81 m) can still
-reach them, since with HOPE's figures (:data:`HOPE_LEVELS`) it cannot. environment.md documents every
-number, the measurements behind the change and how often a random policy parks per level;
-notebooks/01_parking_world.ipynb draws them.
+Bays use HOPE's figures; parallel slots are longer than HOPE's (:data:`HOPE_LEVELS`) because our goal
+sits nearer the kerb (0.25 m; HOPE's 0.1-0.9 m), and were calibrated for the paper's car (rear-axle radius
+4.81 m) so that each level is solvable but not given away. environment.md documents every number, the
+measurements behind the choice (on our re-creation of HOPE's figures and on HOPE's own scenes) and how
+often a random policy parks per level; notebooks/01_parking_world.ipynb draws them.
 
 Conventions (shared with :mod:`drip_lite.env`):
 
@@ -99,7 +100,8 @@ HOPE_LEVELS: dict[str, dict[str, LevelSpec]] = {
         "hard": LevelSpec((0.60, 0.90), 3.5, 8, 1.0),
     },
 }
-"""HOPE's figures for the paper's car, kept to show why the parallel levels had to move (environment.md)."""
+"""HOPE's figures for the paper's car, built in our layout with our goal (0.25 m off the kerb): the
+re-creation environment.md compares with HOPE's own scenes ("How our levels relate to HOPE's")."""
 
 LEVELS: dict[str, dict[str, LevelSpec]] = {
     "bay": {
@@ -111,9 +113,10 @@ LEVELS: dict[str, dict[str, LevelSpec]] = {
     },
     "parallel": {
         # HOPE's slots (L+0.6..L+1.63) were made for a car turning on 3.0 m at the rear axle; with the
-        # paper's 4.81 m no pose in the lane has a free Reeds-Shepp path into a slot shorter than about
-        # L + 1.3 m and a search planner parks none at L+0.6..L+0.9 (environment.md, "Levels"). Our levels
-        # sit around that frontier: normal above it, medium at it, hard below it (in-slot manoeuvres).
+        # paper's 4.81 m and our goal 0.25 m off the kerb no pose in the lane has a free Reeds-Shepp path
+        # into a slot shorter than about L + 1.3 m. Our levels sit around that frontier: normal above it,
+        # medium at it, hard below it (in-slot manoeuvres); the planner parks about as many of them as of
+        # HOPE's own Complex / Extrem scenes, whose goals sit further out (environment.md).
         "normal": LevelSpec((1.50, 1.85), 4.5, 3, 3.0),
         "medium": LevelSpec((1.30, 1.50), 4.0, 5, 2.0),
         "hard": LevelSpec((1.05, 1.30), 3.5, 8, 1.0),
