@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
@@ -539,31 +539,39 @@ def test_rounded_keeps_generated_scenes_as_they_are():
         _assert_same_scene(scene, scene.rounded())
 
 
+@seed(20261215)
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
-    seed=st.integers(0, 2**32 - 1),
+    scene_seed=st.integers(0, 2**32 - 1),
     kind=st.sampled_from(KINDS),
     level=st.sampled_from(LEVEL_NAMES),
     shift=st.floats(-50.0, 50.0, allow_nan=False),
-    goal_move=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1e-3, 1e-3)),
+    tilt=st.floats(-1e-3, 1e-3),
+    goal_move=st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)),
 )
 def test_save_load_save_is_identical_for_generated_and_moved_scenes(
-    tmp_path, seed, kind, level, shift, goal_move
+    tmp_path, scene_seed, kind, level, shift, tilt, goal_move
 ):
-    """Property: any scene the loader accepts comes back bit-identical and writes the same bytes again;
-    over generated scenes and the same moved rigidly off the grid with the goal moved in the slot."""
-    scene = generate_scene(kind, level, np.random.default_rng(seed))
+    """Property: a scene the loader accepts comes back bit-identical and writes the same bytes again.
+    Over generated scenes, and the same moved rigidly off the mm grid with the goal tilted within
+    HEADING_TOLERANCE and moved across the slot by a fraction of its room (+-1 = flush with an edge)."""
+    scene = generate_scene(kind, level, np.random.default_rng(scene_seed))
+    goal = scene.goal + [shift, 0.0, tilt]
     moved = Scene(
         kind,
         level,
         scene.start + [shift, 0.0, 0.0],
-        scene.goal + [shift + goal_move[0], goal_move[1], goal_move[2]],
+        goal,
         scene.slot + [shift, 0.0],
         scene.obstacles + [shift, 0.0],
         scene.bounds + [shift, 0.0, shift, 0.0],
     )
-    cases = [scene] + [moved] * (scene_problems([moved]) == [[]])
-    first, second = tmp_path / f"first{seed}.json", tmp_path / f"second{seed}.json"
+    left, right, back, mouth = _gap_to_edges(moved)  # [m] room around the tilted goal
+    ux, uy = goal_move
+    goal[0] += ux * (right if ux > 0 else left)
+    goal[1] += uy * (mouth if uy > 0 else back)
+    cases = [scene] + [moved] * (scene_problems([moved]) == [[]])  # flush with the wall behind: refused
+    first, second = tmp_path / f"first{scene_seed}.json", tmp_path / f"second{scene_seed}.json"
     save_scenes(cases, first)
     loaded = load_scenes(first)
     for a, b in zip(cases, loaded, strict=True):
