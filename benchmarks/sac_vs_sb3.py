@@ -15,6 +15,7 @@ stable-baselines3 is a benchmark-only extra (``pip install -e .[benchmark]``), n
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from dataclasses import replace
@@ -90,20 +91,35 @@ class SB3Policy(BasePolicy):
 
 
 def main() -> None:
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=10.0, help="training wall time of each")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None)
+    ap.add_argument("--out", default=None, help="JSON with both rows (merged with what is already there)")
+    ap.add_argument(
+        "--which",
+        choices=("ours", "sb3", "both"),
+        default="both",
+        help="run one side only (two processes on two cores), the table merges the JSON",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     val = load_scenes("data/scenes/val.json")
     budget_s = args.minutes * 60
     table = {}
+    if args.out and os.path.exists(args.out):
+        table = json.loads(open(args.out).read())
 
     # ours, plain
+    if args.which in ("ours", "both"):
+        _ours(args, budget_s, val, table)
+    if args.which in ("sb3", "both"):
+        _sb3(args, budget_s, val, table)
+    if args.out:
+        write_json(table, args.out)
+    _print(table, args.minutes)
+
+
+def _ours(args, budget_s, val, table) -> None:
     cfg = replace(
         sac_config("full"),
         demo_file=None,
@@ -129,7 +145,11 @@ def main() -> None:
         success=summarize(res, val, "sac_plain", 2, 1)["success_rate"],
     )
 
-    # stable-baselines3
+
+def _sb3(args, budget_s, val, table) -> None:
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
     class WallClock(BaseCallback):
         def _on_step(self) -> bool:
             return time.perf_counter() - self.t0 < budget_s
@@ -160,9 +180,9 @@ def main() -> None:
         success=summarize(res, val, "sb3_sac", 2, 1)["success_rate"],
     )
 
-    print(
-        f"plain SAC, same env / budget / wall time ({args.minutes:.0f} min each), validation 140 scenes x 2"
-    )
+
+def _print(table: dict, minutes: float) -> None:
+    print(f"plain SAC, same env / budget / wall time ({minutes:.0f} min each), validation 140 scenes x 2")
     print(f"  {'':24s} {'env steps':>10s} {'updates':>8s} {'wall [s]':>9s}  normal  medium    hard")
     for name, row in table.items():
         s = row["success"]
@@ -170,13 +190,13 @@ def main() -> None:
             f"  {name:24s} {row['env_steps']:10d} {row['updates']:8d} {row['wall_s']:9.0f}  "
             f"{s['normal']:6.1%}  {s['medium']:6.1%}  {s['hard']:6.1%}"
         )
+    if len(table) < 2:
+        return
     a, b = table["drip_lite SAC"], table["stable-baselines3 SAC"]
     print(
         "  ratio env steps/s ours / SB3: "
         f"{(a['env_steps'] / a['wall_s']) / (b['env_steps'] / b['wall_s']):.2f}x"
     )
-    if args.out:
-        write_json(table, args.out)
 
 
 if __name__ == "__main__":
