@@ -24,6 +24,7 @@ def save_checkpoint(path: str | os.PathLike, kind: str, payload: dict[str, Any])
     os.close(fd)
     try:
         torch.save({"format": FORMAT_VERSION, "kind": kind, **payload}, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

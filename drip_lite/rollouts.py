@@ -30,6 +30,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -196,6 +197,7 @@ def collect_rollouts(
             expansion=arrays["expansion"].astype(bool),
             summary=np.array(json.dumps(summary)),
         )
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -85,6 +85,11 @@ class SACConfig:
     """search-planner plans (``rollouts.plan_demonstrations``) replayed into a demonstration buffer"""
     demo_ratio: float = 0.25
     """share of every batch drawn from the demonstrations (0 = off)"""
+    mc_lower_bound: bool = False
+    """bound the TD target from below by the discounted return actually observed after a transition,
+    where the episode ended by itself (demonstrations, and own episodes that parked or crashed): the value
+    of a demonstrated manoeuvre reaches its first state at once instead of one TD step per update
+    (Monte-Carlo augmented actor-critic, Wilcox et al. 2022)"""
     demo_start_prob: float = 0.0
     """probability that a training episode starts from a pose along a demonstration of its scene instead
     of the scene's start (a start-pose curriculum from demonstrations, Salimans & Chen 2018); evaluation
@@ -157,9 +162,13 @@ class ReplayBuffer:
             "action": np.zeros((c, 2), np.float32),
             "reward": np.zeros(c, np.float32),
             "done": np.zeros(c, np.float32),
+            # discounted return-to-go of the stored episode when it ended by itself (success or crash),
+            # -inf when unknown (running or timed out): a lower bound for the TD target (mc_lower_bound)
+            "mc": np.full(c, -np.inf, np.float32),
         }
 
-    def add(self, obs, action, reward, next_obs, done) -> None:
+    def add(self, obs, action, reward, next_obs, done) -> np.ndarray:
+        """Append a batch of transitions; returns their buffer indices."""
         n = len(action)
         idx = (self.ptr + np.arange(n)) % self.capacity
         for k in ("bev", "lidar", "target"):
@@ -168,15 +177,29 @@ class ReplayBuffer:
         self.data["action"][idx] = action
         self.data["reward"][idx] = reward
         self.data["done"][idx] = done
+        self.data["mc"][idx] = -np.inf
         self.ptr = int((self.ptr + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
+        return idx
 
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, size=n)
         return {k: v[idx] for k, v in self.data.items()}
 
 
-def replay_plans(plans: dict, scenes, config=None, train_max_steps: int = 50) -> dict[str, np.ndarray]:
+def discounted_returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
+    """Return-to-go G_t = r_t + gamma G_{t+1} of consecutive stored episodes (``done`` = 1 at each end)."""
+    g = np.zeros(len(reward))
+    acc = 0.0
+    for t in range(len(reward) - 1, -1, -1):
+        acc = reward[t] + gamma * acc * (1.0 - done[t])
+        g[t] = acc
+    return g
+
+
+def replay_plans(
+    plans: dict, scenes, config=None, train_max_steps: int = 50, gamma: float = 0.98
+) -> dict[str, np.ndarray]:
     """Replay stored plans (``{scene index: [[a0, a1], ...]}``) through one ParkingCore, all scenes in
     lockstep, and return their transitions (obs, action, reward, next obs, done) with the env's reward.
     Plans that do not park on replay are dropped (none should: the env is deterministic)."""
@@ -206,6 +229,7 @@ def replay_plans(plans: dict, scenes, config=None, train_max_steps: int = 50) ->
         rows["reward"].append(reward[sel])
         rows["done"].append(term[sel].astype(np.float32))
         rows["row"].append(sel)
+        rows.setdefault("t", []).append(np.full(len(sel), t))
         live &= core.status == RUNNING
         obs = nxt
         if not live.any():
@@ -221,6 +245,13 @@ def replay_plans(plans: dict, scenes, config=None, train_max_steps: int = 50) ->
     out["reward"] = np.concatenate(rows["reward"])[keep].astype(np.float32)
     out["done"] = np.concatenate(rows["done"])[keep]
     out["bev"], out["next_bev"] = out["bev"].astype(np.uint8), out["next_bev"].astype(np.uint8)
+    # return-to-go per plan: order the kept transitions plan by plan, in time
+    order = np.lexsort((np.concatenate(rows["t"])[keep], row[keep]))
+    r_ord = out["reward"][order]
+    last = np.r_[row[keep][order][1:] != row[keep][order][:-1], True].astype(np.float32)
+    mc = np.empty(len(order), np.float32)
+    mc[order] = discounted_returns(r_ord, last, gamma)
+    out["mc"] = mc
     out["parked"] = np.array([int(parked.sum()), n])
     out["pose"] = np.concatenate(rows["pose"])[keep]  # pose before each action [m, m, rad]
     out["scene"] = np.array([int(k) for k in keys])[row][keep]
@@ -295,7 +326,9 @@ class SACTrainer:
         self.demos: dict[str, np.ndarray] | None = None
         if cfg.demo_file:
             plans = json.loads((self.root / cfg.demo_file).read_text())["plans"]
-            self.demos = replay_plans(plans, self.scenes, train_max_steps=cfg.train_max_steps)
+            self.demos = replay_plans(
+                plans, self.scenes, train_max_steps=cfg.train_max_steps, gamma=cfg.gamma
+            )
         self.demo_poses: dict[int, np.ndarray] = {}
         if self.demos is not None:
             for sc in np.unique(self.demos["scene"]):
@@ -303,6 +336,7 @@ class SACTrainer:
         self.env_steps = self.updates = self.bc_steps = 0
         self.episodes = 0
         self.recent: list[float] = []  # success of the last episodes (running success rate)
+        self.episode_rows: list[list[int]] = [[] for _ in range(cfg.num_envs)]  # buffer indices per env
         self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
         self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
 
@@ -334,12 +368,16 @@ class SACTrainer:
 
     def update(self) -> dict[str, float]:
         cfg, ag = self.cfg, self.agent
-        obs, nxt, a, r, d = _batch_tensors(self._sample(cfg.batch_size), self.device)
+        batch = self._sample(cfg.batch_size)
+        obs, nxt, a, r, d = _batch_tensors(batch, self.device)
+        mc = torch.as_tensor(batch["mc"], dtype=torch.float32, device=self.device)
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             a2, logp2 = ag.actor.sample(ag.encoder(nxt))
             q1t, q2t = ag.target_critic(ag.target_encoder(nxt), a2)
             y = r + cfg.gamma * (1.0 - d) * (torch.min(q1t, q2t) - alpha * logp2)
+            if cfg.mc_lower_bound:
+                y = torch.maximum(y, mc)
         h = ag.encoder(obs)
         q1, q2 = ag.critic(h, a)
         critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
@@ -393,7 +431,18 @@ class SACTrainer:
             ended = np.flatnonzero(done)
             self.recent = (self.recent + infos["success"][ended].astype(float).tolist())[-500:]
             self.episodes += ended.size
-        self.buffer.add(self.obs, a, r, real_next, term.astype(np.float32))
+        idx = self.buffer.add(self.obs, a, r, real_next, term.astype(np.float32))
+        for i in range(self.cfg.num_envs):
+            self.episode_rows[i].append(int(idx[i]))
+        for i in np.flatnonzero(term | trunc):
+            rows = np.array(self.episode_rows[i])
+            self.episode_rows[i] = []
+            if self.cfg.mc_lower_bound and term[i]:  # ended by itself: the observed return is exact
+                done = np.zeros(len(rows))
+                done[-1] = 1.0
+                self.buffer.data["mc"][rows] = discounted_returns(
+                    self.buffer.data["reward"][rows], done, self.cfg.gamma
+                )
         if "final_obs" in infos and self.cfg.demo_start_prob > 0 and self.demo_poses:
             nxt = self._demo_starts(np.flatnonzero(infos["_final_obs"]), nxt)
         self.obs = nxt
@@ -456,7 +505,7 @@ class SACTrainer:
             "counters": (self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall),
             "recent": self.recent,
             "log": self.log,
-            "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer)),
+            "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer, self.episode_rows)),
         }
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
 
@@ -475,7 +524,7 @@ class SACTrainer:
         torch.set_rng_state(s["torch_rng"])
         self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
-        self.rng, self.envs, self.obs, self.buffer = pickle.loads(s["pickled"])
+        self.rng, self.envs, self.obs, self.buffer, self.episode_rows = pickle.loads(s["pickled"])
 
 
 def _config_dict(cfg: SACConfig) -> dict:
