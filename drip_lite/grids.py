@@ -2,12 +2,12 @@
 Real-World Parking Scenarios"), on maps that did not come from the generator.
 
 The paper projects LiDAR point clouds "into a two-dimensional occupancy grid as the planner input" and
-plans on three underground-garage scenarios (the real-world table, Table IV in the PDF). This module
-turns such a grid into a :class:`drip_lite.scenes.Scene` that the env's collision test, lidar and BEV
-understand, and back: :func:`load_grid` reads one metadata file (``data/grids/NAME.json``, format below),
-:func:`grid_to_scene` does the same from arrays, :func:`draw_grid` draws results in the map's own frame.
-data/grids/README.md describes the three shipped grids (synthetic, not LiDAR captures); notebook 09 plans
-on them.
+plans on three underground-garage scenarios (Table V in the PDF, label tab:real_world_scenarios). This
+module turns such a grid into a :class:`drip_lite.scenes.Scene` that the env's collision test, lidar and
+BEV understand, and back: :func:`load_grid` reads one metadata file (``data/grids/NAME.json``, format
+below), :func:`grid_to_scene` does the same from arrays, :func:`draw_grid` draws results in the map's own
+frame. data/grids/README.md describes the three shipped grids (synthetic, not LiDAR captures);
+notebooks/09_grid_maps.ipynb (issue 11) is to plan on them.
 
 Grid conventions (after ROS ``map_server``, so that a map saved by a ROS stack loads as it is):
 
@@ -27,16 +27,18 @@ Grid conventions (after ROS ``map_server``, so that a map saved by a ROS stack l
 Obstacles. Every occupied cell must be an obstacle, and the env's cost grows with the number of
 obstacles per scene (every kernel loops over a scene's padded obstacle array; benchmarks/grids.py
 measures it), so cells are merged into few axis-aligned rectangles by :func:`merge_cells`: a greedy
-cover whose rectangles may overlap (their union is exactly the occupied cells), which needs far fewer
-pieces than the row-run partition for ragged shapes (benchmarks/grids.py prints both counts).
+cover whose rectangles may overlap (their union is exactly the occupied cells), which needs fewer pieces
+than the row-run partition merged vertically (benchmarks/grids.py prints both counts).
 
 Frames. The env requires the scene frame of environment.md ("The scene frame": the slot is
 [x0, x1] x [0, depth] with its mouth towards +y). A map whose slot is rotated is moved rigidly into that
 frame (:class:`GridTransform`, kept on the :class:`GridScene`): the midpoint of the slot's back edge
 becomes the origin and the slot's mouth direction becomes +y. When the grid's axes end up at an angle
 that is not a multiple of 90 deg in the scene frame, the scene's map rectangle is the bounding box of the
-rotated grid and four border walls (``GridScene.obstacles[n_cell_obstacles:]``) fill what lies outside
-the grid: leaving the grid then ends an episode as a collision rather than ``out_of_bounds``.
+rotated grid and four border walls (``GridScene.scene.obstacles[n_cell_obstacles:]``) fill what lies
+outside the grid: leaving the grid then ends an episode as a collision rather than ``out_of_bounds``. A
+mouth heading or origin yaw within :data:`QUARTER_TURN_SNAP` of a multiple of 90 deg is taken as exactly
+that multiple, so a file's 1.5708 keeps an axis-aligned map axis-aligned.
 
 Metadata file (JSON; numbers must be JSON numbers; unknown fields are refused so that a typo is seen)::
 
@@ -142,8 +144,10 @@ def occupancy_from_image(
             "image (rows, columns, 3 or 4)"
         )
     if a.dtype.kind not in "fu":
-        raise ValueError(f"{source} has dtype {a.dtype}; expected grey values (float in [0, 1] or uint8)")
-    a = a / 255.0 if a.dtype.kind == "u" else a.astype(np.float64)
+        raise ValueError(
+            f"{source} has dtype {a.dtype}; expected grey values (float in [0, 1] or unsigned integers)"
+        )
+    a = a / float(np.iinfo(a.dtype).max) if a.dtype.kind == "u" else a.astype(np.float64)  # 8 or 16 bit
     if not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
         raise ValueError(f"{source}: grey values outside [0, 1]; expected an image as imread returns it")
     occupancy = a if negate else 1.0 - a
