@@ -1,0 +1,392 @@
+"""Tests of drip_lite.diffusion: Algs. 1 and 2 for the seven methods, on small synthetic datasets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from drip_lite import diffusion as D
+from drip_lite import schedules as S
+from drip_lite.checkpoints import load_checkpoint_policy, save_checkpoint
+from drip_lite.nets import (
+    EncoderConfig,
+    GaussianActorHead,
+    ObservationEncoder,
+    encoder_config_dict,
+    obs_to_tensor,
+)
+
+RL_METHODS = [m for m, s in D.METHODS.items() if s.offline_rl]
+PRIOR_METHODS = [m for m, s in D.METHODS.items() if s.prior_start]
+
+
+def fake_sac(seed: int = 123, config: EncoderConfig | None = None) -> dict:
+    """A SAC checkpoint dict with random weights (sac.py's layout: encoder, encoder_config, actor)."""
+    torch.manual_seed(seed)
+    config = config or EncoderConfig()
+    return {
+        "kind": "sac",
+        "encoder": ObservationEncoder(config).state_dict(),
+        "encoder_config": encoder_config_dict(config),
+        "actor": GaussianActorHead(config.latent_dim).state_dict(),
+    }
+
+
+def random_obs(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {
+        "bev": (rng.random((n, 32, 32)) < 0.2).astype(np.uint8),
+        "lidar": rng.uniform(0.0, 10.0, (n, 36)).astype(np.float32),
+        "target": rng.normal(size=(n, 6)).astype(np.float32),
+    }
+
+
+def synthetic_data(n: int = 48, seed: int = 0, sigma: float = 0.3) -> D.TransitionData:
+    rng = np.random.default_rng(seed)
+    return D.TransitionData(
+        obs=random_obs(n, rng),
+        action=rng.uniform(-1.0, 1.0, (n, 2)),
+        mu_rl=rng.uniform(-0.5, 0.5, (n, 2)),
+        sigma_rl=np.full((n, 2), sigma),
+        reward=rng.normal(size=n),
+        next_obs=random_obs(n, rng),
+        done=(rng.random(n) < 0.2).astype(np.float64),
+    )
+
+
+SMALL = D.DiffusionConfig(max_steps=3, batch_size=16, hidden=64)
+
+
+@pytest.fixture(scope="module")
+def sac() -> dict:
+    return fake_sac()
+
+
+@pytest.fixture(scope="module")
+def data() -> D.TransitionData:
+    return synthetic_data()
+
+
+def first_obs(data: D.TransitionData, n: int) -> dict[str, np.ndarray]:
+    return {k: v[:n] for k, v in data.obs.items()}
+
+
+# ---------------------------------------------------------------- smoke: Alg. 1 then Alg. 2, every method
+@pytest.mark.parametrize("method", D.METHOD_NAMES)
+def test_every_method_trains_a_few_steps_and_plans_a_batch(method, data, sac):
+    torch.manual_seed(0)
+    fresh = D.DiffusionModel(method, SMALL, EncoderConfig(), 20).head  # same seed, same initial weights
+    before = {k: p.detach().clone() for k, p in fresh.named_parameters()}
+    res = D.train(method, data, SMALL, sac=sac, seed=0, progress=False)
+    assert res.steps == 3
+    assert np.isfinite(res.history["loss_dp"]).all()
+    if D.METHODS[method].offline_rl:
+        assert np.isfinite(res.history["loss_q"]).all() and np.isfinite(res.history["loss_critic"]).all()
+    else:
+        assert np.isnan(res.history["loss_q"]).all()
+    changed = [not torch.equal(before[k], p) for k, p in res.model.head.named_parameters()]
+    assert all(changed), "every eps_theta tensor moves in three AdamW steps"
+    actions = res.policy().act(first_obs(data, 5), np.random.default_rng(0))
+    assert actions.shape == (5, 2) and np.isfinite(actions).all() and np.abs(actions).max() <= 1.0
+
+
+def test_rl_init_encoder_starts_from_sac_and_dp_from_scratch(data, sac):
+    frozen = dataclasses.replace(SMALL, encoder_lr=0.0, max_steps=1)
+    rl = D.train("dp_rlinit", data, frozen, sac=sac, progress=False).model.encoder.state_dict()
+    scratch = D.train("dp", data, frozen, sac=sac, progress=False).model.encoder.state_dict()
+    assert all(torch.equal(rl[k], v) for k, v in sac["encoder"].items())
+    assert not all(torch.equal(scratch[k], v) for k, v in sac["encoder"].items())
+
+
+# ---------------------------------------------------------------- Alg. 1: the training pair of each method
+def reference_loss(model, h, a0, mu, k, eps, aligned: bool) -> torch.Tensor:
+    """L_DP from the numpy reference: Eq. (new loss) via schedules.prior_aligned_sample, or Eq. (dp loss)
+    written out (a^(k) = sqrt(abar) a0 + sqrt(1 - abar) eps, target eps)."""
+    ab = model.alpha_bars
+    a0n, mun, epsn = (x.detach().numpy().astype(np.float64) for x in (a0, mu, eps))
+    kn = k.numpy()
+    if aligned:
+        a_k, target = S.prior_aligned_sample(a0n, mun, kn, model.k_star, ab, epsn)
+    else:
+        a_k, target = np.sqrt(ab[kn])[:, None] * a0n + np.sqrt(1 - ab[kn])[:, None] * epsn, epsn
+    with torch.no_grad():
+        pred = model.eps(torch.as_tensor(a_k, dtype=torch.float32), k, h)
+    return ((pred - torch.as_tensor(target, dtype=torch.float32)) ** 2).mean()
+
+
+@pytest.mark.parametrize("method", D.METHOD_NAMES)
+def test_drip_trains_on_the_aligned_pair_and_the_others_on_the_standard_one(method, data, sac, monkeypatch):
+    seen = []
+    real = D.dp_loss
+
+    def spy(model, h, a0, mu, k, eps):
+        loss = real(model, h, a0, mu, k, eps)
+        args = (model, h.detach(), a0, mu, k, eps)
+        seen.append((loss.item(), reference_loss(*args, aligned=True), reference_loss(*args, aligned=False)))
+        return loss
+
+    monkeypatch.setattr(D, "dp_loss", spy)
+    D.train(method, data, dataclasses.replace(SMALL, max_steps=2), sac=sac, progress=False)
+    assert len(seen) == 2
+    aligned = D.METHODS[method].aligned
+    assert aligned == (method in ("drip_il", "drip_rl"))
+    for loss, ref_aligned, ref_standard in seen:
+        right, wrong = (ref_aligned, ref_standard) if aligned else (ref_standard, ref_aligned)
+        assert loss == pytest.approx(right.item(), rel=1e-4)
+        assert abs(loss - wrong.item()) > 1e-3 * loss, "the swapped table gives another loss"
+
+
+def test_k_star_follows_eq_k_selection_on_the_inference_grid(sac):
+    ab = S.cosine_alpha_bars(100)
+    grid = S.ddim_timesteps(100, 25)[:-1]
+    for sigma in (0.15, 0.3, 0.6):
+        one_step = dataclasses.replace(SMALL, max_steps=1)
+        res = D.train("drip_il", synthetic_data(sigma=sigma), one_step, sac=sac, progress=False)
+        brute = grid[np.argmin(np.abs(sigma - np.sqrt(1 - ab[grid])))]
+        assert res.model.k_star == brute
+        if sigma == 0.3:
+            assert res.model.k_star == 20  # notebook 02: sigma_RL = 0.3 gives k* = K / 5
+
+
+def test_k_ratio_sets_k_star_and_an_off_grid_start_continues_on_the_grid():
+    assert D.k_from_ratio(0.2, 100) == 20
+    np.testing.assert_array_equal(D.inference_grid(100, 25, 20), [20, 16, 12, 8, 4, 0])
+    np.testing.assert_array_equal(D.inference_grid(100, 25, 10), [10, 8, 4, 0])
+    np.testing.assert_array_equal(D.inference_grid(100, 25), np.arange(100, -1, -4))
+    with pytest.raises(ValueError, match="k_ratio is 0.123"):
+        D.k_from_ratio(0.123, 100)
+    with pytest.raises(ValueError, match="k_ratio"):
+        D.k_from_ratio(0.0, 100)
+
+
+# ---------------------------------------------------------------- Alg. 2: the chain and its starts
+def count_head_calls(policy: D.DiffusionPolicy, obs, rng) -> list[torch.Tensor]:
+    """Run one planning step and return the time features eps_theta was called with, in order."""
+    calls: list[torch.Tensor] = []
+    hook = policy.model.head.register_forward_pre_hook(lambda mod, args: calls.append(args[1].clone()))
+    try:
+        policy.act(obs, rng)
+    finally:
+        hook.remove()
+    return calls
+
+
+@pytest.mark.parametrize(
+    ("method", "k_ratio", "grid"),
+    [
+        ("drip_il", None, [20, 16, 12, 8, 4, 0]),  # the paper's k* = 0.2 x 25 = 5 calls
+        ("drip_rl", 0.1, [10, 8, 4, 0]),
+        ("prior_init_only", 0.4, [40, 36, 32, 28, 24, 20, 16, 12, 8, 4, 0]),
+        ("dp", None, list(range(100, -1, -4))),
+        ("dql", None, list(range(100, -1, -4))),
+    ],
+)
+def test_the_chain_calls_eps_theta_exactly_as_often_as_its_grid_says(method, k_ratio, grid, data, sac):
+    model, prior = D.untrained(method, sac, dataclasses.replace(SMALL), k_star=20)
+    policy = D.DiffusionPolicy(model, prior, k_ratio=k_ratio)
+    np.testing.assert_array_equal(policy.timesteps, grid)
+    calls = count_head_calls(policy, first_obs(data, 3), np.random.default_rng(0))
+    assert len(calls) == policy.n_network_evals == len(grid) - 1
+    with torch.no_grad():  # ... at the grid's steps, in order
+        for t_emb, k in zip(calls, grid[:-1], strict=True):
+            torch.testing.assert_close(t_emb, model.head.embed(torch.tensor([k])))
+
+
+def test_ddim_chain_is_the_schedules_ddim_update_and_clips_a0_hat_when_asked():
+    ab = S.cosine_alpha_bars(100)
+    grid = D.inference_grid(100, 25, 20)
+    w = torch.tensor([[0.7, -0.4], [0.2, 0.9]])
+
+    def eps_fn(a, k):
+        return torch.tanh(a @ w.to(a.dtype)) * (1 + k / 100)
+
+    a = torch.tensor([[0.3, -1.5], [2.0, 0.1], [-0.2, 0.4]])
+    ours = D.ddim_chain(eps_fn, a, D.chain_steps(grid, ab), clip=False)
+    ref = S.ddim_sample(eps_fn, a.double(), grid, ab)
+    torch.testing.assert_close(ours, ref.float(), rtol=1e-5, atol=1e-5)
+    # clipped, against a plain loop of Eqs. (ddim 1), (ddim 2) with the clip written out
+    x = a.double()
+    for k, kp in zip(grid[:-1], grid[1:], strict=True):
+        e = eps_fn(x, int(k))
+        a0 = ((x - np.sqrt(1 - ab[k]) * e) / np.sqrt(ab[k])).clamp(-1, 1)
+        x = np.sqrt(ab[kp]) * a0 + np.sqrt(1 - ab[kp]) * e
+    torch.testing.assert_close(D.ddim_chain(eps_fn, a, D.chain_steps(grid, ab), clip=True), x.float())
+
+
+def test_clip_flag_keeps_every_a0_hat_in_the_box_and_off_lets_dp_leave_it(data, sac):
+    model, prior = D.untrained("dp", sac, SMALL)
+    obs = {k: np.repeat(v[:1], 200, axis=0) for k, v in data.obs.items()}
+    _, clipped = D.DiffusionPolicy(model, prior, clip=True).sample(obs, np.random.default_rng(0))
+    _, free = D.DiffusionPolicy(model, prior, clip=False).sample(obs, np.random.default_rng(0))
+    assert np.abs(clipped).max() <= 1.0 + 1e-6
+    # the first step divides by sqrt(abar_100) ~ 5e-4: unclipped, the untrained model's errors explode
+    assert (np.abs(free) > 1.0).mean() > 0.5
+
+
+@pytest.mark.parametrize("prior_start", D.PRIOR_STARTS)
+def test_prior_start_is_the_papers_prior_or_the_aligned_marginal(prior_start, data, sac):
+    model, prior = D.untrained("drip_il", sac, SMALL, k_star=20)
+    policy = D.DiffusionPolicy(model, prior, prior_start=prior_start)
+    n = 4000
+    obs = {k: np.repeat(v[:1], n, axis=0) for k, v in data.obs.items()}
+    start, _ = policy.sample(obs, np.random.default_rng(1))
+    mu, sigma = (x[0].numpy() for x in prior.moments(obs_to_tensor(first_obs(data, 1))))
+    abar = S.cosine_alpha_bars(100)[20]
+    mean, std = (mu, sigma) if prior_start == "paper" else (np.sqrt(abar) * mu, np.full(2, np.sqrt(1 - abar)))
+    np.testing.assert_allclose(start.mean(0), mean, atol=4 * std.max() / np.sqrt(n))
+    np.testing.assert_allclose(start.std(0), std, rtol=0.05)
+
+
+def test_same_seed_gives_the_same_actions_and_another_seed_other_ones(data, sac):
+    policy = D.train("drip_il", data, SMALL, sac=sac, progress=False).policy()
+    obs = first_obs(data, 6)
+    a = policy.act(obs, np.random.default_rng(5))
+    np.testing.assert_array_equal(a, policy.act(obs, np.random.default_rng(5)))
+    assert not np.allclose(a, policy.act(obs, np.random.default_rng(6)))
+
+
+def test_same_seed_gives_the_same_trained_weights(data, sac):
+    w = [
+        D.train("dql", data, SMALL, sac=sac, seed=3, progress=False).model.head.state_dict() for _ in range(2)
+    ]
+    assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+
+
+def test_k_ratio_below_one_on_a_noise_started_method_needs_the_prior_start_override(sac):
+    model, prior = D.untrained("dql", sac, SMALL)
+    with pytest.raises(ValueError, match="start_from_prior=True"):
+        D.DiffusionPolicy(model, prior, k_ratio=0.2)
+    ablation = D.DiffusionPolicy(model, prior, k_ratio=0.2, start_from_prior=True)
+    assert ablation.n_network_evals == 5 and ablation.name == "dql@0.2"
+
+
+# ---------------------------------------------------------------- Eq. (dql): the value term
+@pytest.mark.parametrize(("method", "n_calls"), [("dql", 25), ("drip_rl", 5)])
+def test_q_terms_gradient_reaches_eps_theta_through_every_step_of_the_chain(method, n_calls, data, sac):
+    model, _ = D.untrained(method, sac, SMALL, k_star=20)
+    critic = D.Critic(model.encoder_config, 32)
+    b = data.batch(np.arange(8))
+    h = model.encoder(b["obs"])
+    outputs: list[torch.Tensor] = []
+    real_eps = model.eps
+
+    def eps_kept(a, k, hh):
+        out = real_eps(a, k, hh)
+        out.retain_grad()
+        outputs.append(out)
+        return out
+
+    model.eps = eps_kept
+    steps = model.train_steps()
+    z = torch.randn(8, 2)
+    start = D.chain_start(z, model.spec.prior_start, b["mu_rl"], b["sigma_rl"], steps[0].k, model.alpha_bars)
+    with torch.no_grad():
+        h_critic = critic.encoder(b["obs"])
+    term, _ = D.q_value_term(model, critic, h_critic, h, start, steps, lam=1.0)
+    term.backward()
+    assert len(outputs) == n_calls
+    assert all(o.grad is not None and o.grad.abs().sum() > 0 for o in outputs), "every step gets a gradient"
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.head.parameters())
+    assert all(p.grad is None for p in critic.parameters()), "the actor's term does not train the critics"
+
+
+# ---------------------------------------------------------------- checkpoints
+def test_checkpoint_round_trip_gives_the_same_actions(tmp_path, data, sac):
+    res = D.train("drip_rl", data, SMALL, sac=sac, progress=False)
+    path = tmp_path / "drip_rl.pt"
+    res.save(path)
+    obs = first_obs(data, 4)
+    loaded = load_checkpoint_policy(path)  # the evaluate harness's entry point
+    assert isinstance(loaded, D.DiffusionPolicy) and loaded.method == "drip_rl"
+    assert loaded.k_start == res.model.k_star
+    np.testing.assert_array_equal(
+        loaded.act(obs, np.random.default_rng(0)), res.policy().act(obs, np.random.default_rng(0))
+    )
+    assert load_checkpoint_policy(path, k_ratio=0.4).n_network_evals == 10
+
+
+def test_loading_as_another_method_or_encoder_shape_is_refused_naming_both(tmp_path, data, sac):
+    path = tmp_path / "dp.pt"
+    D.train("dp", data, SMALL, sac=sac, progress=False).save(path)
+    with pytest.raises(ValueError, match=r"'dp' model; expected 'drip_il'"):
+        D.load_diffusion_policy(path, method="drip_il")
+    with pytest.raises(ValueError, match=r"latent_dim=128.*expected.*latent_dim=64"):
+        D.load_diffusion_policy(path, encoder_config=EncoderConfig(latent_dim=64))
+    with pytest.raises(ValueError, match="expected a diffusion method"):
+        D.policy_from_checkpoint({"kind": "sac"})
+    # a file whose weights do not fit its stated encoder shape: both shapes are named
+    ck = torch.load(path, weights_only=False)
+    ck["encoder_config"]["latent_dim"] = 64
+    save_checkpoint(tmp_path / "bad.pt", "dp", {k: v for k, v in ck.items() if k not in ("format", "kind")})
+    with pytest.raises(ValueError, match=r"file \(128, 704\) vs model \(64, 704\)"):
+        D.load_diffusion_policy(tmp_path / "bad.pt")
+
+
+def test_training_refuses_a_sac_encoder_of_another_shape_than_the_config(data, sac):
+    cfg = dataclasses.replace(SMALL, encoder=EncoderConfig(latent_dim=64))
+    with pytest.raises(ValueError, match="latent_dim=64.*latent_dim=128"):
+        D.train("drip_il", data, cfg, sac=sac, progress=False)
+
+
+# ---------------------------------------------------------------- dataset interface and configs
+def test_dataset_from_flat_arrays_matches_and_bad_fields_are_refused(tmp_path, data):
+    flat = {**data.obs, **{f"next_{k}": v for k, v in data.next_obs.items()}}
+    flat.update(
+        action=data.action, mu_rl=data.mu_rl, sigma_rl=data.sigma_rl, reward=data.reward, done=data.done
+    )
+    np.savez(tmp_path / "d.npz", **flat)
+    again = D.TransitionData.from_arrays(np.load(tmp_path / "d.npz"))
+    assert len(again) == len(data) and again.has_transitions
+    np.testing.assert_array_equal(again.obs["bev"], data.obs["bev"])
+    with pytest.raises(ValueError, match="lack \\['mu_rl'\\]"):
+        D.TransitionData.from_arrays({k: v for k, v in flat.items() if k != "mu_rl"})
+    with pytest.raises(ValueError, match="'action' has shape \\(48, 3\\); expected \\(48, 2\\)"):
+        D.TransitionData.from_arrays({**flat, "action": np.zeros((48, 3))})
+    with pytest.raises(ValueError, match="normalised actions"):
+        D.TransitionData.from_arrays({**flat, "action": np.full((48, 2), 2.0)})
+    with pytest.raises(ValueError, match="sigma_rl must be positive"):
+        D.TransitionData.from_arrays({**flat, "sigma_rl": np.zeros((48, 2))})
+    il_only = D.TransitionData(data.obs, data.action, data.mu_rl, data.sigma_rl)
+    with pytest.raises(ValueError, match="'dql' is offline RL and needs reward, next_obs and done"):
+        D.train("dql", il_only, SMALL, progress=False)
+    with pytest.raises(ValueError, match="needs the SAC checkpoint"):
+        D.train("drip_il", il_only, SMALL, progress=False)
+    with pytest.raises(ValueError, match="expected one of dp, dp_rlinit"):
+        D.train("ddpm", il_only, SMALL, progress=False)
+
+
+def test_paper_profile_holds_table_one_and_trains_on_the_requested_device(data, sac, monkeypatch):
+    cfg = D.diffusion_config("paper")
+    table_one = (60, 64, 1e-4, 1e-5, 1.0, 0.98)
+    assert (cfg.epochs, cfg.batch_size, cfg.head_lr, cfg.encoder_lr, cfg.lam, cfg.gamma) == table_one
+    assert (cfg.schedule.K, cfg.schedule.inference_steps, cfg.schedule.schedule) == (100, 25, "cosine")
+    assert cfg.clip_sample and cfg.prior_start == "paper" and cfg.k_ratio is None
+    assert D.n_train_steps(cfg, 158_706) == 60 * 2480  # the paper's 158,706 pairs
+    for p in ("ci", "quick", "full"):
+        assert dataclasses.replace(D.diffusion_config(p), epochs=60, max_steps=None) == cfg
+    optimisers = []
+    real = torch.optim.AdamW
+
+    def spy(*args, **kwargs):
+        optimisers.append(args[0])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(torch.optim, "AdamW", spy)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    res = D.train(
+        "drip_rl", data, dataclasses.replace(cfg, max_steps=1), sac=sac, device=device, progress=False
+    )
+    assert next(res.model.parameters()).device.type == device
+    assert [g["lr"] for g in optimisers[0]] == [1e-4, 1e-5]  # head, encoder (Table I)
+    assert len(optimisers) == 2  # + the critics'
+    with pytest.raises(ValueError, match="expected one of ci, quick, full, paper"):
+        D.diffusion_config("huge")
+
+
+def test_config_survives_the_checkpoint_dict():
+    cfg = dataclasses.replace(D.diffusion_config("full"), k_ratio=0.4, encoder=EncoderConfig(latent_dim=64))
+    assert D.DiffusionConfig.from_dict(dataclasses.asdict(cfg)) == cfg
+    with pytest.raises(ValueError, match="unknown fields \\['foo'\\]"):
+        D.DiffusionConfig.from_dict({**dataclasses.asdict(cfg), "foo": 1})
