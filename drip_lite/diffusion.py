@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import copy
 import math
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -703,14 +704,14 @@ def q_value_term(
 @dataclass
 class TrainResult:
     """What :func:`train` returns: the model, the prior it was trained with, the critics (offline RL), the
-    per-step loss history and the settings; :meth:`save` writes the checkpoint."""
+    per-step loss history and ``info`` (seed, steps, pairs, mean sigma_RL, device, seconds); :meth:`save`
+    writes the checkpoint."""
 
     model: DiffusionModel
     prior: RLPrior | None
     critic: Critic | None
     history: dict[str, np.ndarray]
-    seed: int
-    steps: int
+    info: dict[str, Any]
 
     @property
     def method(self) -> str:
@@ -722,9 +723,7 @@ class TrainResult:
 
     def save(self, path: str | Path) -> None:
         """Write the checkpoint (kind = method name), atomically."""
-        save_diffusion_checkpoint(
-            path, self.model, self.prior, self.critic, self.history, self.seed, self.steps
-        )
+        save_diffusion_checkpoint(path, self.model, self.prior, self.critic, self.history, self.info)
 
 
 def _load_sac(sac: str | Path | Mapping[str, Any] | None) -> Mapping[str, Any] | None:
@@ -808,6 +807,7 @@ def train(
     """
     from tqdm import tqdm
 
+    t_start = time.perf_counter()
     spec = method_spec(method)
     config = config or DiffusionConfig()
     if config.prior_start not in PRIOR_STARTS:
@@ -891,7 +891,16 @@ def train(
     model.eval()
     if critic is not None:
         critic.eval()
-    return TrainResult(model, prior, critic, hist, seed, n_steps)
+    info = {
+        "seed": int(seed),
+        "steps": n_steps,
+        "n_pairs": len(data),
+        "sigma_rl_mean": float(data.sigma_rl.mean()),
+        "k_star": int(k_star),
+        "device": str(device),
+        "seconds": round(time.perf_counter() - t_start, 2),
+    }
+    return TrainResult(model, prior, critic, hist, info)
 
 
 def _critic_step(
@@ -1041,11 +1050,10 @@ def save_diffusion_checkpoint(
     prior: RLPrior | None = None,
     critic: Critic | None = None,
     history: Mapping[str, np.ndarray] | None = None,
-    seed: int | None = None,
-    steps: int | None = None,
+    info: Mapping[str, Any] | None = None,
 ) -> None:
     """Write ``path`` (kind = the method name) with the config, the encoder config, f_phi, eps_theta, k*, the
-    embedded SAC prior, the critics (offline RL) and the loss history; atomically."""
+    embedded SAC prior, the critics (offline RL), the loss history and the run's ``info``; atomically."""
     save_checkpoint(
         path,
         model.method,
@@ -1058,8 +1066,7 @@ def save_diffusion_checkpoint(
             "prior": prior.state() if prior is not None else None,
             "critic": critic.state_dict() if critic is not None else None,
             "history": {k: np.asarray(v) for k, v in (history or {}).items()},
-            "seed": seed,
-            "steps": steps,
+            "info": dict(info or {}),
         },
     )
 
@@ -1126,3 +1133,44 @@ def untrained(
         load_state_checked(model.encoder, sac["encoder"], "SAC encoder")
     prior = RLPrior.from_state(sac) if sac is not None else None
     return model.eval(), prior
+
+
+# --------------------------------------------------------------------------------------------
+# Plumbing for the pipeline: file names, reuse, the dataset file
+# --------------------------------------------------------------------------------------------
+def checkpoint_name(method: str, k_ratio: float | None = None, seed: int = 0) -> str:
+    """File name of a method's checkpoint under ``data/checkpoints/``: ``drip_il.pt``; a k*/K sweep run that
+    retrains (``k_ratio`` set) ``drip_il_k0.1.pt``; training seeds beyond 0 ``drip_il_s1.pt``."""
+    method_spec(method)
+    name = method if k_ratio is None else f"{method}_k{k_ratio:g}"
+    return f"{name}.pt" if seed == 0 else f"{name}_s{seed}.pt"
+
+
+def checkpoint_is_current(
+    path: str | Path, method: str, config: DiffusionConfig, seed: int = 0, n_pairs: int | None = None
+) -> bool:
+    """Whether ``path`` holds ``method`` trained with exactly ``config`` and ``seed`` (and, if given, on a
+    dataset of ``n_pairs`` pairs): the pipeline reuses such a file and retrains when anything changed."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        ck = load_checkpoint(path)
+    except ValueError:
+        return False
+    info = ck.get("info", {})
+    return (
+        ck["kind"] == method
+        and ck.get("config") == asdict(config)
+        and info.get("seed") == seed
+        and (n_pairs is None or info.get("n_pairs") == n_pairs)
+    )
+
+
+def load_transitions(path: str | Path) -> TransitionData:
+    """The rollout dataset from an ``.npz`` with the flat keys of :meth:`TransitionData.from_arrays`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
+    with np.load(path) as f:
+        return TransitionData.from_arrays({k: f[k] for k in f.files})

@@ -80,7 +80,7 @@ def test_every_method_trains_a_few_steps_and_plans_a_batch(method, data, sac):
     fresh = D.DiffusionModel(method, SMALL, EncoderConfig(), 20).head  # same seed, same initial weights
     before = {k: p.detach().clone() for k, p in fresh.named_parameters()}
     res = D.train(method, data, SMALL, sac=sac, seed=0, progress=False)
-    assert res.steps == 3
+    assert res.info["steps"] == 3 and res.info["n_pairs"] == len(data)
     assert np.isfinite(res.history["loss_dp"]).all()
     if D.METHODS[method].offline_rl:
         assert np.isfinite(res.history["loss_q"]).all() and np.isfinite(res.history["loss_critic"]).all()
@@ -324,6 +324,20 @@ def test_loading_as_another_method_or_encoder_shape_is_refused_naming_both(tmp_p
         D.load_diffusion_policy(tmp_path / "bad.pt")
 
 
+def test_a_checkpoint_is_current_only_for_its_method_config_seed_and_data(tmp_path, data, sac):
+    path = tmp_path / D.checkpoint_name("drip_il")
+    D.train("drip_il", data, SMALL, sac=sac, seed=0, progress=False).save(path)
+    assert D.checkpoint_is_current(path, "drip_il", SMALL, seed=0, n_pairs=len(data))
+    assert not D.checkpoint_is_current(path, "prior_init_only", SMALL)
+    assert not D.checkpoint_is_current(path, "drip_il", dataclasses.replace(SMALL, k_ratio=0.4))
+    assert not D.checkpoint_is_current(path, "drip_il", SMALL, seed=1)
+    assert not D.checkpoint_is_current(path, "drip_il", SMALL, n_pairs=len(data) + 1)
+    assert not D.checkpoint_is_current(tmp_path / "missing.pt", "drip_il", SMALL)
+    assert D.checkpoint_name("drip_rl", k_ratio=0.1, seed=2) == "drip_rl_k0.1_s2.pt"
+    with pytest.raises(ValueError, match="expected one of"):
+        D.checkpoint_name("drip")
+
+
 def test_training_refuses_a_sac_encoder_of_another_shape_than_the_config(data, sac):
     cfg = dataclasses.replace(SMALL, encoder=EncoderConfig(latent_dim=64))
     with pytest.raises(ValueError, match="latent_dim=64.*latent_dim=128"):
@@ -337,7 +351,7 @@ def test_dataset_from_flat_arrays_matches_and_bad_fields_are_refused(tmp_path, d
         action=data.action, mu_rl=data.mu_rl, sigma_rl=data.sigma_rl, reward=data.reward, done=data.done
     )
     np.savez(tmp_path / "d.npz", **flat)
-    again = D.TransitionData.from_arrays(np.load(tmp_path / "d.npz"))
+    again = D.load_transitions(tmp_path / "d.npz")
     assert len(again) == len(data) and again.has_transitions
     np.testing.assert_array_equal(again.obs["bev"], data.obs["bev"])
     with pytest.raises(ValueError, match="lack \\['mu_rl'\\]"):
