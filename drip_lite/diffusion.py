@@ -248,8 +248,9 @@ def alpha_bars_of(schedule: DiffusionScheduleConfig) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 def k_from_ratio(k_ratio: float, K: int) -> int:
     """k* = k_ratio * K, which must be an integer step in 1..K (0.2 x 100 = 20)."""
-    k = round(float(k_ratio) * K)
-    if not (np.isfinite(k_ratio) and 1 <= k <= K and abs(k - float(k_ratio) * K) < 1e-6):
+    x = float(k_ratio) * K
+    k = round(x) if np.isfinite(x) else 0
+    if not (1 <= k <= K and abs(k - x) < 1e-6):
         raise ValueError(
             f"k_ratio is {k_ratio!r}; expected k*/K with k* = k_ratio * {K} an integer in 1..{K}"
         )

@@ -92,6 +92,29 @@ def test_every_method_trains_a_few_steps_and_plans_a_batch(method, data, sac):
     assert actions.shape == (5, 2) and np.isfinite(actions).all() and np.abs(actions).max() <= 1.0
 
 
+@pytest.mark.parametrize("method", ["dp", "drip_il"])
+def test_a_few_hundred_steps_learn_an_action_that_depends_on_the_observation(method):
+    """Alg. 1 then Alg. 2 end to end on a task with a known answer: a^(0) = 0.8 tanh(target[:2]), the prior's
+    moments are the (random) SAC prior's at o, as in the rollouts. The refined actions of held-out
+    observations must land at least twice as close to a^(0) as the prior's mean (a small lidar + target
+    encoder and lr 1e-3 keep it to seconds)."""
+    enc = EncoderConfig(use_bev=False, latent_dim=32)
+    sac = fake_sac(config=enc)
+    prior = D.RLPrior.from_state(sac)
+
+    def task(n, seed):
+        obs = random_obs(n, np.random.default_rng(seed))
+        mu, sigma = (x.numpy() for x in prior.moments(obs_to_tensor(obs)))
+        return D.TransitionData(obs=obs, action=0.8 * np.tanh(obs["target"][:, :2]), mu_rl=mu, sigma_rl=sigma)
+
+    train_set, held_out = task(2048, 0), task(256, 1)
+    cfg = D.DiffusionConfig(epochs=100, max_steps=400, hidden=64, head_lr=1e-3, encoder_lr=1e-3)
+    policy = D.train(method, train_set, cfg, sac=sac, seed=0, progress=False).policy()
+    error = np.abs(policy.act(held_out.obs, np.random.default_rng(0)) - held_out.action).mean()
+    prior_error = np.abs(held_out.mu_rl - held_out.action).mean()
+    assert error < 0.5 * prior_error
+
+
 def test_rl_init_encoder_starts_from_sac_and_dp_from_scratch(data, sac):
     frozen = dataclasses.replace(SMALL, encoder_lr=0.0, max_steps=1)
     rl = D.train("dp_rlinit", data, frozen, sac=sac, progress=False).model.encoder.state_dict()
@@ -157,8 +180,9 @@ def test_k_ratio_sets_k_star_and_an_off_grid_start_continues_on_the_grid():
     np.testing.assert_array_equal(D.inference_grid(100, 25), np.arange(100, -1, -4))
     with pytest.raises(ValueError, match="k_ratio is 0.123"):
         D.k_from_ratio(0.123, 100)
-    with pytest.raises(ValueError, match="k_ratio"):
-        D.k_from_ratio(0.0, 100)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="k_ratio"):
+            D.k_from_ratio(bad, 100)
 
 
 # ---------------------------------------------------------------- Alg. 2: the chain and its starts
