@@ -158,3 +158,23 @@ def test_summarize_overall_is_the_mean_over_scenes(scenes):
     res = run_episodes(RandomPolicy(), scenes, trials=2, seed=1)
     doc = summarize(res, scenes, "random", 2, 1)
     assert doc["success_rate"]["overall"] == pytest.approx(res["success"].mean())
+
+
+def test_action_feasibility_is_inf_for_a_colliding_action_and_finite_for_a_free_one():
+    from drip_lite.evaluate import action_feasibility
+    from drip_lite.scenes import Scene, aabb
+
+    wall = aabb(5.5, 10.0, 6.5, 30.0)  # a wall ~0.5 m behind the car's rear bumper
+    scene = Scene(
+        kind="bay",
+        level="normal",
+        start=np.array([8.0, 20.0, 0.0]),
+        goal=np.array([30.0, 2.0, np.pi / 2]),
+        slot=aabb(28.5, 0.0, 31.5, 6.0),
+        obstacles=wall[None],
+        bounds=np.array([0.0, 0.0, 40.0, 40.0]),
+    )
+    remaining, post = action_feasibility(scene, scene.start, np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]]))
+    assert np.isinf(remaining[1])  # reverses into the wall
+    assert np.isfinite(remaining[2]) and remaining[2] > 0
+    np.testing.assert_allclose(post[2], scene.start)  # the zero action stays put
