@@ -107,6 +107,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             seed=args.seed,
             k_ratio=args.k_ratio,
             json_out=args.json,
+            grid=args.grid,
         )
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite evaluate: {e}", file=sys.stderr)
@@ -190,6 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--json", default=None, help="write the result document here")
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K for the diffusion methods")
+    p.add_argument(
+        "--grid",
+        type=_existing_file,
+        default=None,
+        help="evaluate on the scene of an occupancy-grid file (data/grids/NAME.json) instead of --scenes",
+    )
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("collect", help="successful rollouts of the SAC prior (the diffusion dataset)")

@@ -292,11 +292,13 @@ def evaluate_policy(
     k_ratio: float | None = None,
     json_out: str | None = None,
     progress: bool = True,
+    grid: str | None = None,
     **policy_kwargs,
 ) -> dict:
     """The ``evaluate`` command: load ``policy`` (:func:`load_policy`), run every scene of
-    ``scenes_file`` x ``trials``, time the policy at batch 1, and return (and write to ``json_out``) the
-    result document."""
+    ``scenes_file`` x ``trials`` (or, with ``grid``, the one scene built from that occupancy-grid file by
+    :func:`drip_lite.grids.load_grid`), time the policy at batch 1, and return (and write to
+    ``json_out``) the result document."""
     from drip_lite.scenes import load_scenes
 
     if k_ratio is not None:
@@ -304,7 +306,12 @@ def evaluate_policy(
             raise ValueError(f"--k-ratio is {k_ratio!r}; expected a fraction in (0, 1]")
         policy_kwargs["k_ratio"] = k_ratio
     pol = load_policy(policy, **policy_kwargs)
-    scenes = load_scenes(scenes_file)
+    if grid is not None:
+        from drip_lite.grids import load_grid
+
+        scenes, scenes_file = [load_grid(grid).scene], grid
+    else:
+        scenes = load_scenes(scenes_file)
     res = run_episodes(pol, scenes, trials=trials, seed=seed, progress=progress)
     method = getattr(pol, "name", str(policy))
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
