@@ -114,6 +114,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return 2
     sr, ci = doc["success_rate"], doc["ci95"]
     for lvl in ("normal", "medium", "hard", "overall"):
+        if sr[lvl] != sr[lvl]:  # nan: no scene of this level in the set
+            print(f"  {lvl:8s}      –")
+            continue
         print(f"  {lvl:8s} {sr[lvl]:6.1%}   95% CI [{ci[lvl][0]:.1%}, {ci[lvl][1]:.1%}]")
     print(
         f"  path length avg {doc['path_length']['avg']:.2f} m, steps avg {doc['steps']['avg']:.1f}, "
