@@ -129,7 +129,7 @@ def _ours(args, budget_s, val, table) -> None:
         max_wall_s=budget_s,
         total_env_steps=10**9,
         seed=args.seed,
-        eval_every_s=1e9,
+        eval_every_s=300.0,  # the same validation curve as the other runs
     )
     t0 = time.perf_counter()
     payload = train(cfg, "build/ablations/sac_plain.pt", progress=False)

@@ -48,7 +48,14 @@ from numba import njit
 
 from drip_lite import geometry, reeds_shepp
 from drip_lite.scenes import Scene, generate_scenes, load_scenes, scene_arrays
-from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, point_travel_per_metre, substeps_for, wrap_angle
+from drip_lite.vehicle import (
+    PAPER_SUV,
+    Vehicle,
+    point_travel_per_metre,
+    step_poses,
+    substeps_for,
+    wrap_angle,
+)
 
 DEFAULT_SCENES = Path(__file__).resolve().parent.parent / "data" / "scenes" / "train.json"
 TERMINATIONS: tuple[str, ...] = ("running", "success", "collision", "out_of_bounds", "timeout")
@@ -568,8 +575,12 @@ class ParkingCore:
         idx = self.scene
         goal = self.scene_goal[idx]
         # 2. drive the arc, checking sub-poses
-        n_sub = int(substeps_for(step_length, steer, v, c.substep_travel).max())
-        sub = arc_poses(self.pose, step_length, steer, v, n_sub)  # (N, n_sub, 3)
+        # each row's sub-poses at its own spacing (rows with fewer sub-steps repeat their end pose), so an
+        # episode's collision checks do not depend on which other episodes share the batch
+        n_row = substeps_for(step_length, steer, v, c.substep_travel)  # (N,)
+        n_sub = int(n_row.max())
+        frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, n_sub)
+        sub = step_poses(self.pose[:, None, :], step_length[:, None] * frac, steer[:, None], v)
         oob = poses_outside_bounds(sub, v, self.scene_bounds[idx], c.geometry_kernel)
         hit = poses_hit(sub, v, self.scene_obstacles[idx], self.scene_mask[idx], c.geometry_kernel)
         bad = oob | hit
@@ -578,7 +589,7 @@ class ParkingCore:
         rows = self._rows
         self.pose = sub[rows, first]
         self.pose[:, 2] = wrap_angle(self.pose[:, 2])
-        self.path_length += np.abs(step_length) * (first + 1) / n_sub
+        self.path_length += np.abs(step_length) * frac[rows, first]
         direction = np.sign(step_length).astype(np.int64) * (np.abs(step_length) > 1e-9)
         self.gear_shifts += (direction != 0) & (self.last_dir != 0) & (direction != self.last_dir)
         self.last_dir = np.where(direction != 0, direction, self.last_dir)

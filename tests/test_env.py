@@ -634,3 +634,21 @@ def test_bad_bev_supersample_is_refused(scenes):
     for s in (0, 2.0, True):
         with pytest.raises(ValueError, match="bev_supersample"):
             ParkingEnv(scenes=scenes, config=EnvConfig(bev_supersample=s))
+
+
+def test_an_episode_does_not_depend_on_the_other_episodes_in_its_batch(scenes):
+    # a row's sub-step spacing is its own: a neighbour with a long full-lock step must not refine it
+    rng = np.random.default_rng(5)
+    acts = rng.uniform(-1, 1, size=(30, 2)) * np.array([1.0, 0.3])  # gentle steering for row 0
+    alone = ParkingCore(scenes, 1)
+    pair = ParkingCore(scenes, 2)
+    alone.reset(np.array([0]), np.array([3]))
+    pair.reset(np.array([0, 1]), np.array([3, 7]))
+    for a in acts:
+        alone.step(a[None])
+        pair.step(np.array([a, [1.0, 1.0]]))  # row 1: full step at full lock (most sub-steps)
+        if alone.status[0] != RUNNING:
+            break
+        pair.reset(np.array([1]), np.array([7])) if pair.status[1] != RUNNING else None
+    np.testing.assert_array_equal(pair.pose[0], alone.pose[0])
+    assert pair.path_length[0] == alone.path_length[0] and pair.status[0] == alone.status[0]
