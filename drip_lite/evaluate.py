@@ -316,6 +316,13 @@ def evaluate_policy(
     method = getattr(pol, "name", str(policy))
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
     doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
+    if getattr(pol, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
+        secs = np.array(list(pol.plan_seconds.values()))
+        doc["plan_seconds"] = {
+            "median": float(np.median(secs)),
+            "max": float(secs.max()),
+            "scenes": len(secs),
+        }
     if json_out:
         write_json(doc, json_out)
     return doc
