@@ -7,8 +7,9 @@ What is timed is ``policy.act(obs, rng)`` of :class:`drip_lite.diffusion.Diffusi
 harness's call: numpy observation in, numpy actions out) on one start observation of a generated scene; the
 env step is not included. Weights are untrained unless ``--sac`` names a SAC checkpoint (the prior); timing
 depends on the network shapes and the number of network evaluations, not on the weights. The policies are
-timed round-robin (one call of each in turn, ``rounds`` x ``calls`` times) so that load from other processes
-falls on all of them alike; the figure is the median. The RL prior row (one pass of the SAC encoder + actor
+timed round-robin (one call of each in turn, in a fresh random order each turn, ``rounds`` x ``calls`` times)
+so that load from other processes falls on all of them alike; the figures are medians, of wall-clock time and
+of the thread's CPU time. The RL prior row (one pass of the SAC encoder + actor
 and a Gaussian draw) is the cost floor every prior-started method pays on top of its chain.
 """
 
@@ -92,9 +93,12 @@ def main() -> None:
     for p in policies.values():  # warm-up
         for _ in range(5):
             p.act(obs, rng)
+    names = list(policies)
+    order_rng = np.random.default_rng(1)
     for _ in range(args.rounds):
         for _ in range(args.calls):
-            for name, p in policies.items():
+            for name in order_rng.permutation(names):  # a fresh order each turn: no policy always goes first
+                p = policies[name]
                 t0, c0 = time.perf_counter(), time.thread_time()
                 p.act(obs, rng)
                 times[name].append(time.perf_counter() - t0)
@@ -105,12 +109,15 @@ def main() -> None:
     n = args.rounds * args.calls
     print(f"diffusion inference per planning step, batch 1, 1 CPU thread, median of {n} calls (round-robin)")
     print(f"  load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    head = f"{'method':<26} {'ms/step':>8} {'cpu ms':>7} {'x DP':>6} {'eps_theta calls':>16} {'encoders':>9}"
+    head = (
+        f"{'method':<26} {'ms/step':>8} {'x DP':>6} {'cpu ms':>7} {'x DP':>6} {'eps_theta calls':>16} "
+        f"{'encoders':>9}"
+    )
     print("  " + head)
     for name, p in policies.items():
         print(
-            f"  {name:<26} {ms[name]:8.3f} {cpu_ms[name]:7.3f} {ms[name] / ms['dp']:6.2f} "
-            f"{p.n_network_evals:>16d} {p.n_encoder_evals:>9d}"
+            f"  {name:<26} {ms[name]:8.3f} {ms[name] / ms['dp']:6.2f} {cpu_ms[name]:7.3f} "
+            f"{cpu_ms[name] / cpu_ms['dp']:6.2f} {p.n_network_evals:>16d} {p.n_encoder_evals:>9d}"
         )
     print("  (ms/step: wall clock; cpu ms: this thread's CPU time, not inflated by waiting for a busy core)")
     drip, dp = policies["drip_il"], policies["dp"]

@@ -421,6 +421,37 @@ class EpsHead(nn.Module):
         return self.net(torch.cat([a_k, t_emb.expand(a_k.shape[0], -1), h], dim=-1))
 
 
+class ConditionedEps:
+    """eps_theta for inference chains, the same function as :meth:`EpsHead.forward` (a test compares them)
+    with the work that does not change along a chain done once: the first layer's input is [a^(k), t_k, h],
+    so its h term W_h h + b is computed once per observation (:meth:`bind`) and its k term W_t t_k once per
+    grid step (here), and each step runs plain ``F.linear`` / ``F.mish`` calls (half the time of the module
+    call at batch 1 on a CPU). Inference only: the weights are read when this object is made."""
+
+    def __init__(self, head: EpsHead, ks: Sequence[int]):
+        first = head.net[0]
+        t_dim = head.time[-1].out_features
+        self.w_a = first.weight[:, :ACTION_DIM].detach()
+        self.w_h = first.weight[:, ACTION_DIM + t_dim :].detach()
+        self.b = first.bias.detach()
+        self.layers = [(m.weight.detach(), m.bias.detach()) for m in head.net[2::2]]
+        with torch.inference_mode():
+            kt = torch.as_tensor(np.asarray(ks), dtype=torch.long, device=first.weight.device)
+            t_terms = F.linear(head.embed(kt), first.weight[:, ACTION_DIM : ACTION_DIM + t_dim])
+        self.t_terms = {int(k): t_terms[i : i + 1].clone() for i, k in enumerate(ks)}
+
+    def bind(self, h: torch.Tensor) -> torch.Tensor:
+        """W_h h + b: the first layer's observation term for a batch of latents h (B, latent)."""
+        return F.linear(h, self.w_h, self.b)
+
+    def __call__(self, a_k: torch.Tensor, k: int, base: torch.Tensor) -> torch.Tensor:
+        """eps_theta(a^(k), k, h) with ``base`` = :meth:`bind` (h); ``k`` one of the grid's steps."""
+        x = F.mish(F.linear(a_k, self.w_a) + base + self.t_terms[k])
+        for w, b in self.layers[:-1]:
+            x = F.mish(F.linear(x, w, b))
+        return F.linear(x, *self.layers[-1])
+
+
 class DiffusionModel(nn.Module):
     """f_phi + eps_theta of one method, with its schedule, k* and the training table of Alg. 1.
 
@@ -1005,10 +1036,7 @@ class DiffusionPolicy(BasePolicy):
         )
         self.steps = chain_steps(self.timesteps, model.alpha_bars)
         self.name = self.method if k_ratio is None else f"{self.method}@{k_ratio:g}"
-        with torch.inference_mode():  # the time features depend on k only: one per grid step
-            ks = torch.as_tensor(self.timesteps[:-1], dtype=torch.long, device=self.device)
-            feats = model.head.embed(ks)
-        self._t_emb = {int(k): feats[i : i + 1].clone() for i, k in enumerate(self.timesteps[:-1])}
+        self.eps = ConditionedEps(model.head, self.timesteps[:-1])
 
     @property
     def n_network_evals(self) -> int:
@@ -1035,10 +1063,9 @@ class DiffusionPolicy(BasePolicy):
         start = chain_start(
             z, self.start_from_prior, mu, sigma, self.k_start, self.model.alpha_bars, self.prior_start
         )
-        h = self.model.encoder(o)
-        head, t_emb = self.model.head, self._t_emb
+        base = self.eps.bind(self.model.encoder(o))
         final, chain = ddim_chain(
-            lambda a, k: head(a, t_emb[k], h), start, self.steps, self.clip, return_chain=True
+            lambda a, k: self.eps(a, k, base), start, self.steps, self.clip, return_chain=True
         )
         if return_chain:
             return start.cpu().numpy().astype(np.float64), [c.cpu().numpy().astype(np.float64) for c in chain]

@@ -186,14 +186,24 @@ def test_k_ratio_sets_k_star_and_an_off_grid_start_continues_on_the_grid():
 
 
 # ---------------------------------------------------------------- Alg. 2: the chain and its starts
-def count_head_calls(policy: D.DiffusionPolicy, obs, rng) -> list[torch.Tensor]:
-    """Run one planning step and return the time features eps_theta was called with, in order."""
-    calls: list[torch.Tensor] = []
-    hook = policy.model.head.register_forward_pre_hook(lambda mod, args: calls.append(args[1].clone()))
+def record_eps_calls(policy: D.DiffusionPolicy, obs, rng) -> list[int]:
+    """Run one planning step and return the steps k at which eps_theta was called, in order."""
+    calls: list[int] = []
+    real = policy.eps
+
+    class Counting:
+        def bind(self, h):
+            return real.bind(h)
+
+        def __call__(self, a, k, base):
+            calls.append(k)
+            return real(a, k, base)
+
+    policy.eps = Counting()
     try:
         policy.act(obs, rng)
     finally:
-        hook.remove()
+        policy.eps = real
     return calls
 
 
@@ -211,11 +221,21 @@ def test_the_chain_calls_eps_theta_exactly_as_often_as_its_grid_says(method, k_r
     model, prior = D.untrained(method, sac, dataclasses.replace(SMALL), k_star=20)
     policy = D.DiffusionPolicy(model, prior, k_ratio=k_ratio)
     np.testing.assert_array_equal(policy.timesteps, grid)
-    calls = count_head_calls(policy, first_obs(data, 3), np.random.default_rng(0))
-    assert len(calls) == policy.n_network_evals == len(grid) - 1
-    with torch.no_grad():  # ... at the grid's steps, in order
-        for t_emb, k in zip(calls, grid[:-1], strict=True):
-            torch.testing.assert_close(t_emb, model.head.embed(torch.tensor([k])))
+    calls = record_eps_calls(policy, first_obs(data, 3), np.random.default_rng(0))
+    assert calls == grid[:-1]  # one call per grid step, at the grid's steps, in order
+    assert policy.n_network_evals == len(grid) - 1
+
+
+def test_the_inference_eps_is_the_heads_forward(data, sac):
+    model, _ = D.untrained("dp", sac, SMALL)
+    grid = D.inference_grid(100, 25)
+    fast = D.ConditionedEps(model.head, grid[:-1])
+    with torch.no_grad():
+        h = model.encoder(data.batch(np.arange(7))["obs"])
+        a = torch.randn(7, 2)
+        base = fast.bind(h)
+        for k in grid[:-1]:
+            torch.testing.assert_close(fast(a, int(k), base), model.eps(a, int(k), h), rtol=1e-5, atol=1e-6)
 
 
 def test_ddim_chain_is_the_schedules_ddim_update_and_clips_a0_hat_when_asked():
