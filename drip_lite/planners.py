@@ -7,10 +7,15 @@ collision test, expansion and success rule that score every policy.
 
 from __future__ import annotations
 
+import heapq
+import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+import shapely
+from numba import njit
 
 from drip_lite import reeds_shepp
 from drip_lite.env import (
@@ -47,7 +52,7 @@ def search_plan(
     chunks included) and its ``actions`` (K, 2) in [-1, 1]^2: replayed through a fresh
     :class:`ParkingCore` on the scene, the K-th action ends the episode by the env's own expansion (or
     the success rule) with the same steps and final pose (tests/test_planners.py). A failed search
-    returns no actions.
+    returns no actions. ``expansions``: the nodes whose children were stepped.
     """
     config = config or EnvConfig()
     rng = np.random.default_rng(seed)
@@ -66,8 +71,10 @@ def search_plan(
     }
     seen: set = set()
     goal = scene.goal
+    expansions = 0  # nodes whose children were stepped
     while len(nodes["pose"]):
         k = len(nodes["pose"])
+        expansions += k
         n = k * A
         core.reset(np.arange(core.n), np.zeros(core.n, dtype=np.int64))
         rep = np.repeat(np.arange(k), A)
@@ -95,6 +102,7 @@ def search_plan(
                 "gear_shifts": int(core.gear_shifts[i]),
                 "trajectory": np.array(trail),
                 "actions": np.array(nodes["acts"][rep[i]] + [actions[i % A]]).reshape(-1, 2),
+                "expansions": expansions,
             }
         alive = np.flatnonzero(status == RUNNING)
         keys = np.stack(
@@ -135,6 +143,365 @@ def search_plan(
         "gear_shifts": -1,
         "trajectory": np.array(nodes["trail"][0]) if len(nodes["pose"]) else scene.start[None],
         "actions": np.zeros((0, 2)),
+        "expansions": expansions,
+    }
+
+
+# ------------------------------------------------------------------------------------------- Hybrid A*
+
+
+@dataclass(frozen=True)
+class HybridAStarConfig:
+    """Hybrid A* (Dolgov, Thrun, Montemerlo & Diebel 2010, "Path planning for autonomous vehicles in
+    unknown semi-structured environments"), fitted to the env: every number of the search in one place.
+
+    A node is a continuous pose; the search keeps at most one open node per cell of a grid over
+    (x, y, theta) (Dolgov's "hybrid" state), ranks nodes by f = g + w h and expands a node by the env's
+    own interaction step with each motion primitive (so a plan is a list of actions the env replays).
+    The cost g of a primitive of signed length s [m] is |s| (times ``reverse_cost`` when s < 0)
+    + ``gear_change_cost`` when it reverses the direction of travel + ``steer_cost`` * |a_1| |s| +
+    ``step_cost`` (every interaction step spends one of the episode's 50). The expansion's path joins
+    the plan at its Reeds-Shepp length.
+
+    Choices where Dolgov et al. leave freedom were made on data/scenes/val.json (24 scenes, every 6th
+    from index 1, on a machine shared with a training run, at most 5 s per scene; solved normal /
+    medium / hard): w = 1 with expansion from popped nodes 6/7, 2/10, 0/7; w = 2 7/7, 5/10, 1/7;
+    w = 5 7/7, 9/10, 2/7; expansion from the children at w = 5 6/7, 10/10, 1/7 and at w = 10 6/7,
+    10/10, 4/7 (the defaults). Grid 0.5 m x 10 deg at w = 2 was no better (6/7, 5/10, 1/7), 0.5 m x
+    15 deg worse (3/7, 2/10, 0/7): coarse cells close the narrow passages of the tight slots.
+    """
+
+    xy_resolution: float = 0.3
+    """cell size in x and y [m] of the closed / open grid"""
+    yaw_resolution: float = math.radians(7.5)
+    """cell size in heading [rad]"""
+    step_fractions: tuple[float, ...] = (1.0, 0.4)
+    """primitive lengths as fractions of s_max = EnvConfig.max_step_length (1.25 m and 0.5 m)"""
+    n_steer: int = 5
+    """steering commands evenly spread over [-1, 1] (both locks and straight ahead included)"""
+    reverse_cost: float = 1.2
+    """multiplies the length of a reverse primitive (Dolgov: reversing costs more)"""
+    gear_change_cost: float = 2.0
+    """added per change of travel direction [m-equivalent]"""
+    steer_cost: float = 0.05
+    """added per metre driven at full lock, proportionally to |a_1| [m-equivalent per m]"""
+    step_cost: float = 0.5
+    """added per interaction step [m-equivalent]; with it a path of length l costs at least
+    l (1 + step_cost / s_max), which scales the heuristic below and keeps it admissible"""
+    heuristic_weight: float = 10.0
+    """w of f = g + w h on top of that admissible scaling (1 = A*; > 1 = weighted A*, fewer nodes; 10
+    makes the search nearly greedy in h, g breaking ties). See the class docstring for the choice."""
+    holonomic: bool = True
+    """use max(Reeds-Shepp length, holonomic-with-obstacles distance) as heuristic; False = RS only"""
+    holonomic_resolution: float = 0.25
+    """cell size [m] of the 2-D grid of the holonomic-with-obstacles distance"""
+    expand_children: bool = True
+    """try the analytic expansion from every stepped child (inside its core.step, as search_plan does
+    and as the env does after every step) instead of only from each popped node (Dolgov); either way
+    every pose of a returned plan had it tried, as the env will when it replays the plan. From the
+    children it costs ~3 ms per node instead of ~1.5 ms (20 expansions batched against one) but the
+    search needs fewer nodes"""
+    batched: bool = True
+    """step a node's children as rows of one ParkingCore.step (True) or one core.step each (False,
+    the per-node variant that benchmarks/planners.py puts beside it)"""
+    max_expansions: int = 20_000
+    """budget: node expansions per scene"""
+    max_seconds: float = 30.0
+    """budget: wall-clock seconds per scene (checked before each expansion)"""
+
+
+PAPER_LIKE_BUDGET = HybridAStarConfig(max_expansions=150, max_seconds=0.5)
+"""A time-limited Hybrid A*: 0.5 s per scene (a real-time planner's budget; Dolgov et al. report
+50-300 ms per plan in C++ on the car) and at most 150 node expansions, about what 0.5 s allows on an
+unloaded core at ~3 ms per expansion, so that the limit does not depend on the machine's load where
+the node count binds first. Chosen before looking at the test set and not tuned to the paper's HA*
+row; the paper's weak hard row suggests a limit of this kind but does not state its own."""
+
+GENEROUS_BUDGET = HybridAStarConfig(max_expansions=5_000, max_seconds=60.0)
+"""A generous budget for the upper HA* row and the solvability witnesses: 5 000 node expansions
+(100 000 collision-checked interaction steps, each with the analytic expansion tried; ~15 s on an
+unloaded core) or 60 s per scene. benchmarks/witnesses.py drops the seconds limit, so that a
+witness does not depend on the machine's load."""
+
+
+def holonomic_distance_grid(
+    scene: Scene, resolution: float = 0.25, vehicle: Vehicle = PAPER_SUV
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dolgov's holonomic-with-obstacles heuristic: the shortest 8-connected grid distance [m] from each
+    cell to the goal's rear-axle position, for a point robot that must stay ``r`` = min(width / 2,
+    rear_overhang) clear of obstacles and map edge (the rear-axle centre of any collision-free pose
+    is). A cell is blocked when its centre is closer than r - resolution / sqrt(2) (so the cell nearest
+    to any collision-free rear axle is free, and the cells a collision-free motion passes form an
+    8-connected free chain). Returns (distance (H, W) [m], inf = unreachable, origin (2,) of cell
+    [0, 0]'s centre [m]). Cell (i, j) has centre origin + resolution * (j, i)."""
+    x0, y0, x1, y1 = (float(b) for b in scene.bounds)
+    xs = np.arange(x0 + resolution / 2, x1, resolution)
+    ys = np.arange(y0 + resolution / 2, y1, resolution)
+    gx, gy = np.meshgrid(xs, ys)  # (H, W) cell centres [m]
+    clear = min(vehicle.width / 2, vehicle.rear_overhang) - resolution / math.sqrt(2)  # [m]
+    edge = np.minimum.reduce([gx - x0, x1 - gx, gy - y0, y1 - gy])  # [m] to the map edge
+    free = edge >= clear
+    if len(scene.obstacles):
+        obstacles = shapely.union_all(shapely.polygons(scene.obstacles))
+        free &= shapely.distance(shapely.points(gx, gy), obstacles) >= clear
+    gi = int(np.clip(round((scene.goal[1] - ys[0]) / resolution), 0, len(ys) - 1))
+    gj = int(np.clip(round((scene.goal[0] - xs[0]) / resolution), 0, len(xs) - 1))
+    return _k_grid_dijkstra(free, gi, gj, resolution), np.array([xs[0], ys[0]])
+
+
+@njit(cache=True)
+def _k_grid_dijkstra(free, gi, gj, resolution):
+    """8-connected Dijkstra over the free cells (H, W) from cell (gi, gj); distances [m] (inf = not
+    reached). Heap entries (distance, i, j)."""
+    H, W = free.shape
+    dist = np.full((H, W), np.inf)
+    if not free[gi, gj]:
+        return dist
+    dist[gi, gj] = 0.0
+    heap = [(0.0, gi, gj)]
+    diag = resolution * math.sqrt(2.0)
+    while heap:
+        d, i, j = heapq.heappop(heap)
+        if d > dist[i, j]:
+            continue
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                ni, nj = i + di, j + dj
+                if (di == 0 and dj == 0) or ni < 0 or nj < 0 or ni >= H or nj >= W or not free[ni, nj]:
+                    continue
+                nd = d + (diag if di != 0 and dj != 0 else resolution)
+                if nd < dist[ni, nj]:
+                    dist[ni, nj] = nd
+                    heapq.heappush(heap, (nd, ni, nj))
+    return dist
+
+
+def hybrid_astar_plan(
+    scene: Scene,
+    budget: HybridAStarConfig = GENEROUS_BUDGET,
+    vehicle: Vehicle = PAPER_SUV,
+    config: EnvConfig | None = None,
+) -> dict:
+    """Hybrid A* (Dolgov et al. 2010; :class:`HybridAStarConfig`) over the env's own interaction steps.
+
+    Each popped node is expanded by all primitives (forward / reverse x ``n_steer`` steering commands x
+    ``step_fractions`` of s_max) at once: the core's rows are set to the node and stepped together
+    (``budget.batched``), which checks every child's arc for collision and map edge and, with
+    ``budget.expand_children`` (default), tries the env's analytic expansion (Reeds-Shepp paths to the
+    goal through the env's collision check) from every child exactly as a rollout would; without it,
+    the expansion is tried from each popped node (Dolgov). The search ends at the first pose that
+    parks (by the expansion or the env's success rule). The heuristic is
+    h = (1 + step_cost / s_max) * max(RS length ignoring obstacles, holonomic-with-obstacles distance
+    (:func:`holonomic_distance_grid`, scaled down by the 8-connected grid's worst overestimate 1.0824
+    and one cell diagonal so that it stays a lower bound)); a child is dropped when even h's lower
+    bound on the remaining steps, ceil(max(...) / s_max), no longer fits in the 50-step episode (a
+    bound for plans that end by the expansion, which parks exactly on the goal; one that would end by
+    the success rule's 0.25 m / 0.1 rad tolerance a little earlier is not counted on).
+
+    Returns the keys of :func:`search_plan` (success, steps, path_length, gear_shifts, trajectory,
+    actions) and: ``expansions`` (nodes expanded), ``generated`` (children stepped), ``seconds`` (wall
+    clock), ``stop`` ('found' | 'exhausted' | 'max_expansions' | 'max_seconds'), ``expanded_poses``
+    (E, 3) the poses of the expanded nodes in order (for drawing the search), and ``time`` [s] split
+    into 'step' (the env step: arcs, collision checks, success rule), 'expansion' (its analytic
+    expansion, part of the step), 'heuristic' (RS lengths, holonomic look-up; the grid's Dijkstra
+    included), 'queue' (everything else: cells, heap, bookkeeping).
+    """
+    t_start = time.perf_counter()
+    config = config or EnvConfig()
+    s_max, T = config.max_step_length, config.max_steps
+    steer = np.linspace(-1.0, 1.0, budget.n_steer)
+    actions = np.array([[d * f, st] for f in budget.step_fractions for d in (1.0, -1.0) for st in steer])
+    A = len(actions)
+    length_a = np.abs(actions[:, 0]) * s_max  # [m] per primitive
+    dir_a = np.sign(actions[:, 0]).astype(np.int64)
+    prim_cost = (
+        length_a * np.where(dir_a < 0, budget.reverse_cost, 1.0)
+        + budget.steer_cost * np.abs(actions[:, 1]) * length_a
+        + budget.step_cost
+    )
+    h_scale = budget.heuristic_weight * (1.0 + budget.step_cost / s_max)
+    timing = {"step": 0.0, "expansion": 0.0, "heuristic": 0.0, "queue": 0.0}
+
+    rows = A if budget.batched else 1
+    # children are stepped without the expansion; it is tried when a node is popped (Dolgov), in a
+    # 1-row core, or, with ``expand_children``, inside the children's own step (as search_plan does)
+    core = ParkingCore([scene], rows, vehicle, config, analytic_expansion=budget.expand_children)
+    core.reset(np.arange(rows), np.zeros(rows, dtype=np.int64))
+    pop_core = ParkingCore([scene], 1, vehicle, config, analytic_expansion=True)
+    pop_core.reset(np.array([0]), np.array([0]))
+
+    def timed(fn):
+        def run(envs):
+            t = time.perf_counter()
+            out = fn(envs)
+            timing["expansion"] += time.perf_counter() - t
+            return out
+
+        return run
+
+    core.expand = timed(core.expand)  # the core's step calls its expansion through this attribute
+    pop_expand = timed(pop_core.expand)
+    goal = scene.goal
+    t = time.perf_counter()
+    if budget.holonomic:
+        holo, holo_origin = holonomic_distance_grid(scene, budget.holonomic_resolution, vehicle)
+        holo = np.maximum(holo / 1.0824 - budget.holonomic_resolution * math.sqrt(2), 0.0)
+    timing["heuristic"] += time.perf_counter() - t
+
+    def lower_bound_length(poses: np.ndarray) -> np.ndarray:
+        """(K,) lower bound [m] on the length of any path from poses (K, 3) to the goal."""
+        h = reeds_shepp.shortest_length(poses, goal[None], core.radius)
+        if budget.holonomic:
+            res = budget.holonomic_resolution
+            j = np.clip(np.round((poses[:, 0] - holo_origin[0]) / res).astype(np.int64), 0, holo.shape[1] - 1)
+            i = np.clip(np.round((poses[:, 1] - holo_origin[1]) / res).astype(np.int64), 0, holo.shape[0] - 1)
+            h = np.maximum(h, holo[i, j])
+        return h
+
+    n_yaw = int(round(2 * np.pi / budget.yaw_resolution))
+
+    def cells(poses: np.ndarray) -> list[int]:
+        ix = np.round(poses[:, 0] / budget.xy_resolution).astype(np.int64) + 100_000
+        iy = np.round(poses[:, 1] / budget.xy_resolution).astype(np.int64) + 100_000
+        it = np.round(poses[:, 2] / budget.yaw_resolution).astype(np.int64) % n_yaw
+        return ((ix * 200_003 + iy) * n_yaw + it).tolist()
+
+    # node store: pose, steps, path length, gear shifts, last direction, g, parent, action index
+    pose_of = [scene.start.copy()]
+    state_of = [(0, 0.0, 0, 0)]  # (steps, path length [m], gear shifts, last direction)
+    g_of = [0.0]
+    parent_of = [-1]
+    action_of = [-1]
+    best_g = {cells(scene.start[None])[0]: 0.0}
+    closed: set[int] = set()
+    heap = [(0.0, 0, 0)]  # (f, tie-break counter, node)
+    expanded_poses = []
+    expansions = generated = 0
+    stop, found = "exhausted", None
+    while heap:
+        if expansions >= budget.max_expansions:
+            stop = "max_expansions"
+            break
+        if time.perf_counter() - t_start >= budget.max_seconds:
+            stop = "max_seconds"
+            break
+        _, _, node = heapq.heappop(heap)
+        key = cells(pose_of[node][None])[0]
+        if key in closed:
+            continue
+        closed.add(key)
+        expansions += 1
+        expanded_poses.append(pose_of[node])
+        steps, length, gears, last_dir = state_of[node]
+        if node > 0 and not budget.expand_children:  # the env expands after every step, not at the start
+            pop_core.pose[0], pop_core.steps[0], pop_core.path_length[0] = pose_of[node], steps, length
+            pop_core.gear_shifts[0], pop_core.last_dir[0] = gears, last_dir
+            t = time.perf_counter()
+            if pop_expand(np.array([0]))[0] >= 0:
+                timing["step"] += time.perf_counter() - t
+                tail = pop_core.trajectory(0)[steps + 1 :]
+                found = (parent_of[node], action_of[node], tail, pop_core.steps[0])
+                found += (pop_core.path_length[0], pop_core.gear_shifts[0], node)
+                stop = "found"
+                break
+            timing["step"] += time.perf_counter() - t
+        t = time.perf_counter()
+        if budget.batched:
+            core.pose[:] = pose_of[node]
+            core.steps[:], core.path_length[:] = steps, length
+            core.gear_shifts[:], core.last_dir[:] = gears, last_dir
+            core.status[:] = RUNNING
+            core.step(actions)
+            child_pose, status = core.pose.copy(), core.status.copy()
+            child_steps, child_len = core.steps.copy(), core.path_length.copy()
+            child_gears, child_dir = core.gear_shifts.copy(), core.last_dir.copy()
+            won = np.flatnonzero(status == SUCCESS)
+            win_traj = {int(i): core.trajectory(int(i))[steps + 1 :] for i in won}
+        else:  # the per-node variant: one core.step per child
+            out = []
+            win_traj = {}
+            for a in range(A):
+                core.pose[:] = pose_of[node]
+                core.steps[:], core.path_length[:] = steps, length
+                core.gear_shifts[:], core.last_dir[:] = gears, last_dir
+                core.status[:] = RUNNING
+                core.step(actions[a : a + 1])
+                out.append(
+                    (core.pose[0].copy(), core.status[0], core.steps[0], core.path_length[0])
+                    + (core.gear_shifts[0], core.last_dir[0])
+                )
+                if core.status[0] == SUCCESS:
+                    win_traj[a] = core.trajectory(0)[steps + 1 :]
+            child_pose = np.array([o[0] for o in out])
+            status, child_steps, child_len, child_gears, child_dir = (
+                np.array([o[k] for o in out]) for k in range(1, 6)
+            )
+            won = np.flatnonzero(status == SUCCESS)
+        timing["step"] += time.perf_counter() - t
+        generated += A
+        if won.size:  # the fewest steps, then the cheapest primitive
+            i = int(won[np.lexsort((prim_cost[won], child_steps[won]))[0]])
+            found = (node, i, win_traj[i], child_steps[i], child_len[i], child_gears[i], None)
+            stop = "found"
+            break
+        t = time.perf_counter()
+        alive = np.flatnonzero(status == RUNNING)
+        lb = lower_bound_length(child_pose[alive]) if alive.size else np.zeros(0)
+        timing["heuristic"] += time.perf_counter() - t
+        fits = child_steps[alive] + np.ceil(lb / s_max - 1e-9) <= T
+        alive, lb = alive[fits], lb[fits]
+        g_node = g_of[node]
+        gear_change = (dir_a != 0) & (last_dir != 0) & (dir_a != last_dir)
+        g_child = g_node + prim_cost + budget.gear_change_cost * gear_change
+        for i, key, h in zip(alive.tolist(), cells(child_pose[alive]), lb.tolist(), strict=True):
+            g = float(g_child[i])
+            if key in closed or best_g.get(key, np.inf) <= g:
+                continue
+            best_g[key] = g
+            pose_of.append(child_pose[i])
+            state_of.append(
+                (int(child_steps[i]), float(child_len[i]), int(child_gears[i]), int(child_dir[i]))
+            )
+            g_of.append(g)
+            parent_of.append(node)
+            action_of.append(i)
+            heapq.heappush(heap, (g + h_scale * h, len(pose_of) - 1, len(pose_of) - 1))
+    seconds = time.perf_counter() - t_start
+    timing["queue"] = seconds - timing["step"] - timing["heuristic"]
+    timing["step"] -= timing["expansion"]  # 'step' = the step without its expansion
+    result = {
+        "expansions": expansions,
+        "generated": generated,
+        "seconds": seconds,
+        "stop": stop,
+        "expanded_poses": np.array(expanded_poses).reshape(-1, 3),
+        "time": timing,
+    }
+    if found is None:
+        return result | {
+            "success": False,
+            "steps": T,
+            "path_length": float("nan"),
+            "gear_shifts": -1,
+            "trajectory": scene.start[None].copy(),
+            "actions": np.zeros((0, 2)),
+        }
+    # found: (parent, action index, poses after the parent's steps, steps, length, gears, node or None)
+    node, i, tail, steps, length, gears, _ = found
+    chain, acts = [], [actions[i]]
+    while node > 0:
+        chain.append(pose_of[node])
+        acts.append(actions[action_of[node]])
+        node = parent_of[node]
+    trajectory = [scene.start] + chain[::-1] + ([] if found[-1] is None else [pose_of[found[-1]]])
+    trajectory += list(tail)
+    return result | {
+        "success": True,
+        "steps": int(steps),
+        "path_length": float(length),
+        "gear_shifts": int(gears),
+        "trajectory": np.array(trajectory),
+        "actions": np.array(acts[::-1]),
     }
 
 
@@ -223,6 +590,86 @@ class SearchPolicy(PlanPolicy):
         return search_plan(
             scene, self.beam, self.seed, self.vehicle, self.config, step_fractions=self.step_fractions
         )
+
+
+class HybridAStarPolicy(PlanPolicy):
+    """:func:`hybrid_astar_plan` as an evaluation policy (``--policy hybrid_astar``) at a budget
+    (:data:`PAPER_LIKE_BUDGET`, :data:`GENEROUS_BUDGET` or any :class:`HybridAStarConfig`)."""
+
+    def __init__(
+        self,
+        budget: HybridAStarConfig = GENEROUS_BUDGET,
+        vehicle: Vehicle = PAPER_SUV,
+        config: EnvConfig | None = None,
+        name: str = "hybrid_astar",
+    ) -> None:
+        super().__init__()
+        self.name = name
+        self.budget, self.vehicle, self.config = budget, vehicle, config
+
+    def plan(self, scene: Scene) -> dict:
+        return hybrid_astar_plan(scene, self.budget, self.vehicle, self.config)
+
+
+WIDE_SEARCH = {"beam": 128, "step_fractions": (1.0, 0.5, 0.25)}
+"""The wider search planner of the solvability witnesses (issue 9)."""
+
+
+def solvability_witness(
+    scene: Scene,
+    budget: HybridAStarConfig = GENEROUS_BUDGET,
+    vehicle: Vehicle = PAPER_SUV,
+    config: EnvConfig | None = None,
+) -> dict:
+    """A collision-free parking of ``scene`` found by a planner that sees the map, or evidence that none
+    was found (issue 9, "solvability witnesses"): Hybrid A* at ``budget``, then, where it finds
+    nothing, the wider search planner (:data:`WIDE_SEARCH`). A found plan is replayed through a fresh
+    :class:`ParkingCore` and counts only when the env parks with it in the same steps (``verified``).
+
+    Returns witness (bool), found_by ('hybrid_astar' | 'search' | None), per planner a summary
+    (success, steps, seconds, and for Hybrid A* expansions and stop), and for a witness its actions
+    (K, 2), poses (T + 1, 3) after each interaction step (start first) and steps, path_length [m],
+    gear_shifts."""
+    out: dict = {"witness": False, "found_by": None, "search": None}
+    t0 = time.perf_counter()
+    plan = hybrid_astar_plan(scene, budget, vehicle, config)
+    out["hybrid_astar"] = {
+        "success": plan["success"],
+        "steps": plan["steps"],
+        "expansions": plan["expansions"],
+        "stop": plan["stop"],
+        "seconds": plan["seconds"],
+    }
+    found_by = "hybrid_astar" if plan["success"] else None
+    if not plan["success"]:
+        t1 = time.perf_counter()
+        plan = search_plan(scene, seed=0, vehicle=vehicle, config=config, **WIDE_SEARCH)
+        out["search"] = {
+            "success": plan["success"],
+            "steps": plan["steps"],
+            "seconds": time.perf_counter() - t1,
+        }
+        found_by = "search" if plan["success"] else None
+    out["seconds"] = time.perf_counter() - t0
+    if found_by is None:
+        return out
+    core = ParkingCore([scene], 1, vehicle, config)
+    core.reset(np.array([0]), np.array([0]))
+    for a in plan["actions"]:
+        if core.status[0] != RUNNING:
+            break
+        core.step(np.asarray(a)[None])
+    verified = bool(core.status[0] == SUCCESS and int(core.steps[0]) == plan["steps"])
+    return out | {
+        "witness": verified,
+        "found_by": found_by,
+        "verified": verified,
+        "actions": plan["actions"],
+        "poses": plan["trajectory"],
+        "steps": plan["steps"],
+        "path_length": plan["path_length"],
+        "gear_shifts": plan["gear_shifts"],
+    }
 
 
 def remaining_rs_length(
