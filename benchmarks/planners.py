@@ -6,8 +6,9 @@ the queue, and the per-node (unbatched) collision-check variant beside the batch
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/planners.py [--scenes data/scenes/val.json]
         [--per-level 10] [--budget generous|paper_like] [--unbatched-scenes 2] [--unbatched-nodes 40]
 
-Develop and tune on val.json; the test set only for the reported figures. Wall-clock numbers depend on
-the machine's load (the script prints the load average before and after), ratios less so.
+Develop and tune on val.json; the test set only for the reported figures. Times are CPU seconds of this
+process (``time.process_time``), i.e. time on one core, which other processes sharing the machine do not
+inflate much (they still share its caches; the script prints the load average before and after).
 """
 
 from __future__ import annotations
@@ -60,9 +61,9 @@ def main() -> None:
 
     rows = []
     for i in tqdm(picks, desc="planners", unit="scene"):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         sp = search_plan(scenes[i], beam=48, step_fractions=(1.0, 0.4))
-        t_search = time.perf_counter() - t0
+        t_search = time.process_time() - t0
         ha = hybrid_astar_plan(scenes[i], budget)
         rows.append((scenes[i].level, sp["success"], t_search, sp["expansions"], ha))
 

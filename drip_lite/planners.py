@@ -164,8 +164,8 @@ class HybridAStarConfig:
     the plan at its Reeds-Shepp length.
 
     Choices where Dolgov et al. leave freedom were made on data/scenes/val.json (24 scenes, every 6th
-    from index 1, on a machine shared with a training run, at most 5 s per scene; solved normal /
-    medium / hard): w = 1 with expansion from popped nodes 6/7, 2/10, 0/7; w = 2 7/7, 5/10, 1/7;
+    from index 1, at most 5 s wall clock per scene on a machine shared with a training run, so some
+    failures are that limit; solved normal / medium / hard): w = 1 with expansion from popped nodes 6/7, 2/10, 0/7; w = 2 7/7, 5/10, 1/7;
     w = 5 7/7, 9/10, 2/7; expansion from the children at w = 5 6/7, 10/10, 1/7 and at w = 10 6/7,
     10/10, 4/7 (the defaults). Grid 0.5 m x 10 deg at w = 2 was no better (6/7, 5/10, 1/7), 0.5 m x
     15 deg worse (3/7, 2/10, 0/7): coarse cells close the narrow passages of the tight slots.
@@ -207,7 +207,7 @@ class HybridAStarConfig:
     max_expansions: int = 20_000
     """budget: node expansions per scene"""
     max_seconds: float = 30.0
-    """budget: wall-clock seconds per scene (checked before each expansion)"""
+    """budget: CPU seconds per scene (``time.process_time``, checked before each expansion)"""
 
 
 PAPER_LIKE_BUDGET = HybridAStarConfig(max_expansions=150, max_seconds=0.5)
@@ -299,14 +299,16 @@ def hybrid_astar_plan(
     the success rule's 0.25 m / 0.1 rad tolerance a little earlier is not counted on).
 
     Returns the keys of :func:`search_plan` (success, steps, path_length, gear_shifts, trajectory,
-    actions) and: ``expansions`` (nodes expanded), ``generated`` (children stepped), ``seconds`` (wall
-    clock), ``stop`` ('found' | 'exhausted' | 'max_expansions' | 'max_seconds'), ``expanded_poses``
+    actions) and: ``expansions`` (nodes expanded), ``generated`` (children stepped), ``seconds`` (CPU
+    time of this process, ``time.process_time``: the time on one core, which other processes sharing
+    the machine do not inflate; the budget's ``max_seconds`` counts the same), ``stop`` ('found' |
+    'exhausted' | 'max_expansions' | 'max_seconds'), ``expanded_poses``
     (E, 3) the poses of the expanded nodes in order (for drawing the search), and ``time`` [s] split
     into 'step' (the env step: arcs, collision checks, success rule), 'expansion' (its analytic
     expansion, part of the step), 'heuristic' (RS lengths, holonomic look-up; the grid's Dijkstra
     included), 'queue' (everything else: cells, heap, bookkeeping).
     """
-    t_start = time.perf_counter()
+    t_start = time.process_time()
     config = config or EnvConfig()
     s_max, T = config.max_step_length, config.max_steps
     steer = np.linspace(-1.0, 1.0, budget.n_steer)
@@ -332,9 +334,9 @@ def hybrid_astar_plan(
 
     def timed(fn):
         def run(envs):
-            t = time.perf_counter()
+            t = time.process_time()
             out = fn(envs)
-            timing["expansion"] += time.perf_counter() - t
+            timing["expansion"] += time.process_time() - t
             return out
 
         return run
@@ -342,11 +344,11 @@ def hybrid_astar_plan(
     core.expand = timed(core.expand)  # the core's step calls its expansion through this attribute
     pop_expand = timed(pop_core.expand)
     goal = scene.goal
-    t = time.perf_counter()
+    t = time.process_time()
     if budget.holonomic:
         holo, holo_origin = holonomic_distance_grid(scene, budget.holonomic_resolution, vehicle)
         holo = np.maximum(holo / 1.0824 - budget.holonomic_resolution * math.sqrt(2), 0.0)
-    timing["heuristic"] += time.perf_counter() - t
+    timing["heuristic"] += time.process_time() - t
 
     def lower_bound_length(poses: np.ndarray) -> np.ndarray:
         """(K,) lower bound [m] on the length of any path from poses (K, 3) to the goal."""
@@ -382,7 +384,7 @@ def hybrid_astar_plan(
         if expansions >= budget.max_expansions:
             stop = "max_expansions"
             break
-        if time.perf_counter() - t_start >= budget.max_seconds:
+        if time.process_time() - t_start >= budget.max_seconds:
             stop = "max_seconds"
             break
         _, _, node = heapq.heappop(heap)
@@ -396,16 +398,16 @@ def hybrid_astar_plan(
         if node > 0 and not budget.expand_children:  # the env expands after every step, not at the start
             pop_core.pose[0], pop_core.steps[0], pop_core.path_length[0] = pose_of[node], steps, length
             pop_core.gear_shifts[0], pop_core.last_dir[0] = gears, last_dir
-            t = time.perf_counter()
+            t = time.process_time()
             if pop_expand(np.array([0]))[0] >= 0:
-                timing["step"] += time.perf_counter() - t
+                timing["step"] += time.process_time() - t
                 tail = pop_core.trajectory(0)[steps + 1 :]
                 found = (parent_of[node], action_of[node], tail, pop_core.steps[0])
                 found += (pop_core.path_length[0], pop_core.gear_shifts[0], node)
                 stop = "found"
                 break
-            timing["step"] += time.perf_counter() - t
-        t = time.perf_counter()
+            timing["step"] += time.process_time() - t
+        t = time.process_time()
         if budget.batched:
             core.pose[:] = pose_of[node]
             core.steps[:], core.path_length[:] = steps, length
@@ -437,17 +439,17 @@ def hybrid_astar_plan(
                 np.array([o[k] for o in out]) for k in range(1, 6)
             )
             won = np.flatnonzero(status == SUCCESS)
-        timing["step"] += time.perf_counter() - t
+        timing["step"] += time.process_time() - t
         generated += A
         if won.size:  # the fewest steps, then the cheapest primitive
             i = int(won[np.lexsort((prim_cost[won], child_steps[won]))[0]])
             found = (node, i, win_traj[i], child_steps[i], child_len[i], child_gears[i], None)
             stop = "found"
             break
-        t = time.perf_counter()
+        t = time.process_time()
         alive = np.flatnonzero(status == RUNNING)
         lb = lower_bound_length(child_pose[alive]) if alive.size else np.zeros(0)
-        timing["heuristic"] += time.perf_counter() - t
+        timing["heuristic"] += time.process_time() - t
         fits = child_steps[alive] + np.ceil(lb / s_max - 1e-9) <= T
         alive, lb = alive[fits], lb[fits]
         g_node = g_of[node]
@@ -466,7 +468,7 @@ def hybrid_astar_plan(
             parent_of.append(node)
             action_of.append(i)
             heapq.heappush(heap, (g + h_scale * h, len(pose_of) - 1, len(pose_of) - 1))
-    seconds = time.perf_counter() - t_start
+    seconds = time.process_time() - t_start
     timing["queue"] = seconds - timing["step"] - timing["heuristic"]
     timing["step"] -= timing["expansion"]  # 'step' = the step without its expansion
     result = {
@@ -515,7 +517,8 @@ class PlanPolicy:
     gets the action (0, 0) (stand still) and ends as a timeout.
 
     Subclasses define :meth:`plan` (scene -> the dict of :func:`search_plan`). ``plans`` and
-    ``plan_seconds`` hold, per scene, the plan and its wall-clock planning time [s].
+    ``plan_seconds`` hold, per scene (keyed by ``id(scene)``), the plan and its planning time [s] (CPU
+    time of this process, ``time.process_time``).
     """
 
     name = "planner"
@@ -534,9 +537,9 @@ class PlanPolicy:
         """The (cached) plan of ``scene``."""
         key = id(scene)
         if key not in self.plans:
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             self.plans[key] = self.plan(scene)
-            self.plan_seconds[key] = time.perf_counter() - t0
+            self.plan_seconds[key] = time.process_time() - t0
             self._keep[key] = scene
         return self.plans[key]
 
@@ -631,7 +634,7 @@ def solvability_witness(
     (K, 2), poses (T + 1, 3) after each interaction step (start first) and steps, path_length [m],
     gear_shifts."""
     out: dict = {"witness": False, "found_by": None, "search": None}
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     plan = hybrid_astar_plan(scene, budget, vehicle, config)
     out["hybrid_astar"] = {
         "success": plan["success"],
@@ -642,15 +645,15 @@ def solvability_witness(
     }
     found_by = "hybrid_astar" if plan["success"] else None
     if not plan["success"]:
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         plan = search_plan(scene, seed=0, vehicle=vehicle, config=config, **WIDE_SEARCH)
         out["search"] = {
             "success": plan["success"],
             "steps": plan["steps"],
-            "seconds": time.perf_counter() - t1,
+            "seconds": time.process_time() - t1,
         }
         found_by = "search" if plan["success"] else None
-    out["seconds"] = time.perf_counter() - t0
+    out["seconds"] = time.process_time() - t0
     if found_by is None:
         return out
     core = ParkingCore([scene], 1, vehicle, config)

@@ -17,6 +17,7 @@ from drip_lite.planners import (
     holonomic_distance_grid,
     hybrid_astar_plan,
     search_plan,
+    solvability_witness,
 )
 from drip_lite.scenes import Scene, aabb, generate_scenes, goal_in_slot, validate_scene
 from drip_lite.vehicle import PAPER_SUV
@@ -183,3 +184,10 @@ def test_hybrid_astar_policy_plays_its_plan_through_the_env(scenes):
         core.step(policy.act(core.observe(), rng))
     assert (core.status == SUCCESS).all()
     assert policy.name == "hybrid_astar"
+
+
+def test_a_solvability_witness_is_a_verified_env_parking():
+    w = solvability_witness(EMPTY, NODE_BUDGET)
+    assert w["witness"] and w["verified"] and w["found_by"] == "hybrid_astar" and w["search"] is None
+    core = replay(EMPTY, w["actions"])
+    assert core.status[0] == SUCCESS and int(core.steps[0]) == w["steps"] == len(w["poses"]) - 1
