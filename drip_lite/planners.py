@@ -165,10 +165,11 @@ class HybridAStarConfig:
 
     Choices where Dolgov et al. leave freedom were made on data/scenes/val.json (24 scenes, every 6th
     from index 1, at most 5 s wall clock per scene on a machine shared with a training run, so some
-    failures are that limit; solved normal / medium / hard): w = 1 with expansion from popped nodes 6/7, 2/10, 0/7; w = 2 7/7, 5/10, 1/7;
-    w = 5 7/7, 9/10, 2/7; expansion from the children at w = 5 6/7, 10/10, 1/7 and at w = 10 6/7,
-    10/10, 4/7 (the defaults). Grid 0.5 m x 10 deg at w = 2 was no better (6/7, 5/10, 1/7), 0.5 m x
-    15 deg worse (3/7, 2/10, 0/7): coarse cells close the narrow passages of the tight slots.
+    failures are that limit; solved normal / medium / hard): w = 1 with expansion from popped nodes
+    6/7, 2/10, 0/7; w = 2 7/7, 5/10, 1/7; w = 5 7/7, 9/10, 2/7; expansion from the children at
+    w = 5 6/7, 10/10, 1/7 and at w = 10 6/7, 10/10, 4/7 (the defaults). Grid 0.5 m x 10 deg at w = 2
+    was no better (6/7, 5/10, 1/7), 0.5 m x 15 deg worse (3/7, 2/10, 0/7): coarse cells close the
+    narrow passages of the tight slots.
     """
 
     xy_resolution: float = 0.3
