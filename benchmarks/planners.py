@@ -30,11 +30,10 @@ BUDGETS = {"generous": GENEROUS_BUDGET, "paper_like": PAPER_LIKE_BUDGET}
 
 
 def pick(scenes, per_level: int) -> list[int]:
-    """The first ``per_level`` scenes of each level, alternating bay / parallel as the file does."""
-    out = []
-    for level in LEVEL_NAMES:
-        out += [i for i, s in enumerate(scenes) if s.level == level][:per_level]
-    return out
+    """The first ``per_level`` scenes of each level (bay / parallel alternate in the files), levels
+    interleaved so that the per-scene lines of a cut-short run cover every level."""
+    by_level = [[i for i, s in enumerate(scenes) if s.level == level][:per_level] for level in LEVEL_NAMES]
+    return [i for group in zip(*by_level, strict=False) for i in group]
 
 
 def main() -> None:
@@ -66,6 +65,12 @@ def main() -> None:
         t_search = time.process_time() - t0
         ha = hybrid_astar_plan(scenes[i], budget)
         rows.append((scenes[i].level, sp["success"], t_search, sp["expansions"], ha))
+        tqdm.write(
+            f"  scene {i:3d} {scenes[i].kind:8s} {scenes[i].level:6s}  "
+            f"search {'ok ' if sp['success'] else 'no '}"
+            f"{t_search:6.2f}s {sp['expansions']:5d} nodes | HA* {'ok ' if ha['success'] else 'no '}"
+            f"{ha['seconds']:6.2f}s {ha['expansions']:5d} nodes ({ha['stop']})"
+        )
 
     print(f"\nplanning time per scene, 1 core ({'search planner: beam 48, step fractions (1.0, 0.4)'})")
     print(

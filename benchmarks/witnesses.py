@@ -8,7 +8,8 @@ and prints, per level, how many scenes have a witness.
         [--scenes data/scenes/test.json] [--out data/results/witnesses.json] [--resume] [--limit N]
 
 The file is rewritten (to a temporary name, then renamed) after every scene, so an interrupted run
-keeps what it did; ``--resume`` skips the scenes already in it. ``complete`` says whether every scene
+keeps what it did; ``--resume`` skips the scenes already in it. Scenes are taken with the levels
+interleaved, so that a partial run covers every level. ``complete`` says whether every scene
 of the set is in it. Poses are rounded to mm / 1e-4 rad and actions to 1e-6, which keeps the file
 small; the replay check ran on the unrounded plan.
 """
@@ -16,6 +17,7 @@ small; the replay check ran on the unrounded plan.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -75,7 +77,9 @@ def main() -> None:
         if old.get("scenes_file") != args.scenes:
             raise SystemExit(f"{out} holds witnesses of {old.get('scenes_file')!r}; expected {args.scenes!r}")
         entries = {e["index"]: e for e in old["entries"]}
-    todo = [i for i in range(len(scenes)) if i not in entries][: args.limit]
+    # levels interleaved (hard, medium, normal, hard, ...), so that a partial run covers every level
+    by_level = [[i for i, s in enumerate(scenes) if s.level == lv and i not in entries] for lv in LEVEL_NAMES]
+    todo = [i for group in itertools.zip_longest(*by_level) for i in group if i is not None][: args.limit]
     doc = {
         "scenes_file": args.scenes,
         "hybrid_astar_budget": {

@@ -517,6 +517,13 @@ class PlanPolicy:
     and success rule as every learned policy. A row whose scene has no plan, or whose plan is used up,
     gets the action (0, 0) (stand still) and ends as a timeout.
 
+    One caveat of replaying in a shared core: a core.step checks every row's arc on as many sub-poses as
+    the batch's longest-travelling row needs (``substeps_for``, the max over rows), so the sub-poses a
+    row is checked on depend on the other rows' actions. A plan made with other neighbours may, in
+    principle, touch an obstacle at a sub-pose its planner never sampled (both checks bound the travel
+    between sub-poses by ``EnvConfig.substep_travel``, so only a graze shallower than that can differ);
+    the tests replay plans in fresh cores and in shared ones and find the same episodes.
+
     Subclasses define :meth:`plan` (scene -> the dict of :func:`search_plan`). ``plans`` and
     ``plan_seconds`` hold, per scene (keyed by ``id(scene)``), the plan and its planning time [s] (CPU
     time of this process, ``time.process_time``).
