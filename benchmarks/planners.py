@@ -5,6 +5,7 @@ the queue, and the per-node (unbatched) collision-check variant beside the batch
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/planners.py [--scenes data/scenes/val.json]
         [--per-level 10] [--budget generous|paper_like] [--unbatched-scenes 2] [--unbatched-nodes 40]
+        [--levels normal,medium,hard]
 
 Develop and tune on val.json; the test set only for the reported figures. Times are CPU seconds of this
 process (``time.process_time``), i.e. time on one core, which other processes sharing the machine do not
@@ -29,10 +30,10 @@ from drip_lite.scenes import LEVEL_NAMES, load_scenes  # noqa: E402
 BUDGETS = {"generous": GENEROUS_BUDGET, "paper_like": PAPER_LIKE_BUDGET}
 
 
-def pick(scenes, per_level: int) -> list[int]:
-    """The first ``per_level`` scenes of each level (bay / parallel alternate in the files), levels
-    interleaved so that the per-scene lines of a cut-short run cover every level."""
-    by_level = [[i for i, s in enumerate(scenes) if s.level == level][:per_level] for level in LEVEL_NAMES]
+def pick(scenes, per_level: int, levels: tuple[str, ...] = LEVEL_NAMES) -> list[int]:
+    """The first ``per_level`` scenes of each of ``levels`` (bay / parallel alternate in the files),
+    levels interleaved so that the per-scene lines of a cut-short run cover every level."""
+    by_level = [[i for i, s in enumerate(scenes) if s.level == level][:per_level] for level in levels]
     return [i for group in zip(*by_level, strict=False) for i in group]
 
 
@@ -49,10 +50,15 @@ def main() -> None:
     parser.add_argument(
         "--unbatched-nodes", type=int, default=40, help="node expansions per scene, both variants"
     )
+    parser.add_argument("--levels", default=",".join(LEVEL_NAMES), help="comma-separated levels to run")
     args = parser.parse_args()
+    levels = tuple(args.levels.split(","))
+    for level in levels:
+        if level not in LEVEL_NAMES:
+            raise SystemExit(f"--levels: {level!r} is not a level; expected some of {LEVEL_NAMES}")
     scenes = load_scenes(args.scenes)
     budget = BUDGETS[args.budget]
-    picks = pick(scenes, args.per_level)
+    picks = pick(scenes, args.per_level, levels)
     print(f"{args.scenes}: {len(picks)} scenes, Hybrid A* budget '{args.budget}' = {budget}")
     print(f"load average before: {os.getloadavg()}")
     hybrid_astar_plan(scenes[picks[0]], replace(budget, max_expansions=2))  # compile the kernels
