@@ -139,9 +139,11 @@ def main() -> None:
             f"  {label:28s} {rate[b]:8.1f} expansions/s, {1e3 * checks / timing[b][0]:7.2f} ms "
             f"of step + expansion per expansion"
         )
+    per = {b: (timing[b][2]["step"] + timing[b][2]["expansion"]) / timing[b][0] for b in timing}
     print(
-        f"  ratio                        {rate[True] / rate[False]:8.2f}x  "
-        f"(same success / steps / expansions on {same} of {len(sub)} scenes)"
+        f"  ratio                        {rate[True] / rate[False]:8.2f}x expansions/s (a search also pays "
+        f"its set-up: cores, holonomic grid), {per[False] / per[True]:.2f}x in the checks alone\n"
+        f"  (same success / steps / expansions on {same} of {len(sub)} scenes)"
     )
     print(f"load average after: {os.getloadavg()}")
 
