@@ -301,7 +301,42 @@ def prior_aligned_sample_torch(a0, mu_rl, k, table, eps):
 # --------------------------------------------------------------------------------------------
 # DDIM reverse process (Eqs. (ddim 1), (ddim 2)) on a possibly truncated grid
 # --------------------------------------------------------------------------------------------
-def ddim_step(a_k, eps_pred, k: int, k_prev: int, alpha_bars: ArrayLike, clip: float | None = None):
+ClipBounds = Any  # None, a number c (for [-c, c]) or a (low, high) pair of numbers or per-dimension arrays
+
+
+def _clip_bounds(clip: ClipBounds) -> tuple[Any, Any] | None:
+    """Normalise ``clip`` to (low, high) or None, refusing bounds that are not finite and ordered."""
+    if clip is None:
+        return None
+    try:
+        if np.ndim(clip) == 0:
+            low, high = -float(clip), float(clip)
+        else:
+            low, high = clip
+        lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"clip is {clip!r}; expected None, a number c (bounds [-c, c]) or a pair (low, high)"
+        ) from None
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        raise ValueError(
+            f"clip bounds are low={low!r}, high={high!r}; expected finite numbers with low < high"
+        )
+    return low, high
+
+
+def _clip_to(x, bounds: tuple[Any, Any]):
+    """Clip numpy arrays and torch tensors alike to [low, high] (bounds broadcast over the last axis)."""
+    low, high = bounds
+    if type(x).__module__.startswith("torch"):
+        import torch
+
+        as_t = lambda b: b if np.ndim(b) == 0 else torch.as_tensor(b, dtype=x.dtype, device=x.device)  # noqa: E731
+        return torch.clamp(x, as_t(low), as_t(high))
+    return np.clip(x, low, high)
+
+
+def ddim_step(a_k, eps_pred, k: int, k_prev: int, alpha_bars: ArrayLike, clip: ClipBounds = None):
     """One deterministic DDIM update from step k to k_prev < k (the paper writes k - 1; on a skipped
     grid it is the next grid entry).
 
@@ -309,17 +344,25 @@ def ddim_step(a_k, eps_pred, k: int, k_prev: int, alpha_bars: ArrayLike, clip: f
     a^(k_prev) = sqrt(abar_k_prev) a0_hat + sqrt(1 - abar_k_prev) eps_theta      Eq. (ddim 2)
 
     ``k`` and ``k_prev`` are shared by the batch, so the coefficients are plain floats and this works
-    on numpy arrays and torch tensors alike. ``clip`` optionally clips a0_hat to [-clip, clip]
-    (common in diffusion policies; off by default so that the oracle chain is exact).
+    on numpy arrays and torch tensors alike (gradients flow through a torch step, clipped or not).
+
+    ``clip`` bounds the predicted clean action a0_hat before it enters Eq. (ddim 2): None (default)
+    leaves it alone, so the oracle chain is exact; a number c clips to [-c, c]; a pair (low, high) of
+    numbers or per-dimension arrays clips to [low, high]. ``clip=(-1, 1)`` keeps a0_hat in the action
+    box [-1, 1]^D, as Diffusion Policy does (diffusers' ``clip_sample=True``). Eq. (ddim 2) then reuses
+    the model's eps_theta as is, like diffusers' DDIMScheduler with its default
+    ``use_clipped_model_output=False``. Notebook 02, "What goes wrong at k = K", shows why it matters
+    at the first step of a chain started at k = K.
     """
     ab = np.asarray(alpha_bars, dtype=np.float64)
     K = ab.size - 1
     if not (0 <= k_prev < k <= K):
         raise ValueError(f"DDIM step from k = {k} to k_prev = {k_prev}; expected 0 <= k_prev < k <= {K}")
+    bounds = _clip_bounds(clip)
     abar_k, abar_prev = float(ab[k]), float(ab[k_prev])
     a0_hat = (a_k - (1.0 - abar_k) ** 0.5 * eps_pred) / abar_k**0.5
-    if clip is not None:
-        a0_hat = a0_hat.clip(-clip, clip)
+    if bounds is not None:
+        a0_hat = _clip_to(a0_hat, bounds)
     return abar_prev**0.5 * a0_hat + (1.0 - abar_prev) ** 0.5 * eps_pred
 
 
@@ -328,18 +371,20 @@ def ddim_sample(
     a_start,
     timesteps: ArrayLike,
     alpha_bars: ArrayLike,
-    clip: float | None = None,
+    clip: ClipBounds = None,
     return_chain: bool = False,
 ):
     """Run the DDIM chain over ``timesteps`` (decreasing, ending in 0; e.g. from
     :func:`ddim_timesteps`, truncated at k* for DRIP) from ``a_start`` = a^(timesteps[0]).
 
-    ``eps_model(a, k)`` returns eps_theta for the batch at step k. Alg. 2 lines 3-6. With
+    ``eps_model(a, k)`` returns eps_theta for the batch at step k. Alg. 2 lines 3-6. ``clip`` is
+    passed to every :func:`ddim_step` (None = off; ``(-1, 1)`` = the action box). With
     ``return_chain`` it also returns the list of intermediate actions (first = start, last = a0).
     """
     ts = np.asarray(timesteps, dtype=np.int64)
     if ts.ndim != 1 or ts.size < 2 or ts[-1] != 0 or np.any(np.diff(ts) >= 0):
         raise ValueError(f"timesteps must be a decreasing 1-D grid ending in 0; got {timesteps!r}")
+    _clip_bounds(clip)  # refuse bad bounds before the first model call
     a = a_start
     chain = [a]
     for k, k_prev in zip(ts[:-1], ts[1:], strict=True):

@@ -8,6 +8,11 @@ Three ways to train and start a tiny noise-prediction MLP eps_theta(a^(k), k) (n
 - ``drip``            prior-aligned training (Eq. (new loss)), DDIM started from the prior at k* (Alg. 2)
 - ``drip_aligned_start`` the DRIP model started from the aligned marginal N(sqrt(abar_k*) mu_RL, 1 - abar_k*)
 
+Every DDIM chain clips its predicted a0_hat to the action box [-1, 1]^2 by default
+(``ToyConfig.clip_sample``, as Diffusion Policy / diffusers' ``clip_sample`` do), for all methods alike, so
+that DP from noise is run at its best; ``clip_sample=False`` gives the unclipped sampler, whose first step
+from k = K divides eps_theta's error by sqrt(abar_K) ~ 5e-4.
+
 Used by notebooks/02_prior_aligned_diffusion.ipynb, section "A toy experiment".
 """
 
@@ -24,6 +29,8 @@ from torch import nn
 from drip_lite import schedules as S
 
 METHODS: tuple[str, ...] = ("prior", "dp", "prior_init_only", "drip", "drip_aligned_start")
+ACTION_BOX: tuple[float, float] = (-1.0, 1.0)
+"""bounds of every action dimension; a0_hat is clipped to them when ``ToyConfig.clip_sample`` is on"""
 
 
 @dataclass(frozen=True)
@@ -93,6 +100,9 @@ class ToyConfig:
     """width of the MLP's hidden layers"""
     n_eval: int = 4000
     """samples drawn per method to measure the in-band fraction"""
+    clip_sample: bool = True
+    """clip a0_hat to ``ACTION_BOX`` in every DDIM step of every method (Diffusion Policy's sampler);
+    False = the unclipped sampler of Eqs. (ddim 1), (ddim 2) as written"""
     band: CurvedBand = field(default_factory=CurvedBand)
     prior: GaussianPrior = field(default_factory=GaussianPrior)
 
@@ -164,14 +174,26 @@ def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> di
 
 
 @torch.no_grad()
-def denoise(model: EpsMLP, a_start: np.ndarray, timesteps: np.ndarray, alpha_bars: np.ndarray) -> np.ndarray:
-    """DDIM (Eqs. (ddim 1), (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0."""
+def denoise(
+    model: EpsMLP,
+    a_start: np.ndarray,
+    timesteps: np.ndarray,
+    alpha_bars: np.ndarray,
+    clip: tuple[float, float] | None = None,
+    return_chain: bool = False,
+) -> np.ndarray | tuple[np.ndarray, list[np.ndarray]]:
+    """DDIM (Eqs. (ddim 1), (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0; ``clip`` bounds
+    a0_hat in every step (None = off). With ``return_chain`` also the list of a^(k) along the grid."""
 
     def eps_model(a: torch.Tensor, k: int) -> torch.Tensor:
         return model(a, torch.full((a.shape[0],), k))
 
-    a = S.ddim_sample(eps_model, torch.as_tensor(a_start, dtype=torch.float32), timesteps, alpha_bars)
-    return a.numpy().astype(np.float64)
+    start = torch.as_tensor(a_start, dtype=torch.float32)
+    a, chain = S.ddim_sample(eps_model, start, timesteps, alpha_bars, clip=clip, return_chain=True)
+    final = a.numpy().astype(np.float64)
+    if return_chain:
+        return final, [c.numpy().astype(np.float64) for c in chain]
+    return final
 
 
 def start_samples(method: str, cfg: ToyConfig, k_star: int, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -195,22 +217,26 @@ def sample_method(
     n: int,
     rng: np.random.Generator,
     inference_steps: int | None = None,
+    clip_sample: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(start, final) samples of ``method``; ``models`` maps 'standard' / 'aligned' to eps_theta.
 
     ``inference_steps`` overrides ``cfg.inference_steps`` (the DDIM grid) at sampling time; k* stays
     the one the aligned model was trained with, so it must lie on the finer grid too.
+    ``clip_sample`` overrides ``cfg.clip_sample`` (clip a0_hat to ``ACTION_BOX`` in every step).
     """
     alpha_bars = S.cosine_alpha_bars(cfg.K)
     steps = cfg.inference_steps if inference_steps is None else inference_steps
+    clip = ACTION_BOX if (cfg.clip_sample if clip_sample is None else clip_sample) else None
     start = start_samples(method, cfg, k_star, n, rng)
     if method == "prior":
         return start, start
     if method == "dp":
-        return start, denoise(models["standard"], start, S.ddim_timesteps(cfg.K, steps), alpha_bars)
+        grid = S.ddim_timesteps(cfg.K, steps)
+        return start, denoise(models["standard"], start, grid, alpha_bars, clip=clip)
     grid = S.ddim_timesteps(cfg.K, steps, start=k_star)
     model = models["standard"] if method == "prior_init_only" else models["aligned"]
-    return start, denoise(model, start, grid, alpha_bars)
+    return start, denoise(model, start, grid, alpha_bars, clip=clip)
 
 
 def toy_k_star(cfg: ToyConfig) -> int:
@@ -219,19 +245,26 @@ def toy_k_star(cfg: ToyConfig) -> int:
     return S.select_k_star(cfg.prior.std, S.cosine_alpha_bars(cfg.K), candidates=grid)
 
 
-def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
+def run_toy_experiment(
+    cfg: ToyConfig, progress: bool = True, k_star: int | None = None, compare_clip: bool = False
+) -> dict:
     """In-band fraction of every method at every budget and seed.
 
     Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
     "samples": {method: (start, final)}, "models": {"standard": eps_theta, "aligned": eps_theta}}``
-    where ``samples`` and ``models`` belong to the largest budget of the first seed.
+    where ``samples`` and ``models`` belong to the largest budget of the first seed. The sampler clips
+    a0_hat as ``cfg.clip_sample`` says. ``k_star`` overrides :func:`toy_k_star` (a k* sweep; it must lie
+    on the DDIM grid). With ``compare_clip`` the same snapshots and the same start samples are also
+    denoised with the clip switched the other way, in ``"in_band_other_clip"`` (same layout).
     """
     from tqdm import tqdm
 
     torch.set_num_threads(1)  # a 128-wide MLP trains faster on one thread than split across cores
-    k_star = toy_k_star(cfg)
+    k_star = toy_k_star(cfg) if k_star is None else k_star
+    S.ddim_timesteps(cfg.K, cfg.inference_steps, start=k_star)  # refuse a k* off the grid before training
     budgets = sorted(set(cfg.budgets))
     in_band = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
+    other = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
     samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     final_models: dict[str, EpsMLP] = {}
     for i, seed in enumerate(tqdm(cfg.seeds, desc="toy seeds", disable=not progress)):
@@ -245,13 +278,23 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
                 rng = np.random.default_rng([seed, b, METHODS.index(m)])
                 start, final = sample_method(m, models, cfg, k_star, cfg.n_eval, rng)
                 in_band[m][i, j] = cfg.band.contains(final).mean()
+                if compare_clip:
+                    rng = np.random.default_rng([seed, b, METHODS.index(m)])  # the same starts
+                    _, alt = sample_method(
+                        m, models, cfg, k_star, cfg.n_eval, rng, clip_sample=not cfg.clip_sample
+                    )
+                    other[m][i, j] = cfg.band.contains(alt).mean()
                 if i == 0 and b == budgets[-1]:
                     samples[m] = (start, final)
-    return {
+    out = {
         "k_star": k_star,
         "budgets": budgets,
         "seeds": list(cfg.seeds),
+        "clip_sample": cfg.clip_sample,
         "in_band": in_band,
         "samples": samples,
         "models": final_models,
     }
+    if compare_clip:
+        out["in_band_other_clip"] = other
+    return out

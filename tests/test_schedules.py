@@ -311,3 +311,59 @@ def test_aligned_start_differs_from_the_alg2_start(abar):
     np.testing.assert_allclose(mean, math.sqrt(abar[20]) * np.array([0.5, -0.5]))
     assert std == pytest.approx(math.sqrt(1 - abar[20]))
     assert not np.allclose(mean, [0.5, -0.5])
+
+
+# ---------------------------------------------------------------- DDIM with a0_hat clipped to a box
+def test_ddim_step_clip_bounds_the_predicted_a0_before_eq_ddim_2(abar):
+    a, e = np.array([[0.3, -0.2], [0.1, 0.0]]), np.array([[5.0, -5.0], [0.0, 0.0]])
+    k, kp = 40, 36
+    a0_hat = (a - math.sqrt(1 - abar[k]) * e) / math.sqrt(abar[k])
+    assert np.abs(a0_hat[0]).min() > 1  # the first row leaves the box, the second stays inside
+    expected = math.sqrt(abar[kp]) * np.clip(a0_hat, -1, 1) + math.sqrt(1 - abar[kp]) * e
+    for clip in (1.0, (-1.0, 1.0), (np.array([-1.0, -1.0]), np.array([1.0, 1.0]))):
+        np.testing.assert_allclose(S.ddim_step(a, e, k, kp, abar, clip=clip), expected, rtol=1e-12)
+    # the row whose a0_hat lies inside the box is untouched by the clip
+    np.testing.assert_allclose(S.ddim_step(a, e, k, kp, abar, clip=1.0)[1], S.ddim_step(a, e, k, kp, abar)[1])
+
+
+def test_ddim_step_clip_takes_per_dimension_bounds(abar):
+    a, e = np.array([[0.0, 0.0]]), np.array([[-3.0, -3.0]])  # a0_hat far positive in both dims
+    out = S.ddim_step(a, e, 20, 0, abar, clip=(np.array([-1.0, -0.5]), np.array([1.0, 0.25])))
+    np.testing.assert_allclose(out, [[1.0, 0.25]])  # at k_prev = 0 the step returns a0_hat itself
+
+
+def test_ddim_clip_is_off_by_default_and_the_clipped_chain_ends_in_the_box(abar):
+    rng = np.random.default_rng(9)
+    a_start = rng.normal(size=(256, 2))
+
+    def wild(a, k):  # a poor eps_theta whose a0_hat leaves the box at k = K
+        return 0.3 * np.ones_like(a)
+
+    grid = S.ddim_timesteps(K, 25)
+    free = S.ddim_sample(wild, a_start, grid, abar)
+    clipped = S.ddim_sample(wild, a_start, grid, abar, clip=(-1, 1))
+    assert np.abs(free).max() > 1
+    assert np.abs(clipped).max() <= 1
+    np.testing.assert_allclose(free, S.ddim_sample(wild, a_start, grid, abar, clip=None))
+
+
+def test_ddim_clip_on_torch_matches_numpy_and_passes_gradients(abar):
+    a, e = np.random.default_rng(10).normal(scale=3.0, size=(2, 7, 2))
+    bounds = (np.array([-1.0, -0.5]), np.array([1.0, 0.5]))
+    a_t, e_t = torch.tensor(a), torch.tensor(e, requires_grad=True)
+    out_t = S.ddim_step(a_t, e_t, 60, 56, abar, clip=bounds)
+    np.testing.assert_allclose(
+        out_t.detach().numpy(), S.ddim_step(a, e, 60, 56, abar, clip=bounds), atol=1e-12
+    )
+    out_t.sum().backward()
+    assert e_t.grad is not None and torch.isfinite(e_t.grad).all()
+    out_s = S.ddim_step(a_t, e_t, 60, 56, abar, clip=1.0)
+    np.testing.assert_allclose(out_s.detach().numpy(), S.ddim_step(a, e, 60, 56, abar, clip=1.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("clip", [(1.0, -1.0), (0.0, 0.0), float("nan"), (1.0, 2.0, 3.0), "box"])
+def test_ddim_refuses_clip_bounds_that_are_not_an_ordered_pair(abar, clip):
+    with pytest.raises(ValueError, match="clip"):
+        S.ddim_step(np.zeros((1, 2)), np.zeros((1, 2)), 20, 16, abar, clip=clip)
+    with pytest.raises(ValueError, match="clip"):
+        S.ddim_sample(lambda a, k: a, np.zeros((1, 2)), S.ddim_timesteps(K, 25, start=20), abar, clip=clip)

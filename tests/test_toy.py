@@ -80,3 +80,56 @@ def test_finer_sampling_grid_keeps_the_start_step_and_needs_it_on_the_grid():
     assert start.shape == final.shape == (8, 2)
     with pytest.raises(ValueError, match="not on the DDIM grid"):
         toy.sample_method("drip", models, cfg, 18, 8, rng)  # 18 is not a multiple of 100 / 25
+
+
+def test_every_method_clips_a0_hat_to_the_action_box_by_default_and_the_flag_turns_it_off():
+    cfg = toy.ToyConfig(hidden=16)
+    assert cfg.clip_sample is True
+    torch.manual_seed(0)
+    models = {"standard": toy.EpsMLP(cfg.K, 16), "aligned": toy.EpsMLP(cfg.K, 16)}  # untrained: wild a0_hat
+    for m in ("dp", "prior_init_only", "drip", "drip_aligned_start"):
+        _, clipped = toy.sample_method(m, models, cfg, 20, 256, np.random.default_rng(1))
+        _, free = toy.sample_method(m, models, cfg, 20, 256, np.random.default_rng(1), clip_sample=False)
+        assert np.abs(clipped).max() <= 1.0 + 1e-6, m  # the last step returns the clipped a0_hat
+        assert not np.allclose(clipped, free), m  # the flag really switches the sampler
+    off = toy.ToyConfig(hidden=16, clip_sample=False)
+    _, via_cfg = toy.sample_method("dp", models, off, 20, 256, np.random.default_rng(1))
+    _, via_arg = toy.sample_method("dp", models, cfg, 20, 256, np.random.default_rng(1), clip_sample=False)
+    np.testing.assert_array_equal(via_cfg, via_arg)
+
+
+def test_denoise_with_the_box_matches_the_schedules_ddim_loop_with_clip():
+    cfg = toy.ToyConfig(hidden=16)
+    torch.manual_seed(2)
+    model = toy.EpsMLP(cfg.K, 16)
+    ab = S.cosine_alpha_bars(cfg.K)
+    grid = S.ddim_timesteps(cfg.K, 25, start=20)
+    a = np.random.default_rng(3).normal(size=(64, 2))
+    out, chain = toy.denoise(model, a, grid, ab, clip=toy.ACTION_BOX, return_chain=True)
+    x = torch.as_tensor(a, dtype=torch.float32)
+    with torch.no_grad():
+        for k, kp in zip(grid[:-1], grid[1:], strict=True):
+            x = S.ddim_step(x, model(x, torch.full((64,), int(k))), int(k), int(kp), ab, clip=(-1.0, 1.0))
+    np.testing.assert_allclose(out, x.numpy(), atol=1e-6)
+    assert len(chain) == len(grid)
+
+
+def test_compare_clip_denoises_the_same_snapshots_both_ways():
+    cfg = toy.ToyConfig(budgets=(30,), seeds=(0,), n_eval=500, hidden=16)
+    result = toy.run_toy_experiment(cfg, progress=False, compare_clip=True)
+    assert result["clip_sample"] is True
+    other = result["in_band_other_clip"]
+    # the undenoised prior does not depend on the sampler; the denoised methods are re-run unclipped
+    assert other["prior"][0, 0] == result["in_band"]["prior"][0, 0]
+    redo = toy.run_toy_experiment(
+        toy.ToyConfig(budgets=(30,), seeds=(0,), n_eval=500, hidden=16, clip_sample=False), progress=False
+    )
+    for m in toy.METHODS:
+        assert other[m][0, 0] == redo["in_band"][m][0, 0], m
+
+
+def test_k_star_override_trains_and_starts_at_the_given_step():
+    cfg = toy.ToyConfig(budgets=(5,), seeds=(0,), n_eval=50, hidden=16)
+    assert toy.run_toy_experiment(cfg, progress=False, k_star=8)["k_star"] == 8
+    with pytest.raises(ValueError, match="not on the DDIM grid"):
+        toy.run_toy_experiment(cfg, progress=False, k_star=10)
