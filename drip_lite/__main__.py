@@ -1,6 +1,6 @@
 """The command line: ``python -m drip_lite COMMAND ...`` (also installed as ``drip-lite``).
 
-Commands appear here as the modules that implement them land (DESIGN.md, "CLI").
+Commands appear here as the modules that implement them land (ARCHITECTURE.md, "Public names").
 """
 
 from __future__ import annotations

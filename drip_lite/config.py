@@ -2,7 +2,7 @@
 documented settings whose defaults come from the paper's Table I where it gives one.
 
 Notebooks read the profile once, in their first code cell, with :func:`profile_from_env`; everything
-costly takes its budget from that profile (DESIGN.md, "Profiles").
+costly takes its budget from that profile (ARCHITECTURE.md, "Profiles").
 """
 
 from __future__ import annotations

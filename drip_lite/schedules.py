@@ -1,6 +1,6 @@
 """Noise schedules and the prior-aligned forward process of DRIP (paper Sec. III-B and IV-B).
 
-Conventions (DESIGN.md): the diffusion step k is 1-indexed as in the paper, so every schedule array
+Conventions (ARCHITECTURE.md): the diffusion step k is 1-indexed as in the paper, so every schedule array
 has K + 1 entries and index 0 means "no noise" (abar_0 = 1). Everything is numpy in, numpy out and
 batched over leading axes; the one torch twin, :func:`prior_aligned_sample_torch`, reads the same
 coefficient table as the numpy version so the two cannot drift apart.
@@ -133,7 +133,7 @@ def select_k_star(sigma_rl: ArrayLike, alpha_bars: ArrayLike, candidates: ArrayL
 
     ``sigma_rl`` is the RL prior's std in the normalised action space. The paper treats it as one
     number; given an array (per action dimension and/or per observation) the mean std is matched.
-    ``candidates`` restricts k (DESIGN.md: k* is chosen on the DDIM inference grid, e.g.
+    ``candidates`` restricts k (ARCHITECTURE.md: k* is chosen on the DDIM inference grid, e.g.
     ``ddim_timesteps(K, 25)[:-1]``); by default every k in 1..K. Ties go to the smaller k.
     """
     ab = check_alpha_bars(alpha_bars)
