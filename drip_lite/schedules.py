@@ -5,14 +5,14 @@ has K + 1 entries and index 0 means "no noise" (abar_0 = 1). Everything is numpy
 batched over leading axes; the one torch twin, :func:`prior_aligned_sample_torch`, reads the same
 coefficient table as the numpy version so the two cannot drift apart.
 
-The forward process of DRIP (Eq. (modified forward)) is linear in the clean action a0, the prior
+The forward process of DRIP (Eq. (16) (modified forward)) is linear in the clean action a0, the prior
 mean mu_RL and the noise eps, so it is stored as a table of four coefficients per k
 (:func:`forward_coefficients`):
 
-    a^(k) = A_k a0 + B_k mu_RL + C_k eps          (Eq. (modified forward) with Eq. (mu final))
-    eps'  = eps + D_k (mu_RL - a0)                (the target inside Eq. (new loss))
+    a^(k) = A_k a0 + B_k mu_RL + C_k eps          (Eq. (16) (modified forward) with Eq. (26) (mu final))
+    eps'  = eps + D_k (mu_RL - a0)                (the target inside Eq. (22) (new loss))
 
-Standard diffusion (Eq. (diffusion forward), the DP / DQL baselines) is the same table with w1 = 0.
+Standard diffusion (Eq. (8) (diffusion forward), the DP / DQL baselines) is the same table with w1 = 0.
 
 Derived in notebooks/02_prior_aligned_diffusion.ipynb.
 """
@@ -129,7 +129,7 @@ def _check_k_star(k_star: int, K: int) -> int:
 
 
 def select_k_star(sigma_rl: ArrayLike, alpha_bars: ArrayLike, candidates: ArrayLike | None = None) -> int:
-    """k* = argmin_k | sigma_RL - sqrt(1 - abar_k) |, Eq. (k selection).
+    """k* = argmin_k | sigma_RL - sqrt(1 - abar_k) |, Eq. (17) (k selection).
 
     ``sigma_rl`` is the RL prior's std in the normalised action space. The paper treats it as one
     number; given an array (per action dimension and/or per observation) the mean std is matched.
@@ -164,11 +164,11 @@ def _k_index(k: ArrayLike, K: int, low: int = 0) -> np.ndarray:
 
 
 def mean_weights(k: ArrayLike, k_star: int, alpha_bars: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    """w1(k), w2(k) of Eq. (coeff schedule).
+    """w1(k), w2(k) of Eq. (25) (coeff schedule).
 
     The prior-aligned mean interpolates from a0 (k = 0) to mu_RL (k = k*) with the accumulated
     noise std: w1 = sqrt((1 - abar_k) / (1 - abar_k*)) and w2 = 1 - w1 for k <= k*; w1 = 1, w2 = 0
-    beyond. Hence the endpoint conditions of Eq. (coefficients) and the bound of Eq. (upper bound),
+    beyond. Hence the endpoint conditions of Eq. (20) (coefficients) and the bound of Eq. (24) (upper bound),
     |w1| / sqrt(1 - abar_k) = |1 - w2| / sqrt(1 - abar_k) <= U = 1 / sqrt(1 - abar_k*).
 
     Derived in notebooks/02_prior_aligned_diffusion.ipynb, section "Selection of coefficients".
@@ -213,8 +213,8 @@ def _per_sample(values: np.ndarray, like: np.ndarray) -> np.ndarray:
 def prior_aligned_mean(
     a0: ArrayLike, mu_rl: ArrayLike, k: ArrayLike, k_star: int, alpha_bars: ArrayLike
 ) -> np.ndarray:
-    """mu(k) = w1(k) mu_RL + w2(k) a0, Eq. (mu blend) with the weights of Eq. (coeff schedule),
-    i.e. Eq. (mu final). Actions have shape (..., D); ``k`` broadcasts with the leading axes (...).
+    """mu(k) = w1(k) mu_RL + w2(k) a0, Eq. (19) (mu blend) with the weights of Eq. (25) (coeff schedule),
+    i.e. Eq. (26) (mu final). Actions have shape (..., D); ``k`` broadcasts with the leading axes (...).
     """
     a0, mu_rl = _check_actions(a0, mu_rl)
     w1, w2 = mean_weights(k, k_star, alpha_bars)
@@ -230,10 +230,11 @@ def forward_coefficients(alpha_bars: ArrayLike, k_star: int | None = None) -> np
         a^(k) = A_k a0 + B_k mu_RL + C_k eps,    eps' = eps + D_k (mu_RL - a0).
 
     With ``k_star`` it is DRIP's prior-aligned process: A = sqrt(abar) w2, B = sqrt(abar) w1,
-    C = sqrt(1 - abar) (Eq. (modified forward) with Eq. (mu final)) and D = sqrt(abar / (1 - abar)) w1
-    (Eq. (new loss)). For k <= k*, D_k = sqrt(abar_k) * U with U = 1 / sqrt(1 - abar_k*): the bound of
-    Eq. (upper bound) is what lets D be computed without the 0/0 of sqrt(abar / (1 - abar)) at small k.
-    With ``k_star=None`` it is standard diffusion, Eq. (diffusion forward): A = sqrt(abar), B = D = 0.
+    C = sqrt(1 - abar) (Eq. (16) (modified forward) with Eq. (26) (mu final)) and
+    D = sqrt(abar / (1 - abar)) w1 (Eq. (22) (new loss)). For k <= k*, D_k = sqrt(abar_k) * U with
+    U = 1 / sqrt(1 - abar_k*): the bound of Eq. (24) (upper bound) is what lets D be computed without
+    the 0/0 of sqrt(abar / (1 - abar)) at small k.
+    With ``k_star=None`` it is standard diffusion, Eq. (8) (diffusion forward): A = sqrt(abar), B = D = 0.
     Row 0 is (1, 0, 0, 0): no noise.
     """
     ab = check_alpha_bars(alpha_bars)
@@ -264,7 +265,7 @@ def prior_aligned_sample(
     alpha_bars: ArrayLike,
     eps: ArrayLike,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(a^(k), eps') for DRIP training: Eq. (modified forward) and the target of Eq. (new loss).
+    """(a^(k), eps') for DRIP training: Eq. (16) (modified forward) and the target of Eq. (22) (new loss).
 
     a^(k) = sqrt(abar_k) mu(k) + sqrt(1 - abar_k) eps and eps' = eps + sqrt(abar_k / (1 - abar_k))
     (mu(k) - a0), so that a^(k) = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps' (the same identity as
@@ -299,7 +300,7 @@ def prior_aligned_sample_torch(a0, mu_rl, k, table, eps):
 
 
 # --------------------------------------------------------------------------------------------
-# DDIM reverse process (Eqs. (ddim 1), (ddim 2)) on a possibly truncated grid
+# DDIM reverse process (Eqs. (12) (ddim 1), (13) (ddim 2)) on a possibly truncated grid
 # --------------------------------------------------------------------------------------------
 ClipBounds = Any  # None, a number c (for [-c, c]) or a (low, high) pair of numbers or per-dimension arrays
 
@@ -340,16 +341,16 @@ def ddim_step(a_k, eps_pred, k: int, k_prev: int, alpha_bars: ArrayLike, clip: C
     """One deterministic DDIM update from step k to k_prev < k (the paper writes k - 1; on a skipped
     grid it is the next grid entry).
 
-    a0_hat = (a^(k) - sqrt(1 - abar_k) eps_theta) / sqrt(abar_k)               Eq. (ddim 1)
-    a^(k_prev) = sqrt(abar_k_prev) a0_hat + sqrt(1 - abar_k_prev) eps_theta      Eq. (ddim 2)
+    a0_hat = (a^(k) - sqrt(1 - abar_k) eps_theta) / sqrt(abar_k)               Eq. (12) (ddim 1)
+    a^(k_prev) = sqrt(abar_k_prev) a0_hat + sqrt(1 - abar_k_prev) eps_theta      Eq. (13) (ddim 2)
 
     ``k`` and ``k_prev`` are shared by the batch, so the coefficients are plain floats and this works
     on numpy arrays and torch tensors alike (gradients flow through a torch step, clipped or not).
 
-    ``clip`` bounds the predicted clean action a0_hat before it enters Eq. (ddim 2): None (default)
+    ``clip`` bounds the predicted clean action a0_hat before it enters Eq. (13) (ddim 2): None (default)
     leaves it alone, so the oracle chain is exact; a number c clips to [-c, c]; a pair (low, high) of
     numbers or per-dimension arrays clips to [low, high]. ``clip=(-1, 1)`` keeps a0_hat in the action
-    box [-1, 1]^D, as Diffusion Policy does (diffusers' ``clip_sample=True``). Eq. (ddim 2) then reuses
+    box [-1, 1]^D, as Diffusion Policy does (diffusers' ``clip_sample=True``). Eq. (13) (ddim 2) then reuses
     the model's eps_theta as is, like diffusers' DDIMScheduler with its default
     ``use_clipped_model_output=False``. Notebook 02, "What goes wrong at k = K", shows why it matters
     at the first step of a chain started at k = K.

@@ -3,9 +3,9 @@ a Gaussian that only roughly covers it, which diffusion set-up puts most samples
 
 Three ways to train and start a tiny noise-prediction MLP eps_theta(a^(k), k) (no observation):
 
-- ``dp``              standard training (Eq. (dp loss)), DDIM from N(0, I) at k = K (25 steps)
+- ``dp``              standard training (Eq. (14) (dp loss)), DDIM from N(0, I) at k = K (25 steps)
 - ``prior_init_only`` the same model, DDIM started from the prior N(mu_RL, sigma_RL^2) at k*
-- ``drip``            prior-aligned training (Eq. (new loss)), DDIM started from the prior at k* (Alg. 2)
+- ``drip``            prior-aligned training (Eq. (22) (new loss)), DDIM started from the prior at k* (Alg. 2)
 - ``drip_aligned_start`` the DRIP model started from the aligned marginal N(sqrt(abar_k*) mu_RL, 1 - abar_k*)
 
 Every DDIM chain clips its predicted a0_hat to the action box [-1, 1]^2 by default
@@ -74,7 +74,7 @@ class GaussianPrior:
     mean: tuple[float, float] = (-0.12, 0.12)
     """mu_RL: near the band's middle but off its mid-line (towards the inside of the bend)"""
     std: float = 0.3
-    """sigma_RL, isotropic; Eq. (k selection) maps 0.3 to k* = 20 of K = 100 under cosine"""
+    """sigma_RL, isotropic; Eq. (17) (k selection) maps 0.3 to k* = 20 of K = 100 under cosine"""
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.asarray(self.mean) + self.std * rng.normal(size=(n, 2))
@@ -102,7 +102,7 @@ class ToyConfig:
     """samples drawn per method to measure the in-band fraction"""
     clip_sample: bool = True
     """clip a0_hat to ``ACTION_BOX`` in every DDIM step of every method (Diffusion Policy's sampler);
-    False = the unclipped sampler of Eqs. (ddim 1), (ddim 2) as written"""
+    False = the unclipped sampler of Eqs. (12) (ddim 1), (13) (ddim 2) as written"""
     band: CurvedBand = field(default_factory=CurvedBand)
     prior: GaussianPrior = field(default_factory=GaussianPrior)
 
@@ -144,8 +144,8 @@ class EpsMLP(nn.Module):
 def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> dict[int, EpsMLP]:
     """Train one eps_theta and return a copy of it at every budget in ``cfg.budgets``.
 
-    ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (new loss)) over standard
-    diffusion (Eq. (dp loss)); both use the same coefficient table code, and the same seed gives the
+    ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (22) (new loss)) over standard
+    diffusion (Eq. (14) (dp loss)); both use the same coefficient table code, and the same seed gives the
     same data, noise and initial weights to both.
     """
     torch.manual_seed(seed)
@@ -182,7 +182,7 @@ def denoise(
     clip: tuple[float, float] | None = None,
     return_chain: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, list[np.ndarray]]:
-    """DDIM (Eqs. (ddim 1), (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0; ``clip`` bounds
+    """DDIM (Eqs. (12) (ddim 1), (13) (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0; ``clip`` bounds
     a0_hat in every step (None = off). With ``return_chain`` also the list of a^(k) along the grid."""
 
     def eps_model(a: torch.Tensor, k: int) -> torch.Tensor:
@@ -240,7 +240,7 @@ def sample_method(
 
 
 def toy_k_star(cfg: ToyConfig) -> int:
-    """k* of Eq. (k selection) for the toy prior, on the DDIM inference grid."""
+    """k* of Eq. (17) (k selection) for the toy prior, on the DDIM inference grid."""
     grid = S.ddim_timesteps(cfg.K, cfg.inference_steps)[:-1]
     return S.select_k_star(cfg.prior.std, S.cosine_alpha_bars(cfg.K), candidates=grid)
 

@@ -1,4 +1,5 @@
-"""The simulated car: its rectangle, its turning limit, and the kinematic bicycle model of Eq. (2).
+"""The simulated car: its rectangle, its turning limit, and the kinematic bicycle model of Eq. (2)
+(the paper's kinematic model, an unlabelled `align`; ARCHITECTURE.md has the equation map).
 
 Paper, Sec. III-A: the pose P_t = (x_t, y_t, theta_t) is the **rear-axle centre** and the heading, and
 the transition is the kinematic model
