@@ -1,0 +1,639 @@
+"""Checkers of the exercise notebooks, one function per exercise (notebooks/exercises/README.md).
+
+Each checker calls the student's functions on the cases that matter (endpoints, k above k*,
+broadcasting, skipped grids, reverse gear, ...), in an order where the simplest failure shows first.
+On the first failing case it prints the case's name, its input, the expected and the obtained value
+and a one-line hint, then raises :class:`ExerciseFailed`; the solution code itself is never shown.
+On success it prints what it verified and returns True. Expected values come from
+:mod:`drip_lite.exercises.solutions`, which tests/test_exercises.py checks against the library.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from drip_lite import reeds_shepp as RS
+from drip_lite import schedules as S
+from drip_lite.exercises import solutions as ref
+
+
+class ExerciseFailed(AssertionError):
+    """A checker found a case where the student's function is wrong; the message names the case."""
+
+
+def _show(x: Any) -> str:
+    """A short printable form of a value (arrays summarised, floats to 6 significant digits)."""
+    if isinstance(x, np.ndarray) or (isinstance(x, (list, tuple)) and x and not isinstance(x[0], str)):
+        try:
+            arr = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            return repr(x)
+        body = np.array2string(arr, precision=6, threshold=12, edgeitems=3, max_line_width=100)
+        return f"{body} (shape {arr.shape})" if arr.ndim else body
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    return repr(x)
+
+
+def _mismatch(got: Any, expected: Any, atol: float = 1e-9, rtol: float = 1e-7) -> str | None:
+    """None if ``got`` matches ``expected`` (shape and values), else what differs, in words."""
+    try:
+        g = np.asarray(got, dtype=np.float64)
+    except (TypeError, ValueError):
+        return f"got {got!r}, which is not a number or an array of numbers"
+    e = np.asarray(expected, dtype=np.float64)
+    if g.shape != e.shape:
+        return f"shape {g.shape}, expected shape {e.shape}"
+    both_inf = np.isinf(g) & np.isinf(e) & (np.sign(g) == np.sign(e))
+    bad = ~(both_inf | np.isclose(g, e, atol=atol, rtol=rtol))
+    if not bad.any():
+        return None
+    if g.ndim == 0:
+        return f"{_show(float(g))}, expected {_show(float(e))}"
+    idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    return (
+        f"{int(bad.sum())} of {bad.size} entries differ; first at index {idx}: {g[idx]:.6g} vs {e[idx]:.6g}"
+    )
+
+
+class _Checker:
+    """Runs one exercise's cases and reports the first failure."""
+
+    def __init__(self, exercise: str):
+        self.exercise = exercise
+        self.verified: list[str] = []
+
+    def fail(self, case: str, inputs: str, expected: Any, got: Any, hint: str, cause=None):
+        msg = (
+            f"✗ {self.exercise}: case '{case}' failed\n"
+            f"    input:    {inputs}\n"
+            f"    expected: {expected if isinstance(expected, str) else _show(expected)}\n"
+            f"    got:      {got if isinstance(got, str) else _show(got)}\n"
+            f"    hint:     {hint}"
+        )
+        print(msg)
+        raise ExerciseFailed(msg) from cause
+
+    def call(self, fn: Callable, case: str, inputs: str, *args, **kwargs):
+        """``fn(*args, **kwargs)``; a blank or an exception becomes a failure that names the case."""
+        name = getattr(fn, "__name__", "the function")
+        try:
+            return fn(*args, **kwargs)
+        except NotImplementedError as err:
+            if str(err).startswith("exercise:"):
+                msg = f"✗ {self.exercise}: {name} is still a blank ({err}); fill it in and run the cell again"
+                print(msg)
+                raise ExerciseFailed(msg) from None
+            self.fail(case, inputs, "a result", f"NotImplementedError: {err}", "finish the function", err)
+        except ExerciseFailed:
+            raise
+        except Exception as err:  # noqa: BLE001 - any student error is reported with its case
+            self.fail(
+                case,
+                inputs,
+                "a result",
+                f"{type(err).__name__}: {err}",
+                "the traceback above this message points at the failing line of your function",
+                err,
+            )
+
+    def expect(self, case: str, inputs: str, got: Any, expected: Any, hint: str, atol=1e-9, rtol=1e-7):
+        problem = _mismatch(got, expected, atol=atol, rtol=rtol)
+        if problem is not None:
+            self.fail(case, inputs, expected, f"{_show(got)}  ({problem})", hint)
+
+    def ok(self, what: str):
+        self.verified.append(what)
+
+    def done(self) -> bool:
+        lines = "\n".join(f"    - {v}" for v in self.verified)
+        print(f"✓ {self.exercise}: all {len(self.verified)} checks passed. Verified:\n{lines}")
+        return True
+
+
+def _pair(result: Any, checker: _Checker, case: str, inputs: str, what: str) -> tuple[Any, Any]:
+    try:
+        a, b = result
+    except (TypeError, ValueError):
+        checker.fail(case, inputs, f"a pair {what}", _show(result), f"return a tuple {what}")
+    return a, b
+
+
+COSINE = S.cosine_alpha_bars(100)
+LINEAR = S.linear_alpha_bars(100, 1e-4, 0.02)
+
+
+# ----------------------------------------------------------------------------------------------
+# ex01: w1, w2 (Eq. (25)), mu(k) (Eq. (26)), the endpoint conditions (Eq. (20)) and U (Eq. (24))
+# ----------------------------------------------------------------------------------------------
+def check_mean_weights(
+    mean_weights: Callable, prior_aligned_mean: Callable | None = None, upper_bound: Callable | None = None
+) -> bool:
+    """Exercise 01. ``mean_weights(k, k_star, alpha_bars) -> (w1, w2)``; optionally
+    ``prior_aligned_mean(a0, mu_rl, k, k_star, alpha_bars) -> mu_k`` and
+    ``upper_bound(k_star, alpha_bars) -> U`` (pass None to check the first part alone)."""
+    c = _Checker("check_mean_weights (ex01)")
+    setups = [("cosine K = 100", COSINE, 20), ("cosine K = 100", COSINE, 8), ("linear K = 100", LINEAR, 40)]
+    for sched, ab, ks in setups:
+        for k, (e1, e2), case, hint in (
+            (
+                0,
+                (0.0, 1.0),
+                "endpoint k = 0",
+                "Eq. (20): at k = 0 the mean is the clean action, w1(0) = 0, w2(0) = 1",
+            ),
+            (ks, (1.0, 0.0), "endpoint k = k*", "Eq. (20): w1(k*) = 1; is your k indexing abar off by one?"),
+        ):
+            inputs = f"k = {k}, k_star = {ks}, alpha_bars = {sched}"
+            w1, w2 = _pair(c.call(mean_weights, case, inputs, k, ks, ab), c, case, inputs, "(w1, w2)")
+            c.expect(case, inputs, np.asarray([w1, w2], dtype=float).ravel(), [e1, e2], hint)
+    c.ok("endpoint conditions of Eq. (20) (coefficients) at k = 0 and k = k*, for k* = 8, 20, 40")
+
+    for sched, ab, ks in setups:
+        for k, case, hint in (
+            (ks + 1, "just above k*", "Eq. (25) has a second branch: for k > k*, w1 = 1 and w2 = 0"),
+            (100, "k = K", "for k > k* the mean is mu_RL alone: w1 = 1, w2 = 0"),
+        ):
+            inputs = f"k = {k}, k_star = {ks}, alpha_bars = {sched}"
+            w1, w2 = _pair(c.call(mean_weights, case, inputs, k, ks, ab), c, case, inputs, "(w1, w2)")
+            c.expect(case, inputs, np.asarray([w1, w2], dtype=float).ravel(), [1.0, 0.0], hint)
+    c.ok("the branch k > k* (w1 = 1, w2 = 0)")
+
+    for sched, ab, ks in setups:
+        k = np.arange(101)
+        inputs = f"k = [0, 1, ..., 100], k_star = {ks}, alpha_bars = {sched}"
+        w1, w2 = _pair(c.call(mean_weights, "every k", inputs, k, ks, ab), c, "every k", inputs, "(w1, w2)")
+        e1, e2 = ref.mean_weights(k, ks, ab)
+        hint = (
+            "w1 = sqrt((1 - abar_k) / (1 - abar_k*)) for k <= k*: check the square root, which abar is on "
+            "top, and that w2 = 1 - w1"
+        )
+        c.expect("every k, w1", inputs, w1, e1, hint)
+        c.expect("every k, w2", inputs, w2, e2, hint)
+    c.ok("w1(k), w2(k) of Eq. (25) (coeff schedule) at every k = 0..100, cosine and linear schedules")
+
+    k = np.array([[0, 4, 8, 12], [16, 20, 24, 100], [1, 2, 3, 5]])
+    inputs = f"k of shape {k.shape}, k_star = 20, cosine"
+    w1, w2 = _pair(
+        c.call(mean_weights, "broadcasting", inputs, k, 20, COSINE), c, "broadcasting", inputs, "(w1, w2)"
+    )
+    e1, e2 = ref.mean_weights(k, 20, COSINE)
+    hint = "use numpy operations on the whole array k (np.where instead of an if on k)"
+    c.expect("broadcasting, w1", inputs, w1, e1, hint)
+    c.expect("broadcasting, w2", inputs, w2, e2, hint)
+    c.ok("an array k of any shape gives w1, w2 of that shape")
+
+    if prior_aligned_mean is not None:
+        rng = np.random.default_rng(0)
+        a0 = rng.uniform(-1, 1, (6, 2))
+        mu = np.array([0.3, -0.6])
+        for k, expect_what, case, hint in (
+            (np.zeros(6, int), a0, "mu(0) = a0", "Eq. (18): at k = 0 the mean is the clean action a0"),
+            (
+                np.full(6, 20),
+                np.broadcast_to(mu, (6, 2)),
+                "mu(k*) = mu_RL",
+                "Eq. (18): at k* the mean is mu_RL",
+            ),
+            (
+                np.full(6, 60),
+                np.broadcast_to(mu, (6, 2)),
+                "mu(k > k*) = mu_RL",
+                "beyond k*, w1 = 1 and w2 = 0",
+            ),
+            (np.array([0, 1, 5, 12, 19, 20]), None, "mixed k", "mu(k) = w1(k) mu_RL + w2(k) a0, Eq. (19)"),
+        ):
+            inputs = f"a0 of shape (6, 2), mu_rl = {mu.tolist()}, k = {k.tolist()}, k_star = 20, cosine"
+            got = c.call(prior_aligned_mean, case, inputs, a0, mu, k, 20, COSINE)
+            expected = ref.prior_aligned_mean(a0, mu, k, 20, COSINE) if expect_what is None else expect_what
+            c.expect(
+                case,
+                inputs,
+                got,
+                expected,
+                hint + " (give w1, w2 a trailing axis, w[..., None], so they scale whole actions)",
+            )
+        c.ok("mu(k) of Eq. (26) (mu final): mu(0) = a0, mu(k >= k*) = mu_RL, per-sample k, mu_RL broadcast")
+
+    if upper_bound is not None:
+        for sched, ab, ks in setups:
+            inputs = f"k_star = {ks}, alpha_bars = {sched}"
+            got = c.call(upper_bound, "U", inputs, ks, ab)
+            w1, _ = ref.mean_weights(np.arange(1, ks + 1), ks, ab)
+            worst = float(np.max(w1 / np.sqrt(1 - ab[1 : ks + 1])))
+            c.expect(
+                "U",
+                inputs,
+                got,
+                ref.upper_bound(ks, ab),
+                "U is the largest |w1(k)| / sqrt(1 - abar_k) over k <= k*; where is it reached?",
+            )
+            c.expect("U is attained", inputs, got, worst, "U must equal max_k |w1| / sqrt(1 - abar_k)")
+        got = float(upper_bound(20, COSINE))
+        if not 2.7 < got < 3.3:
+            c.fail("the paper's U ~ 3", "k_star = 20 = K/5, cosine", "about 3", got, "see Sec. IV-B")
+        c.ok("U = max |w1| / sqrt(1 - abar_k) of Eq. (24) (upper bound), ~3 at k* = K/5 under cosine")
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex02: the eps' target (Eq. (22)) and the DDIM step (Eqs. (12), (13)) with the oracle
+# ----------------------------------------------------------------------------------------------
+def check_eps_target_and_ddim_step(eps_target: Callable, ddim_step: Callable | None = None) -> bool:
+    """Exercise 02. ``eps_target(a0, mu_rl, eps, k, k_star, alpha_bars) -> eps'`` (Eq. (22)) and
+    ``ddim_step(a_k, eps_pred, k, k_prev, alpha_bars) -> a^(k_prev)`` (Eqs. (12), (13))."""
+    c = _Checker("check_eps_target_and_ddim_step (ex02)")
+    rng = np.random.default_rng(1)
+    a0, eps = rng.uniform(-1, 1, (5, 2)), rng.normal(size=(5, 2))
+    mu = np.array([0.4, -0.2])
+    for k, case, hint in (
+        (60, "k above k*", "for k > k*, mu(k) = mu_RL, so eps' = eps + sqrt(abar/(1-abar)) (mu_RL - a0)"),
+        (
+            20,
+            "k = k*",
+            "check the factor sqrt(abar_k / (1 - abar_k)): both abar at the same k, under one root",
+        ),
+        (1, "k = 1", "at small k use mu(k) (not mu_RL): mu(k) - a0 = w1(k) (mu_RL - a0)"),
+        (
+            7,
+            "k inside (0, k*)",
+            "eps' = eps + sqrt(abar_k/(1-abar_k)) (mu(k) - a0); mind the sign of mu(k) - a0",
+        ),
+    ):
+        kk = np.full(5, k)
+        inputs = (
+            f"a0, eps of shape (5, 2), mu_rl = {mu.tolist()}, k = {k} for every sample, k_star = 20, cosine"
+        )
+        got = c.call(eps_target, case, inputs, a0, mu, eps, kk, 20, COSINE)
+        c.expect(case, inputs, got, ref.eps_target(a0, mu, eps, kk, 20, COSINE), hint)
+    c.ok("eps' of Eq. (22) (new loss) at k = 1, 7, k* = 20 and above k*")
+
+    n = 400
+    a0, eps = rng.uniform(-1, 1, (n, 2)), rng.normal(size=(n, 2))
+    kk = rng.integers(1, 101, n)
+    inputs = "400 random (a0, eps), k ~ U{1..100} per sample, k_star = 20, cosine"
+    got = c.call(eps_target, "identity", inputs, a0, mu, eps, kk, 20, COSINE)
+    a_k, _ = S.prior_aligned_sample(a0, mu, kk, 20, COSINE, eps)  # Eq. (16), the library
+    standard = np.sqrt(COSINE[kk])[:, None] * a0 + np.sqrt(1 - COSINE[kk])[:, None] * np.asarray(got)
+    c.expect(
+        "identity a^(k) = sqrt(abar) a0 + sqrt(1 - abar) eps'",
+        inputs,
+        standard,
+        a_k,
+        "eps' is defined so that the aligned a^(k) of Eq. (16) has the standard form of Eq. (8)",
+        atol=1e-9,
+    )
+    c.ok("per-sample k, and the identity a^(k) = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps' (Eq. (21))")
+
+    if ddim_step is not None:
+        a, e = rng.normal(size=(4, 2)), rng.normal(size=(4, 2))
+        for k, kp, case, hint in (
+            (20, 16, "one grid step 20 -> 16", "a0_hat = (a - sqrt(1-abar_k) eps) / sqrt(abar_k), Eq. (12)"),
+            (20, 8, "a skipped grid 20 -> 8", "the step goes to k_prev, which need not be k - 1"),
+            (12, 0, "last step 12 -> 0", "at k_prev = 0 (abar_0 = 1) the step returns a0_hat itself"),
+            (
+                100,
+                96,
+                "first step of DP 100 -> 96",
+                "Eq. (13): sqrt(abar_prev) a0_hat + sqrt(1 - abar_prev) eps",
+            ),
+        ):
+            inputs = f"a_k, eps_pred of shape (4, 2), k = {k}, k_prev = {kp}, cosine"
+            got = c.call(ddim_step, case, inputs, a, e, k, kp, COSINE)
+            c.expect(case, inputs, got, ref.ddim_step(a, e, k, kp, COSINE), hint, rtol=1e-9)
+        c.ok("the DDIM step of Eqs. (12) (ddim 1), (13) (ddim 2), also on a skipped grid and at k_prev = 0")
+
+        for k in (20, 8, 1):
+            kk = np.full(n, k)
+            a_k, _ = S.prior_aligned_sample(a0, mu, kk, 20, COSINE, eps)
+            inputs = f"a^(k) from 400 aligned samples at k = {k}, eps_pred = your eps', k_prev = 0"
+            oracle = c.call(eps_target, "oracle", inputs, a0, mu, eps, kk, 20, COSINE)
+            got = c.call(ddim_step, "oracle step", inputs, a_k, oracle, k, 0, COSINE)
+            c.expect(
+                f"oracle step from k = {k} returns a0",
+                inputs,
+                got,
+                a0,
+                "with eps_theta = eps' one DDIM step to 0 inverts Eq. (21) exactly",
+                atol=1e-8,
+            )
+        c.ok("with the oracle eps' one step from k = 1, 8, 20 down to 0 returns a0 (the algebra of one step)")
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex03: k* (Eq. (17)) and the DDIM grid truncated at k* (Alg. 2)
+# ----------------------------------------------------------------------------------------------
+def check_k_star_and_grid(select_k_star: Callable, truncated_grid: Callable | None = None) -> bool:
+    """Exercise 03. ``select_k_star(sigma_rl, alpha_bars, candidates=None) -> int`` (Eq. (17)) and
+    ``truncated_grid(K, n_steps, k_star) -> decreasing int array ending in 0`` (Alg. 2)."""
+    c = _Checker("check_k_star_and_grid (ex03)")
+    grid = np.arange(100, 0, -4)  # the DDIM grid without its final 0
+    s = np.sqrt(1 - COSINE)
+    cases = [
+        (float(s[20]), COSINE, grid, "cosine", "sigma equal to the noise std at k = 20"),
+        (0.3, COSINE, grid, "cosine", "the toy prior, sigma = 0.3"),
+        (0.1, COSINE, grid, "cosine", "a narrow prior"),
+        (0.3, LINEAR, grid, "linear", "the linear schedule"),
+        (float(s[18]), COSINE, grid, "cosine", "sigma between two grid points"),
+        (float(s[18]), COSINE, None, "cosine", "no candidates: every k in 1..K"),
+        (0.5 * (s[16] + s[20]) + 1e-4, COSINE, grid, "cosine", "just past the midpoint of two stds"),
+    ]
+    for sigma, ab, cand, sched, case in cases:
+        cand_txt = "the DDIM grid 100, 96, ..., 4" if cand is not None else "None"
+        inputs = f"sigma_rl = {sigma:.6g}, alpha_bars = {sched} K = 100, candidates = {cand_txt}"
+        got = c.call(select_k_star, case, inputs, sigma, ab, cand)
+        expected = ref.select_k_star(sigma, ab, cand)
+        hint = (
+            "return the step k itself (not its position in candidates), the argmin over the candidates "
+            "only, of |sigma - sqrt(1 - abar_k)| (a std, not a variance)"
+        )
+        if not isinstance(got, (int, np.integer)) or isinstance(got, bool):
+            c.fail(case, inputs, f"the integer {expected}", _show(got), "return an int (e.g. int(...))")
+        c.expect(case, inputs, got, expected, hint)
+    c.ok("k* of Eq. (17) (k selection): on and off the grid, cosine and linear, std (not variance) matched")
+
+    if truncated_grid is not None:
+        for K, n, ks, case, hint in (
+            (100, 25, 20, "the paper's k* = 20", "start at k*, step down by K / n_steps, end at 0"),
+            (100, 25, 100, "k* = K: the full grid", "with k* = K the truncated grid is the whole DDIM grid"),
+            (100, 25, 4, "one step", "k* = 4 on a stride of 4 is a single model call: [4, 0]"),
+            (100, 50, 20, "a finer grid", "the stride is K / n_steps = 2 here"),
+            (1000, 50, 200, "K = 1000", "the stride is K / n_steps"),
+        ):
+            inputs = f"K = {K}, n_steps = {n}, k_star = {ks}"
+            got = c.call(truncated_grid, case, inputs, K, n, ks)
+            expected = ref.truncated_grid(K, n, ks)
+            c.expect(case, inputs, got, expected, hint)
+            if np.asarray(got).dtype.kind not in "iu":
+                c.fail(case, inputs, "an integer array", f"dtype {np.asarray(got).dtype}", "k are integers")
+        c.ok("the truncated grid: k*, k* - K/n, ..., 0 (k*/stride model calls), for several K and n_steps")
+        inputs = "K = 100, n_steps = 25, k_star = 18 (not a multiple of 4)"
+        try:
+            got = truncated_grid(100, 25, 18)
+        except ValueError:
+            c.ok("a k* off the grid raises ValueError")
+        except NotImplementedError as err:
+            c.fail(
+                "k* off the grid", inputs, "ValueError", f"NotImplementedError: {err}", "finish the function"
+            )
+        else:
+            c.fail(
+                "k* off the grid",
+                inputs,
+                "ValueError",
+                _show(got),
+                "a chain must start on the grid; raise ValueError when k_star % (K // n_steps) != 0",
+            )
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex04: the truncated DDIM loop of Alg. 2 on the 2-D toy
+# ----------------------------------------------------------------------------------------------
+def _toy_eps_model(model=None, seed: int = 0):
+    """eps_theta(a, k) on numpy arrays from a toy EpsMLP (seeded, untrained if ``model`` is None),
+    recording the k of every call."""
+    import torch
+
+    from drip_lite import toy
+
+    if model is None:
+        torch.manual_seed(seed)
+        model = toy.EpsMLP(100, hidden=32)
+    calls: list[int] = []
+
+    @torch.no_grad()
+    def eps_model(a, k):
+        calls.append(int(k))
+        x = torch.as_tensor(np.asarray(a), dtype=torch.float32)
+        return model(x, torch.full((x.shape[0],), int(k))).numpy().astype(np.float64)
+
+    return eps_model, calls
+
+
+def check_truncated_ddim(truncated_ddim: Callable, model=None) -> bool:
+    """Exercise 04. ``truncated_ddim(eps_model, a_start, k_star, alpha_bars, n_steps=25, clip=None)``
+    runs Alg. 2 lines 3-6; it must reproduce the library's chain (schedules.ddim_sample) for
+    ``model`` (a toy EpsMLP; None = a seeded untrained one), with and without the action-box clip."""
+    c = _Checker("check_truncated_ddim (ex04)")
+    rng = np.random.default_rng(2)
+    a_start = np.array([-0.12, 0.12]) + 0.3 * rng.normal(size=(256, 2))
+    for ks, n, clip, case, hint in (
+        (20, 25, None, "k* = 20, 25-step grid", "loop over the grid truncated at k*: 20, 16, ..., 4, then 0"),
+        (8, 25, None, "k* = 8", "start the loop at k*, not at K"),
+        (20, 50, None, "k* = 20, 50-step grid", "the grid's stride is K / n_steps"),
+        (100, 25, (-1.0, 1.0), "k* = K with the clip", "clip a0_hat to [low, high] before Eq. (13)"),
+        (20, 25, (-1.0, 1.0), "k* = 20 with the clip", "clip a0_hat, not a^(k_prev)"),
+    ):
+        eps_model, calls = _toy_eps_model(model)
+        inputs = f"a_start: 256 prior samples, k_star = {ks}, n_steps = {n}, clip = {clip}, cosine K = 100"
+        got = c.call(truncated_ddim, case, inputs, eps_model, a_start.copy(), ks, COSINE, n, clip)
+        student_calls = list(calls)
+        calls.clear()
+        expected = S.ddim_sample(
+            eps_model, a_start.copy(), S.ddim_timesteps(100, n, start=ks), COSINE, clip=clip
+        )
+        want_calls = [int(k) for k in S.ddim_timesteps(100, n, start=ks)[:-1]]
+        if student_calls != want_calls:
+            c.fail(
+                f"{case}: model calls",
+                inputs,
+                f"eps_model called at k = {want_calls}",
+                f"called at k = {student_calls}",
+                "call eps_model(a, k) once per grid step, with the k you step from (not k_prev)",
+            )
+        c.expect(case, inputs, got, expected, hint, atol=1e-6, rtol=1e-6)
+    c.ok("the loop calls eps_theta once per grid step, at k*, k* - stride, ..., stride (k*/stride calls)")
+    c.ok(
+        "its samples equal the library's schedules.ddim_sample (k* = 8, 20, 100; two grids; clip on and off)"
+    )
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex05: the CSC family of Reeds-Shepp words against the library
+# ----------------------------------------------------------------------------------------------
+def _lands(word: str, arcs, goal) -> bool:
+    """Whether driving the three arcs (unit radius) of a C S C word from the origin reaches ``goal``."""
+    segs = tuple((kind, float(s)) for kind, s in zip(word, arcs, strict=True))
+    end = RS.Path(segs, 1.0).end(np.zeros(3))
+    d_th = (end[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi
+    return bool(np.hypot(end[0] - goal[0], end[1] - goal[1]) < 1e-7 and abs(d_th) < 1e-7)
+
+
+def check_csc_words(lsl: Callable, lsr: Callable | None = None, csc_length: Callable | None = None) -> bool:
+    """Exercise 05. ``lsl(x, y, phi)`` and ``lsr(x, y, phi)`` return the arcs (t, u, v) of L+S+L+ and
+    L+S+R+ (unit radius, goal in the start frame) or None; ``csc_length(start, goal, radius)`` the
+    shortest CSC length [m] over LSL, LSR and their timeflip / reflect versions."""
+    c = _Checker("check_csc_words (ex05)")
+    rng = np.random.default_rng(3)
+    goals = np.column_stack(
+        [rng.uniform(-6, 6, 150), rng.uniform(-6, 6, 150), rng.uniform(-math.pi, math.pi, 150)]
+    )
+    fixed = [(3.0, 0.0, 0.0, "straight ahead"), (1.0, 1.0, math.pi / 2, "a quarter turn left")]
+    for name, word, fn, kinds in (("lsl", "LSL", lsl, "LSL"), ("lsr", "LSR", lsr, "LSR")):
+        if fn is None:
+            continue
+        reference = getattr(ref, name)
+        cases = [(x, y, p, case) for x, y, p, case in fixed] + [
+            (*g, f"random goal {i}") for i, g in enumerate(goals)
+        ]
+        for x, y, phi, case in cases:
+            inputs = f"{name}(x={x:.6g}, y={y:.6g}, phi={phi:.6g})"
+            got = c.call(fn, f"{name}: {case}", inputs, x, y, phi)
+            expected = reference(x, y, phi)
+            if got is not None and (np.ndim(got) != 1 or len(got) != 3 or not np.all(np.isfinite(got))):
+                c.fail(
+                    f"{name}: {case}",
+                    inputs,
+                    "None or three finite arcs (t, u, v)",
+                    _show(got),
+                    "return a tuple (t, u, v) in units of R, or None where the word does not exist",
+                )
+            if (got is None) != (expected is None):
+                c.fail(
+                    f"{name}: {case}",
+                    inputs,
+                    "None (no such word)" if expected is None else f"arcs {_show(list(expected))}",
+                    "None" if got is None else _show(got),
+                    "the word exists only when t >= 0 and v >= 0 after wrapping to [-pi, pi)"
+                    + ("; LSR also needs rho^2 >= 4" if name == "lsr" else ""),
+                )
+            if got is None:
+                continue
+            if not _lands(kinds, got, (x, y, phi)):
+                c.fail(
+                    f"{name}: {case}",
+                    inputs,
+                    f"arcs that drive {word} onto the goal, e.g. {_show(list(expected))}",
+                    f"{_show(list(got))}, which does not end at the goal",
+                    "drive t on the first circle (centre (0, 1)), u straight, v on the last circle",
+                )
+            c.expect(f"{name}: {case}", inputs, list(got), list(expected), "arcs are wrapped to [-pi, pi)")
+        c.ok(
+            f"{name} (R&S formula 8.{1 if name == 'lsl' else 2}): 152 goals, existence and arcs, "
+            "each driven onto its goal"
+        )
+
+    if csc_length is not None:
+        radius = 4.81
+        starts = np.column_stack(
+            [rng.uniform(-10, 10, 120), rng.uniform(-10, 10, 120), rng.uniform(-3, 3, 120)]
+        )
+        ends = starts + np.column_stack(
+            [rng.uniform(-12, 12, 120), rng.uniform(-12, 12, 120), rng.uniform(-3, 3, 120)]
+        )
+        ends[:3] = starts[:3] + [[-8.0, 0.0, 0.0], [0.0, 0.0, 0.0], [6.0, 0.5, 0.0]]  # reverse, zero, forward
+        library_shortest = RS.shortest_length(starts, ends, radius)
+        for i, (st, gl) in enumerate(zip(starts, ends, strict=True)):
+            inputs = f"start = {_show(st)}, goal = {_show(gl)}, radius = {radius}"
+            got = c.call(csc_length, f"pose pair {i}", inputs, st, gl, radius)
+            expected = ref.csc_length(st, gl, radius)
+            c.expect(
+                f"pose pair {i}",
+                inputs,
+                got,
+                expected,
+                "express the goal in the start frame divided by R, try LSL and LSR under timeflip "
+                "(x, y, phi) -> (-x, y, -phi) and reflect (x, -y, -phi), multiply the best by R",
+                atol=1e-7,
+            )
+            if float(got) < library_shortest[i] - 1e-7:
+                c.fail(
+                    f"pose pair {i}",
+                    inputs,
+                    f">= {library_shortest[i]:.6g}",
+                    got,
+                    "no word is shorter than RS",
+                )
+        n_csc = sum(
+            p is not None and len(p.segments) <= 3 and p.gear_changes == 0 and "S" in p.word
+            for p in (RS.shortest_path(s, g, radius) for s, g in zip(starts[:40], ends[:40], strict=True))
+        )
+        c.ok(
+            "csc_length on 120 pose pairs (R = 4.81 m, reverse and zero moves included): equal to the "
+            f"CSC words of the library, never below its shortest path ({n_csc} of the first 40 are CSC)"
+        )
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex06: path length and gear shifts of Table III
+# ----------------------------------------------------------------------------------------------
+def check_trajectory_metrics(trajectory_metrics: Callable) -> bool:
+    """Exercise 06. ``trajectory_metrics(step_lengths, expansion_segments=()) -> (path_length [m],
+    gear_shifts)``: gear shifts = sign changes of consecutive nonzero moves, path length = sum of
+    |moves|, the analytic expansion's segments (kind, signed length [m]) included after the steps."""
+    c = _Checker("check_trajectory_metrics (ex06)")
+    cases = [
+        ([1.0, 1.25, 0.5], [], "forward only", "no reversal, no gear shift"),
+        ([1.0, -1.0], [], "one reversal", "forward then reverse is one gear shift"),
+        ([1.0, -0.5, -0.5, 1.25], [], "two reversals", "count every change of sign"),
+        ([1.0, 0.0, 0.0, 1.0], [], "standing still", "a step of length 0 is no gear: skip zeros"),
+        ([1.0, 0.0, -1.0], [], "stop, then reverse", "the zero in between does not hide the reversal"),
+        ([-1.0, -1.0], [], "reverse only", "starting in reverse is not a shift"),
+        ([], [("L", 2.0), ("S", -1.0)], "expansion only", "the expansion's segments are moves too"),
+        (
+            [0.5, -1.0],
+            [("R", 2.0), ("S", 3.0)],
+            "steps then expansion",
+            "count across the last step and the expansion",
+        ),
+        (
+            [0.5, 1.0],
+            [("L", 0.0), ("S", -3.0), ("R", -1.0)],
+            "expansion reverses",
+            "a zero-length segment is skipped",
+        ),
+        ([0.0, 0.0], [], "never moved", "nothing driven: length 0, no shifts"),
+    ]
+    for steps, expansion, case, hint in cases:
+        inputs = f"step_lengths = {steps}, expansion_segments = {expansion}"
+        got = c.call(trajectory_metrics, case, inputs, np.asarray(steps, dtype=float), expansion)
+        length, shifts = _pair(got, c, case, inputs, "(path_length, gear_shifts)")
+        exp_len, exp_shifts = ref.trajectory_metrics(steps, expansion)
+        c.expect(
+            f"{case}: path length [m]",
+            inputs,
+            length,
+            exp_len,
+            "path length = sum of |move| [m], expansion included",
+        )
+        c.expect(f"{case}: gear shifts", inputs, shifts, exp_shifts, hint)
+    c.ok("10 hand-made trajectories: reversals, zero steps, reverse starts, expansion segments")
+
+    from drip_lite.env import gear_changes_of
+
+    rng = np.random.default_rng(4)
+    for i in range(50):
+        steps = rng.choice([-1.0, 0.0, 1.0], size=rng.integers(0, 8)) * rng.uniform(0.1, 1.25)
+        segs = rng.choice([-1.0, 0.0, 1.0], size=5) * rng.uniform(0.1, 5.0, 5)
+        expansion = [(k, float(s)) for k, s in zip("LSRSL", segs, strict=True)]
+        signs = np.sign(steps[steps != 0])
+        last = int(signs[-1]) if signs.size else 0
+        expected_shifts = int(np.sum(signs[1:] != signs[:-1])) + int(gear_changes_of(segs[None], last)[0])
+        inputs = f"step_lengths = {_show(steps)}, expansion_segments = {expansion}"
+        length, shifts = _pair(
+            c.call(trajectory_metrics, f"random {i}", inputs, steps, expansion),
+            c,
+            f"random {i}",
+            inputs,
+            "a pair",
+        )
+        c.expect(
+            f"random {i}: gear shifts", inputs, shifts, expected_shifts, "as the environment counts them"
+        )
+        c.expect(
+            f"random {i}: path length",
+            inputs,
+            length,
+            np.abs(steps).sum() + np.abs(segs).sum(),
+            "sum of |moves|",
+        )
+    c.ok("50 random trajectories agree with the environment's own gear count (env.gear_changes_of)")
+    return c.done()

@@ -1,0 +1,433 @@
+"""Tests of drip_lite.exercises: every checker accepts the reference solution and rejects plausible
+wrong answers with a message that names the case; the reference solutions agree with the library."""
+
+from __future__ import annotations
+
+import inspect
+import math
+
+import numpy as np
+import pytest
+
+from drip_lite import exercises as E
+from drip_lite import reeds_shepp as RS
+from drip_lite import schedules as S
+from drip_lite.exercises import checkers as C
+from drip_lite.exercises import solutions as R
+
+AB = S.cosine_alpha_bars(100)
+
+
+def rejects(check, *fns, case: str | None = None) -> str:
+    """Run ``check(*fns)``, expect ExerciseFailed, and return its message."""
+    with pytest.raises(C.ExerciseFailed) as info:
+        check(*fns)
+    msg = str(info.value)
+    for part in ("input:", "expected:", "got:", "hint:"):
+        assert part in msg, msg
+    if case is not None:
+        assert case in msg, msg
+    return msg
+
+
+# ---------------------------------------------------------------- the reference passes every checker
+@pytest.mark.parametrize(
+    "check, fns",
+    [
+        (C.check_mean_weights, (R.mean_weights, R.prior_aligned_mean, R.upper_bound)),
+        (C.check_eps_target_and_ddim_step, (R.eps_target, R.ddim_step)),
+        (C.check_k_star_and_grid, (R.select_k_star, R.truncated_grid)),
+        (C.check_truncated_ddim, (R.truncated_ddim,)),
+        (C.check_csc_words, (R.lsl, R.lsr, R.csc_length)),
+        (C.check_trajectory_metrics, (R.trajectory_metrics,)),
+    ],
+)
+def test_every_checker_accepts_the_reference_and_says_what_it_verified(check, fns, capsys):
+    assert check(*fns) is True
+    out = capsys.readouterr().out
+    assert "checks passed. Verified:" in out and "✗" not in out
+
+
+def test_a_blank_is_reported_as_a_blank_not_as_a_library_traceback(capsys):
+    def mean_weights(k, k_star, alpha_bars):
+        raise NotImplementedError("exercise: w1, w2 of Eq. (25) (coeff schedule)")
+
+    with pytest.raises(C.ExerciseFailed, match="still a blank") as info:
+        C.check_mean_weights(mean_weights)
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+    assert "Eq. (25)" in capsys.readouterr().out
+
+
+def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
+    def mean_weights(k, k_star, alpha_bars):
+        return np.asarray(k) + "x", None  # a TypeError inside the student's function
+
+    with pytest.raises(C.ExerciseFailed, match="endpoint k = 0") as info:
+        C.check_mean_weights(mean_weights)
+    assert isinstance(info.value.__cause__, TypeError)
+
+
+@pytest.mark.parametrize("name", ["mean_weights", "eps_target", "truncated_ddim", "csc_length", "lsr"])
+def test_feedback_never_prints_the_solution_code(name, capsys):
+    def wrong(*args, **kwargs):
+        return 0.123
+
+    wrong.__name__ = name
+    check = {
+        "mean_weights": C.check_mean_weights,
+        "eps_target": C.check_eps_target_and_ddim_step,
+        "truncated_ddim": C.check_truncated_ddim,
+        "csc_length": lambda f: C.check_csc_words(R.lsl, R.lsr, f),
+        "lsr": lambda f: C.check_csc_words(R.lsl, f),
+    }[name]
+    with pytest.raises(C.ExerciseFailed):
+        check(wrong)
+    out = capsys.readouterr().out
+    body = [ln.strip() for ln in inspect.getsource(getattr(R, name)).splitlines()[1:]]
+    code_lines = [ln for ln in body if len(ln) > 25 and not ln.startswith(('"', "#"))]
+    assert code_lines and not any(ln in out for ln in code_lines)
+
+
+# ---------------------------------------------------------------- ex01: plausible wrong answers
+def _w_swapped(k, ks, ab):
+    w1, w2 = R.mean_weights(k, ks, ab)
+    return w2, w1
+
+
+def _w_no_sqrt(k, ks, ab):
+    k = np.asarray(k)
+    r = (1 - ab[k]) / (1 - ab[ks])
+    return np.where(k <= ks, r, 1.0), np.where(k <= ks, 1 - r, 0.0)
+
+
+def _w_off_by_one(k, ks, ab):
+    k = np.asarray(k)
+    r = np.sqrt((1 - ab[np.maximum(k - 1, 0)]) / (1 - ab[ks]))
+    return np.where(k <= ks, r, 1.0), np.where(k <= ks, 1 - r, 0.0)
+
+
+def _w_no_branch(k, ks, ab):
+    r = np.sqrt((1 - ab[np.asarray(k)]) / (1 - ab[ks]))
+    return r, 1 - r
+
+
+def _w_scalar_only(k, ks, ab):
+    if np.ndim(k) > 1:
+        return R.mean_weights(np.ravel(k), ks, ab)  # loses the shape
+    return R.mean_weights(k, ks, ab)
+
+
+@pytest.mark.parametrize(
+    "wrong, case",
+    [
+        (_w_swapped, "endpoint k = 0"),
+        (_w_off_by_one, "endpoint k = k*"),
+        (_w_no_branch, "just above k*"),
+        (_w_no_sqrt, "every k"),
+        (_w_scalar_only, "broadcasting"),
+    ],
+)
+def test_mean_weights_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_mean_weights, wrong, case=case)
+
+
+def test_mean_weights_checker_rejects_a_swapped_mu_and_a_wrong_bound():
+    def mu_swapped(a0, mu, k, ks, ab):
+        w1, w2 = R.mean_weights(k, ks, ab)
+        return w2[..., None] * mu + w1[..., None] * a0
+
+    rejects(C.check_mean_weights, R.mean_weights, mu_swapped, None, case="mu(0) = a0")
+    rejects(C.check_mean_weights, R.mean_weights, None, lambda ks, ab: 1 / (1 - ab[ks]), case="U")
+    rejects(C.check_mean_weights, R.mean_weights, None, lambda ks, ab: math.sqrt(1 - ab[ks]), case="U")
+
+
+# ---------------------------------------------------------------- ex02
+def _eps_no_sqrt(a0, mu, eps, k, ks, ab):
+    mu_k = R.prior_aligned_mean(a0, mu, k, ks, ab)
+    return eps + (ab[k] / (1 - ab[k]))[:, None] * (mu_k - a0)
+
+
+def _eps_mu_rl(a0, mu, eps, k, ks, ab):  # forgets the time-variant mean
+    return eps + np.sqrt(ab[k] / (1 - ab[k]))[:, None] * (mu - a0)
+
+
+def _eps_sign(a0, mu, eps, k, ks, ab):
+    mu_k = R.prior_aligned_mean(a0, mu, k, ks, ab)
+    return eps + np.sqrt(ab[k] / (1 - ab[k]))[:, None] * (a0 - mu_k)
+
+
+@pytest.mark.parametrize(
+    "wrong, case", [(_eps_no_sqrt, "k above k*"), (_eps_mu_rl, "k = 1"), (_eps_sign, "k above k*")]
+)
+def test_eps_target_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_eps_target_and_ddim_step, wrong, case=case)
+
+
+def _ddim_off_by_one(a, e, k, kp, ab):  # steps to k - 1 whatever the grid says
+    return R.ddim_step(a, e, k, k - 1, ab)
+
+
+def _ddim_no_sqrt(a, e, k, kp, ab):
+    a0 = (a - (1 - ab[k]) * e) / ab[k]
+    return ab[kp] * a0 + (1 - ab[kp]) * e
+
+
+@pytest.mark.parametrize(
+    "wrong, case", [(_ddim_off_by_one, "one grid step"), (_ddim_no_sqrt, "one grid step")]
+)
+def test_ddim_step_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_eps_target_and_ddim_step, R.eps_target, wrong, case=case)
+
+
+# ---------------------------------------------------------------- ex03
+def _k_index(sigma, ab, cand=None):  # returns the position in candidates, not k
+    ks = np.arange(1, ab.size) if cand is None else np.sort(np.asarray(cand))
+    return int(np.argmin(np.abs(sigma - np.sqrt(1 - ab[ks]))))
+
+
+def _k_variance(sigma, ab, cand=None):
+    ks = np.arange(1, ab.size) if cand is None else np.sort(np.asarray(cand))
+    return int(ks[np.argmin(np.abs(sigma**2 - (1 - ab[ks])))])
+
+
+def _k_ignores_candidates(sigma, ab, cand=None):
+    return R.select_k_star(sigma, ab, None)
+
+
+def _k_off_by_one(sigma, ab, cand=None):
+    return R.select_k_star(sigma, ab, cand) - 1
+
+
+@pytest.mark.parametrize(
+    "wrong, case",
+    [
+        (_k_index, "sigma equal to the noise std at k = 20"),
+        (_k_variance, "sigma between two grid points"),
+        (_k_ignores_candidates, "the toy prior, sigma = 0.3"),
+        (_k_off_by_one, "sigma equal to the noise std at k = 20"),
+    ],
+)
+def test_k_star_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_k_star_and_grid, wrong, case=case)
+
+
+@pytest.mark.parametrize(
+    "wrong, case",
+    [
+        (lambda K, n, ks: np.arange(K, -1, -(K // n)), "the paper's k* = 20"),  # not truncated
+        (lambda K, n, ks: np.arange(ks, -1, -1), "the paper's k* = 20"),  # every k
+        (lambda K, n, ks: np.arange(ks, 0, -(K // n)), "the paper's k* = 20"),  # no final 0
+        (lambda K, n, ks: np.arange(ks - K // n, -1, -(K // n)), "the paper's k* = 20"),  # one step short
+        (lambda K, n, ks: np.arange(ks, -1, -(K // n)), "k* off the grid"),  # no ValueError
+    ],
+)
+def test_truncated_grid_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_k_star_and_grid, R.select_k_star, wrong, case=case)
+
+
+# ---------------------------------------------------------------- ex04
+def _loop(eps_model, a, k_star, ab, n_steps=25, clip=None, *, grid=None, use_prev=False, clip_output=False):
+    K = ab.size - 1
+    grid = S.ddim_timesteps(K, n_steps, start=k_star) if grid is None else grid
+    for k, kp in zip(grid[:-1], grid[1:], strict=True):
+        e = eps_model(a, int(kp if use_prev and kp > 0 else k))
+        a0 = (a - math.sqrt(1 - ab[k]) * e) / math.sqrt(ab[k])
+        if clip is not None and not clip_output:
+            a0 = np.clip(a0, *clip)
+        a = math.sqrt(ab[kp]) * a0 + math.sqrt(1 - ab[kp]) * e
+        if clip is not None and clip_output:
+            a = np.clip(a, *clip)
+    return a
+
+
+@pytest.mark.parametrize(
+    "wrong, case",
+    [
+        (
+            lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, grid=S.ddim_timesteps(100, n)),
+            "k* = 20",
+        ),
+        (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, None), "k* = K with the clip"),
+        (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, use_prev=True), "model calls"),
+        (
+            lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, clip_output=True),
+            "with the clip",
+        ),
+        (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, 25, clip), "50-step grid"),
+    ],
+)
+def test_truncated_ddim_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_truncated_ddim, wrong, case=case)
+
+
+# ---------------------------------------------------------------- ex05
+def _lsl_no_wrap(x, y, phi):
+    xi, eta = x - math.sin(phi), y - 1 + math.cos(phi)
+    t = math.atan2(eta, xi)
+    v = phi - t  # not wrapped
+    return (t, math.hypot(xi, eta), v) if t >= 0 and v >= 0 else None
+
+
+def _lsr_wrong_sign(x, y, phi):
+    xi, eta = x + math.sin(phi), y - 1 - math.cos(phi)
+    rho2 = xi * xi + eta * eta
+    u = math.sqrt(rho2 + 4)  # outer instead of inner tangent
+    t = R._wrap(math.atan2(eta, xi) + math.atan2(2, u))
+    v = R._wrap(t - phi)
+    return (t, u, v) if t >= 0 and v >= 0 else None
+
+
+def _csc_forward_only(start, goal, radius):
+    x0, y0, th = start
+    dx, dy = goal[0] - x0, goal[1] - y0
+    x, y = (math.cos(th) * dx + math.sin(th) * dy) / radius, (-math.sin(th) * dx + math.cos(th) * dy) / radius
+    phi = R._wrap(goal[2] - th)
+    best = math.inf
+    for word in (R.lsl, R.lsr):
+        for mirror in (False, True):
+            arcs = word(x, -y if mirror else y, -phi if mirror else phi)
+            if arcs is not None:
+                best = min(best, sum(arcs))
+    return best * radius
+
+
+def _csc_unscaled(start, goal, radius):
+    return R.csc_length(start, goal, 1.0) * 1.0
+
+
+@pytest.mark.parametrize(
+    "fns, case",
+    [
+        ((_lsl_no_wrap,), "lsl: "),
+        ((R.lsl, _lsr_wrong_sign), "lsr: "),
+        ((R.lsl, R.lsr, _csc_forward_only), "pose pair"),
+        ((R.lsl, R.lsr, _csc_unscaled), "pose pair"),
+    ],
+)
+def test_csc_checker_rejects_plausible_wrong_answers(fns, case):
+    rejects(C.check_csc_words, *fns, case=case)
+
+
+# ---------------------------------------------------------------- ex06
+def _metrics_zero_is_a_gear(steps, expansion=()):
+    moves = list(steps) + [s for _, s in expansion]
+    signs = np.sign(moves)
+    return float(np.abs(moves).sum()), int(np.sum(signs[1:] != signs[:-1]))
+
+
+def _metrics_no_expansion(steps, expansion=()):
+    return R.trajectory_metrics(steps, ())
+
+
+def _metrics_signed_length(steps, expansion=()):
+    length, shifts = R.trajectory_metrics(steps, expansion)
+    return float(sum(steps) + sum(s for _, s in expansion)), shifts
+
+
+def _metrics_separately(steps, expansion=()):  # misses the shift between the last step and the expansion
+    la, sa = R.trajectory_metrics(steps, ())
+    lb, sb = R.trajectory_metrics((), expansion)
+    return la + lb, sa + sb
+
+
+@pytest.mark.parametrize(
+    "wrong, case",
+    [
+        (_metrics_zero_is_a_gear, "standing still"),
+        (_metrics_no_expansion, "expansion only"),
+        (_metrics_signed_length, "one reversal"),
+        (_metrics_separately, "steps then expansion"),
+    ],
+)
+def test_trajectory_metrics_checker_rejects_plausible_wrong_answers(wrong, case):
+    rejects(C.check_trajectory_metrics, wrong, case=case)
+
+
+# ------------------------------------------------ the reference solutions agree with the library
+def test_reference_weights_mean_and_target_equal_the_library():
+    rng = np.random.default_rng(0)
+    k = rng.integers(1, 101, 300)
+    a0, mu, eps = rng.uniform(-1, 1, (300, 2)), rng.uniform(-1, 1, 2), rng.normal(size=(300, 2))
+    for ks in (4, 20, 60):
+        for got, want in zip(R.mean_weights(k, ks, AB), S.mean_weights(k, ks, AB), strict=True):
+            np.testing.assert_allclose(got, want, atol=1e-14)
+        np.testing.assert_allclose(
+            R.prior_aligned_mean(a0, mu, k, ks, AB), S.prior_aligned_mean(a0, mu, k, ks, AB), atol=1e-14
+        )
+        _, eps_lib = S.prior_aligned_sample(a0, mu, k, ks, AB, eps)
+        np.testing.assert_allclose(R.eps_target(a0, mu, eps, k, ks, AB), eps_lib, atol=1e-9)
+        table = S.forward_coefficients(AB, ks)
+        assert R.upper_bound(ks, AB) == pytest.approx(
+            table[1 : ks + 1, 3].max() / math.sqrt(AB[1]), rel=1e-12
+        )
+
+
+def test_reference_grid_k_star_and_loop_equal_the_library():
+    grid = S.ddim_timesteps(100, 25)[:-1]
+    for sigma in (0.05, 0.2, 0.3, 0.77):
+        assert R.select_k_star(sigma, AB, grid) == S.select_k_star(sigma, AB, grid)
+        assert R.select_k_star(sigma, AB) == S.select_k_star(sigma, AB)
+    for ks in (4, 20, 100):
+        np.testing.assert_array_equal(R.truncated_grid(100, 25, ks), S.ddim_timesteps(100, 25, start=ks))
+    a = np.random.default_rng(1).normal(size=(32, 2))
+
+    def eps_model(x, k):
+        return np.sin(3 * x + k / 50)
+
+    for clip in (None, (-1.0, 1.0)):
+        got = R.truncated_ddim(eps_model, a, 100, AB, 25, clip)
+        want = S.ddim_sample(eps_model, a, S.ddim_timesteps(100, 25), AB, clip=clip)
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    a_k, e = np.random.default_rng(2).normal(size=(2, 8, 2))
+    np.testing.assert_allclose(R.ddim_step(a_k, e, 20, 8, AB), S.ddim_step(a_k, e, 20, 8, AB), atol=1e-14)
+
+
+def test_reference_csc_length_is_the_librarys_shortest_csc_word():
+    rng = np.random.default_rng(5)
+    starts = np.column_stack([rng.uniform(-5, 5, 200), rng.uniform(-5, 5, 200), rng.uniform(-3, 3, 200)])
+    goals = np.column_stack([rng.uniform(-15, 15, 200), rng.uniform(-15, 15, 200), rng.uniform(-3, 3, 200)])
+    radius = 4.81
+    segs, kinds, valid = RS.candidates(starts, goals, radius)
+    s_idx = RS.KINDS.index("S")
+    csc = np.array(
+        [k[1] == s_idx and k[0] != s_idx and k[2] != s_idx and k[3] == k[4] == s_idx for k in kinds]
+    )
+    assert csc.sum() == 8  # LSL, LSR, RSR, RSL, each forward and in reverse
+    lengths = np.where(valid & csc, np.abs(segs).sum(-1), np.inf).min(-1)
+    got = np.array([R.csc_length(s, g, radius) for s, g in zip(starts, goals, strict=True)])
+    np.testing.assert_allclose(got, lengths, rtol=1e-9, atol=1e-9)
+
+
+def test_reference_metrics_match_the_environment_count_on_a_planned_episode():
+    from drip_lite.env import gear_changes_of
+
+    steps = np.array([1.0, -0.4, 0.0, -1.2])
+    segs = np.array([[-2.0, 0.0, 3.0, 0.0, 0.0]])
+    length, shifts = R.trajectory_metrics(steps, [("L", -2.0), ("S", 0.0), ("R", 3.0)])
+    assert length == pytest.approx(np.abs(steps).sum() + 5.0)
+    assert shifts == 1 + int(gear_changes_of(segs, -1)[0])  # 1.0 -> -0.4, then -1.2 -> +3.0
+
+
+# ---------------------------------------------------------------- DRIP_SOLUTIONS
+def test_fill_blank_swaps_in_the_reference_only_with_drip_solutions_1(monkeypatch, capsys):
+    def mean_weights(k, k_star, alpha_bars):
+        raise NotImplementedError("exercise: ...")
+
+    monkeypatch.delenv("DRIP_SOLUTIONS", raising=False)
+    assert E.fill_blank(mean_weights) is mean_weights
+    monkeypatch.setenv("DRIP_SOLUTIONS", "1")
+    assert E.fill_blank(mean_weights) is R.mean_weights
+    assert "reference solution" in capsys.readouterr().out
+    monkeypatch.setenv("DRIP_SOLUTIONS", "yes")
+    with pytest.raises(ValueError, match="DRIP_SOLUTIONS"):
+        E.fill_blank(mean_weights)
+
+
+def test_fill_blank_refuses_a_function_without_a_reference(monkeypatch):
+    monkeypatch.setenv("DRIP_SOLUTIONS", "1")
+
+    def my_helper():
+        pass
+
+    with pytest.raises(ValueError, match="my_helper"):
+        E.fill_blank(my_helper)
