@@ -29,8 +29,10 @@ test: lint unit nbval
 unit: $(STAMP)
 	$(PY) -m pytest tests -q
 
+# Story notebooks under the ci profile; the exercise notebooks (notebooks/exercises/) in the same run with
+# their blanks filled from drip_lite/exercises/solutions.py (DRIP_SOLUTIONS=1), so their checkers must pass.
 nbval: $(STAMP)
-	DRIP_PROFILE=ci MPLBACKEND=Agg $(PY) -m pytest -q -p no:cacheprovider \
+	DRIP_PROFILE=ci DRIP_SOLUTIONS=1 MPLBACKEND=Agg $(PY) -m pytest -q -p no:cacheprovider \
 		--nbval-lax --nbval-current-env --nbval-cell-timeout=$(CELL_TIMEOUT) notebooks
 
 reproduce: $(STAMP)

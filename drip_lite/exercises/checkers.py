@@ -10,6 +10,7 @@ On success it prints what it verified and returns True. Expected values come fro
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -123,6 +124,22 @@ def _pair(result: Any, checker: _Checker, case: str, inputs: str, what: str) -> 
     return a, b
 
 
+def _exercise(check: Callable[..., bool]) -> Callable[..., bool]:
+    """Re-raise a checker's failure from one short frame, so that a student sees the message (and the
+    traceback of their own code, when it crashed) rather than the checker's internals."""
+
+    @functools.wraps(check)
+    def wrapper(*args, **kwargs) -> bool:
+        __tracebackhide__ = True  # noqa: F841 - honoured by pytest and IPython
+        try:
+            return check(*args, **kwargs)
+        except ExerciseFailed as err:
+            failure = err
+        raise ExerciseFailed(str(failure)) from failure.__cause__
+
+    return wrapper
+
+
 COSINE = S.cosine_alpha_bars(100)
 LINEAR = S.linear_alpha_bars(100, 1e-4, 0.02)
 
@@ -130,6 +147,7 @@ LINEAR = S.linear_alpha_bars(100, 1e-4, 0.02)
 # ----------------------------------------------------------------------------------------------
 # ex01: w1, w2 (Eq. (25)), mu(k) (Eq. (26)), the endpoint conditions (Eq. (20)) and U (Eq. (24))
 # ----------------------------------------------------------------------------------------------
+@_exercise
 def check_mean_weights(
     mean_weights: Callable, prior_aligned_mean: Callable | None = None, upper_bound: Callable | None = None
 ) -> bool:
@@ -243,6 +261,7 @@ def check_mean_weights(
 # ----------------------------------------------------------------------------------------------
 # ex02: the eps' target (Eq. (22)) and the DDIM step (Eqs. (12), (13)) with the oracle
 # ----------------------------------------------------------------------------------------------
+@_exercise
 def check_eps_target_and_ddim_step(eps_target: Callable, ddim_step: Callable | None = None) -> bool:
     """Exercise 02. ``eps_target(a0, mu_rl, eps, k, k_star, alpha_bars) -> eps'`` (Eq. (22)) and
     ``ddim_step(a_k, eps_pred, k, k_prev, alpha_bars) -> a^(k_prev)`` (Eqs. (12), (13))."""
@@ -328,6 +347,7 @@ def check_eps_target_and_ddim_step(eps_target: Callable, ddim_step: Callable | N
 # ----------------------------------------------------------------------------------------------
 # ex03: k* (Eq. (17)) and the DDIM grid truncated at k* (Alg. 2)
 # ----------------------------------------------------------------------------------------------
+@_exercise
 def check_k_star_and_grid(select_k_star: Callable, truncated_grid: Callable | None = None) -> bool:
     """Exercise 03. ``select_k_star(sigma_rl, alpha_bars, candidates=None) -> int`` (Eq. (17)) and
     ``truncated_grid(K, n_steps, k_star) -> decreasing int array ending in 0`` (Alg. 2)."""
@@ -416,6 +436,7 @@ def _toy_eps_model(model=None, seed: int = 0):
     return eps_model, calls
 
 
+@_exercise
 def check_truncated_ddim(truncated_ddim: Callable, model=None) -> bool:
     """Exercise 04. ``truncated_ddim(eps_model, a_start, k_star, alpha_bars, n_steps=25, clip=None)``
     runs Alg. 2 lines 3-6; it must reproduce the library's chain (schedules.ddim_sample) for
@@ -466,6 +487,7 @@ def _lands(word: str, arcs, goal) -> bool:
     return bool(np.hypot(end[0] - goal[0], end[1] - goal[1]) < 1e-7 and abs(d_th) < 1e-7)
 
 
+@_exercise
 def check_csc_words(lsl: Callable, lsr: Callable | None = None, csc_length: Callable | None = None) -> bool:
     """Exercise 05. ``lsl(x, y, phi)`` and ``lsr(x, y, phi)`` return the arcs (t, u, v) of L+S+L+ and
     L+S+R+ (unit radius, goal in the start frame) or None; ``csc_length(start, goal, radius)`` the
@@ -565,6 +587,7 @@ def check_csc_words(lsl: Callable, lsr: Callable | None = None, csc_length: Call
 # ----------------------------------------------------------------------------------------------
 # ex06: path length and gear shifts of Table III
 # ----------------------------------------------------------------------------------------------
+@_exercise
 def check_trajectory_metrics(trajectory_metrics: Callable) -> bool:
     """Exercise 06. ``trajectory_metrics(step_lengths, expansion_segments=()) -> (path_length [m],
     gear_shifts)``: gear shifts = sign changes of consecutive nonzero moves, path length = sum of
