@@ -141,12 +141,15 @@ class EpsMLP(nn.Module):
         return self.net(torch.cat([a_k, torch.sin(x), torch.cos(x)], dim=-1))
 
 
-def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> dict[int, EpsMLP]:
+def train_snapshots(
+    cfg: ToyConfig, aligned: bool, seed: int, k_star: int, losses: list[float] | None = None
+) -> dict[int, EpsMLP]:
     """Train one eps_theta and return a copy of it at every budget in ``cfg.budgets``.
 
     ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (22) (new loss)) over standard
     diffusion (Eq. (14) (dp loss)); both use the same coefficient table code, and the same seed gives the
-    same data, noise and initial weights to both.
+    same data, noise and initial weights to both. ``losses``, if given, receives the batch loss of
+    every iteration (the two losses have different targets, so their values are not comparable).
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -168,6 +171,8 @@ def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> di
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if losses is not None:
+            losses.append(float(loss.detach()))
         if it in budgets:
             snapshots[it] = copy.deepcopy(model).eval()
     return snapshots
@@ -252,7 +257,8 @@ def run_toy_experiment(
 
     Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
     "samples": {method: (start, final)}, "models": {"standard": eps_theta, "aligned": eps_theta}}``
-    where ``samples`` and ``models`` belong to the largest budget of the first seed. The sampler clips
+    where ``samples`` and ``models`` belong to the largest budget of the first seed, and ``"losses"``:
+    ``{"standard": array (seeds, iterations), "aligned": ...}`` the training loss curves. The sampler clips
     a0_hat as ``cfg.clip_sample`` says. ``k_star`` overrides :func:`toy_k_star` (a k* sweep; it must lie
     on the DDIM grid). With ``compare_clip`` the same snapshots and the same start samples are also
     denoised with the clip switched the other way, in ``"in_band_other_clip"`` (same layout).
@@ -265,11 +271,16 @@ def run_toy_experiment(
     budgets = sorted(set(cfg.budgets))
     in_band = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
     other = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
+    losses: dict[str, list[list[float]]] = {"standard": [], "aligned": []}
     samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     final_models: dict[str, EpsMLP] = {}
     for i, seed in enumerate(tqdm(cfg.seeds, desc="toy seeds", disable=not progress)):
-        standard = train_snapshots(cfg, aligned=False, seed=seed, k_star=k_star)
-        aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star)
+        losses["standard"].append([])
+        losses["aligned"].append([])
+        standard = train_snapshots(
+            cfg, aligned=False, seed=seed, k_star=k_star, losses=losses["standard"][-1]
+        )
+        aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star, losses=losses["aligned"][-1])
         for j, b in enumerate(budgets):
             models = {"standard": standard[b], "aligned": aligned[b]}
             if i == 0 and b == budgets[-1]:
@@ -294,6 +305,7 @@ def run_toy_experiment(
         "in_band": in_band,
         "samples": samples,
         "models": final_models,
+        "losses": {kind: np.asarray(v) for kind, v in losses.items()},
     }
     if compare_clip:
         out["in_band_other_clip"] = other

@@ -133,3 +133,13 @@ def test_k_star_override_trains_and_starts_at_the_given_step():
     assert toy.run_toy_experiment(cfg, progress=False, k_star=8)["k_star"] == 8
     with pytest.raises(ValueError, match="not on the DDIM grid"):
         toy.run_toy_experiment(cfg, progress=False, k_star=10)
+
+
+def test_loss_curves_are_recorded_per_seed_and_iteration_and_fall_with_training():
+    cfg = toy.ToyConfig(budgets=(200,), seeds=(0, 1), n_eval=100, hidden=32)
+    losses = toy.run_toy_experiment(cfg, progress=False)["losses"]
+    for kind in ("standard", "aligned"):
+        assert losses[kind].shape == (2, 200)
+        assert losses[kind][:, -50:].mean() < losses[kind][:, :10].mean(), kind
+    # the aligned target eps' = eps + D (mu_RL - a0) has more variance than eps: its loss starts higher
+    assert losses["aligned"][:, :10].mean() > losses["standard"][:, :10].mean()
