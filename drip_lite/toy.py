@@ -3,10 +3,15 @@ a Gaussian that only roughly covers it, which diffusion set-up puts most samples
 
 Three ways to train and start a tiny noise-prediction MLP eps_theta(a^(k), k) (no observation):
 
-- ``dp``              standard training (Eq. (dp loss)), DDIM from N(0, I) at k = K (25 steps)
+- ``dp``              standard training (Eq. (14) (dp loss)), DDIM from N(0, I) at k = K (25 steps)
 - ``prior_init_only`` the same model, DDIM started from the prior N(mu_RL, sigma_RL^2) at k*
-- ``drip``            prior-aligned training (Eq. (new loss)), DDIM started from the prior at k* (Alg. 2)
+- ``drip``            prior-aligned training (Eq. (22) (new loss)), DDIM started from the prior at k* (Alg. 2)
 - ``drip_aligned_start`` the DRIP model started from the aligned marginal N(sqrt(abar_k*) mu_RL, 1 - abar_k*)
+
+Every DDIM chain clips its predicted a0_hat to the action box [-1, 1]^2 by default
+(``ToyConfig.clip_sample``, as Diffusion Policy / diffusers' ``clip_sample`` do), for all methods alike, so
+that DP from noise is run at its best; ``clip_sample=False`` gives the unclipped sampler, whose first step
+from k = K divides eps_theta's error by sqrt(abar_K) ~ 5e-4.
 
 Used by notebooks/02_prior_aligned_diffusion.ipynb, section "A toy experiment".
 """
@@ -24,6 +29,8 @@ from torch import nn
 from drip_lite import schedules as S
 
 METHODS: tuple[str, ...] = ("prior", "dp", "prior_init_only", "drip", "drip_aligned_start")
+ACTION_BOX: tuple[float, float] = (-1.0, 1.0)
+"""bounds of every action dimension; a0_hat is clipped to them when ``ToyConfig.clip_sample`` is on"""
 
 
 @dataclass(frozen=True)
@@ -67,7 +74,7 @@ class GaussianPrior:
     mean: tuple[float, float] = (-0.12, 0.12)
     """mu_RL: near the band's middle but off its mid-line (towards the inside of the bend)"""
     std: float = 0.3
-    """sigma_RL, isotropic; Eq. (k selection) maps 0.3 to k* = 20 of K = 100 under cosine"""
+    """sigma_RL, isotropic; Eq. (17) (k selection) maps 0.3 to k* = 20 of K = 100 under cosine"""
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.asarray(self.mean) + self.std * rng.normal(size=(n, 2))
@@ -93,6 +100,9 @@ class ToyConfig:
     """width of the MLP's hidden layers"""
     n_eval: int = 4000
     """samples drawn per method to measure the in-band fraction"""
+    clip_sample: bool = True
+    """clip a0_hat to ``ACTION_BOX`` in every DDIM step of every method (Diffusion Policy's sampler);
+    False = the unclipped sampler of Eqs. (12) (ddim 1), (13) (ddim 2) as written"""
     band: CurvedBand = field(default_factory=CurvedBand)
     prior: GaussianPrior = field(default_factory=GaussianPrior)
 
@@ -131,12 +141,15 @@ class EpsMLP(nn.Module):
         return self.net(torch.cat([a_k, torch.sin(x), torch.cos(x)], dim=-1))
 
 
-def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> dict[int, EpsMLP]:
+def train_snapshots(
+    cfg: ToyConfig, aligned: bool, seed: int, k_star: int, losses: list[float] | None = None
+) -> dict[int, EpsMLP]:
     """Train one eps_theta and return a copy of it at every budget in ``cfg.budgets``.
 
-    ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (new loss)) over standard
-    diffusion (Eq. (dp loss)); both use the same coefficient table code, and the same seed gives the
-    same data, noise and initial weights to both.
+    ``aligned`` picks DRIP's prior-aligned forward process (Alg. 1, Eq. (22) (new loss)) over standard
+    diffusion (Eq. (14) (dp loss)); both use the same coefficient table code, and the same seed gives the
+    same data, noise and initial weights to both. ``losses``, if given, receives the batch loss of
+    every iteration (the two losses have different targets, so their values are not comparable).
     """
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -158,20 +171,34 @@ def train_snapshots(cfg: ToyConfig, aligned: bool, seed: int, k_star: int) -> di
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if losses is not None:
+            losses.append(float(loss.detach()))
         if it in budgets:
             snapshots[it] = copy.deepcopy(model).eval()
     return snapshots
 
 
 @torch.no_grad()
-def denoise(model: EpsMLP, a_start: np.ndarray, timesteps: np.ndarray, alpha_bars: np.ndarray) -> np.ndarray:
-    """DDIM (Eqs. (ddim 1), (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0."""
+def denoise(
+    model: EpsMLP,
+    a_start: np.ndarray,
+    timesteps: np.ndarray,
+    alpha_bars: np.ndarray,
+    clip: tuple[float, float] | None = None,
+    return_chain: bool = False,
+) -> np.ndarray | tuple[np.ndarray, list[np.ndarray]]:
+    """DDIM (Eqs. (12) (ddim 1), (13) (ddim 2)) from a_start = a^(timesteps[0]) down to k = 0; ``clip`` bounds
+    a0_hat in every step (None = off). With ``return_chain`` also the list of a^(k) along the grid."""
 
     def eps_model(a: torch.Tensor, k: int) -> torch.Tensor:
         return model(a, torch.full((a.shape[0],), k))
 
-    a = S.ddim_sample(eps_model, torch.as_tensor(a_start, dtype=torch.float32), timesteps, alpha_bars)
-    return a.numpy().astype(np.float64)
+    start = torch.as_tensor(a_start, dtype=torch.float32)
+    a, chain = S.ddim_sample(eps_model, start, timesteps, alpha_bars, clip=clip, return_chain=True)
+    final = a.numpy().astype(np.float64)
+    if return_chain:
+        return final, [c.numpy().astype(np.float64) for c in chain]
+    return final
 
 
 def start_samples(method: str, cfg: ToyConfig, k_star: int, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -195,48 +222,65 @@ def sample_method(
     n: int,
     rng: np.random.Generator,
     inference_steps: int | None = None,
+    clip_sample: bool | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(start, final) samples of ``method``; ``models`` maps 'standard' / 'aligned' to eps_theta.
 
     ``inference_steps`` overrides ``cfg.inference_steps`` (the DDIM grid) at sampling time; k* stays
     the one the aligned model was trained with, so it must lie on the finer grid too.
+    ``clip_sample`` overrides ``cfg.clip_sample`` (clip a0_hat to ``ACTION_BOX`` in every step).
     """
     alpha_bars = S.cosine_alpha_bars(cfg.K)
     steps = cfg.inference_steps if inference_steps is None else inference_steps
+    clip = ACTION_BOX if (cfg.clip_sample if clip_sample is None else clip_sample) else None
     start = start_samples(method, cfg, k_star, n, rng)
     if method == "prior":
         return start, start
     if method == "dp":
-        return start, denoise(models["standard"], start, S.ddim_timesteps(cfg.K, steps), alpha_bars)
+        grid = S.ddim_timesteps(cfg.K, steps)
+        return start, denoise(models["standard"], start, grid, alpha_bars, clip=clip)
     grid = S.ddim_timesteps(cfg.K, steps, start=k_star)
     model = models["standard"] if method == "prior_init_only" else models["aligned"]
-    return start, denoise(model, start, grid, alpha_bars)
+    return start, denoise(model, start, grid, alpha_bars, clip=clip)
 
 
 def toy_k_star(cfg: ToyConfig) -> int:
-    """k* of Eq. (k selection) for the toy prior, on the DDIM inference grid."""
+    """k* of Eq. (17) (k selection) for the toy prior, on the DDIM inference grid."""
     grid = S.ddim_timesteps(cfg.K, cfg.inference_steps)[:-1]
     return S.select_k_star(cfg.prior.std, S.cosine_alpha_bars(cfg.K), candidates=grid)
 
 
-def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
+def run_toy_experiment(
+    cfg: ToyConfig, progress: bool = True, k_star: int | None = None, compare_clip: bool = False
+) -> dict:
     """In-band fraction of every method at every budget and seed.
 
     Returns ``{"k_star": int, "budgets": [...], "seeds": [...], "in_band": {method: array (seeds, budgets)},
     "samples": {method: (start, final)}, "models": {"standard": eps_theta, "aligned": eps_theta}}``
-    where ``samples`` and ``models`` belong to the largest budget of the first seed.
+    where ``samples`` and ``models`` belong to the largest budget of the first seed, and ``"losses"``:
+    ``{"standard": array (seeds, iterations), "aligned": ...}`` the training loss curves. The sampler clips
+    a0_hat as ``cfg.clip_sample`` says. ``k_star`` overrides :func:`toy_k_star` (a k* sweep; it must lie
+    on the DDIM grid). With ``compare_clip`` the same snapshots and the same start samples are also
+    denoised with the clip switched the other way, in ``"in_band_other_clip"`` (same layout).
     """
     from tqdm import tqdm
 
     torch.set_num_threads(1)  # a 128-wide MLP trains faster on one thread than split across cores
-    k_star = toy_k_star(cfg)
+    k_star = toy_k_star(cfg) if k_star is None else k_star
+    S.ddim_timesteps(cfg.K, cfg.inference_steps, start=k_star)  # refuse a k* off the grid before training
     budgets = sorted(set(cfg.budgets))
     in_band = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
+    other = {m: np.zeros((len(cfg.seeds), len(budgets))) for m in METHODS}
+    losses: dict[str, list[list[float]]] = {"standard": [], "aligned": []}
     samples: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     final_models: dict[str, EpsMLP] = {}
     for i, seed in enumerate(tqdm(cfg.seeds, desc="toy seeds", disable=not progress)):
-        standard = train_snapshots(cfg, aligned=False, seed=seed, k_star=k_star)
-        aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star)
+        losses["standard"].append([])
+        losses["aligned"].append([])
+        standard = train_snapshots(
+            cfg, aligned=False, seed=seed, k_star=k_star, losses=losses["standard"][-1]
+        )
+        aligned = train_snapshots(cfg, aligned=True, seed=seed, k_star=k_star, losses=losses["aligned"][-1])
         for j, b in enumerate(budgets):
             models = {"standard": standard[b], "aligned": aligned[b]}
             if i == 0 and b == budgets[-1]:
@@ -245,13 +289,24 @@ def run_toy_experiment(cfg: ToyConfig, progress: bool = True) -> dict:
                 rng = np.random.default_rng([seed, b, METHODS.index(m)])
                 start, final = sample_method(m, models, cfg, k_star, cfg.n_eval, rng)
                 in_band[m][i, j] = cfg.band.contains(final).mean()
+                if compare_clip:
+                    rng = np.random.default_rng([seed, b, METHODS.index(m)])  # the same starts
+                    _, alt = sample_method(
+                        m, models, cfg, k_star, cfg.n_eval, rng, clip_sample=not cfg.clip_sample
+                    )
+                    other[m][i, j] = cfg.band.contains(alt).mean()
                 if i == 0 and b == budgets[-1]:
                     samples[m] = (start, final)
-    return {
+    out = {
         "k_star": k_star,
         "budgets": budgets,
         "seeds": list(cfg.seeds),
+        "clip_sample": cfg.clip_sample,
         "in_band": in_band,
         "samples": samples,
         "models": final_models,
+        "losses": {kind: np.asarray(v) for kind, v in losses.items()},
     }
+    if compare_clip:
+        out["in_band_other_clip"] = other
+    return out
