@@ -96,6 +96,20 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_ppo(args: argparse.Namespace) -> int:
+    from drip_lite.ppo import ppo_config, train
+
+    cfg = ppo_config(args.profile, seed=args.seed, device=args.device)
+    payload = train(cfg, args.out)
+    val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
+    print(
+        f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates "
+        f"({payload['gradient_steps']} gradient steps), {payload['wall_s'] / 60:.1f} min; "
+        f"validation success {val}"
+    )
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from drip_lite.evaluate import evaluate_policy
 
@@ -178,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
     p.set_defaults(func=_cmd_train_sac)
+
+    p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
+    p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.set_defaults(func=_cmd_train_ppo)
 
     p = sub.add_parser("evaluate", help="success by level, CIs and Table III metrics of a policy")
     p.add_argument(

@@ -77,6 +77,10 @@ def load_checkpoint_policy(path: str | os.PathLike, **kwargs):
         from drip_lite.sac import SACPolicy
 
         return SACPolicy.from_checkpoint(ck, **kwargs)
+    if ck["kind"] == "ppo":
+        from drip_lite.ppo import PPOPolicy
+
+        return PPOPolicy.from_checkpoint(ck, **kwargs)
     try:
         from drip_lite.diffusion import policy_from_checkpoint
     except ImportError:

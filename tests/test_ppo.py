@@ -1,0 +1,126 @@
+"""PPO baseline: a few updates, bit-exact resumption, checkpoints of another kind refused, GAE on a case
+worked by hand."""
+
+import numpy as np
+import pytest
+import torch
+
+from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
+from drip_lite.ppo import PPOPolicy, gae, load_or_train, ppo_config, train
+from drip_lite.scenes import generate_scenes, save_scenes
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 6-scene training set and 3 validation scenes."""
+    root = tmp_path_factory.mktemp("ppo")
+    (root / "data" / "scenes").mkdir(parents=True)
+    save_scenes(generate_scenes(6, seed=11, split="test"), root / "data" / "scenes" / "train.json")
+    save_scenes(generate_scenes(3, seed=12, split="test"), root / "data" / "scenes" / "val.json")
+    return root
+
+
+def _cfg(root, **kw):
+    tiny = dict(num_envs=4, num_steps=6, total_env_steps=72, train_max_steps=10, update_epochs=2)
+    return ppo_config(
+        "ci",
+        train_scenes=str(root / "data/scenes/train.json"),
+        val_scenes=str(root / "data/scenes/val.json"),
+        eval_scenes=3,
+        **{**tiny, "num_minibatches": 4, **kw},
+    )
+
+
+def test_gae_matches_a_case_worked_by_hand():
+    # gamma = lambda = 0.5; env 0 runs on, env 1's episode ends at t = 1 (nothing flows back across it)
+    rewards = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]])
+    values = np.array([[0.5, 0.5], [1.0, 1.0], [1.5, 1.5]])
+    dones = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    adv, ret = gae(rewards, values, dones, np.array([2.0, 2.0]), gamma=0.5, lam=0.5)
+    # env 0: delta = (1.0, 1.75, 2.5); A_2 = 2.5, A_1 = 1.75 + 0.25 * 2.5, A_0 = 1 + 0.25 * A_1
+    # env 1: delta = (1.0, 1.0, 2.5);  A_2 = 2.5, A_1 = 1.0 (episode end), A_0 = 1 + 0.25 * 1
+    np.testing.assert_allclose(adv, [[1.59375, 1.25], [2.375, 1.0], [2.5, 2.5]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ret, adv + values, rtol=0, atol=1e-12)
+
+
+def test_gae_with_lambda_one_is_the_bootstrapped_discounted_return():
+    rng = np.random.default_rng(0)
+    r, v = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    last = rng.normal(size=3)
+    _, ret = gae(r, v, np.zeros((7, 3)), last, gamma=0.9, lam=1.0)
+    expect = sum(0.9**k * r[k] for k in range(7)) + 0.9**7 * last
+    np.testing.assert_allclose(ret[0], expect, atol=1e-12)
+    adv0, _ = gae(r, v, np.zeros((7, 3)), last, gamma=0.9, lam=0.0)  # lambda = 0: the TD residual
+    np.testing.assert_allclose(adv0[:-1], r[:-1] + 0.9 * v[1:] - v[:-1], atol=1e-12)
+
+
+def test_ppo_trains_a_few_updates_and_writes_a_loadable_checkpoint(tiny, tmp_path):
+    out = tmp_path / "ppo.pt"
+    payload = train(_cfg(tiny), out, progress=False, resume=tmp_path / "r.resume")
+    assert payload["env_steps"] == 72 and payload["updates"] == 72 // 24
+    assert payload["gradient_steps"] == 3 * 2 * 4
+    assert not (tmp_path / "r.resume").exists()  # a finished run leaves no resume file
+    assert "val" in payload["log"][-1] and set(payload["log"][-1]["val"]) >= {"normal", "medium", "hard"}
+    policy = load_policy(str(out))  # dispatch on the kind
+    assert isinstance(policy, PPOPolicy) and policy.name == "ppo" and policy.mode == "sample"
+    res = run_episodes(policy, generate_scenes(2, seed=2), trials=1)
+    assert len(res["success"]) == 2
+    mu, sigma = policy.prior(
+        {"bev": np.zeros((2, 32, 32)), "lidar": np.full((2, 36), 5.0), "target": np.ones((2, 6))}
+    )
+    assert mu.shape == sigma.shape == (2, 2) and np.all(sigma > 0)
+
+
+def test_a_killed_run_resumes_bit_exactly(tiny, tmp_path):
+    cfg = _cfg(tiny)
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    part = train(cfg, tmp_path / "b.pt", progress=False, stop_after_updates=1, resume=tmp_path / "b.resume")
+    assert part["updates"] == 1 and (tmp_path / "b.resume").exists()
+    rest = train(cfg, tmp_path / "b.pt", progress=False, resume=tmp_path / "b.resume")
+    assert rest["updates"] == full["updates"] and rest["env_steps"] == full["env_steps"]
+    for part_name in ("encoder", "actor", "critic_encoder", "critic"):
+        for k, v in full[part_name].items():
+            torch.testing.assert_close(rest[part_name][k], v, rtol=0, atol=0)
+    assert [r.get("train_success") for r in rest["log"]] == [r.get("train_success") for r in full["log"]]
+
+
+def test_resume_with_another_config_is_refused(tiny, tmp_path):
+    train(_cfg(tiny), tmp_path / "c.pt", progress=False, stop_after_updates=1, resume=tmp_path / "c.resume")
+    with pytest.raises(ValueError, match="another PPOConfig"):
+        train(_cfg(tiny, gamma=0.9), tmp_path / "c.pt", progress=False, resume=tmp_path / "c.resume")
+
+
+def test_checkpoint_of_another_kind_is_refused(tmp_path):
+    enc, actor = ObservationEncoder(), GaussianActorHead(128)
+    sac_like = {
+        "config": {},
+        "encoder_config": encoder_config_dict(EncoderConfig()),
+        "encoder": enc.state_dict(),
+        "actor": actor.state_dict(),
+    }
+    save_checkpoint(tmp_path / "sac.pt", "sac", sac_like)
+    with pytest.raises(ValueError, match="'sac'.*expected 'ppo'"):
+        PPOPolicy.from_checkpoint(load_checkpoint(tmp_path / "sac.pt"))
+    with pytest.raises(ValueError, match="'sac' model; expected one of \\['ppo'\\]"):
+        load_or_train(tmp_path / "sac.pt", ppo_config("ci"))
+    assert not isinstance(load_policy(str(tmp_path / "sac.pt")), PPOPolicy)
+
+
+def test_uneven_minibatches_are_refused(tiny, tmp_path):
+    with pytest.raises(ValueError, match="not divisible by num_minibatches = 5"):
+        train(_cfg(tiny, num_minibatches=5), tmp_path / "d.pt", progress=False)
+
+
+def test_profiles_match_the_sac_env_step_budget():
+    from drip_lite.sac import sac_config
+
+    for profile in ("ci", "quick", "full"):
+        cfg = ppo_config(profile)
+        assert cfg.total_env_steps == sac_config(profile).total_env_steps
+        assert cfg.total_env_steps % cfg.batch_size == 0  # whole updates, no overshoot
+        assert cfg.gamma == sac_config(profile).gamma == 0.98
+        assert cfg.encoder == sac_config(profile).encoder
+    with pytest.raises(ValueError, match="profile is 'paper'"):
+        ppo_config("paper")
