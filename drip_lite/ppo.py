@@ -104,7 +104,8 @@ class PPOConfig:
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes (as SAC)"""
     eval_scenes: int = 140
-    """validation scenes per check (the first N of ``val_scenes``), one sampled episode each"""
+    """validation scenes per check, evenly spaced through ``val_scenes`` (the file is sorted by level, so
+    its first 40 would all be hard), one sampled episode each"""
     checkpoint_every_s: float = 300.0
     """wall seconds between resumable checkpoints (taken between updates)"""
     threads: int = 1
@@ -166,6 +167,13 @@ def gae(
     return adv, adv + values
 
 
+def evenly_spaced(items: list, n: int) -> list:
+    """``n`` items spread evenly from first to last (all when ``n >= len(items)``): a validation subset
+    of a level-sorted scene file keeps the file's mix of levels."""
+    pick = np.unique(np.linspace(0, len(items) - 1, min(n, len(items))).round().astype(int))
+    return [items[i] for i in pick]
+
+
 # ------------------------------------------------------------------------------------------- agent
 
 
@@ -207,7 +215,7 @@ class PPOTrainer:
         self.agent = PPOAgent(cfg.encoder).to(self.device)
         self.opt = torch.optim.Adam(self.agent.parameters(), lr=cfg.lr, eps=1e-5)
         self.scenes = load_scenes(self.root / cfg.train_scenes)
-        self.val = load_scenes(self.root / cfg.val_scenes)[: cfg.eval_scenes]
+        self.val = evenly_spaced(load_scenes(self.root / cfg.val_scenes), cfg.eval_scenes)
         self.envs = make_vector_env(
             cfg.num_envs, scenes=self.scenes, seed=cfg.seed, max_steps=cfg.train_max_steps
         )

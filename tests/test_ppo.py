@@ -8,7 +8,7 @@ import torch
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
 from drip_lite.evaluate import load_policy, run_episodes
 from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
-from drip_lite.ppo import PPOPolicy, gae, load_or_train, ppo_config, train
+from drip_lite.ppo import PPOPolicy, evenly_spaced, gae, load_or_train, ppo_config, train
 from drip_lite.scenes import generate_scenes, save_scenes
 
 
@@ -124,3 +124,11 @@ def test_profiles_match_the_sac_env_step_budget():
         assert cfg.encoder == sac_config(profile).encoder
     with pytest.raises(ValueError, match="profile is 'paper'"):
         ppo_config("paper")
+
+
+def test_validation_subset_keeps_the_mix_of_levels_of_a_sorted_file():
+    levels = ["hard"] * 40 + ["medium"] * 60 + ["normal"] * 40  # data/scenes/val.json's order
+    sub = evenly_spaced(levels, 40)
+    counts = {lvl: sub.count(lvl) for lvl in set(sub)}
+    assert len(sub) == 40 and counts == {"hard": 12, "medium": 16, "normal": 12}  # 0, 3.56, 7.13, ... 139
+    assert evenly_spaced(levels[:3], 8) == levels[:3]
