@@ -107,7 +107,7 @@ class SACConfig:
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes"""
     eval_scenes: int = 140
-    """validation scenes per check (the first N of ``val_scenes``), one sampled episode each"""
+    """validation scenes per check (N evenly spaced ones of ``val_scenes``), one sampled episode each"""
     checkpoint_every_s: float = 300.0
     """wall seconds between resumable checkpoints"""
     threads: int = 1
@@ -316,7 +316,10 @@ class SACTrainer:
         self.log_alpha = torch.tensor(np.log(cfg.init_alpha), dtype=torch.float32, requires_grad=True)
         self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
         self.scenes = load_scenes(self.root / cfg.train_scenes)
-        self.val = load_scenes(self.root / cfg.val_scenes)[: cfg.eval_scenes]
+        val = load_scenes(self.root / cfg.val_scenes)
+        # evenly spaced, so a subset keeps the file's level mix (the files come in blocks by level)
+        pick = np.linspace(0, len(val) - 1, min(cfg.eval_scenes, len(val))).round().astype(int)
+        self.val = [val[i] for i in pick]
         self.envs = make_vector_env(
             cfg.num_envs, scenes=self.scenes, seed=cfg.seed, max_steps=cfg.train_max_steps
         )
@@ -511,7 +514,7 @@ class SACTrainer:
 
     def load_resume(self, path: Path) -> None:
         ck = load_checkpoint(path, kinds=("sac_resume",))
-        if ck["config"] != _config_dict(self.cfg):
+        if not same_config(ck["config"], self.cfg):
             raise ValueError(
                 f"resume file {str(path)!r} was written with another SACConfig; delete it to start over"
             )
@@ -531,6 +534,14 @@ def _config_dict(cfg: SACConfig) -> dict:
     d = asdict(cfg)
     d["encoder"] = encoder_config_dict(cfg.encoder)
     return d
+
+
+def same_config(stored: dict, cfg: SACConfig) -> bool:
+    """Whether a checkpoint's stored config is ``cfg``. Fields added to SACConfig after the checkpoint
+    was written count as their defaults (the behaviour the checkpoint was trained with)."""
+    full = {**_config_dict(SACConfig()), **stored}
+    full["encoder"] = {**encoder_config_dict(EncoderConfig()), **stored.get("encoder", {})}
+    return full == _config_dict(cfg)
 
 
 def resume_path(out: Path) -> Path:
@@ -666,7 +677,7 @@ def load_or_train(path: str | Path, cfg: SACConfig, retrain: bool = False, progr
     path = Path(path)
     if path.exists() and not retrain:
         ck = load_checkpoint(path, kinds=("sac",))
-        if ck["config"] == _config_dict(cfg):
+        if same_config(ck["config"], cfg):
             return ck
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("sac",))

@@ -139,3 +139,13 @@ def test_replayed_demonstrations_park_and_end_with_done(tiny):
     assert demos["done"].sum() == len(plans)  # exactly one terminal transition per plan
     assert len(demos["action"]) == sum(len(v) for v in plans.values())
     assert demos["bev"].dtype == np.uint8 and set(np.unique(demos["bev"])) <= {0, 1}
+
+
+def test_a_checkpoint_written_before_a_config_field_existed_counts_it_as_default():
+    from drip_lite.sac import SACConfig, _config_dict, same_config
+
+    stored = _config_dict(SACConfig())
+    del stored["mc_lower_bound"]  # as in a checkpoint written before the field was added
+    assert same_config(stored, SACConfig())
+    assert not same_config(stored, SACConfig(mc_lower_bound=True))
+    assert not same_config(_config_dict(SACConfig(gamma=0.9)), SACConfig())
