@@ -7,7 +7,7 @@ Size (notebook 03, "The encoder"): the paper uses HOPE's pretrained 512-D transf
 the 32 x 32 BEV (a patch conv and a 3 x 3 conv, 4.9k weights) plus MLPs over lidar and target, fused
 into a ``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN (the ablation of notebook 03).
 
-The prior (Eq. (6) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
+The prior (Eq. (15) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
 a = tanh(u) (SAC's squashing). The diffusion methods need N(mu_RL, sigma_RL^2) in the normalised action
 space; :func:`squashed_moments` gives its exact first two moments per dimension by Gauss-Hermite
 quadrature, mu_RL = E[tanh(u)], sigma_RL = std[tanh(u)] (moment matching; notebook 03 shows how close that
@@ -150,7 +150,7 @@ _GH_W = _GH_W / _GH_W.sum()
 def squashed_moments(m: torch.Tensor | np.ndarray, log_s: torch.Tensor | np.ndarray):
     """(mu_RL, sigma_RL) = mean and std of tanh(u), u ~ N(m, exp(log_s)^2), per dimension, by 32-point
     Gauss-Hermite quadrature (exact to ~1e-7 for the clamped log_s). This is the transform that turns the
-    squashed SAC policy into the Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (6) (RL distribution)."""
+    squashed SAC policy into the Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (15) (RL distribution)."""
     if isinstance(m, np.ndarray):
         x = np.tanh(m[..., None] + np.exp(log_s)[..., None] * _GH_X)
         mu = (x * _GH_W).sum(-1)

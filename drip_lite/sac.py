@@ -279,7 +279,7 @@ class SACAgent(nn.Module):
 
     @torch.no_grad()
     def prior(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mu_RL, sigma_RL) of Eq. (6) (RL distribution) in the normalised action space."""
+        """(mu_RL, sigma_RL) of Eq. (15) (RL distribution) in the normalised action space."""
         m, log_s = self.actor(self.encoder(obs))
         return squashed_moments(m, log_s)
 
@@ -658,7 +658,7 @@ class SACPolicy(BasePolicy):
         return m.cpu().numpy().astype(np.float64), log_s.cpu().numpy().astype(np.float64)
 
     def prior(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """(mu_RL, sigma_RL) (N, 2) per row: Eq. (6) (RL distribution), by :func:`nets.squashed_moments`."""
+        """(mu_RL, sigma_RL) (N, 2) per row: Eq. (15) (RL distribution), by :func:`nets.squashed_moments`."""
         return squashed_moments(*self.distribution(obs))
 
     def act(self, obs, rng):
