@@ -19,16 +19,19 @@ from numba import njit
 
 from drip_lite import reeds_shepp
 from drip_lite.env import (
+    COLLISION,
     RUNNING,
     SUCCESS,
     EnvConfig,
     ParkingCore,
     gear_changes_of,
+    poses_hit,
+    poses_outside_bounds,
     reaches_goal,
     rs_candidates,
 )
 from drip_lite.scenes import Scene
-from drip_lite.vehicle import PAPER_SUV, Vehicle, wrap_angle
+from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, substeps_for, wrap_angle
 
 
 def search_plan(
@@ -361,6 +364,24 @@ def hybrid_astar_plan(
             h = np.maximum(h, holo[i, j])
         return h
 
+    step_m = actions[:, 0] * s_max  # [m] signed
+    steer_rad = actions[:, 1] * vehicle.max_steer  # [rad]
+    sweep_travel = config.expansion_check_steps[-1]  # [m] largest travel of a footprint point between samples
+    n_sweep = int(substeps_for(step_m, steer_rad, vehicle, sweep_travel).max())
+    scene0 = np.zeros(1, dtype=np.int64)
+
+    def swept_free(parent: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(K,) bool: the arcs of primitives idx (K,) from pose parent (3,) never touch an obstacle or
+        leave the map, checked on n_sweep samples with the footprint grown by sweep_travel / 2."""
+        sub = arc_poses(
+            np.broadcast_to(parent, (1, 3)), step_m[idx][None], steer_rad[idx][None], vehicle, n_sweep
+        )
+        sub = sub.reshape(1, -1, 3)  # (1, K * n_sweep, 3)
+        kernel, margin = config.geometry_kernel, sweep_travel / 2
+        bad = poses_outside_bounds(sub, vehicle, core.scene_bounds[scene0], kernel, margin)
+        bad |= poses_hit(sub, vehicle, core.scene_obstacles[scene0], core.scene_mask[scene0], kernel, margin)
+        return ~bad.reshape(len(idx), n_sweep).any(axis=1)
+
     n_yaw = int(round(2 * np.pi / budget.yaw_resolution))
 
     def cells(poses: np.ndarray) -> list[int]:
@@ -440,6 +461,14 @@ def hybrid_astar_plan(
                 np.array([o[k] for o in out]) for k in range(1, 6)
             )
             won = np.flatnonzero(status == SUCCESS)
+        # the env checks an arc on sampled sub-poses whose spacing depends on the batch (the max over its
+        # rows), so a graze between samples may pass one replay and not another; keep only children
+        # whose whole swept arc is free: samples <= sweep_travel apart for every footprint point and the
+        # footprint grown by half of it (the argument of the expansion's deciding pass)
+        kept = np.flatnonzero((status == RUNNING) | (status == SUCCESS))
+        if kept.size:
+            status[kept[~swept_free(pose_of[node], kept)]] = COLLISION
+        won = np.flatnonzero(status == SUCCESS)
         timing["step"] += time.process_time() - t
         generated += A
         if won.size:  # the fewest steps, then the cheapest primitive
