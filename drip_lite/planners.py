@@ -294,7 +294,9 @@ def hybrid_astar_plan(
     ``budget.expand_children`` (default), tries the env's analytic expansion (Reeds-Shepp paths to the
     goal through the env's collision check) from every child exactly as a rollout would; without it,
     the expansion is tried from each popped node (Dolgov). The search ends at the first pose that
-    parks (by the expansion or the env's success rule). The heuristic is
+    parks (by the expansion or the env's success rule). A child is kept only if its whole swept arc is
+    free (checked on samples <= 0.02 m of point travel apart with the footprint grown by 0.01 m, as
+    the expansion's deciding pass), so the plan replays in any batch. The heuristic is
     h = (1 + step_cost / s_max) * max(RS length ignoring obstacles, holonomic-with-obstacles distance
     (:func:`holonomic_distance_grid`, scaled down by the 8-connected grid's worst overestimate 1.0824
     and one cell diagonal so that it stays a lower bound)); a child is dropped when even h's lower
@@ -550,8 +552,10 @@ class PlanPolicy:
     the batch's longest-travelling row needs (``substeps_for``, the max over rows), so the sub-poses a
     row is checked on depend on the other rows' actions. A plan made with other neighbours may, in
     principle, touch an obstacle at a sub-pose its planner never sampled (both checks bound the travel
-    between sub-poses by ``EnvConfig.substep_travel``, so only a graze shallower than that can differ);
-    the tests replay plans in fresh cores and in shared ones and find the same episodes.
+    between sub-poses by ``EnvConfig.substep_travel``, so only a graze shallower than that can differ).
+    :func:`hybrid_astar_plan` rules this out by checking each primitive's whole swept arc itself;
+    :func:`search_plan` (kept as calibrated) does not, and 3 of 210 Hybrid A* plans on the test scenes
+    did collide in a fresh replay before that check was added.
 
     Subclasses define :meth:`plan` (scene -> the dict of :func:`search_plan`). ``plans`` and
     ``plan_seconds`` hold, per scene (keyed by ``id(scene)``), the plan and its planning time [s] (CPU
