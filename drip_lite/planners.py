@@ -19,16 +19,19 @@ from numba import njit
 
 from drip_lite import reeds_shepp
 from drip_lite.env import (
+    COLLISION,
     RUNNING,
     SUCCESS,
     EnvConfig,
     ParkingCore,
     gear_changes_of,
+    poses_hit,
+    poses_outside_bounds,
     reaches_goal,
     rs_candidates,
 )
 from drip_lite.scenes import Scene
-from drip_lite.vehicle import PAPER_SUV, Vehicle, wrap_angle
+from drip_lite.vehicle import PAPER_SUV, Vehicle, arc_poses, substeps_for, wrap_angle
 
 
 def search_plan(
@@ -291,7 +294,9 @@ def hybrid_astar_plan(
     ``budget.expand_children`` (default), tries the env's analytic expansion (Reeds-Shepp paths to the
     goal through the env's collision check) from every child exactly as a rollout would; without it,
     the expansion is tried from each popped node (Dolgov). The search ends at the first pose that
-    parks (by the expansion or the env's success rule). The heuristic is
+    parks (by the expansion or the env's success rule). A child is kept only if its whole swept arc is
+    free (checked on samples <= 0.02 m of point travel apart with the footprint grown by 0.01 m, as
+    the expansion's deciding pass), so the plan replays in any batch. The heuristic is
     h = (1 + step_cost / s_max) * max(RS length ignoring obstacles, holonomic-with-obstacles distance
     (:func:`holonomic_distance_grid`, scaled down by the 8-connected grid's worst overestimate 1.0824
     and one cell diagonal so that it stays a lower bound)); a child is dropped when even h's lower
@@ -360,6 +365,24 @@ def hybrid_astar_plan(
             i = np.clip(np.round((poses[:, 1] - holo_origin[1]) / res).astype(np.int64), 0, holo.shape[0] - 1)
             h = np.maximum(h, holo[i, j])
         return h
+
+    step_m = actions[:, 0] * s_max  # [m] signed
+    steer_rad = actions[:, 1] * vehicle.max_steer  # [rad]
+    sweep_travel = config.expansion_check_steps[-1]  # [m] largest travel of a footprint point between samples
+    n_sweep = int(substeps_for(step_m, steer_rad, vehicle, sweep_travel).max())
+    scene0 = np.zeros(1, dtype=np.int64)
+
+    def swept_free(parent: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(K,) bool: the arcs of primitives idx (K,) from pose parent (3,) never touch an obstacle or
+        leave the map, checked on n_sweep samples with the footprint grown by sweep_travel / 2."""
+        sub = arc_poses(
+            np.broadcast_to(parent, (1, 3)), step_m[idx][None], steer_rad[idx][None], vehicle, n_sweep
+        )
+        sub = sub.reshape(1, -1, 3)  # (1, K * n_sweep, 3)
+        kernel, margin = config.geometry_kernel, sweep_travel / 2
+        bad = poses_outside_bounds(sub, vehicle, core.scene_bounds[scene0], kernel, margin)
+        bad |= poses_hit(sub, vehicle, core.scene_obstacles[scene0], core.scene_mask[scene0], kernel, margin)
+        return ~bad.reshape(len(idx), n_sweep).any(axis=1)
 
     n_yaw = int(round(2 * np.pi / budget.yaw_resolution))
 
@@ -440,6 +463,14 @@ def hybrid_astar_plan(
                 np.array([o[k] for o in out]) for k in range(1, 6)
             )
             won = np.flatnonzero(status == SUCCESS)
+        # the env checks an arc on sampled sub-poses whose spacing depends on the batch (the max over its
+        # rows), so a graze between samples may pass one replay and not another; keep only children
+        # whose whole swept arc is free: samples <= sweep_travel apart for every footprint point and the
+        # footprint grown by half of it (the argument of the expansion's deciding pass)
+        kept = np.flatnonzero((status == RUNNING) | (status == SUCCESS))
+        if kept.size:
+            status[kept[~swept_free(pose_of[node], kept)]] = COLLISION
+        won = np.flatnonzero(status == SUCCESS)
         timing["step"] += time.process_time() - t
         generated += A
         if won.size:  # the fewest steps, then the cheapest primitive
@@ -521,8 +552,10 @@ class PlanPolicy:
     the batch's longest-travelling row needs (``substeps_for``, the max over rows), so the sub-poses a
     row is checked on depend on the other rows' actions. A plan made with other neighbours may, in
     principle, touch an obstacle at a sub-pose its planner never sampled (both checks bound the travel
-    between sub-poses by ``EnvConfig.substep_travel``, so only a graze shallower than that can differ);
-    the tests replay plans in fresh cores and in shared ones and find the same episodes.
+    between sub-poses by ``EnvConfig.substep_travel``, so only a graze shallower than that can differ).
+    :func:`hybrid_astar_plan` rules this out by checking each primitive's whole swept arc itself;
+    :func:`search_plan` (kept as calibrated) does not, and 3 of 210 Hybrid A* plans on the test scenes
+    did collide in a fresh replay before that check was added.
 
     Subclasses define :meth:`plan` (scene -> the dict of :func:`search_plan`). ``plans`` and
     ``plan_seconds`` hold, per scene (keyed by ``id(scene)``), the plan and its planning time [s] (CPU
