@@ -50,9 +50,10 @@ Choices where the paper is silent (each one is a field of :class:`DiffusionConfi
 - **Prior starts.** ``prior_start="paper"`` is Alg. 2 line 2, a^(k*) ~ N(mu_RL, sigma_RL^2);
   ``"marginal"`` is the aligned forward marginal N(sqrt(abar_k*) mu_RL, (1 - abar_k*) I) of notebook 02
   (:func:`drip_lite.schedules.aligned_start_moments`). The default is the paper's.
-- **k*.** Eq. (k selection) on the mean of the dataset's sigma_RL over the DDIM inference grid (DESIGN.md),
-  unless ``k_ratio`` = k*/K is given. A ratio off the grid (0.1 x 100 = 10 with stride 4) starts the chain
-  at exactly k* and continues on the grid below it: [10, 8, 4, 0] (3 network calls).
+- **k*.** Eq. (17) (k selection) on the mean of the dataset's sigma_RL over the DDIM inference grid
+  (ARCHITECTURE.md), unless ``k_ratio`` = k*/K is given. A ratio off the grid (0.1 x 100 = 10 with
+  stride 4) starts the chain at exactly k* and continues on the grid below it: [10, 8, 4, 0] (3 network
+  calls).
 - **Where the prior lives at inference.** A diffusion checkpoint embeds the SAC encoder + actor state dicts
   it was trained with (``prior`` entry, ~200k weights), so it is self-contained and cannot silently pair
   with a retrained ``sac.pt``. The prior is N(mu_RL, sigma_RL^2) with the moments of the tanh-squashed SAC
@@ -95,7 +96,7 @@ from drip_lite.nets import (
 )
 
 ACTION_DIM = 2
-"""(step length, steering), normalised to [-1, 1]^2 (DESIGN.md)"""
+"""(step length, steering), normalised to [-1, 1]^2 (ARCHITECTURE.md)"""
 
 
 # --------------------------------------------------------------------------------------------
@@ -265,8 +266,9 @@ def k_from_ratio(k_ratio: float, K: int) -> int:
 
 
 def select_k_star_on_grid(sigma_rl: np.ndarray, alpha_bars: np.ndarray, n_steps: int) -> int:
-    """Eq. (k selection) on the DDIM inference grid (DESIGN.md): k* = argmin_k |sigma_RL - sqrt(1 - abar_k)|
-    over the grid's steps k > 0, sigma_RL = the mean of the dataset's per-dimension stds."""
+    """Eq. (17) (k selection) on the DDIM inference grid (ARCHITECTURE.md):
+    k* = argmin_k |sigma_RL - sqrt(1 - abar_k)| over the grid's steps k > 0, sigma_RL = the mean of the
+    dataset's per-dimension stds."""
     K = len(alpha_bars) - 1
     return S.select_k_star(sigma_rl, alpha_bars, candidates=S.ddim_timesteps(K, n_steps)[:-1])
 

@@ -760,7 +760,7 @@ class ParkingCore:
                 self.history[e, min(base + 1 + i, T)] = (p[0], p[1], wrap_angle(p[2]))
 
     def info(self, env: int) -> dict:
-        """Episode summary of env ``env`` (DESIGN.md: success, termination, path_length [m], steps,
+        """Episode summary of env ``env`` (ARCHITECTURE.md: success, termination, path_length [m], steps,
         gear_shifts, used_expansion)."""
         return {
             "success": bool(self.status[env] == SUCCESS),
@@ -1031,7 +1031,7 @@ def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:
 
 
 def make_vector_env(num_envs: int, scenes=None, seed: int | None = None, **kwargs) -> ParkingVectorEnv:
-    """``num_envs`` parking envs stepped together in numpy, with same-step autoreset (DESIGN.md).
+    """``num_envs`` parking envs stepped together in numpy, with same-step autoreset (ARCHITECTURE.md).
 
     kwargs: analytic_expansion=True, max_steps=50, vehicle, config (:class:`EnvConfig`)."""
     return ParkingVectorEnv(num_envs, scenes=scenes, seed=seed, **kwargs)
