@@ -129,6 +129,9 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         bc_weight=1.0,
         demo_start_prob=0.3,
         total_env_steps=500_000,
+        # lidar + target only: at equal wall time the BEV branch cost more than it brought (notebook 03,
+        # "Which levers mattered": 75 / 53 / 12.5 % vs 72.5 / 28 / 0 % on val after 15 minutes)
+        encoder=EncoderConfig(use_bev=False),
     )
     budgets = {
         "ci": dict(
