@@ -134,7 +134,11 @@ def ppo_config(profile: str, **overrides) -> PPOConfig:
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
-    return replace(PPOConfig(), **{**budgets[profile], **overrides})
+    from drip_lite.sac import sac_config
+
+    # the same encoder as the SAC prior of this profile (a fair comparison of the two RL rows)
+    shared = {"encoder": sac_config(profile).encoder}
+    return replace(PPOConfig(), **{**shared, **budgets[profile], **overrides})
 
 
 # ------------------------------------------------------------------------------------------- GAE
