@@ -52,16 +52,14 @@ def small_garage(rng: np.random.Generator | None = None) -> tuple[np.ndarray, Sl
 
 
 def cell_union(occupied: np.ndarray, resolution: float, to_frame) -> shapely.Geometry:
-    """Union of the occupied cells' squares, each corner mapped by ``to_frame`` (grid-local metres in)."""
+    """Union of the occupied cells' squares, each corner mapped by ``to_frame`` (grid-local metres in),
+    built cell by cell from the image (independently of merge_cells)."""
     H = occupied.shape[0]
-    squares = []
-    for r, c in np.argwhere(occupied):
-        x0, y0 = c * resolution, (H - 1 - r) * resolution
-        corners = np.array(
-            [[x0, y0], [x0 + resolution, y0], [x0 + resolution, y0 + resolution], [x0, y0 + resolution]]
-        )
-        squares.append(Polygon(to_frame(corners)))
-    return shapely.union_all(squares)
+    r, c = np.nonzero(occupied)
+    x0, y0 = c * resolution, (H - 1 - r) * resolution  # lower-left corners [m]
+    x1, y1 = x0 + resolution, y0 + resolution
+    corners = np.stack([np.stack(p, -1) for p in ((x0, y0), (x1, y0), (x1, y1), (x0, y1))], axis=1)
+    return shapely.union_all(shapely.polygons(to_frame(corners)))
 
 
 def local_to_scene(grid):
