@@ -4,17 +4,17 @@ Every method is one eps_theta(a^(k), k, h) head (:class:`EpsHead`) on h = f_phi(
 encoder (:class:`~drip_lite.nets.ObservationEncoder`), trained by one function, :func:`train`, and used by
 one policy, :class:`DiffusionPolicy`. What tells the methods apart is four switches (:data:`METHODS`):
 
-==================  =========================  ===================  ============  ===================
-method              training pair (Alg. 1)     inference (Alg. 2)   Q term        encoder f_phi
-==================  =========================  ===================  ============  ===================
-``dp``              Eq. (dp loss)              25 steps from N(0,I)  no           from scratch
-``dp_rlinit``       Eq. (dp loss)              25 steps from N(0,I)  no           from SAC
-``drip_il``         Eq. (new loss), k*         k* from the prior     no           from SAC
-``prior_init_only`` Eq. (dp loss)              k* from the prior     no           from SAC
-``dql``             Eq. (dp loss)              25 steps from N(0,I)  Eq. (dql)    from scratch
-``dql_rlinit``      Eq. (dp loss)              25 steps from N(0,I)  Eq. (dql)    from SAC
-``drip_rl``         Eq. (new loss), k*         k* from the prior     Eq. (dql)    from SAC
-==================  =========================  ===================  ============  ===================
+===================  ===============================  ====================  ==============  ============
+method               training pair (Alg. 1)           inference (Alg. 2)    Q term          encoder
+===================  ===============================  ====================  ==============  ============
+``dp``               Eq. (14) (dp loss)               25 steps from N(0,I)  no              from scratch
+``dp_rlinit``        Eq. (14) (dp loss)               25 steps from N(0,I)  no              from SAC
+``drip_il``          Eq. (22) (new loss) at k*        k* from the prior     no              from SAC
+``prior_init_only``  Eq. (14) (dp loss)               k* from the prior     no              from SAC
+``dql``              Eq. (14) (dp loss)               25 steps from N(0,I)  Eq. (27) (dql)  from scratch
+``dql_rlinit``       Eq. (14) (dp loss)               25 steps from N(0,I)  Eq. (27) (dql)  from SAC
+``drip_rl``          Eq. (22) (new loss) at k*        k* from the prior     Eq. (27) (dql)  from SAC
+===================  ===============================  ====================  ==============  ============
 
 ``prior_init_only`` is DRIP without the alignment (the ablation row), so it shares DRIP's SAC encoder
 and differs from ``drip_il`` in the training table only. Any checkpoint can also be *evaluated* from the
@@ -32,27 +32,27 @@ Choices where the paper is silent (each one is a field of :class:`DiffusionConfi
 - **Loss scale.** L_DP is the mean over batch *and* action dimensions (``F.mse_loss``), as in Diffusion
   Policy and Diffusion-QL, whose lambda = 1 (Table I) is calibrated against that scale.
 - **Q normalisation.** The actor's value term is ``-lambda * Q(o, a_hat0).mean() / mean|Q|`` with the
-  denominator detached, Q = min of the twin critics (Eq. (dql) allows the min); Diffusion-QL divides by the
-  mean |Q| of the other critic, which keeps the term O(lambda) whatever the reward scale.
+  denominator detached, Q = min of the twin critics (Eq. (27) (dql) allows the min); Diffusion-QL divides
+  by the mean |Q| of the other critic, which keeps the term O(lambda) whatever the reward scale.
 - **Critics** (offline RL): twin MLP critics (:class:`~drip_lite.nets.TwinCritic`) on their own copy of the
   encoder (initialised like the actor's: from SAC or fresh), trained by TD on the dataset with Polyak-
   averaged target networks (Diffusion-QL: lr 3e-4, tau = 0.005); the next action of the TD target comes
   from the *current* diffusion policy's chain on o' (no gradient), started like inference (N(0, I) for DQL,
   the prior at o' for DRIP-RL), gamma = 0.98 (Table I, "RL discount"). The critic step comes first, then
   the actor step (Diffusion-QL's order).
-- **The Q term's chain.** a_hat0 comes from the deterministic DDIM chain (Eqs. (ddim 1), (ddim 2)) with
-  gradients through every step: the full 25-step grid from N(0, I) for DQL, the truncated grid from the
-  prior N(mu_RL, sigma_RL^2) (the dataset's stored moments) for DRIP-RL (Alg. 1 lines 11-15).
+- **The Q term's chain.** a_hat0 comes from the deterministic DDIM chain (Eqs. (12) (ddim 1), (13)
+  (ddim 2)) with gradients through every step: the full 25-step grid from N(0, I) for DQL, the truncated
+  grid from the prior N(mu_RL, sigma_RL^2) (the dataset's stored moments) for DRIP-RL (Alg. 1 lines 11-15).
 - **Clipping.** Every chain (inference, the Q term's chain and the TD target's) clips the predicted
-  a_hat0 of Eq. (ddim 1) to the action box [-1, 1]^2, for all methods alike (Diffusion Policy and
+  a_hat0 of Eq. (12) (ddim 1) to the action box [-1, 1]^2, for all methods alike (Diffusion Policy and
   diffusers' ``clip_sample``); ``clip_sample=False`` is the ablation's unclipped sampler. The action the
   policy returns is clipped to the box either way (the env clips it too, environment.md "Action").
 - **Prior starts.** ``prior_start="paper"`` is Alg. 2 line 2, a^(k*) ~ N(mu_RL, sigma_RL^2);
   ``"marginal"`` is the aligned forward marginal N(sqrt(abar_k*) mu_RL, (1 - abar_k*) I) of notebook 02
   (:func:`drip_lite.schedules.aligned_start_moments`). The default is the paper's.
-- **k*.** Eq. (k selection) on the mean of the dataset's sigma_RL over the DDIM inference grid (DESIGN.md),
-  unless ``k_ratio`` = k*/K is given. A ratio off the grid (0.1 x 100 = 10 with stride 4) starts the chain
-  at exactly k* and continues on the grid below it: [10, 8, 4, 0] (3 network calls).
+- **k*.** Eq. (17) (k selection) on the mean of the dataset's sigma_RL over the DDIM inference grid
+  (DESIGN.md), unless ``k_ratio`` = k*/K is given. A ratio off the grid (0.1 x 100 = 10 with stride 4)
+  starts the chain at exactly k* and continues on the grid below it: [10, 8, 4, 0] (3 network calls).
 - **Where the prior lives at inference.** A diffusion checkpoint embeds the SAC encoder + actor state dicts
   it was trained with (``prior`` entry, ~200k weights), so it is self-contained and cannot silently pair
   with a retrained ``sac.pt``. The prior is N(mu_RL, sigma_RL^2) with the moments of the tanh-squashed SAC
@@ -60,8 +60,8 @@ Choices where the paper is silent (each one is a field of :class:`DiffusionConfi
 - **Optimiser.** AdamW (Table I) with head lr 1e-4 and encoder lr 1e-5 (Table I) for every method, weight
   decay 1e-6 (Diffusion Policy's; Table I gives none).
 
-Derived in notebooks/02_prior_aligned_diffusion.ipynb (the schedules and the toy); notebooks 04 and 05 walk
-through Algs. 1 and 2 with this module.
+Derived in notebooks/02_prior_aligned_diffusion.ipynb (the schedules and the toy); notebooks 04 and 05 (to
+come) walk through Algs. 1 and 2 with this module.
 """
 
 from __future__ import annotations
@@ -108,11 +108,11 @@ class MethodSpec:
     label: str
     """the row name in the paper's tables"""
     aligned: bool
-    """train on the prior-aligned pair of Eq. (new loss) (else the standard one of Eq. (dp loss))"""
+    """train on the prior-aligned pair of Eq. (22) (new loss) (else the standard one of Eq. (14) (dp loss))"""
     prior_start: bool
     """Alg. 2: start at k* from the RL prior (else the full chain from N(0, I) at k = K)"""
     offline_rl: bool
-    """add the critics and the value term of Eq. (dql) (Alg. 1 lines 11-15)"""
+    """add the critics and the value term of Eq. (27) (dql) (Alg. 1 lines 11-15)"""
     rl_init: bool
     """initialise f_phi from the SAC checkpoint's encoder (else from scratch)"""
 
@@ -175,15 +175,15 @@ class DiffusionConfig:
     time_embedding_dim: int = 32
     """size of the sinusoidal embedding of k (module docstring, "Timestep embedding")"""
     k_ratio: float | None = None
-    """k*/K for the aligned table and the truncated start; None = Eq. (k selection) on the dataset's sigma_RL
-    over the DDIM inference grid (the paper's choice, k*/K ~ 0.2 there)"""
+    """k*/K for the aligned table and the truncated start; None = Eq. (17) (k selection) on the dataset's
+    sigma_RL over the DDIM inference grid (the paper's choice, k*/K ~ 0.2 there)"""
     prior_start: PriorStart = "paper"
     """start of a prior-started chain: "paper" = N(mu_RL, sigma_RL^2) (Alg. 2 line 2); "marginal" =
     N(sqrt(abar_k*) mu_RL, 1 - abar_k*) (notebook 02)"""
     clip_sample: bool = True
-    """clip a_hat0 of Eq. (ddim 1) to [-1, 1]^2 in every chain (False: the ablation's unclipped sampler)"""
+    """clip a_hat0 of Eq. (12) (ddim 1) to [-1, 1]^2 in every chain (False: the unclipped ablation)"""
     lam: float = 1.0
-    """weight lambda of the value term, Eq. (dql) ("DQL weight", Table I)"""
+    """weight lambda of the value term, Eq. (27) (dql) ("DQL weight", Table I)"""
     gamma: float = 0.98
     """discount of the critics' TD target ("RL discount", Table I)"""
     critic_lr: float = 3e-4
@@ -251,7 +251,7 @@ def alpha_bars_of(schedule: DiffusionScheduleConfig) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# k*, the inference grid and the torch DDIM chain (Eqs. (ddim 1), (ddim 2), Alg. 2)
+# k*, the inference grid and the torch DDIM chain (Eqs. (12) (ddim 1), (13) (ddim 2), Alg. 2)
 # --------------------------------------------------------------------------------------------
 def k_from_ratio(k_ratio: float, K: int) -> int:
     """k* = k_ratio * K, which must be an integer step in 1..K (0.2 x 100 = 20)."""
@@ -265,8 +265,8 @@ def k_from_ratio(k_ratio: float, K: int) -> int:
 
 
 def select_k_star_on_grid(sigma_rl: np.ndarray, alpha_bars: np.ndarray, n_steps: int) -> int:
-    """Eq. (k selection) on the DDIM inference grid (DESIGN.md): k* = argmin_k |sigma_RL - sqrt(1 - abar_k)|
-    over the grid's steps k > 0, sigma_RL = the mean of the dataset's per-dimension stds."""
+    """Eq. (17) (k selection) on the DDIM inference grid (DESIGN.md): k* = argmin_k |sigma_RL -
+    sqrt(1 - abar_k)| over the grid's steps k > 0, sigma_RL = the mean of the dataset's per-dimension stds."""
     K = len(alpha_bars) - 1
     return S.select_k_star(sigma_rl, alpha_bars, candidates=S.ddim_timesteps(K, n_steps)[:-1])
 
@@ -331,10 +331,11 @@ def ddim_chain(
     """Deterministic DDIM from a_start = a^(steps[0].k) to a^(0), differentiable end to end (torch).
 
     a_hat0 = (a^(k) - sqrt(1 - abar_k) eps_theta) / sqrt(abar_k), clipped to [-1, 1]^2 when ``clip``
-    (Eq. (ddim 1)); a^(k_prev) = sqrt(abar_k_prev) a_hat0 + sqrt(1 - abar_k_prev) eps_theta (Eq. (ddim 2)).
+    (Eq. (12) (ddim 1)); a^(k_prev) = sqrt(abar_k_prev) a_hat0 + sqrt(1 - abar_k_prev) eps_theta
+    (Eq. (13) (ddim 2)).
     ``eps_fn(a, k)`` is called once per step (Alg. 2 lines 3-6). The same update as
     :func:`drip_lite.schedules.ddim_step` (a test compares them), kept here so that clipping and gradients
-    (the Q term of Eq. (dql)) live in one place.
+    (the Q term of Eq. (27) (dql)) live in one place.
     """
     a = a_start
     chain = [a]
@@ -456,8 +457,8 @@ class DiffusionModel(nn.Module):
     """f_phi + eps_theta of one method, with its schedule, k* and the training table of Alg. 1.
 
     ``train_table`` is :func:`drip_lite.schedules.forward_coefficients` with k* for the aligned methods
-    (Eq. (modified forward), Eq. (new loss)) and without it for the standard ones (Eq. (diffusion forward),
-    Eq. (dp loss)); :func:`dp_loss` reads it.
+    (Eq. (16) (modified forward), Eq. (22) (new loss)) and without it for the standard ones (Eq. (8)
+    (diffusion forward), Eq. (14) (dp loss)); :func:`dp_loss` reads it.
     """
 
     def __init__(self, method: str, config: DiffusionConfig, encoder_config: EncoderConfig, k_star: int):
@@ -502,7 +503,7 @@ class DiffusionModel(nn.Module):
 
 class RLPrior(nn.Module):
     """The frozen SAC prior: o -> (mu_RL, sigma_RL) of N(mu_RL, sigma_RL^2) in the normalised action space
-    (Eq. (RL distribution)), the moments of the tanh-squashed Gaussian
+    (Eq. (15) (RL distribution)), the moments of the tanh-squashed Gaussian
     (:func:`drip_lite.nets.squashed_moments`)."""
 
     def __init__(self, encoder_config: EncoderConfig, hidden: int = 256):
@@ -542,7 +543,7 @@ class RLPrior(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q_1, Q_2 (Eq. (dql)'s Q-tilde = their min) on their own encoder: Q(o, a) = TwinCritic(f(o), a)."""
+    """Q_1, Q_2 (Eq. (27) (dql)'s Q-tilde = their min) on their own encoder: Q(o, a) = TwinCritic(f(o), a)."""
 
     def __init__(self, encoder_config: EncoderConfig, hidden: int = 256):
         super().__init__()
@@ -704,10 +705,10 @@ def dp_loss(
 ) -> torch.Tensor:
     """L_DP: mean || eps_target - eps_theta(a^(k), k, h) ||^2 (Alg. 1 lines 7-10).
 
-    With the aligned table (DRIP) a^(k) = sqrt(abar_k) mu(k) + sqrt(1 - abar_k) eps (Eq. (modified
-    forward), mu(k) of Eq. (mu final)) and eps_target = eps + sqrt(abar_k / (1 - abar_k)) (mu(k) - a0)
-    (Eq. (new loss)); with the standard table a^(k) = sqrt(abar_k) a0 + sqrt(1 - abar_k) eps and
-    eps_target = eps (Eq. (dp loss)).
+    With the aligned table (DRIP) a^(k) = sqrt(abar_k) mu(k) + sqrt(1 - abar_k) eps (Eq. (16)
+    (modified forward), mu(k) of Eq. (26) (mu final)) and eps_target = eps + sqrt(abar_k / (1 - abar_k))
+    (mu(k) - a0) (Eq. (22) (new loss)); with the standard table a^(k) = sqrt(abar_k) a0 +
+    sqrt(1 - abar_k) eps and eps_target = eps (Eq. (14) (dp loss)).
     """
     a_k, eps_target = S.prior_aligned_sample_torch(a0, mu_rl, k, model.train_table, eps)
     return F.mse_loss(model.eps(a_k, k, h), eps_target)
@@ -723,7 +724,7 @@ def q_value_term(
     lam: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """-lambda Q-tilde(o, a_hat0) / mean |Q-tilde| with a_hat0 from the deterministic DDIM chain from
-    ``a_start`` over ``steps``, gradients through every step (Eq. (dql), Alg. 1 lines 11-15).
+    ``a_start`` over ``steps``, gradients through every step (Eq. (27) (dql), Alg. 1 lines 11-15).
     Q-tilde = min(Q_1, Q_2); the normalisation (detached) is Diffusion-QL's. ``h_critic`` = the critics'
     encoding of o (no gradient is needed there: only eps_theta and f_phi learn from this term). Returns
     (term, a_hat0)."""
@@ -784,8 +785,8 @@ def _resolve_encoder_config(config: DiffusionConfig, sac: Mapping[str, Any] | No
 
 
 def resolve_k_star(config: DiffusionConfig, sigma_rl: np.ndarray, alpha_bars: np.ndarray) -> int:
-    """k* of a run: from ``config.k_ratio`` when set, else Eq. (k selection) on the dataset's sigma_RL over
-    the inference grid (Alg. 1 line 3)."""
+    """k* of a run: from ``config.k_ratio`` when set, else Eq. (17) (k selection) on the dataset's sigma_RL
+    over the inference grid (Alg. 1 line 3)."""
     K = len(alpha_bars) - 1
     if config.k_ratio is not None:
         return k_from_ratio(config.k_ratio, K)
@@ -835,10 +836,10 @@ def train(
 
     Each step: sample (o, a^(0), mu_RL, sigma_RL) from ``data`` (line 5; the prior's moments are the dataset's
     stored ones, line 6), k ~ U{1..K}, eps ~ N(0, I); the pair (a^(k), eps_target) from the method's table
-    (lines 7-8: Eq. (new loss) for DRIP, Eq. (dp loss) otherwise); L_DP (lines 9-10). Offline RL adds, first,
-    a TD step of the twin critics towards r + gamma (1 - done) min Q_target(o', a') with a' from the current
-    policy's chain at o', then the value term of Eq. (dql) on a_hat0 from the deterministic DDIM chain
-    (lines 11-15), truncated at k* from the prior for DRIP-RL.
+    (lines 7-8: Eq. (22) (new loss) for DRIP, Eq. (14) (dp loss) otherwise); L_DP (lines 9-10). Offline RL
+    adds, first, a TD step of the twin critics towards r + gamma (1 - done) min Q_target(o', a') with a' from
+    the current policy's chain at o', then the value term of Eq. (27) (dql) on a_hat0 from the deterministic
+    DDIM chain (lines 11-15), truncated at k* from the prior for DRIP-RL.
 
     ``sac``: the SAC checkpoint (path or dict with ``encoder``, ``encoder_config``, ``actor``); needed by
     every method except ``dp`` and ``dql`` (encoder initialisation, the prior at inference).

@@ -125,8 +125,8 @@ def test_rl_init_encoder_starts_from_sac_and_dp_from_scratch(data, sac):
 
 # ---------------------------------------------------------------- Alg. 1: the training pair of each method
 def reference_loss(model, h, a0, mu, k, eps, aligned: bool) -> torch.Tensor:
-    """L_DP from the numpy reference: Eq. (new loss) via schedules.prior_aligned_sample, or Eq. (dp loss)
-    written out (a^(k) = sqrt(abar) a0 + sqrt(1 - abar) eps, target eps)."""
+    """L_DP from the numpy reference: Eq. (22) (new loss) via schedules.prior_aligned_sample, or Eq. (14)
+    (dp loss) written out (a^(k) = sqrt(abar) a0 + sqrt(1 - abar) eps, target eps)."""
     ab = model.alpha_bars
     a0n, mun, epsn = (x.detach().numpy().astype(np.float64) for x in (a0, mu, eps))
     kn = k.numpy()
@@ -250,7 +250,7 @@ def test_ddim_chain_is_the_schedules_ddim_update_and_clips_a0_hat_when_asked():
     ours = D.ddim_chain(eps_fn, a, D.chain_steps(grid, ab), clip=False)
     ref = S.ddim_sample(eps_fn, a.double(), grid, ab)
     torch.testing.assert_close(ours, ref.float(), rtol=1e-5, atol=1e-5)
-    # clipped, against a plain loop of Eqs. (ddim 1), (ddim 2) with the clip written out
+    # clipped, against a plain loop of Eqs. (12) (ddim 1), (13) (ddim 2) with the clip written out
     x = a.double()
     for k, kp in zip(grid[:-1], grid[1:], strict=True):
         e = eps_fn(x, int(k))
@@ -306,7 +306,7 @@ def test_k_ratio_below_one_on_a_noise_started_method_needs_the_prior_start_overr
     assert ablation.n_network_evals == 5 and ablation.name == "dql@0.2"
 
 
-# ---------------------------------------------------------------- Eq. (dql): the value term
+# ---------------------------------------------------------------- Eq. (27) (dql): the value term
 @pytest.mark.parametrize(("method", "n_calls"), [("dql", 25), ("drip_rl", 5)])
 def test_q_terms_gradient_reaches_eps_theta_through_every_step_of_the_chain(method, n_calls, data, sac):
     model, _ = D.untrained(method, sac, SMALL, k_star=20)
