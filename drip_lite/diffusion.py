@@ -223,12 +223,11 @@ def diffusion_config(profile: str) -> DiffusionConfig:
     - ``full``: 10 epochs (the reduced-scale reproduction on 2 CPU cores).
     - ``paper``: Table I's 60 epochs (for a user with a GPU; not run here, checked in a test).
 
-    Sizing (one thread, batch 64, measured while two SAC trainings shared the 2 cores, so an idle machine
-    is faster): an IL step (one f_phi and one eps_theta forward + backward) took 30-60 ms; a DQL step
-    140-180 ms (the value term's 25-step chain with gradients, the TD target's 25-step chain and three more
-    encoder passes); a DRIP-RL step 70-250 ms (5-step chains; the spread is the machine's load). An epoch
-    is ceil(N / 64) steps, so 20k pairs x 10 epochs = 3,130 steps: a few minutes per IL run and 3-4 times
-    that per DQL run.
+    Sizing (one thread, batch 64, two measurements while other jobs loaded the 2 cores to a load average
+    of 5-10, so an idle machine is faster): an IL step (one f_phi and one eps_theta forward + backward) took
+    30-70 ms; a DQL step 140-540 ms (the value term's 25-step chain with gradients, the TD target's 25-step
+    chain and three more encoder passes); a DRIP-RL step 70-280 ms (5-step chains). An epoch is
+    ceil(N / 64) steps, so 20k pairs x 10 epochs = 3,130 steps: 2-4 minutes per IL run, 7-28 per DQL run.
     """
     if profile == "ci":
         return DiffusionConfig(epochs=1.0, max_steps=20)
