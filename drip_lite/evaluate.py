@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -270,18 +269,9 @@ def ms_per_step(policy: Policy, scenes: Sequence[Scene], n_calls: int = 50, seed
 
 def write_json(doc: dict, path: str | os.PathLike) -> None:
     """Write ``doc`` whole or not at all (temporary name, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=1)
-            f.write("\n")
-        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from drip_lite.rollouts import atomic_write_text
+
+    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
 
 
 def evaluate_policy(

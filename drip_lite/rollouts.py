@@ -23,7 +23,8 @@ DEMO_PLANNER = {"beam": 48, "step_fractions": [1.0, 0.4]}
 normal / medium / hard scenes with these)"""
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (temporary name in the same folder, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
@@ -79,8 +80,8 @@ def plan_demonstrations(
             data["failed"].append(int(i))
         bar.set_postfix(parked=f"{len(data['plans'])}/{len(data['plans']) + len(data['failed'])}")
         if n % save_every == 0:
-            _atomic_write_text(out, json.dumps(data))
-    _atomic_write_text(out, json.dumps(data))
+            atomic_write_text(out, json.dumps(data))
+    atomic_write_text(out, json.dumps(data))
     return data
 
 
