@@ -15,8 +15,50 @@ from drip_lite.config import PROFILES
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from drip_lite.reproduce import reproduce
 
-    timings = reproduce(args.profile)
-    print(f"reproduce ({args.profile}): {len(timings)} notebooks in {sum(timings.values()):.0f} s")
+    timings = reproduce(args.profile, device=args.device, notebooks_too=not args.no_notebooks)
+    print(f"reproduce ({args.profile}): {len(timings)} stages in {sum(timings.values()):.0f} s")
+    return 0
+
+
+def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
+    from drip_lite.pipeline import run_pipeline
+
+    i, n = (int(x) for x in args.shard.split("/"))
+    run_pipeline(args.profile, device=args.device, shard=(i, n))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from drip_lite import diffusion as D
+    from drip_lite.rollouts import load_rollouts
+    from drip_lite.scenes import load_scenes
+
+    cfg = D.diffusion_config(args.profile)
+    if args.k_ratio is not None:
+        cfg.k_ratio = args.k_ratio
+    try:
+        arr = load_rollouts(args.data, load_scenes(args.scenes))
+        data = D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+        needs_sac = args.method not in ("dp", "dql")
+        result = D.train(
+            args.method,
+            data,
+            cfg,
+            sac=args.sac if Path(args.sac).is_file() or needs_sac else None,
+            seed=args.seed,
+            device=args.device,
+        )
+    except (FileNotFoundError, ValueError) as e:
+        print(f"drip-lite train: {e}", file=sys.stderr)
+        return 2
+    result.save(args.out)
+    final = float(np.nanmean(result.history["loss_dp"][-200:]))
+    print(
+        f"wrote {args.out}: {args.method}, {result.info['steps']} steps on {result.info['n_pairs']} pairs, "
+        f"k* = {result.info['k_star']}, {result.info['seconds'] / 60:.1f} min; final L_DP {final:.4f}"
+    )
     return 0
 
 
@@ -170,9 +212,39 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="drip-lite", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("reproduce", help="run the whole pipeline (the numbered notebooks) under a profile")
+    p = sub.add_parser(
+        "reproduce",
+        help="the whole pipeline (scenes, SAC, rollouts, every diffusion run, evaluation, tables, figures), "
+        "then the numbered notebooks, under a profile",
+    )
     p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument("--device", default="cpu", help="torch device of the training runs (cuda where available)")
+    p.add_argument("--no-notebooks", action="store_true", help="run the pipeline stages only")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser(
+        "pipeline-worker",
+        help="run one share of the pipeline's training runs (to use several cores: start one per core with "
+        "--shard 0/2 and 1/2, then `reproduce` reuses their results)",
+    )
+    p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument("--shard", required=True, help="i/n: this worker's share")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_cmd_pipeline_worker)
+
+    from drip_lite.diffusion import METHOD_NAMES
+
+    p = sub.add_parser("train", help="train one diffusion method (Alg. 1) on the rollout dataset")
+    p.add_argument("--method", required=True, choices=METHOD_NAMES)
+    p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
+    p.add_argument("--out", type=_scene_file, required=True, help="checkpoint to write")
+    p.add_argument("--data", type=_existing_file, default="data/rollouts/train.npz", help="rollout file")
+    p.add_argument("--scenes", type=_existing_file, default="data/scenes/train.json", help="its scene file")
+    p.add_argument("--sac", default="data/checkpoints/sac.pt", help="the SAC prior (encoder init, k*, prior)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--k-ratio", type=float, default=None, help="k*/K (default: Eq. (17) on the dataset)")
+    p.add_argument("--device", default="cpu", help="torch device (cuda where available)")
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("scenes", help="generate a scene set (environment.md, 'Scenes')")
     p.add_argument(

@@ -211,6 +211,11 @@ def trajectory_metrics(results: dict[str, np.ndarray]) -> dict[str, dict[str, fl
     return table
 
 
+RESULT_VERSION = 2
+"""Version of the result document: 2 added ``by_level``, ``per_scene`` and ``levels``; older documents
+are evaluated again by :func:`load_or_evaluate`."""
+
+
 def summarize(
     results: dict[str, np.ndarray],
     scenes: Sequence[Scene],
@@ -228,7 +233,9 @@ def summarize(
         success[name] = float(frac[sel].mean()) if sel.any() else float("nan")
         ci[name] = list(bootstrap_ci(frac[sel], seed=seed))
     term = np.bincount(results["termination"], minlength=len(TERMINATIONS)) / len(results["termination"])
+    row_level = levels[results["scene"]]
     doc = {
+        "version": RESULT_VERSION,
         "method": method,
         "scenes": len(scenes),
         "trials": int(trials),
@@ -246,6 +253,17 @@ def summarize(
             for lvl in LEVEL_NAMES
             if ((levels == lvl) & (np.array([s.kind for s in scenes]) == kind)).any()
         },
+        # Table III by level (the paper's rows) and each scene's success fraction, in scene order: the
+        # tables pair methods scene by scene and pool training seeds (drip_lite.report)
+        "by_level": {
+            lvl: trajectory_metrics(
+                {k: v[row_level == lvl] for k, v in results.items() if isinstance(v, np.ndarray)}
+            )
+            for lvl in LEVEL_NAMES
+            if (row_level == lvl).any()
+        },
+        "per_scene": [float(x) for x in frac],
+        "levels": [str(x) for x in levels],
     }
     return doc
 
@@ -457,12 +475,13 @@ def load_or_evaluate(
     path = Path(json_path)
     if path.exists():
         doc = json.loads(path.read_text())
-        same = (doc.get("policy"), doc.get("scenes_file"), doc.get("trials"), doc.get("seed")) == (
-            repo_relative(policy),
-            repo_relative(scenes_file),
-            trials,
-            seed,
-        )
+        same = (
+            doc.get("version"),
+            doc.get("policy"),
+            doc.get("scenes_file"),
+            doc.get("trials"),
+            doc.get("seed"),
+        ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
         ck = Path(policy)
         fresh = not ck.is_file() or ck.stat().st_mtime <= path.stat().st_mtime
         if same and fresh:

@@ -64,8 +64,16 @@ def execute_notebook(path: Path, profile: str, out: Path | None = None, cell_tim
 BUILD_DIR = NOTEBOOK_DIR.parent / "build"
 
 
-def reproduce(profile: str = "full", notebooks: list[Path] | None = None) -> dict[str, float]:
-    """Run every numbered notebook under ``profile``; returns ``{notebook name: seconds}``.
+def reproduce(
+    profile: str = "full",
+    notebooks: list[Path] | None = None,
+    device: str = "cpu",
+    notebooks_too: bool = True,
+    stages: bool = True,
+) -> dict[str, float]:
+    """The pipeline's stages (:func:`drip_lite.pipeline.run_pipeline`: scenes, SAC, rollouts, every
+    diffusion run, evaluation, tables and figures), then every numbered notebook under ``profile``;
+    returns ``{stage or notebook name: seconds}`` (also in ``results/timings.json``).
 
     ``full`` writes the notebooks back in place (the committed outputs are those of a full run);
     ``quick`` and ``ci`` write executed copies to ``build/notebooks_<profile>/`` so that a trial run
@@ -74,12 +82,20 @@ def reproduce(profile: str = "full", notebooks: list[Path] | None = None) -> dic
     from tqdm import tqdm
 
     check_profile(profile)
-    paths = numbered_notebooks() if notebooks is None else [Path(p) for p in notebooks]
     timings: dict[str, float] = {}
+    if stages:
+        from drip_lite.pipeline import Paths, run_pipeline, write_timings
+
+        timings.update({f"stage: {k}": v for k, v in run_pipeline(profile, device=device).items()})
+    if not notebooks_too:
+        return timings
+    paths = numbered_notebooks() if notebooks is None else [Path(p) for p in notebooks]
     bar = tqdm(paths, desc=f"reproduce ({profile})", unit="notebook")
     for path in bar:
         bar.set_postfix_str(path.name)
         out = None if profile == "full" else BUILD_DIR / f"notebooks_{profile}" / path.name
         timings[path.name] = execute_notebook(path, profile, out=out)
         tqdm.write(f"  {path.name}: {timings[path.name]:.1f} s")
+    if stages:
+        write_timings(Paths.of(profile), profile, timings)
     return timings

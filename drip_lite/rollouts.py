@@ -7,6 +7,7 @@ stored actions through the env, which is deterministic given the scene (notebook
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -21,6 +22,15 @@ from drip_lite.scenes import Scene
 DEMO_PLANNER = {"beam": 48, "step_fractions": [1.0, 0.4]}
 """the search planner's settings for demonstrations (environment.md: it parks 100 / 90 / 50 % of test
 normal / medium / hard scenes with these)"""
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Content hash of a file: what "current" is judged by (file times change with every checkout)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -298,14 +308,18 @@ def load_or_collect(
     seed: int = 0,
     progress: bool = True,
 ) -> dict:
-    """The rollout file at ``path`` when it is current (same policy file, scene file, rollouts per scene and
-    seed, written after the policy's checkpoint); otherwise collect it again. Returns its summary."""
+    """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, rollouts
+    per scene and seed); otherwise collect it again. Returns its summary."""
     from drip_lite.evaluate import load_policy, repo_relative
     from drip_lite.scenes import load_scenes
 
     path, policy_file = Path(path), Path(policy_file)
-    meta = {"policy": repo_relative(policy_file), "scenes_file": repo_relative(scenes_file)}
-    if path.exists() and path.stat().st_mtime >= policy_file.stat().st_mtime:
+    meta = {
+        "policy": repo_relative(policy_file),
+        "scenes_file": repo_relative(scenes_file),
+        "policy_sha256": file_sha256(policy_file),
+    }
+    if path.exists():
         with np.load(path, allow_pickle=False) as z:
             summary = json.loads(str(z["summary"]))
         if all(summary.get(k) == v for k, v in meta.items()) and (

@@ -1,0 +1,540 @@
+"""The reproduced tables and results figures, from the result documents of the pipeline (``results/*.json``).
+
+Statistics (how seeds and scenes combine):
+
+- A method's success at a level is the mean over its training seeds of the mean over scenes of each scene's
+  success fraction over its trials.
+- Its 95% CI is a two-level percentile bootstrap: training seeds are resampled with replacement, and so
+  are scenes (the same scene draw for every seed); trials of one scene and runs of one seed are not
+  independent, so seeds and scenes are the units. With three seeds the seed level is coarse; it widens
+  the interval where seeds disagree, which a scenes-only bootstrap would hide.
+- A comparison A vs B is the same bootstrap of the *difference*, paired by scene (both methods see the
+  same scenes) with the seeds of A and of B resampled independently. "A > B" only when the interval
+  excludes 0; otherwise the table says "no difference".
+
+Paper numbers (Tables II, III and "ablation") are quoted from ``shared/paper/drip.tex`` for the side-by-side.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+LEVELS = ("normal", "medium", "hard")
+ALL_LEVELS = (*LEVELS, "overall")
+
+PAPER_TABLE2 = {  # success [%], Table II (hard, medium, normal, avg) -> stored by our level names
+    "HA*": (82.5, 74.3, 6.0, 57.1),
+    "PPO": (83.8, 81.6, 28.8, 67.1),
+    "SAC": (92.9, 85.5, 43.2, 75.5),
+    "DP": (92.7, 85.2, 48.3, 76.8),
+    "DP + RL init": (91.4, 88.5, 46.6, 77.4),
+    "DRIP (IL)": (96.2, 88.9, 59.1, 82.4),
+    "DQL": (91.0, 86.4, 45.0, 75.9),
+    "DQL + RL init": (94.4, 89.0, 51.0, 79.7),
+    "DRIP (RL)": (96.8, 92.0, 65.9, 85.9),
+}
+"""(normal, medium, hard, avg) success [%] of the paper's Table II"""
+
+PAPER_ABLATION = {  # (paradigm, method, k*/K): (normal, medium, hard, avg)
+    ("IL", "DP", 1.0): (92.7, 85.2, 48.3, 76.8),
+    ("IL", "Prior init. only", 0.2): (91.8, 85.8, 46.0, 76.1),
+    ("IL", "DRIP", 0.1): (92.8, 86.6, 52.1, 78.5),
+    ("IL", "DRIP", 0.2): (96.2, 88.9, 59.1, 82.4),
+    ("IL", "DRIP", 0.4): (88.8, 83.4, 46.8, 74.5),
+    ("RL", "DQL", 1.0): (91.0, 86.4, 45.0, 75.9),
+    ("RL", "Prior init. only", 0.2): (90.5, 83.1, 37.4, 72.1),
+    ("RL", "DRIP", 0.1): (96.1, 91.2, 61.3, 84.0),
+    ("RL", "DRIP", 0.2): (96.8, 92.0, 65.9, 85.9),
+    ("RL", "DRIP", 0.4): (94.6, 91.7, 54.1, 81.8),
+}
+
+PAPER_TABLE3 = {  # level: {metric: (RL avg, RL avg-best, DRIP avg, DRIP avg-best)}
+    "normal": {
+        "path_length": (18.68, 15.34, 16.68, 15.35),
+        "steps": (20.45, 15.38, 17.91, 15.58),
+        "gear_shifts": (7.03, 3.50, 5.17, 3.69),
+    },
+    "medium": {
+        "path_length": (22.55, 17.98, 19.52, 17.71),
+        "steps": (24.90, 18.45, 21.44, 18.29),
+        "gear_shifts": (8.52, 3.53, 5.59, 3.65),
+    },
+    "hard": {
+        "path_length": (30.68, 20.90, 25.56, 18.99),
+        "steps": (40.29, 30.22, 33.39, 26.02),
+        "gear_shifts": (22.82, 12.64, 17.00, 10.51),
+    },
+    "overall": {
+        "path_length": (23.77, 18.06, 20.44, 17.40),
+        "steps": (28.02, 20.94, 23.84, 19.72),
+        "gear_shifts": (12.18, 6.12, 8.73, 5.62),
+    },
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics
+# --------------------------------------------------------------------------------------------
+def _matrix(docs: Sequence[Mapping[str, Any]], level: str) -> np.ndarray:
+    """(seeds, scenes) success fractions of ``docs`` (one per training seed) at ``level``."""
+    if not docs:
+        raise ValueError("no result documents to pool")
+    levels = np.asarray(docs[0]["levels"])
+    for d in docs:
+        if list(d["levels"]) != list(levels):
+            raise ValueError(
+                f"result {d.get('method')!r} was run on other scenes than {docs[0].get('method')!r}"
+            )
+    sel = np.ones(len(levels), bool) if level == "overall" else levels == level
+    return np.asarray([np.asarray(d["per_scene"], dtype=np.float64)[sel] for d in docs])
+
+
+def pooled_success(
+    docs: Sequence[Mapping[str, Any]], level: str = "overall", n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """(mean, lo, hi): success at ``level`` pooled over training seeds, with the two-level bootstrap CI
+    (module docstring)."""
+    m = _matrix(docs, level)
+    if m.shape[1] == 0:
+        return (float("nan"),) * 3
+    rng = np.random.default_rng(seed)
+    si = rng.integers(0, m.shape[0], size=(n_boot, m.shape[0]))
+    ci = rng.integers(0, m.shape[1], size=(n_boot, m.shape[1]))
+    boots = np.array([m[s][:, c].mean() for s, c in zip(si, ci, strict=True)])
+    return float(m.mean()), float(np.quantile(boots, 0.025)), float(np.quantile(boots, 0.975))
+
+
+def paired_difference(
+    docs_a: Sequence[Mapping[str, Any]],
+    docs_b: Sequence[Mapping[str, Any]],
+    level: str = "overall",
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """(mean, lo, hi) of success(A) - success(B) at ``level``: scenes resampled jointly (paired), each
+    method's seeds independently (module docstring)."""
+    a, b = _matrix(docs_a, level), _matrix(docs_b, level)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError("the two methods were evaluated on different scene sets")
+    rng = np.random.default_rng(seed)
+    n = a.shape[1]
+    out = np.empty(n_boot)
+    for i in range(n_boot):
+        c = rng.integers(0, n, n)
+        sa = rng.integers(0, a.shape[0], a.shape[0])
+        sb = rng.integers(0, b.shape[0], b.shape[0])
+        out[i] = a[sa][:, c].mean() - b[sb][:, c].mean()
+    return float(a.mean() - b.mean()), float(np.quantile(out, 0.025)), float(np.quantile(out, 0.975))
+
+
+def verdict(diff: tuple[float, float, float]) -> str:
+    """ ">" / "<" when the CI of the difference excludes 0, else "no difference"."""
+    _, lo, hi = diff
+    if lo > 0:
+        return ">"
+    if hi < 0:
+        return "<"
+    return "no difference"
+
+
+def pooled_metric(docs: Sequence[Mapping[str, Any]], level: str, metric: str, kind: str) -> float:
+    """Table III entry (``kind`` "avg" | "avg_best") averaged over seeds."""
+    vals = []
+    for d in docs:
+        src = d if level == "overall" else d.get("by_level", {}).get(level)
+        if src is not None and metric in src:
+            vals.append(src[metric][kind])
+    vals = [v for v in vals if v == v]  # nan: nothing succeeded at this level in that run
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+def _pct(x: float) -> str:
+    return "–" if x != x else f"{100 * x:.1f}"
+
+
+def _cell(docs: Sequence[Mapping[str, Any]], level: str) -> str:
+    m, lo, hi = pooled_success(docs, level)
+    return f"{_pct(m)} [{_pct(lo)}, {_pct(hi)}]"
+
+
+def success_row(label: str, docs: Sequence[Mapping[str, Any]], paper: str | None = None) -> str:
+    cells = " | ".join(_cell(docs, lvl) for lvl in ALL_LEVELS)
+    ref = PAPER_TABLE2.get(paper or label)
+    ref_s = " / ".join(f"{x:.1f}" for x in ref) if ref else "–"
+    return f"| {label} | {len(docs)} | {cells} | {ref_s} |"
+
+
+SUCCESS_HEADER = (
+    "| method | seeds | normal | medium | hard | overall | paper (normal / medium / hard / avg) |\n"
+    "|---|---|---|---|---|---|---|"
+)
+
+
+def table2(groups: Mapping[str, Sequence[Mapping[str, Any]]], pending: Sequence[str] = ()) -> str:
+    """Table II in markdown: one row per method (label -> its seeds' documents), CIs per level."""
+    rows = [SUCCESS_HEADER]
+    for label, docs in groups.items():
+        rows.append(success_row(label, docs) if docs else f"| {label} | – | pending | | | | – |")
+    rows += [f"| {label} | – | pending | | | | – |" for label in pending]
+    return "\n".join(rows)
+
+
+def table3(rl: Sequence[Mapping[str, Any]], drip: Mapping[str, Sequence[Mapping[str, Any]]]) -> str:
+    """Table III: path length [m], interaction steps, gear shifts, Avg and Avg-Best, RL prior vs each DRIP
+    variant with the delta (DRIP - RL), next to the paper's DRIP - RL delta."""
+    head = (
+        "| level | method | path length avg [m] | avg-best | steps avg | avg-best | gear shifts avg "
+        "| avg-best |\n"
+        "|---|---|---|---|---|---|---|---|"
+    )
+    rows = [head]
+    metrics = ("path_length", "steps", "gear_shifts")
+    for lvl in ALL_LEVELS:
+        base = {(m, k): pooled_metric(rl, lvl, m, k) for m in metrics for k in ("avg", "avg_best")}
+        rows.append(
+            f"| {lvl} | RL (SAC) | "
+            + " | ".join(f"{base[m, k]:.2f}" for m in metrics for k in ("avg", "avg_best"))
+            + " |"
+        )
+        for label, docs in drip.items():
+            cells = []
+            for m in metrics:
+                for j, k in enumerate(("avg", "avg_best")):
+                    v = pooled_metric(docs, lvl, m, k)
+                    p = PAPER_TABLE3[lvl][m]
+                    cells.append(f"{v:.2f} ({v - base[m, k]:+.2f}; paper {p[2 + j] - p[j]:+.2f})")
+            rows.append(f"| {lvl} | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def claims(checks: Sequence[tuple[str, Sequence[Mapping], Sequence[Mapping], str]]) -> str:
+    """The paper's claims as measured: (claim, docs A, docs B, level) -> A - B with its CI and the verdict."""
+    rows = ["| claim | level | A − B [points] | 95% CI | measured |", "|---|---|---|---|---|"]
+    for text, a, b, lvl in checks:
+        if not a or not b:
+            rows.append(f"| {text} | {lvl} | – | – | pending |")
+            continue
+        d = paired_difference(a, b, lvl)
+        v = verdict(d)
+        word = {"": "", ">": "holds (A > B)", "<": "reversed (A < B)", "no difference": "no difference"}[v]
+        rows.append(
+            f"| {text} | {lvl} | {100 * d[0]:+.1f} | [{100 * d[1]:+.1f}, {100 * d[2]:+.1f}] | {word} |"
+        )
+    return "\n".join(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------
+def success_vs_time_figure(points: Mapping[str, tuple[Sequence[Mapping[str, Any]], str]]):
+    """Success (overall, pooled, 95% CI) against inference time per planning step (CPU, batch 1, median
+    over seeds) for each method: ``points`` = label -> (documents, colour)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for label, (docs, colour) in points.items():
+        if not docs:
+            continue
+        m, lo, hi = pooled_success(docs)
+        ms = float(np.median([d["ms_per_step"] for d in docs]))
+        ax.errorbar(ms, 100 * m, yerr=[[100 * (m - lo)], [100 * (hi - m)]], fmt="o", color=colour, capsize=3)
+        evals = docs[0].get("network_evals")
+        ax.annotate(
+            f"{label}" + (f" ({evals} ε calls)" if evals else ""),
+            (ms, 100 * m),
+            textcoords="offset points",
+            xytext=(6, 4),
+            fontsize=8,
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel("inference time per planning step [ms] (CPU, batch 1, log)")
+    ax.set_ylabel("success, all test scenes [%]")
+    ax.grid(alpha=0.3)
+    ax.set_title("Success against inference time")
+    fig.tight_layout()
+    return fig
+
+
+def budget_sweep_figure(curves: Mapping[str, tuple[Sequence[int], Sequence[Sequence[Mapping]], str]]):
+    """Val success against gradient steps: ``curves`` = label -> (steps, documents per budget, colour)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for label, (steps, per_budget, colour) in curves.items():
+        stats = np.array([pooled_success(docs) for docs in per_budget])
+        ax.plot(steps, 100 * stats[:, 0], "o-", color=colour, label=label)
+        ax.fill_between(steps, 100 * stats[:, 1], 100 * stats[:, 2], color=colour, alpha=0.15)
+    ax.set_xscale("log")
+    ax.set_xlabel("gradient steps (batch 64; log)")
+    ax.set_ylabel("success, val scenes [%]")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax.set_title("Training-budget sweep (3 seeds, 95% CI)")
+    fig.tight_layout()
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------------------------
+LABELS = {
+    "dp": "DP",
+    "dp_rlinit": "DP + RL init",
+    "drip_il": "DRIP (IL)",
+    "prior_init_only": "Prior init. only (IL)",
+    "dql": "DQL",
+    "dql_rlinit": "DQL + RL init",
+    "drip_rl": "DRIP (RL)",
+}
+COLOURS = {
+    "dp": "tab:blue",
+    "dp_rlinit": "tab:cyan",
+    "drip_il": "tab:red",
+    "prior_init_only": "tab:purple",
+    "dql": "tab:green",
+    "dql_rlinit": "tab:olive",
+    "drip_rl": "tab:orange",
+}
+
+
+def by_run(docs: Mapping[str, Mapping[str, Any]], group: str, stem: str) -> list[Mapping[str, Any]]:
+    """The documents of one run name over its seeds: ``stem``, ``stem_s1``, ``stem_s2`` ... of ``group``
+    (a seed suffix sits before the evaluation suffix: ``drip_il_s1_noclip``)."""
+    out = []
+    for name, d in docs.items():
+        if d.get("group") != group:
+            continue
+        base, suffix = _split_name(name)
+        if base == stem_base(stem) and suffix == stem_suffix(stem):
+            out.append(d)
+    return out
+
+
+def _split_name(name: str) -> tuple[str, str]:
+    """("drip_il_k0.4", "_noclip") from "drip_il_k0.4_s1_noclip": the run stem without its seed, and the
+    evaluation suffix."""
+    import re
+
+    m = re.match(r"^(.*?)(?:_s\d+)?((?:_noclip|_marginal|_at0\.2|_prior_at0\.2|_val)?)$", name)
+    return (m.group(1), m.group(2)) if m else (name, "")
+
+
+def stem_base(stem: str) -> str:
+    return _split_name(stem)[0]
+
+
+def stem_suffix(stem: str) -> str:
+    return _split_name(stem)[1]
+
+
+def write_report(
+    results_dir: Path, docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], plan, budget
+) -> Path:
+    """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    results_dir = Path(results_dir)
+    figdir = results_dir / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    head = {m: by_run(docs, "headline", m) for m in LABELS}
+    ref_rows = {}
+    for key, label in (
+        ("random", "random + expansion"),
+        ("expansion_only", "expansion only"),
+        ("search", "search planner"),
+        ("hybrid_astar_paper", "HA*"),
+        ("hybrid_astar_generous", "HA* (generous budget)"),
+        ("ppo", "PPO"),
+        ("sac", "SAC"),
+    ):
+        d = refs.get(key)
+        if d is not None and "per_scene" in d:
+            ref_rows[label] = [d]
+    pending = [x for x in ("HA*", "PPO") if x not in ref_rows]
+    t2 = table2({**ref_rows, **{LABELS[m]: head[m] for m in LABELS}}, pending)
+    sac = ref_rows.get("SAC", [])
+    t3 = table3(sac, {"DRIP (IL)": head["drip_il"], "DRIP (RL)": head["drip_rl"]}) if sac else "pending"
+
+    def ab(group, stem):
+        return by_run(docs, group, stem)
+
+    abl_rows = [SUCCESS_HEADER.replace("| method |", "| method (k*/K) |")]
+    k_star = next((d["train_info"]["k_star"] for d in head["drip_il"] if d.get("train_info")), None)
+    kq = f"{k_star / 100:g}" if k_star else "Eq. 17"
+    for par, base_m, drip_m, pio in (
+        ("IL", "dp", "drip_il", ("prior_init_only", "_at0.2")),
+        ("RL", "dql", "drip_rl", ("dql", "_prior_at0.2")),
+    ):
+        abl_rows.append(f"| **Diffusion ({par})** | | | | | | |")
+        entries = [
+            (f"{LABELS[base_m]} (1.0)", head[base_m], ("", base_m, 1.0)),
+            (f"{LABELS[base_m]} (1.0), unclipped sampler", ab("ablation", f"{base_m}_noclip"), None),
+            ("Prior init. only (0.2)", ab("ablation", pio[0] + pio[1]), (par, "Prior init. only", 0.2)),
+        ]
+        if par == "IL":
+            entries.append((f"Prior init. only ({kq}, Eq. 17)", head["prior_init_only"], None))
+        for kr in budget.k_sweep:
+            entries.append(
+                (f"DRIP ({kr:g}, retrained)", ab("k_sweep", f"{drip_m}_k{kr:g}"), (par, "DRIP", kr))
+            )
+        entries += [
+            (f"DRIP ({kq}, Eq. 17), paper start N(μ, σ²)", head[drip_m], None),
+            (f"DRIP ({kq}), marginal start", ab("ablation", f"{drip_m}_marginal"), None),
+            (f"DRIP ({kq}), unclipped sampler", ab("ablation", f"{drip_m}_noclip"), None),
+        ]
+        for label, ds, paper_key in entries:
+            if not ds:
+                abl_rows.append(f"| {label} | – | not run in this profile | | | | – |")
+                continue
+            row = success_row(label, ds)
+            ref = PAPER_ABLATION.get(paper_key) if paper_key and paper_key[0] else None
+            if paper_key and not paper_key[0]:
+                ref = PAPER_ABLATION.get((par, LABELS[base_m], 1.0))
+            ref_s = " / ".join(f"{x:.1f}" for x in ref) if ref else "–"
+            abl_rows.append(row.rsplit("|", 2)[0] + f"| {ref_s} |")
+    dp_best = ab("dp_best", "dp_enclr0.0001")
+
+    checks = [
+        ("DRIP (IL) > DP", head["drip_il"], head["dp"], "overall"),
+        ("DRIP (IL) > DP", head["drip_il"], head["dp"], "hard"),
+        ("DRIP (IL) > DP, encoder lr 1e-4 (DP's best shot)", head["drip_il"], dp_best, "overall"),
+        ("DRIP (IL) > DP + RL init", head["drip_il"], head["dp_rlinit"], "overall"),
+        ("DRIP (RL) > DQL", head["drip_rl"], head["dql"], "overall"),
+        ("DRIP (RL) > DQL", head["drip_rl"], head["dql"], "hard"),
+        ("DRIP (RL) > DQL + RL init", head["drip_rl"], head["dql_rlinit"], "overall"),
+        ("DRIP (IL) > SAC prior", head["drip_il"], sac, "overall"),
+        ("DRIP (RL) > SAC prior", head["drip_rl"], sac, "overall"),
+        *[("DRIP (IL) > SAC prior", head["drip_il"], sac, lvl) for lvl in LEVELS],
+        *[("DRIP (RL) > SAC prior", head["drip_rl"], sac, lvl) for lvl in LEVELS],
+        ("DRIP (IL) > prior init only (Eq. 17 k*)", head["drip_il"], head["prior_init_only"], "overall"),
+        (
+            "DRIP (RL) > DQL started from the prior (0.2)",
+            head["drip_rl"],
+            ab("ablation", "dql_prior_at0.2"),
+            "overall",
+        ),
+    ]
+    for kr in budget.k_sweep:
+        if kr != 0.2:
+            checks.append(
+                (
+                    f"DRIP (IL) at 0.2 > at {kr:g}",
+                    ab("k_sweep", "drip_il_k0.2"),
+                    ab("k_sweep", f"drip_il_k{kr:g}"),
+                    "overall",
+                )
+            )
+            checks.append(
+                (
+                    f"DRIP (RL) at 0.2 > at {kr:g}",
+                    ab("k_sweep", "drip_rl_k0.2"),
+                    ab("k_sweep", f"drip_rl_k{kr:g}"),
+                    "overall",
+                )
+            )
+    checks = [c for c in checks if c[1] or c[2]]
+    claims_md = claims(checks)
+
+    pts = {LABELS[m]: (head[m], COLOURS[m]) for m in LABELS}
+    pts["SAC prior"] = (sac, "black")
+    fig = success_vs_time_figure(pts)
+    fig.savefig(figdir / "success_vs_time.png", dpi=110)
+    plt.close(fig)
+
+    budget_md = "not run in this profile"
+    if budget.budget_steps:
+        from drip_lite.pipeline import BUDGET_SWEEP_METHODS
+
+        curves = {}
+        lines = ["| method | " + " | ".join(f"{n} steps" for n in _budget_steps(docs)) + " |"]
+        lines.append("|---|" + "---|" * len(_budget_steps(docs)))
+        for m in BUDGET_SWEEP_METHODS:
+            steps = _budget_steps(docs)
+            per = [_budget_docs(docs, m, n) for n in steps]
+            curves[LABELS[m]] = (steps, per, COLOURS[m])
+            lines.append(
+                f"| {LABELS[m]} | " + " | ".join(_cell(p, "overall") if p else "–" for p in per) + " |"
+            )
+        fig = budget_sweep_figure(curves)
+        fig.savefig(figdir / "budget_sweep.png", dpi=110)
+        plt.close(fig)
+        budget_md = "\n".join(lines)
+
+    wit = refs.get("witnesses")
+    text = [
+        "# Reproduced tables",
+        "",
+        "Written by `python -m drip_lite reproduce` (drip_lite/pipeline.py, drip_lite/report.py) from the "
+        "result "
+        "documents in this folder. Success in % with 95% CIs; diffusion rows pool their training seeds "
+        "(two-level bootstrap over seeds and scenes, see drip_lite/report.py). Paper numbers are Table II / "
+        "ablation of the paper for its 7,000-scene HOPE setup; ours is the reduced-scale reproduction.",
+        "",
+        f"Test scenes: {len(next(iter(head.values()))[0]['per_scene']) if head['dp'] else '–'}, "
+        f"trials per scene: {budget.test_trials}.",
+        "",
+        "## Table II: success by level",
+        "",
+        t2,
+        "",
+        "## The paper's claims, measured (paired by scene)",
+        "",
+        claims_md,
+        "",
+        "## Table III: trajectory quality, DRIP vs the RL prior (successful runs; delta = DRIP − RL)",
+        "",
+        t3,
+        "",
+        "## Ablation: prior-aligned training, k*/K, prior start, clipping",
+        "",
+        "\n".join(abl_rows),
+        "",
+        "## DP's best shot: encoder learning rate",
+        "",
+        SUCCESS_HEADER,
+        success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP") if head["dp"] else "",
+        success_row("DP, encoder lr 1e-4", dp_best, "DP")
+        if dp_best
+        else "| DP, encoder lr 1e-4 | – | not run |",
+        "",
+        "## Training-budget sweep (val scenes)",
+        "",
+        budget_md,
+        "",
+        "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.",
+    ]
+    if wit is not None:
+        text += [
+            "",
+            "Witnesses (test scenes with a collision-free parking found by a planner): "
+            f"{wit.get('per_level')}",
+        ]
+    out = results_dir / "tables.md"
+    from drip_lite.rollouts import atomic_write_text
+
+    atomic_write_text(out, "\n".join(text) + "\n")
+    return out
+
+
+def _budget_steps(docs: Mapping[str, Mapping[str, Any]]) -> list[int]:
+    return sorted({int(d["train_info"]["steps"]) for d in docs.values() if d.get("group") == "budget"})
+
+
+def _budget_docs(docs: Mapping[str, Mapping[str, Any]], method: str, steps: int) -> list[Mapping[str, Any]]:
+    return [
+        d
+        for name, d in docs.items()
+        if d.get("group") == "budget"
+        and _split_name(name)[0].split("_steps")[0] == method
+        and int(d["train_info"]["steps"]) == steps
+    ]
