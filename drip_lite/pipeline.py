@@ -553,18 +553,33 @@ def run_pipeline(
     t0 = time.perf_counter()
     report.write_report(paths.results, docs, refs, plan, BUDGETS[profile])
     timer.add("tables and figures", time.perf_counter() - t0)
-    write_timings(paths, profile, timer.stages)
+    write_timings(paths, profile, timer.stages, docs)
     return timer.stages
 
 
-def write_timings(paths: Paths, profile: str, seconds: dict[str, float]) -> None:
-    """``results/timings.json``: seconds per stage (and per notebook, when ``reproduce`` ran them)."""
+def write_timings(
+    paths: Paths, profile: str, seconds: dict[str, float], docs: dict[str, dict] | None = None
+) -> None:
+    """``results/timings.json``: seconds per stage of this run (and per notebook, when ``reproduce`` ran
+    them), and the training seconds each group's runs took when they were trained (from their result
+    documents: what a run from scratch would add, as measured on this machine, under its load then)."""
     from drip_lite.evaluate import write_json
 
-    write_json(
-        {"profile": profile, "seconds": seconds, "total_s": round(sum(seconds.values()), 1)},
-        paths.results / "timings.json",
-    )
+    out = paths.results / "timings.json"
+    doc = {"profile": profile, "seconds": seconds, "total_s": round(sum(seconds.values()), 1)}
+    if docs is None and out.exists():  # reproduce adds its notebooks to the pipeline's file
+        doc["training_s_when_trained"] = json.loads(out.read_text()).get("training_s_when_trained", {})
+    elif docs:
+        seen, by_group = set(), {}
+        for d in docs.values():
+            key = json.dumps(d["spec"]["train"], sort_keys=True)
+            if key in seen:
+                continue
+            seen.add(key)
+            g = d.get("group", "?")
+            by_group[g] = round(by_group.get(g, 0.0) + float(d["train_info"].get("seconds") or 0.0), 1)
+        doc["training_s_when_trained"] = by_group
+    write_json(doc, out)
 
 
 def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) -> dict[str, dict]:
@@ -601,3 +616,27 @@ __all__ = [
     "experiment_plan",
     "run_pipeline",
 ]
+
+
+def stale_results(profile: str = "full", paths: Paths | None = None) -> list[str]:
+    """Names of the plan's evaluations whose result document is missing or was made with another spec
+    (config, seed, data, scenes, trials, options) than the current code would use: empty means the results
+    folder is the current reproduction (notebook 07 asserts it for the shipped one)."""
+    from drip_lite.evaluate import repo_relative
+
+    paths = paths or Paths.of(profile)
+    b = BUDGETS[profile]
+    data_fp = data_fingerprint(paths)
+    scene_files = {"train": SCENES_DIR / "train.json", "val": SCENES_DIR / "val.json"}
+    scene_files["test"] = (
+        paths.root / "scenes" / "test_subset.json" if b.test_scenes is not None else SCENES_DIR / "test.json"
+    )
+    stale = []
+    for ev in experiment_plan(profile):
+        trials = b.test_trials if ev.split == "test" else b.val_trials
+        spec = eval_spec(ev, profile, data_fp, trials, repo_relative(scene_files[ev.split]))
+        spec["test_scenes"] = b.test_scenes
+        f = paths.results / f"{ev.name}.json"
+        if not f.exists() or json.loads(f.read_text()).get("spec") != spec:
+            stale.append(ev.name)
+    return stale

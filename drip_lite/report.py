@@ -18,6 +18,7 @@ Paper numbers (Tables II, III and "ablation") are quoted from ``shared/paper/dri
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -268,13 +269,18 @@ def budget_sweep_figure(curves: Mapping[str, tuple[Sequence[int], Sequence[Seque
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for label, (steps, per_budget, colour) in curves.items():
-        stats = np.array([pooled_success(docs) for docs in per_budget])
-        ax.plot(steps, 100 * stats[:, 0], "o-", color=colour, label=label)
-        ax.fill_between(steps, 100 * stats[:, 1], 100 * stats[:, 2], color=colour, alpha=0.15)
+        have = [(n, docs) for n, docs in zip(steps, per_budget, strict=True) if docs]
+        if not have:
+            continue
+        x = [n for n, _ in have]
+        stats = np.array([pooled_success(docs) for _, docs in have])
+        ax.plot(x, 100 * stats[:, 0], "o-", color=colour, label=label)
+        ax.fill_between(x, 100 * stats[:, 1], 100 * stats[:, 2], color=colour, alpha=0.15)
     ax.set_xscale("log")
     ax.set_xlabel("gradient steps (batch 64; log)")
     ax.set_ylabel("success, val scenes [%]")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     ax.grid(alpha=0.3)
     ax.set_title("Training-budget sweep (3 seeds, 95% CI)")
     fig.tight_layout()
@@ -334,20 +340,22 @@ def stem_suffix(stem: str) -> str:
     return _split_name(stem)[1]
 
 
-def write_report(
-    results_dir: Path, docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], plan, budget
-) -> Path:
-    """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
-    import matplotlib
+@dataclass
+class Report:
+    """The reproduced tables (markdown, by section name) and results figures (by file stem)."""
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    sections: dict[str, str]
+    figures: dict[str, Any]
+    head: dict[str, list]
 
-    results_dir = Path(results_dir)
-    figdir = results_dir / "figures"
-    figdir.mkdir(parents=True, exist_ok=True)
-    head = {m: by_run(docs, "headline", m) for m in LABELS}
-    ref_rows = {}
+    def markdown(self) -> str:
+        return "\n".join(self.sections.values())
+
+
+def reference_rows(refs: Mapping[str, Mapping]) -> dict[str, list]:
+    """Table II's reference rows (label -> [document]) from the reference result documents that carry
+    per-scene success (result version >= 2)."""
+    out = {}
     for key, label in (
         ("random", "random + expansion"),
         ("expansion_only", "expansion only"),
@@ -359,11 +367,52 @@ def write_report(
     ):
         d = refs.get(key)
         if d is not None and "per_scene" in d:
-            ref_rows[label] = [d]
+            out[label] = [d]
+    return out
+
+
+def load_results(results_dir: str | Path) -> tuple[dict[str, dict], dict[str, dict]]:
+    """(pipeline documents by name, reference documents by name) of a results folder."""
+    import json
+
+    docs, refs = {}, {}
+    for f in sorted(Path(results_dir).glob("*.json")):
+        d = json.loads(f.read_text())
+        if not isinstance(d, dict):
+            continue
+        (docs if "group" in d and "spec" in d else refs)[f.stem] = d
+    return docs, refs
+
+
+def write_report(
+    results_dir: Path, docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], plan, budget
+) -> Path:
+    """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
+    import matplotlib.pyplot as plt
+
+    from drip_lite.rollouts import atomic_write_text
+
+    results_dir = Path(results_dir)
+    figdir = results_dir / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    rep = build_report(docs, refs, budget)
+    for stem, fig in rep.figures.items():
+        fig.savefig(figdir / f"{stem}.png", dpi=110)
+        plt.close(fig)
+    out = results_dir / "tables.md"
+    atomic_write_text(out, rep.markdown() + "\n")
+    return out
+
+
+def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], budget) -> Report:
+    """Every table and results figure from the documents (see :func:`load_results`)."""
+    head = {m: by_run(docs, "headline", m) for m in LABELS}
+    ref_rows = reference_rows(refs)
     pending = [x for x in ("HA*", "PPO") if x not in ref_rows]
     t2 = table2({**ref_rows, **{LABELS[m]: head[m] for m in LABELS}}, pending)
     sac = ref_rows.get("SAC", [])
     t3 = table3(sac, {"DRIP (IL)": head["drip_il"], "DRIP (RL)": head["drip_rl"]}) if sac else "pending"
+    figures = {}
 
     def ab(group, stem):
         return by_run(docs, group, stem)
@@ -447,9 +496,7 @@ def write_report(
 
     pts = {LABELS[m]: (head[m], COLOURS[m]) for m in LABELS}
     pts["SAC prior"] = (sac, "black")
-    fig = success_vs_time_figure(pts)
-    fig.savefig(figdir / "success_vs_time.png", dpi=110)
-    plt.close(fig)
+    figures["success_vs_time"] = success_vs_time_figure(pts)
 
     budget_md = "not run in this profile"
     if budget.budget_steps:
@@ -465,65 +512,46 @@ def write_report(
             lines.append(
                 f"| {LABELS[m]} | " + " | ".join(_cell(p, "overall") if p else "–" for p in per) + " |"
             )
-        fig = budget_sweep_figure(curves)
-        fig.savefig(figdir / "budget_sweep.png", dpi=110)
-        plt.close(fig)
+        figures["budget_sweep"] = budget_sweep_figure(curves)
         budget_md = "\n".join(lines)
 
     wit = refs.get("witnesses")
-    text = [
-        "# Reproduced tables",
-        "",
+    n_test = len(head["dp"][0]["per_scene"]) if head["dp"] else "–"
+    sec = {
+        "intro": "# Reproduced tables\n\n"
         "Written by `python -m drip_lite reproduce` (drip_lite/pipeline.py, drip_lite/report.py) from the "
-        "result "
-        "documents in this folder. Success in % with 95% CIs; diffusion rows pool their training seeds "
-        "(two-level bootstrap over seeds and scenes, see drip_lite/report.py). Paper numbers are Table II / "
-        "ablation of the paper for its 7,000-scene HOPE setup; ours is the reduced-scale reproduction.",
-        "",
-        f"Test scenes: {len(next(iter(head.values()))[0]['per_scene']) if head['dp'] else '–'}, "
-        f"trials per scene: {budget.test_trials}.",
-        "",
-        "## Table II: success by level",
-        "",
-        t2,
-        "",
-        "## The paper's claims, measured (paired by scene)",
-        "",
-        claims_md,
-        "",
-        "## Table III: trajectory quality, DRIP vs the RL prior (successful runs; delta = DRIP − RL)",
-        "",
-        t3,
-        "",
-        "## Ablation: prior-aligned training, k*/K, prior start, clipping",
-        "",
-        "\n".join(abl_rows),
-        "",
-        "## DP's best shot: encoder learning rate",
-        "",
-        SUCCESS_HEADER,
-        success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP") if head["dp"] else "",
-        success_row("DP, encoder lr 1e-4", dp_best, "DP")
-        if dp_best
-        else "| DP, encoder lr 1e-4 | – | not run |",
-        "",
-        "## Training-budget sweep (val scenes)",
-        "",
-        budget_md,
-        "",
-        "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.",
-    ]
+        "result documents in this folder. Success in % with 95% CIs; diffusion rows pool their training "
+        "seeds (two-level bootstrap over seeds and scenes, see drip_lite/report.py). Paper numbers are "
+        "Table II / ablation of the paper for its 7,000-scene HOPE setup; ours is the reduced-scale "
+        "reproduction.\n\n"
+        f"Test scenes: {n_test}, trials per scene: {budget.test_trials}.\n",
+        "table2": "## Table II: success by level\n\n" + t2 + "\n",
+        "claims": "## The paper's claims, measured (paired by scene)\n\n" + claims_md + "\n",
+        "table3": "## Table III: trajectory quality, DRIP vs the RL prior (successful runs; "
+        "delta = DRIP − RL)\n\n" + t3 + "\n",
+        "ablation": "## Ablation: prior-aligned training, k*/K, prior start, clipping\n\n"
+        + "\n".join(abl_rows)
+        + "\n",
+        "dp_best": "## DP's best shot: encoder learning rate\n\n"
+        + "\n".join(
+            [
+                SUCCESS_HEADER,
+                success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP") if head["dp"] else "",
+                success_row("DP, encoder lr 1e-4", dp_best, "DP")
+                if dp_best
+                else "| DP, encoder lr 1e-4 | – | not run |",
+            ]
+        )
+        + "\n",
+        "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
+        "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
+    }
     if wit is not None:
-        text += [
-            "",
+        sec["witnesses"] = (
             "Witnesses (test scenes with a collision-free parking found by a planner): "
-            f"{wit.get('per_level')}",
-        ]
-    out = results_dir / "tables.md"
-    from drip_lite.rollouts import atomic_write_text
-
-    atomic_write_text(out, "\n".join(text) + "\n")
-    return out
+            f"{wit.get('per_level')}\n"
+        )
+    return Report(sec, figures, head)
 
 
 def _budget_steps(docs: Mapping[str, Mapping[str, Any]]) -> list[int]:
