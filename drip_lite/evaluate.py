@@ -470,9 +470,14 @@ def load_or_evaluate(
     progress: bool = True,
     **policy_kwargs,
 ) -> dict:
-    """The result document at ``json_path`` when it is current (same policy, scene file, trials and seed,
-    and newer than the policy's checkpoint file, if it has one); otherwise evaluate and write it."""
+    """The result document at ``json_path`` when it is current (same result version, policy, scene file,
+    trials and seed, and, for a checkpoint file, the same file content by hash); otherwise evaluate and write
+    it. Content, not file times: a fresh clone's checkout sets every mtime."""
+    from drip_lite.rollouts import file_sha256
+
     path = Path(json_path)
+    ck = Path(policy)
+    sha = file_sha256(ck) if ck.is_file() else None
     if path.exists():
         doc = json.loads(path.read_text())
         same = (
@@ -482,13 +487,12 @@ def load_or_evaluate(
             doc.get("trials"),
             doc.get("seed"),
         ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
-        ck = Path(policy)
-        fresh = not ck.is_file() or ck.stat().st_mtime <= path.stat().st_mtime
-        if same and fresh:
+        if same and doc.get("policy_sha256") == sha:
             return doc
-    return evaluate_policy(
-        policy, scenes_file, trials=trials, seed=seed, json_out=str(path), progress=progress, **policy_kwargs
-    )
+    doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
+    doc["policy_sha256"] = sha
+    write_json(doc, path)
+    return doc
 
 
 # ------------------------------------------------------------------------------------------- case study

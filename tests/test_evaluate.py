@@ -178,3 +178,38 @@ def test_action_feasibility_is_inf_for_a_colliding_action_and_finite_for_a_free_
     assert np.isinf(remaining[1])  # reverses into the wall
     assert np.isfinite(remaining[2]) and remaining[2] > 0
     np.testing.assert_allclose(post[2], scene.start)  # the zero action stays put
+
+
+def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_path, monkeypatch):
+    from drip_lite import evaluate as E
+
+    calls = []
+
+    def fake_evaluate(policy, scenes_file, trials=10, seed=0, **kw):
+        calls.append((policy, trials))
+        return {
+            "version": E.RESULT_VERSION,
+            "policy": E.repo_relative(policy),
+            "scenes_file": E.repo_relative(scenes_file),
+            "trials": trials,
+            "seed": seed,
+        }
+
+    monkeypatch.setattr(E, "evaluate_policy", fake_evaluate)
+    ck = tmp_path / "policy.pt"
+    ck.write_bytes(b"weights v1")
+    out = tmp_path / "result.json"
+    scenes = str(tmp_path / "scenes.json")
+    E.load_or_evaluate(out, str(ck), scenes, trials=2)
+    E.load_or_evaluate(out, str(ck), scenes, trials=2)
+    assert len(calls) == 1, "the second call reuses the current result"
+    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    assert len(calls) == 2, "other trials: evaluated again"
+    ck.write_bytes(b"weights v2")  # a retrained checkpoint, whatever its file time
+    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    assert len(calls) == 3, "another checkpoint content: evaluated again"
+    doc = json.loads(out.read_text())
+    doc["version"] = 1
+    out.write_text(json.dumps(doc))
+    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    assert len(calls) == 4, "an older result version: evaluated again"
