@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+import torch
+import torch.nn.functional as F
 
 from drip_lite import exercises as E
 from drip_lite import reeds_shepp as RS
@@ -40,6 +42,7 @@ def rejects(check, *fns, case: str | None = None) -> str:
         (C.check_truncated_ddim, (R.truncated_ddim,)),
         (C.check_csc_words, (R.lsl, R.lsr, R.csc_length)),
         (C.check_trajectory_metrics, (R.trajectory_metrics,)),
+        (C.check_prior_aligned_training_step, (R.training_pair, R.drip_loss)),
     ],
 )
 def test_every_checker_accepts_the_reference_and_says_what_it_verified(check, fns, capsys):
@@ -67,7 +70,10 @@ def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
     assert isinstance(info.value.__cause__, TypeError)
 
 
-@pytest.mark.parametrize("name", ["mean_weights", "eps_target", "truncated_ddim", "csc_length", "lsr"])
+@pytest.mark.parametrize(
+    "name",
+    ["mean_weights", "eps_target", "truncated_ddim", "csc_length", "lsr", "training_pair", "drip_loss"],
+)
 def test_feedback_never_prints_the_solution_code(name, capsys):
     def wrong(*args, **kwargs):
         return 0.123
@@ -79,6 +85,8 @@ def test_feedback_never_prints_the_solution_code(name, capsys):
         "truncated_ddim": C.check_truncated_ddim,
         "csc_length": lambda f: C.check_csc_words(R.lsl, R.lsr, f),
         "lsr": lambda f: C.check_csc_words(R.lsl, f),
+        "training_pair": C.check_prior_aligned_training_step,
+        "drip_loss": lambda f: C.check_prior_aligned_training_step(R.training_pair, f),
     }[name]
     with pytest.raises(C.ExerciseFailed):
         check(wrong)
@@ -343,6 +351,117 @@ def test_trajectory_metrics_checker_rejects_plausible_wrong_answers(wrong, case)
     rejects(C.check_trajectory_metrics, wrong, case=case)
 
 
+# ---------------------------------------------------------------- ex07
+def _col(x, like):
+    return torch.as_tensor(x, dtype=like.dtype)[:, None]
+
+
+def _pair_from_table(a0, mu, k, eps, ks, ab, aligned=True):
+    table = torch.as_tensor(S.forward_coefficients(ab, ks if aligned else None), dtype=torch.float32)
+    return S.prior_aligned_sample_torch(a0, mu, k, table, eps)
+
+
+def _pair_standard_table(a0, mu, k, eps, ks, ab):  # the library's table built without k*
+    return _pair_from_table(a0, mu, k, eps, ks, ab, aligned=False)
+
+
+def _pair_weights_swapped(a0, mu, k, eps, ks, ab):
+    w1, w2 = S.mean_weights(k.numpy(), ks, ab)
+    abk = ab[k.numpy()]
+    mu_k = _col(w2, a0) * mu + _col(w1, a0) * a0
+    a_k = _col(np.sqrt(abk), a0) * mu_k + _col(np.sqrt(1 - abk), a0) * eps
+    return a_k, eps + _col(np.sqrt(abk / (1 - abk)), a0) * (mu_k - a0)
+
+
+def _pair_target_eps(a0, mu, k, eps, ks, ab):
+    a_k, _ = R.training_pair(a0, mu, k, eps, ks, ab)
+    return a_k, eps
+
+
+def _pair_off_by_one(a0, mu, k, eps, ks, ab):  # abar and the weights read at k - 1
+    return R.training_pair(a0, mu, k - 1, eps, ks, ab)
+
+
+def _pair_float64(a0, mu, k, eps, ks, ab):  # float64 coefficients promote the result
+    abk = torch.as_tensor(ab[k.numpy()])[:, None]
+    w1, w2 = (torch.as_tensor(w)[:, None] for w in S.mean_weights(k.numpy(), ks, ab))
+    mu_k = w1 * mu + w2 * a0
+    return abk.sqrt() * mu_k + (1 - abk).sqrt() * eps, eps + (abk / (1 - abk)).sqrt() * (mu_k - a0)
+
+
+def _pair_in_place(a0, mu, k, eps, ks, ab):
+    a_k, eps_target = R.training_pair(a0, mu, k, eps, ks, ab)
+    eps += 0.0 * eps_target + 1.0  # writes into the caller's noise
+    return a_k, eps_target
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_pair_standard_table, "k above k*: a^(k)", "standard"),
+        (_pair_weights_swapped, "k above k*: a^(k)", "swapped"),
+        (_pair_target_eps, "k above k*: eps'", "the target is eps"),
+        (_pair_off_by_one, "k above k*: a^(k)", "step k - 1"),
+        (_pair_float64, "k above k*", "dtype"),
+        (_pair_in_place, "k above k*", "in place"),
+    ],
+)
+def test_training_pair_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_prior_aligned_training_step, wrong, case=case)
+    assert says in msg, msg
+
+
+def test_training_pair_checker_catches_swapped_weights_below_k_star_too():
+    """Above k* and at k* swapped weights give the standard pair; below k* the checker names the swap."""
+
+    def swapped_below_only(a0, mu, k, eps, ks, ab):
+        right, wrong = R.training_pair(a0, mu, k, eps, ks, ab), _pair_weights_swapped(a0, mu, k, eps, ks, ab)
+        below = (k < ks)[:, None]
+        return tuple(torch.where(below, w, r) for r, w in zip(right, wrong, strict=True))
+
+    msg = rejects(C.check_prior_aligned_training_step, swapped_below_only, case="k below k*: a^(k)")
+    assert "swapped" in msg and "standard" not in msg, msg
+
+
+def _loss_standard_pair(eps_theta, a0, mu, k, eps, ks, ab):
+    a_k, target = _pair_standard_table(a0, mu, k, eps, ks, ab)
+    return F.mse_loss(eps_theta(a_k, k), target)
+
+
+def _loss_target_eps(eps_theta, a0, mu, k, eps, ks, ab):
+    a_k, _ = R.training_pair(a0, mu, k, eps, ks, ab)
+    return F.mse_loss(eps_theta(a_k, k), eps)
+
+
+def _loss_summed_over_dims(eps_theta, a0, mu, k, eps, ks, ab):
+    a_k, target = R.training_pair(a0, mu, k, eps, ks, ab)
+    return ((target - eps_theta(a_k, k)) ** 2).sum(-1).mean()
+
+
+def _loss_detached(eps_theta, a0, mu, k, eps, ks, ab):
+    return torch.tensor(R.drip_loss(eps_theta, a0, mu, k, eps, ks, ab).item())
+
+
+def _loss_k_off_by_one(eps_theta, a0, mu, k, eps, ks, ab):
+    a_k, target = R.training_pair(a0, mu, k, eps, ks, ab)
+    return F.mse_loss(eps_theta(a_k, k - 1), target)
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_loss_standard_pair, "L_DP on a batch of 64, mixed k", "standard pair"),
+        (_loss_target_eps, "L_DP on a batch of 64, mixed k", "not eps"),
+        (_loss_summed_over_dims, "L_DP on a batch of 64, mixed k", "not their sum"),
+        (_loss_detached, "the loss keeps the graph", "no .item()"),
+        (_loss_k_off_by_one, "eps_theta's k", "the k you built"),
+    ],
+)
+def test_drip_loss_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_prior_aligned_training_step, R.training_pair, wrong, case=case)
+    assert says in msg, msg
+
+
 # ------------------------------------------------ the reference solutions agree with the library
 def test_reference_weights_mean_and_target_equal_the_library():
     rng = np.random.default_rng(0)
@@ -406,6 +525,28 @@ def test_reference_metrics_match_the_environment_count_on_a_planned_episode():
     length, shifts = R.trajectory_metrics(steps, [("L", -2.0), ("S", 0.0), ("R", 3.0)])
     assert length == pytest.approx(np.abs(steps).sum() + 5.0)
     assert shifts == 1 + int(gear_changes_of(segs, -1)[0])  # 1.0 -> -0.4, then -1.2 -> +3.0
+
+
+def test_reference_training_pair_and_loss_equal_the_library():
+    from drip_lite import diffusion as D
+    from drip_lite.nets import EncoderConfig
+
+    gen = torch.Generator().manual_seed(0)
+    B, ks = 256, 20
+    a0, mu, eps = (torch.randn(B, 2, generator=gen) for _ in range(3))
+    k = torch.randint(1, 101, (B,), generator=gen)
+    a_k, target = R.training_pair(a0, mu, k, eps, ks, AB)
+    a_np, t_np = S.prior_aligned_sample(
+        a0.double().numpy(), mu.double().numpy(), k.numpy(), ks, AB, eps.double()
+    )
+    np.testing.assert_allclose(a_k.double().numpy(), a_np, atol=1e-5)
+    np.testing.assert_allclose(target.double().numpy(), t_np, atol=1e-5)
+    torch.manual_seed(0)
+    config = D.DiffusionConfig(hidden=32, head_layers=2, time_embedding_dim=8)
+    model = D.DiffusionModel("drip_il", config, EncoderConfig(use_bev=False, latent_dim=16), ks)
+    h = torch.randn(B, 16, generator=gen)
+    got = R.drip_loss(lambda a, kk: model.eps(a, kk, h), a0, mu, k, eps, ks, AB)
+    assert float(got) == pytest.approx(float(D.dp_loss(model, h, a0, mu, k, eps)), rel=1e-5)
 
 
 # ---------------------------------------------------------------- DRIP_SOLUTIONS

@@ -20,6 +20,7 @@ from drip_lite.exercises.checkers import (
     check_eps_target_and_ddim_step,
     check_k_star_and_grid,
     check_mean_weights,
+    check_prior_aligned_training_step,
     check_trajectory_metrics,
     check_truncated_ddim,
 )
@@ -56,6 +57,7 @@ __all__ = [
     "check_eps_target_and_ddim_step",
     "check_k_star_and_grid",
     "check_mean_weights",
+    "check_prior_aligned_training_step",
     "check_trajectory_metrics",
     "check_truncated_ddim",
     "fill_blank",

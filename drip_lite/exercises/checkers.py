@@ -660,3 +660,302 @@ def check_trajectory_metrics(trajectory_metrics: Callable) -> bool:
         )
     c.ok("50 random trajectories agree with the environment's own gear count (env.gear_changes_of)")
     return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex07: the prior-aligned training step of Alg. 1 (lines 5-10): Eqs. (16), (26) and (22)
+# ----------------------------------------------------------------------------------------------
+def _as_float64(x: Any) -> Any:
+    """A torch tensor as a float64 numpy array (detached); anything else unchanged."""
+    import torch
+
+    if torch.is_tensor(x):
+        return x.detach().cpu().to(torch.float64).numpy()
+    return x
+
+
+def _aligned_pair(a0, mu, k, eps, k_star: int, ab: np.ndarray, swap: bool = False):
+    """(a^(k), eps') on numpy inputs at any k in 0..K (no validation; 0/0 gives nan), weights optionally
+    swapped: the building block of the wrong answers the checker recognises."""
+    w1, w2 = ref.mean_weights(k, k_star, ab)
+    if swap:
+        w1, w2 = w2, w1
+    mu_k = w1[:, None] * mu + w2[:, None] * a0
+    a_k = np.sqrt(ab[k])[:, None] * mu_k + np.sqrt(1.0 - ab[k])[:, None] * eps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.sqrt(ab[k] / (1.0 - ab[k]))[:, None]
+        return a_k, eps + factor * (mu_k - a0)
+
+
+def _wrong_pairs(a0, mu, k, eps, k_star: int, ab: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """Plausible wrong training pairs on one case's inputs, each with the hint that names its mistake."""
+    K = ab.size - 1
+    a_k, _ = _aligned_pair(a0, mu, k, eps, k_star, ab)
+    standard = (np.sqrt(ab[k])[:, None] * a0 + np.sqrt(1.0 - ab[k])[:, None] * eps, eps)
+    return [
+        (
+            *standard,
+            "this is the *standard* pair (noise around a0, target eps: Eqs. (8), (14)), which a table built "
+            "without k* gives; DRIP noises around mu(k) of Eq. (26) (mu final)",
+        ),
+        (
+            *_aligned_pair(a0, mu, k, eps, k_star, ab, swap=True),
+            "w1 and w2 look swapped: mu(k) = w1 mu_RL + w2 a0 (Eq. (19) (mu blend))",
+        ),
+        (a_k, eps, "a^(k) is right but the target is eps: DRIP's target is eps' of Eq. (22) (new loss)"),
+        (
+            *_aligned_pair(a0, mu, np.maximum(k - 1, 0), eps, k_star, ab),
+            "this is the pair of step k - 1: read abar and w1, w2 at k itself (abar[0] is k = 0, no noise)",
+        ),
+        (
+            *_aligned_pair(a0, mu, np.minimum(k + 1, K), eps, k_star, ab),
+            "this is the pair of step k + 1: read abar and w1, w2 at k itself (abar[0] is k = 0, no noise)",
+        ),
+    ]
+
+
+def _close(got: Any, expected: Any, atol: float, rtol: float) -> bool:
+    return _mismatch(got, expected, atol=atol, rtol=rtol) is None
+
+
+def _stand_in_eps(k_star: int, batch: int, seed: int):
+    """The library's DRIP model (diffusion.DiffusionModel, method drip_il, a small EpsHead) at ``k_star``
+    on a fixed latent h (batch, 16), and eps_theta(a_k, k) recording its k: (model, h, eps_theta, calls)."""
+    import torch
+
+    from drip_lite import diffusion
+    from drip_lite.nets import EncoderConfig
+
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        config = diffusion.DiffusionConfig(hidden=32, head_layers=2, time_embedding_dim=8)
+        model = diffusion.DiffusionModel(
+            "drip_il", config, EncoderConfig(use_bev=False, latent_dim=16), k_star
+        )
+        h = torch.randn(batch, 16)
+    calls: list[Any] = []
+
+    def eps_theta(a_k, k):
+        calls.append(k)
+        return model.eps(a_k, k, h)
+
+    return model, h, eps_theta, calls
+
+
+@_exercise
+def check_prior_aligned_training_step(training_pair: Callable, drip_loss: Callable | None = None) -> bool:
+    """Exercise 07. ``training_pair(a0, mu_rl, k, eps, k_star, alpha_bars) -> (a_k, eps_target)`` on torch
+    tensors (a0, mu_rl, eps of shape (B, D), k a LongTensor (B,) in 1..K): Alg. 1 lines 7-8, Eqs. (16)
+    (modified forward), (26) (mu final), (22) (new loss). ``drip_loss(eps_theta, a0, mu_rl, k, eps, k_star,
+    alpha_bars)``: L_DP of Eq. (22) (new loss) (lines 9-10) as a 0-d tensor; ``eps_theta(a_k, k)`` is the
+    library's DRIP model on a fixed latent h. Expected values come from the library
+    (schedules.prior_aligned_sample, diffusion.dp_loss)."""
+    import torch
+    import torch.nn.functional as F
+
+    from drip_lite import diffusion
+
+    c = _Checker("check_prior_aligned_training_step (ex07)")
+    atol = rtol = 1e-4  # float32 tensors: a pair computed in float32 throughout must pass
+
+    def case_inputs(B: int, D: int, k, ks: int, mu_equals_a0: bool = False, seed: int = 7):
+        rng = np.random.default_rng(seed)
+        a0 = rng.uniform(-1, 1, (B, D))
+        mu = a0.copy() if mu_equals_a0 else rng.uniform(-0.8, 0.8, (B, D))  # one prior mean per state
+        eps = rng.normal(size=(B, D))
+        t = [torch.as_tensor(x, dtype=torch.float32) for x in (a0, mu, eps)]
+        k_t = torch.as_tensor(np.broadcast_to(np.asarray(k), (B,)).copy(), dtype=torch.long)
+        return (*t, k_t)
+
+    def describe(a0, mu, eps, k, ks, sched):
+        B, D = a0.shape
+        ks_txt = str(k.tolist()) if B <= 8 else f"{B} values from {int(k.min())} to {int(k.max())}"
+        return (
+            f"float32 tensors a0, mu_rl, eps of shape ({B}, {D}) with a0[0] = {_show(_as_float64(a0[0]))}, "
+            f"mu_rl[0] = {_show(_as_float64(mu[0]))}, eps[0] = {_show(_as_float64(eps[0]))}; k = {ks_txt}; "
+            f"k_star = {ks}; alpha_bars = {sched}"
+        )
+
+    cos, lin = "cosine K = 100", "linear K = 100"
+    pair_cases = [  # (case, B, D, k, k_star, schedule, mu_RL = a0)
+        ("k above k*", 5, 2, 60, 20, cos, False),
+        ("k = K", 5, 2, 100, 20, cos, False),
+        ("k = k*", 5, 2, 20, 20, cos, False),
+        ("k below k*", 5, 2, 8, 20, cos, False),
+        ("k = 1", 5, 2, 1, 20, cos, False),
+        ("mu_RL = a0: DRIP is standard diffusion", 6, 2, [1, 8, 20, 21, 60, 100], 20, cos, True),
+        ("every k in one batch", 512, 2, np.arange(512) % 100 + 1, 20, cos, False),
+        ("k* = 40, linear schedule", 64, 2, np.arange(64) + 1, 40, lin, False),
+        ("a batch of one", 1, 2, 13, 20, cos, False),
+        ("three action dimensions", 6, 3, [2, 9, 20, 33, 70, 99], 20, cos, False),
+    ]
+    pair_hints = {
+        "k above k*": "for k > k*, w1 = 1 and w2 = 0 (Eq. (25)): a^(k) is noise around sqrt(abar_k) mu_RL; "
+        "eps' != eps",
+        "k = K": "the last step, abar_K ~ 2e-7: a^(K) is almost eps",
+        "k = k*": "at k* the mean is sqrt(abar_k*) mu_RL (Eq. (18)): w1(k*) = 1",
+        "k below k*": "below k*, mu(k) = w1 mu_RL + w2 a0, w1 = sqrt((1-abar_k) / (1-abar_k*)) (Eq. (26))",
+        "k = 1": "at k = 1 the factor sqrt(abar / (1 - abar)) ~ 40 meets a small w1: both at the same k",
+        "mu_RL = a0: DRIP is standard diffusion": "when the prior mean is the clean action, mu(k) = a0 "
+        "at every k and eps' = eps",
+        "every k in one batch": "one k per sample: give per-sample coefficients a trailing axis, (B, 1)",
+        "k* = 40, linear schedule": "use the alpha_bars and k_star you are given",
+        "a batch of one": "shapes (1, D) and (1,) work like any other",
+        "three action dimensions": "do not hard-code D = 2",
+    }
+    schedules = {cos: COSINE, lin: LINEAR}
+    for case, B, D, k, ks, sched, same in pair_cases:
+        ab, hint = schedules[sched], pair_hints[case]
+        a0, mu, eps, k_t = case_inputs(B, D, k, ks, mu_equals_a0=same)
+        inputs = describe(a0, mu, eps, k_t, ks, sched)
+        originals = [x.clone() for x in (a0, mu, k_t, eps)]
+        got = c.call(training_pair, case, inputs, a0, mu, k_t, eps, ks, ab)
+        a_k, e_t = _pair(got, c, case, inputs, "(a_k, eps_target)")
+        for name, x in (("a^(k)", a_k), ("eps'", e_t)):
+            if not torch.is_tensor(x):
+                c.fail(
+                    f"{case}: {name}",
+                    inputs,
+                    "a torch tensor",
+                    type(x).__name__,
+                    "return torch tensors: the training loop feeds a^(k) to eps_theta and backpropagates",
+                )
+            if x.dtype != a0.dtype:
+                c.fail(
+                    f"{case}: {name}",
+                    inputs,
+                    f"dtype {a0.dtype} (the dtype of a0)",
+                    f"dtype {x.dtype}",
+                    "numpy coefficients become float64 tensors: torch.as_tensor(w, dtype=a0.dtype)",
+                )
+        for name, before, after in zip(
+            ("a0", "mu_rl", "k", "eps"), originals, (a0, mu, k_t, eps), strict=True
+        ):
+            if not torch.equal(before, after):
+                c.fail(
+                    case,
+                    inputs,
+                    f"{name} unchanged",
+                    f"{name} changed in place",
+                    "use x = x + ..., not x += ...",
+                )
+        a0_, mu_, eps_ = (_as_float64(x) for x in (a0, mu, eps))
+        k_ = k_t.numpy()
+        exp_a, exp_e = S.prior_aligned_sample(a0_, mu_, k_, ks, ab, eps_)
+        got_a, got_e = _as_float64(a_k), _as_float64(e_t)
+        if _close(got_a, exp_a, atol, rtol) and _close(got_e, exp_e, atol, rtol):
+            continue
+        known = [
+            h
+            for wa, we, h in _wrong_pairs(a0_, mu_, k_, eps_, ks, ab)
+            if _close(got_a, wa, atol, rtol) and _close(got_e, we, atol, rtol)
+        ]
+        hint = " -- or: ".join(known) if known else hint
+        if not _close(got_a, exp_a, atol, rtol):
+            c.expect(f"{case}: a^(k)", inputs, got_a, exp_a, hint, atol=atol, rtol=rtol)
+        c.expect(f"{case}: eps'", inputs, got_e, exp_e, hint, atol=atol, rtol=rtol)
+    c.ok(
+        "a^(k) of Eq. (16) (modified forward) with mu(k) of Eq. (26) (mu final) and eps' of Eq. (22) "
+        "(new loss) equal the library's schedules.prior_aligned_sample at k above k* (mean mu_RL, "
+        "eps' != eps), k = K, k = k*, k below k*, k = 1"
+    )
+    c.ok("mu_RL = a0 reduces the pair to standard diffusion (Eq. (8) (diffusion forward), eps' = eps)")
+    c.ok(
+        "batched: every k = 1..100 in a batch of 512, k* = 40 on the linear schedule, a batch of one, three "
+        "action dimensions; torch tensors of a0's dtype, inputs left unchanged"
+    )
+
+    if drip_loss is None:
+        return c.done()
+    loss_cases = [
+        ("L_DP on a batch of 64, mixed k", 64, np.arange(64) * 37 % 100 + 1, 20),
+        ("L_DP with every k above k*", 16, 60, 20),
+        ("L_DP with k* = 8", 32, np.arange(32) * 3 + 1, 8),
+    ]
+    for case, B, k, ks in loss_cases:
+        model, h, eps_theta, calls = _stand_in_eps(ks, B, seed=ks)
+        a0, mu, eps, k_t = case_inputs(B, 2, k, ks, seed=B)
+        inputs = (
+            describe(a0, mu, eps, k_t, ks, "cosine K = 100")
+            + "; eps_theta = the library's DRIP model (an EpsHead) on a fixed latent h"
+        )
+        got = c.call(drip_loss, case, inputs, eps_theta, a0, mu, k_t, eps, ks, COSINE)
+        expected = diffusion.dp_loss(model, h, a0, mu, k_t, eps)
+        expected_value = float(expected.detach())
+        if not torch.is_tensor(got) or got.ndim != 0:
+            what = f"a tensor of shape {tuple(got.shape)}" if torch.is_tensor(got) else type(got).__name__
+            c.fail(
+                case, inputs, "a 0-d torch tensor", what, "L_DP is one number: the mean of the squared errors"
+            )
+        if not got.requires_grad:
+            c.fail(
+                f"{case}: the loss keeps the graph",
+                inputs,
+                "a tensor with requires_grad (loss.backward() trains eps_theta)",
+                "a tensor without a graph",
+                "stay in torch from eps_theta's output to the loss: no .item(), .numpy() or torch.no_grad()",
+            )
+        if not calls:
+            c.fail(
+                case, inputs, "eps_theta called", "never called", "predict the noise with eps_theta(a_k, k)"
+            )
+        bad_k = [kk for kk in calls if not (torch.is_tensor(kk) and torch.equal(kk.long(), k_t))]
+        if bad_k:
+            c.fail(
+                f"{case}: eps_theta's k",
+                inputs,
+                f"eps_theta(a_k, k) with the sampled k = {_show(k_t.numpy())}",
+                _show(_as_float64(bad_k[0])) if torch.is_tensor(bad_k[0]) else _show(bad_k[0]),
+                "pass the k you built a^(k) with, as the LongTensor you were given",
+            )
+        if not _close(_as_float64(got), expected_value, 1e-6, 1e-5):
+            with torch.no_grad():
+                table = torch.as_tensor(S.forward_coefficients(COSINE), dtype=torch.float32)
+                a_std, e_std = S.prior_aligned_sample_torch(a0, mu, k_t, table, eps)
+                a_k, e_t = S.prior_aligned_sample_torch(a0, mu, k_t, model.train_table, eps)
+                pred = model.eps(a_k, k_t, h)
+                known = [
+                    (F.mse_loss(model.eps(a_std, k_t, h), e_std), "this is the loss of the standard pair"),
+                    (F.mse_loss(pred, eps), "the target must be eps', not eps"),
+                    (F.mse_loss(model.eps(a0, k_t, h), e_t), "eps_theta predicts from a^(k), not from a0"),
+                    (
+                        2 * expected,
+                        "L_DP is the mean over the action dimensions too (F.mse_loss), not their sum",
+                    ),
+                    (B * 2 * expected, "L_DP is a mean, not a sum"),
+                    (expected.sqrt(), "no square root: L_DP is a mean of squares"),
+                ]
+            hints = [hint for v, hint in known if _close(_as_float64(got), float(v.detach()), 1e-6, 1e-5)]
+            c.expect(
+                case,
+                inputs,
+                _as_float64(got),
+                expected_value,
+                "; ".join(hints)
+                or "L_DP = mean over batch and action dims of (eps' - eps_theta(a^(k), k))^2",
+                atol=1e-6,
+                rtol=1e-5,
+            )
+        params = list(model.head.parameters())
+        grads_got = torch.autograd.grad(got, params, allow_unused=True)
+        grads_exp = torch.autograd.grad(expected, params)
+        for p_got, p_exp in zip(grads_got, grads_exp, strict=True):
+            g = np.zeros(p_exp.shape) if p_got is None else _as_float64(p_got)
+            c.expect(
+                f"{case}: the gradient of L_DP",
+                inputs,
+                g,
+                _as_float64(p_exp),
+                "the loss must depend on eps_theta's output through torch operations only",
+                atol=1e-6,
+                rtol=1e-4,
+            )
+    c.ok(
+        "L_DP equals the library's diffusion.dp_loss on its DRIP model (EpsHead on a fixed h) at k* = 20 "
+        "and 8, mixed k and k above k*: one 0-d tensor, the mean over batch and action dimensions, eps_theta "
+        "called with the sampled k"
+    )
+    c.ok(
+        "its gradient with respect to eps_theta's weights is the library's (loss.backward() trains the head)"
+    )
+    return c.done()

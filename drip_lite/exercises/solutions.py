@@ -156,3 +156,32 @@ def trajectory_metrics(
     signs = [1 if s > 0 else -1 for s in moves if s != 0.0]
     shifts = sum(a != b for a, b in zip(signs, signs[1:], strict=False))
     return length, shifts
+
+
+# ---------------------------------------------------------------- ex07: the training step of Alg. 1
+def training_pair(a0, mu_rl, k, eps, k_star: int, alpha_bars):
+    """(a^(k), eps') of Alg. 1 lines 7-8 on torch tensors: a0, mu_rl, eps (B, D), k (B,) in 1..K.
+
+    a^(k) = sqrt(abar_k) mu(k) + sqrt(1 - abar_k) eps (Eq. (16) (modified forward), mu(k) of Eq. (26)
+    (mu final)) and eps' = eps + sqrt(abar_k / (1 - abar_k)) (mu(k) - a0), the target of Eq. (22) (new loss).
+    """
+    import torch
+
+    k_np = k.detach().cpu().numpy()
+    ab = np.asarray(alpha_bars, dtype=np.float64)[k_np]  # abar_k per sample, (B,)
+    w1, w2 = S.mean_weights(k_np, k_star, alpha_bars)  # Eq. (25) (coeff schedule)
+
+    def column(x):  # (B,) numpy -> (B, 1) tensor like a0, to scale whole actions
+        return torch.as_tensor(x, dtype=a0.dtype, device=a0.device)[:, None]
+
+    mu_k = column(w1) * mu_rl + column(w2) * a0  # Eq. (26) (mu final)
+    a_k = column(np.sqrt(ab)) * mu_k + column(np.sqrt(1.0 - ab)) * eps  # Eq. (16) (modified forward)
+    eps_target = eps + column(np.sqrt(ab / (1.0 - ab))) * (mu_k - a0)  # Eq. (22) (new loss)
+    return a_k, eps_target
+
+
+def drip_loss(eps_theta: Callable, a0, mu_rl, k, eps, k_star: int, alpha_bars):
+    """L_DP of Eq. (22) (new loss) for one batch (Alg. 1 lines 9-10): the mean over the batch and the
+    action dimensions of (eps' - eps_theta(a^(k), k))^2, a 0-d tensor that keeps the graph."""
+    a_k, eps_target = training_pair(a0, mu_rl, k, eps, k_star, alpha_bars)
+    return ((eps_target - eps_theta(a_k, k)) ** 2).mean()
