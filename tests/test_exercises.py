@@ -546,7 +546,7 @@ def test_reference_training_pair_and_loss_equal_the_library():
     model = D.DiffusionModel("drip_il", config, EncoderConfig(use_bev=False, latent_dim=16), ks)
     h = torch.randn(B, 16, generator=gen)
     got = R.drip_loss(lambda a, kk: model.eps(a, kk, h), a0, mu, k, eps, ks, AB)
-    assert float(got) == pytest.approx(float(D.dp_loss(model, h, a0, mu, k, eps)), rel=1e-5)
+    assert got.item() == pytest.approx(D.dp_loss(model, h, a0, mu, k, eps).item(), rel=1e-5)
 
 
 # ---------------------------------------------------------------- DRIP_SOLUTIONS
