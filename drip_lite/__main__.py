@@ -208,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         required=True,
-        help="checkpoint file or built-in name (random, expansion_only, search, hybrid_astar)",
+        help="checkpoint file or built-in name (random, expansion_only, search, hybrid_astar = Hybrid A* at "
+        "the paper-like budget, hybrid_astar_generous = at the generous one)",
     )
     p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
     p.add_argument("--trials", type=_positive_int, default=10, help="episodes per scene (paper: 10)")

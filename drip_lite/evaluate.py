@@ -307,18 +307,36 @@ def evaluate_policy(
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
     doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
     if getattr(pol, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
-        secs = np.array(list(pol.plan_seconds.values()))
+        secs = np.array([pol.plan_seconds[id(s)] for s in scenes])  # [s] CPU, in scene order
+        levels = np.array([s.level for s in scenes])
         doc["plan_seconds"] = {
             "median": float(np.median(secs)),
             "max": float(secs.max()),
             "scenes": len(secs),
+            "by_level": {
+                lvl: {
+                    "median": float(np.median(secs[levels == lvl])),
+                    "max": float(secs[levels == lvl].max()),
+                }
+                for lvl in LEVEL_NAMES
+                if (levels == lvl).any()
+            },
+        }
+        # per scene, in scene order: the plan found, its planning time [s], its node expansions
+        plans = [pol.plans[id(s)] for s in scenes]
+        doc["plans"] = {
+            "found": [bool(p["success"]) for p in plans],
+            "seconds": [round(float(x), 4) for x in secs],
+            "expansions": [int(p.get("expansions", -1)) for p in plans],
         }
     if json_out:
         write_json(doc, json_out)
     return doc
 
 
-BUILTIN_POLICIES = ("random", "expansion_only", "search", "hybrid_astar")
+BUILTIN_POLICIES = ("random", "expansion_only", "search", "hybrid_astar", "hybrid_astar_generous")
+"""hybrid_astar: Hybrid A* at the paper-like budget (150 expansions / 0.5 s per scene); _generous: at
+the generous one (5,000 / 60 s); :data:`drip_lite.planners.HYBRID_ASTAR_POLICIES`"""
 
 
 def load_policy(spec: str, **kwargs) -> Policy:
@@ -332,10 +350,10 @@ def load_policy(spec: str, **kwargs) -> Policy:
         from drip_lite.planners import SearchPolicy
 
         return SearchPolicy(**kwargs)
-    if spec == "hybrid_astar":
-        from drip_lite.planners import HybridAStarPolicy
+    if spec in ("hybrid_astar", "hybrid_astar_generous"):
+        from drip_lite.planners import HYBRID_ASTAR_POLICIES, HybridAStarPolicy
 
-        return HybridAStarPolicy(**kwargs)
+        return HybridAStarPolicy(**{"budget": HYBRID_ASTAR_POLICIES[spec], "name": spec, **kwargs})
     path = Path(spec)
     if not path.exists():
         raise FileNotFoundError(
@@ -470,6 +488,78 @@ def load_or_evaluate(
     return evaluate_policy(
         policy, scenes_file, trials=trials, seed=seed, json_out=str(path), progress=progress, **policy_kwargs
     )
+
+
+# ------------------------------------------------------------------------------------------- witnesses
+
+
+def success_on_witnessed(
+    result: dict | Sequence[float] | np.ndarray,
+    witnesses: dict | str | os.PathLike,
+    seed: int = 0,
+) -> dict[str, dict]:
+    """A result's success by level over only the scenes that have a solvability witness (issue 9): a
+    collision-free parking found by a planner that sees the map, ``data/results/witnesses.json``
+    (``benchmarks/witnesses.py``). A reader then sees how much of what a method misses nobody solved.
+
+    ``result``: one of
+      * a result document with ``per_scene`` (each scene's success fraction over its trials, in the
+        scene file's order; the ``evaluate --json`` document that carries it), checked to be of the
+        witnesses' scene file when it names one (``scenes_file``);
+      * the per-episode results of :func:`run_episodes` (``scene`` and ``success`` arrays);
+      * an (S,) array of per-scene success fractions in the scene file's order.
+    ``witnesses``: the witness document or its path; it must be ``complete`` (one entry per scene).
+
+    Returns, for each level and ``overall``: ``success`` (mean per-scene success over the witnessed
+    scenes; nan where none), ``ci95`` (bootstrap over those scenes, :func:`bootstrap_ci` with ``seed``),
+    ``witnessed`` and ``scenes`` (counts), and ``solved_unwitnessed`` (scenes without a witness that the
+    result parked at least once: nonzero means the witness search missed a solvable scene).
+    """
+    if not isinstance(witnesses, dict):
+        witnesses = json.loads(Path(witnesses).read_text())
+    if not witnesses.get("complete"):
+        raise ValueError(
+            f"the witness document of {witnesses.get('scenes_file')!r} is not complete; expected one entry "
+            "per scene (run benchmarks/witnesses.py --resume to finish it)"
+        )
+    entries = sorted(witnesses["entries"], key=lambda e: e["index"])
+    if [e["index"] for e in entries] != list(range(len(entries))):
+        raise ValueError("witness entries are not indexed 0..S-1; expected one entry per scene of the file")
+    if isinstance(result, dict) and "per_scene" in result:
+        named = result.get("scenes_file")
+        if named is not None and named != witnesses.get("scenes_file"):
+            raise ValueError(
+                f"result of {result.get('method')!r} is on {named!r}, the witnesses on "
+                f"{witnesses.get('scenes_file')!r}; expected the same scene file"
+            )
+        frac = np.asarray(result["per_scene"], dtype=np.float64)
+    elif isinstance(result, dict) and "scene" in result and "success" in result:
+        frac = per_scene_success(result, len(entries))
+    elif isinstance(result, dict):
+        raise ValueError(
+            f"result of {result.get('method')!r} has no per-scene success (keys {sorted(result)}); expected "
+            "a document with 'per_scene', run_episodes results or a per-scene array"
+        )
+    else:
+        frac = np.asarray(result, dtype=np.float64)
+    if frac.shape != (len(entries),):
+        raise ValueError(
+            f"per-scene success has shape {frac.shape}; expected ({len(entries)},), one per witness entry"
+        )
+    levels = np.array([e["level"] for e in entries])
+    witnessed = np.array([bool(e["witness"]) for e in entries])
+    table = {}
+    for name in (*LEVEL_NAMES, "overall"):
+        sel = np.ones(len(entries), bool) if name == "overall" else levels == name
+        w = frac[sel & witnessed]
+        table[name] = {
+            "success": float(w.mean()) if w.size else float("nan"),
+            "ci95": list(bootstrap_ci(w, seed=seed)),
+            "witnessed": int(w.size),
+            "scenes": int(sel.sum()),
+            "solved_unwitnessed": int((frac[sel & ~witnessed] > 0).sum()),
+        }
+    return table
 
 
 # ------------------------------------------------------------------------------------------- case study

@@ -228,6 +228,12 @@ unloaded core) or 60 s per scene. benchmarks/witnesses.py drops the seconds limi
 witness does not depend on the machine's load."""
 
 
+HYBRID_ASTAR_POLICIES = {"hybrid_astar": PAPER_LIKE_BUDGET, "hybrid_astar_generous": GENEROUS_BUDGET}
+"""The Hybrid A* built-in policies of ``evaluate --policy NAME``: ``hybrid_astar`` is the paper-like
+(time-limited) planner of Table II's HA* row, ``hybrid_astar_generous`` the upper row at the generous
+budget (its seconds limit kept, unlike the witnesses)."""
+
+
 def holonomic_distance_grid(
     scene: Scene, resolution: float = 0.25, vehicle: Vehicle = PAPER_SUV
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -637,8 +643,9 @@ class SearchPolicy(PlanPolicy):
 
 
 class HybridAStarPolicy(PlanPolicy):
-    """:func:`hybrid_astar_plan` as an evaluation policy (``--policy hybrid_astar``) at a budget
-    (:data:`PAPER_LIKE_BUDGET`, :data:`GENEROUS_BUDGET` or any :class:`HybridAStarConfig`)."""
+    """:func:`hybrid_astar_plan` as an evaluation policy at a budget (:data:`PAPER_LIKE_BUDGET`,
+    :data:`GENEROUS_BUDGET` or any :class:`HybridAStarConfig`; ``evaluate --policy hybrid_astar`` and
+    ``--policy hybrid_astar_generous`` name the first two, :data:`HYBRID_ASTAR_POLICIES`)."""
 
     def __init__(
         self,

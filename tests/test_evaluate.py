@@ -14,6 +14,7 @@ from drip_lite.evaluate import (
     evaluate_policy,
     load_policy,
     run_episodes,
+    success_on_witnessed,
     summarize,
     trajectory_metrics,
 )
@@ -178,3 +179,40 @@ def test_action_feasibility_is_inf_for_a_colliding_action_and_finite_for_a_free_
     assert np.isinf(remaining[1])  # reverses into the wall
     assert np.isfinite(remaining[2]) and remaining[2] > 0
     np.testing.assert_allclose(post[2], scene.start)  # the zero action stays put
+
+
+def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():
+    levels = ["hard", "hard", "hard", "medium", "medium", "normal"]
+    witness = [True, False, True, True, False, True]
+    doc = {
+        "scenes_file": "data/scenes/test.json",
+        "complete": True,
+        "entries": [
+            {"index": i, "level": lv, "witness": w}
+            for i, (lv, w) in enumerate(zip(levels, witness, strict=True))
+        ],
+    }
+    per_scene = np.array([0.5, 0.2, 0.0, 1.0, 0.0, 0.8])  # scene 1: parked without a witness
+    table = success_on_witnessed(per_scene, doc)
+    assert table["hard"]["success"] == pytest.approx(0.25) and table["hard"]["witnessed"] == 2
+    assert table["hard"]["scenes"] == 3 and table["hard"]["solved_unwitnessed"] == 1
+    assert table["medium"]["success"] == 1.0 and table["medium"]["solved_unwitnessed"] == 0
+    assert table["overall"]["success"] == pytest.approx((0.5 + 0.0 + 1.0 + 0.8) / 4)
+    # the same numbers from run_episodes-style results (2 trials per scene) and from a result document
+    results = {
+        "scene": np.repeat(np.arange(6), 2),
+        "success": np.array([1, 0, 1, 0, 0, 0, 1, 1, 0, 0, 1, 1]) > 0,
+    }
+    from_episodes = success_on_witnessed(results, doc)
+    assert from_episodes["hard"]["success"] == pytest.approx(0.25)
+    assert from_episodes["normal"]["success"] == 1.0
+    result_doc = {"method": "m", "scenes_file": "data/scenes/test.json", "per_scene": per_scene.tolist()}
+    assert success_on_witnessed(result_doc, doc) == table
+    with pytest.raises(ValueError, match="expected the same scene file"):
+        success_on_witnessed(result_doc | {"scenes_file": "data/scenes/val.json"}, doc)
+    with pytest.raises(ValueError, match="no per-scene success"):
+        success_on_witnessed({"method": "m", "success_rate": {}}, doc)
+    with pytest.raises(ValueError, match=r"expected \(6,\)"):
+        success_on_witnessed(per_scene[:5], doc)
+    with pytest.raises(ValueError, match="not complete"):
+        success_on_witnessed(per_scene, doc | {"complete": False})

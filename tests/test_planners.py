@@ -191,3 +191,23 @@ def test_a_solvability_witness_is_a_verified_env_parking():
     assert w["witness"] and w["verified"] and w["found_by"] == "hybrid_astar" and w["search"] is None
     core = replay(EMPTY, w["actions"])
     assert core.status[0] == SUCCESS and int(core.steps[0]) == w["steps"] == len(w["poses"]) - 1
+
+
+def test_evaluate_names_choose_the_hybrid_astar_budget_and_the_result_lists_each_plan(scenes, tmp_path):
+    from drip_lite.evaluate import evaluate_policy, load_policy
+    from drip_lite.planners import GENEROUS_BUDGET
+    from drip_lite.scenes import save_scenes
+
+    paper, generous = load_policy("hybrid_astar"), load_policy("hybrid_astar_generous")
+    assert (paper.budget, paper.name) == (PAPER_LIKE_BUDGET, "hybrid_astar")
+    assert (generous.budget, generous.name) == (GENEROUS_BUDGET, "hybrid_astar_generous")
+    # a walled-off slot and an empty one: one plan fails, one parks, and the document says which
+    path = tmp_path / "two.json"
+    save_scenes([WALLED, EMPTY], path)
+    doc = evaluate_policy("hybrid_astar", str(path), trials=2, progress=False, budget=NODE_BUDGET)
+    assert doc["plans"]["found"] == [False, True]
+    assert doc["success_rate"]["normal"] == 0.5
+    assert len(doc["plans"]["seconds"]) == len(doc["plans"]["expansions"]) == 2
+    assert doc["plans"]["expansions"][0] <= NODE_BUDGET.max_expansions
+    by = doc["plan_seconds"]["by_level"]["normal"]
+    assert by["median"] == pytest.approx(np.median(doc["plans"]["seconds"]), abs=1e-3)
