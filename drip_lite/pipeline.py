@@ -115,9 +115,9 @@ BUDGETS: dict[str, Budget] = {
     ),
 }
 """``full``: three training seeds everywhere; the budget sweep's largest budget is Table I's 60 epochs of the
-36k-pair dataset (33,960 steps, rounded up). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
-profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
-checked in tests, not run here."""
+36k-pair dataset (a cap of 34,000; 60 x 565 = 33,900 steps are run). ``paper``: Table I's budgets
+(7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU
+(``--device cuda``); built and checked in tests, not run here."""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")
@@ -589,18 +589,23 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
 
     b = BUDGETS[profile]
     out = {}
-    refs = {"sac": str(paths.sac), "random": "random", "expansion_only": "expansion_only"}
+    # name -> (policy, trials); the planners are deterministic given the scene (one trial says it all)
+    refs = {
+        "sac": (str(paths.sac), b.test_trials),
+        "random": ("random", b.test_trials),
+        "expansion_only": ("expansion_only", b.test_trials),
+    }
     if profile == "full":
-        refs["search"] = "search"
-    for name, policy in refs.items():
+        refs["search"] = ("search", b.test_trials)
+        refs["hybrid_astar_paper"] = ("hybrid_astar", 1)
+        refs["hybrid_astar_generous"] = ("hybrid_astar_generous", 1)
+        if (paths.checkpoints / "ppo.pt").exists():
+            refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
+    for name, (policy, trials) in refs.items():
         out[name] = load_or_evaluate(
-            paths.results / f"{name}.json",
-            policy,
-            str(scene_files["test"]),
-            trials=b.test_trials,
-            progress=False,
+            paths.results / f"{name}.json", policy, str(scene_files["test"]), trials=trials, progress=False
         )
-    for name in ("hybrid_astar_paper", "hybrid_astar_generous", "ppo", "witnesses"):
+    for name in ("witnesses",):
         f = paths.results / f"{name}.json"
         if f.exists():
             out[name] = json.loads(f.read_text())
