@@ -1,7 +1,7 @@
 """Inference time per planning step at batch 1 on one CPU core, every diffusion method side by side
 (issue 8 goal: DRIP <= 2 ms per planning step with >= 4x fewer network evaluations than DP).
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/inference.py [--sac FILE] [--calls N] [--rounds R]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/inference.py [--sac FILE] [--checkpoints DIR] [--calls N]
 
 What is timed is ``policy.act(obs, rng)`` of :class:`drip_lite.diffusion.DiffusionPolicy` (the evaluation
 harness's call: numpy observation in, numpy actions out) on one start observation of a generated scene; the
@@ -70,14 +70,23 @@ def main() -> None:
     parser.add_argument("--sac", default=None, help="SAC checkpoint for the prior (default: random weights)")
     parser.add_argument("--calls", type=int, default=40, help="timed calls per policy per round")
     parser.add_argument("--rounds", type=int, default=5, help="rounds of round-robin timing")
+    parser.add_argument(
+        "--checkpoints",
+        default=None,
+        help="folder with the trained METHOD.pt files (data/checkpoints): time the shipped models at their "
+        "own k* (Eq. (17) on the dataset) instead of untrained ones at k*/K = 0.2",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
     sac = load_checkpoint(args.sac, kinds=("sac",)) if args.sac else random_sac()
     policies: dict[str, BasePolicy] = {}
     for method in D.METHOD_NAMES:
-        model, prior = D.untrained(method, sac, k_star=20)  # k*/K = 0.2, Table I's ratio
-        policies[method] = D.DiffusionPolicy(model, prior)
+        if args.checkpoints:
+            policies[method] = D.load_diffusion_policy(f"{args.checkpoints}/{method}.pt", method)
+        else:
+            model, prior = D.untrained(method, sac, k_star=20)  # k*/K = 0.2, Table I's ratio
+            policies[method] = D.DiffusionPolicy(model, prior)
     model, prior = D.untrained("drip_il", sac, k_star=20)
     for ratio in (0.1, 0.4):
         policies[f"drip_il k*/K={ratio}"] = D.DiffusionPolicy(model, prior, k_ratio=ratio)
