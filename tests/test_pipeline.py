@@ -77,7 +77,9 @@ def test_an_evaluation_with_its_spec_on_disk_is_reused_without_training(tmp_path
     assert doc["marker"] == 1
     # another data fingerprint (a new SAC prior, new rollouts) makes it stale
     with pytest.raises(RuntimeError, match="needs the dataset"):
-        P.stage_evaluate(ev, "ci", paths, None, {**fp, "sac_sha256": "c"}, scene_files, "cpu", P.Timer(), False)
+        P.stage_evaluate(
+            ev, "ci", paths, None, {**fp, "sac_sha256": "c"}, scene_files, "cpu", P.Timer(), False
+        )
 
 
 def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_path):
@@ -92,4 +94,6 @@ def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_pat
     assert {f: f.stat().st_mtime_ns for f in paths.checkpoints.glob("*.pt")} == stamps, "nothing retrained"
     assert sum(second.values()) < sum(first.values())
     doc = json.loads((paths.results / "drip_il.json").read_text())
-    assert doc["spec"]["train"]["method"] == "drip_il" and len(doc["per_scene"]) == P.BUDGETS["ci"].test_scenes
+    assert (
+        doc["spec"]["train"]["method"] == "drip_il" and len(doc["per_scene"]) == P.BUDGETS["ci"].test_scenes
+    )

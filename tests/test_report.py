@@ -22,7 +22,9 @@ def _doc(per_scene, levels=None, group="headline", **extra):
         "path_length": metrics,
         "steps": metrics,
         "gear_shifts": metrics,
-        "by_level": {lvl: {"path_length": metrics, "steps": metrics, "gear_shifts": metrics} for lvl in R.LEVELS},
+        "by_level": {
+            lvl: {"path_length": metrics, "steps": metrics, "gear_shifts": metrics} for lvl in R.LEVELS
+        },
         "train_info": {"steps": 100, "k_star": 12},
         **extra,
     }
