@@ -7,7 +7,10 @@ parked cars as imperfect blobs, pillars and speckle, drawn with drip_lite.grids.
 reading the PNG, merging the cells and building + validating the scene; how many obstacles the cells
 become (one per cell, the row runs, the row-run partition merged vertically, the greedy cover that
 load_grid uses); and the env's batched steps/s (N = 256, uniform random actions, full observation) on
-each grid scene and on a generated scene, measured alternately in the same run, with their ratio.
+each grid scene with the obstacle window (``EnvConfig.obstacle_window``, the default) and without it
+(every obstacle every step), and on a generated scene, measured in turn in the same run, with the ratios
+generated / grid. Rates are per second of this process's CPU time (``time.process_time``, one thread), so
+that other work on a shared machine does not enter them.
 Goals: load <= 1 s; grid steps/s within 2x of a generated scene's.
 """
 
@@ -24,7 +27,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from drip_lite.env import make_vector_env  # noqa: E402
+from drip_lite.env import EnvConfig, make_vector_env  # noqa: E402
 from drip_lite.grids import GridCanvas, load_grid, merge_cells, read_occupancy, save_grid  # noqa: E402
 from drip_lite.scenes import generate_scene  # noqa: E402
 from drip_lite.vehicle import PAPER_SUV  # noqa: E402
@@ -71,17 +74,21 @@ def big_garage(seed: int = 0) -> tuple[np.ndarray, dict]:
     return cv.image, meta
 
 
-def steps_per_s(scene, seconds: float, n_envs: int = 256, expansion: bool = False) -> float:
-    env = make_vector_env(n_envs, scenes=[scene], seed=0, analytic_expansion=expansion)
+def steps_per_s(
+    scene, seconds: float, n_envs: int = 256, expansion: bool = False, window: bool = True
+) -> float:
+    """Env steps per CPU second on ``scene``; ``window``: the default obstacle window, or none."""
+    config = EnvConfig() if window else EnvConfig(obstacle_window=None)
+    env = make_vector_env(n_envs, scenes=[scene], seed=0, analytic_expansion=expansion, config=config)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, size=(64, n_envs, 2))
     for t in range(3):  # warm-up
         env.step(actions[t])
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    n, t0 = 0, time.process_time()
+    while time.process_time() - t0 < seconds:
         env.step(actions[n % 64])
         n += 1
-    return n * n_envs / (time.perf_counter() - t0)
+    return n * n_envs / (time.process_time() - t0)
 
 
 def main() -> None:
@@ -97,19 +104,19 @@ def main() -> None:
         load_grid(path)  # warm caches (imports, numba kernels of the checks)
         loads, reads, merges = [], [], []
         for _ in range(5):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             big = load_grid(path)
-            loads.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            loads.append(time.process_time() - t0)
+            t0 = time.process_time()
             occ = read_occupancy(Path(d) / "big_garage.png")
-            t1 = time.perf_counter()
+            t1 = time.process_time()
             rects = merge_cells(occ)
-            merges.append(time.perf_counter() - t1)
+            merges.append(time.process_time() - t1)
             reads.append(t1 - t0)
     load_s, read_s, merge_s = (float(np.median(x)) for x in (loads, reads, merges))
     print(f"occupancy grids, 1 core (OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']})")
     print(
-        f"  load_grid, 400 x 400 cells (40 m x 40 m at 0.1 m), median of 5: {load_s * 1e3:7.1f} ms  "
+        f"  load_grid, 400 x 400 cells (40 m x 40 m at 0.1 m), median of 5: {load_s * 1e3:7.1f} CPU ms  "
         "(goal <= 1000 ms)"
     )
     print(
@@ -131,19 +138,24 @@ def main() -> None:
     assert len(rects) == big.n_cell_obstacles
     generated = generate_scene("bay", "medium", np.random.default_rng([0, 0]))
     print(
-        f"  env steps/s, batched N=256, uniform random actions, full observation, {args.seconds:g} s each; "
-        f"generated scene: bay/medium, {len(generated.obstacles)} obstacles (measured before each grid)"
+        f"  env steps per CPU second, batched N=256, uniform random actions, full observation, "
+        f"{args.seconds:g} s each; generated scene: bay/medium, {len(generated.obstacles)} obstacles "
+        "(measured before each grid); ratio = generated / grid"
     )
-    print(f"    {'scene':32s} {'obstacles':>9s} {'grid':>9s} {'generated':>10s} {'ratio':>7s}")
+    print(
+        f"    {'scene':32s} {'obstacles':>9s} {'window':>9s} {'none':>9s} {'generated':>10s} "
+        f"{'ratio':>7s} {'ratio, none':>11s}"
+    )
     steps_per_s(generated, 0.5)  # compile (or load) the kernels before timing anything
     for expansion in (False, True):
         print(f"    analytic expansion {'on (tried every step)' if expansion else 'off'}:")
         for name, g in grids.items():
             base = steps_per_s(generated, args.seconds, expansion=expansion)
             rate = steps_per_s(g.scene, args.seconds, expansion=expansion)
+            bare = steps_per_s(g.scene, args.seconds, expansion=expansion, window=False)
             print(
-                f"    {name:32s} {len(g.scene.obstacles):9d} {rate:9,.0f} {base:10,.0f} {base / rate:6.2f}x"
-                f"{'' if expansion else '  (goal <= 2x)'}"
+                f"    {name:32s} {len(g.scene.obstacles):9d} {rate:9,.0f} {bare:9,.0f} {base:10,.0f} "
+                f"{base / rate:6.2f}x {base / bare:10.2f}x{'' if expansion else '  (goal <= 2x)'}"
             )
 
 

@@ -133,6 +133,17 @@ class EnvConfig:
     """implementation of lidar, BEV, pose collision, the map-edge tests and the overlap term
     (``geometry.KERNELS``): "numba" compiled loops, or "numpy" array programs; identical episodes, the
     numpy ones slower (benchmarks/env.py prints both)"""
+    obstacle_window: float | None = 2.5
+    """[m] slack D of the per-row obstacle window, the culling that keeps big maps fast (occupancy grids,
+    drip_lite.grids; benchmarks/grids.py): each row keeps only the obstacles whose bounding box lies
+    within reach of its car's centre (the lidar's range, the BEV's corners, the footprint swept by one
+    step) plus D and a 0.5 m guard (``geometry.cull_obstacles``), and culls again once the centre has
+    moved more than D or the row changed scene; an expansion path is tested only against the obstacles
+    whose box meets the box around its sampled footprints. The answers of every kernel are unchanged,
+    so the episodes are identical to None (every obstacle every step; tests/test_grids.py compares them)"""
+    window_min_obstacles: int = 32
+    """the window applies only when the scenes hold more than this many obstacles (a generated scene
+    holds about 20; below this, culling costs more than it saves)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
 
 
@@ -353,6 +364,9 @@ def _with_max_steps(config: EnvConfig | None, max_steps: int | None) -> EnvConfi
 
 # ------------------------------------------------------------------------------------------- the core
 
+WINDOW_GUARD = 0.5
+"""[m] the obstacle window's radius exceeds every reach it serves by this much (rounding, touching)"""
+
 
 class ParkingCore:
     """N parking episodes stepped together in numpy (the env's hot path)."""
@@ -410,6 +424,93 @@ class ParkingCore:
         self.expansion_poses: dict[int, np.ndarray] = {}
         # the driven RS path itself: (start (3,), segments (5,) [m], kinds (5,)) per env, for checks
         self.expansion_paths: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._init_window()
+
+    # -------------------------------------------------------------------------------- obstacle window
+    def _init_window(self) -> None:
+        """The per-row obstacle window of ``EnvConfig.obstacle_window`` (None when it does not apply).
+        Its radius [m] around the car's centre at the last cull: the farthest reach of one step's
+        queries from the centre (the lidar's range and the BEV's corner from the sensor at the centre;
+        the footprint's half diagonal plus the farthest any footprint point travels in a step of s_max)
+        plus the slack D the centre may move before the next cull, plus a guard for rounding."""
+        c, v = self.config, self.vehicle
+        self._win_centre = None
+        if c.obstacle_window is None or self.scene_obstacles.shape[1] <= c.window_min_obstacles:
+            return
+        slack = c.obstacle_window
+        if isinstance(slack, bool) or not (isinstance(slack, int | float) and 0 <= slack < math.inf):
+            raise ValueError(f"EnvConfig.obstacle_window is {slack!r}; expected None or a distance >= 0 [m]")
+        height, width = c.bev_shape
+        view = max(c.lidar_range, math.hypot(height * c.bev_resolution, width * c.bev_resolution) / 2)
+        travel = float(point_travel_per_metre(v.max_steer, v))  # [m] per metre of rear-axle arc
+        body = math.hypot(v.length / 2, v.width / 2) + c.max_step_length * travel
+        self._win_slack = float(slack)
+        self._win_radius = max(view, body) + self._win_slack + WINDOW_GUARD
+        self._win_centre = np.full((self.n, 2), np.inf)  # [m] where each row was culled; inf: never
+        self._win_scene = np.full(self.n, -1)
+        self._win_obstacles = np.zeros((self.n, 1, 4, 2))
+        self._win_mask = np.zeros((self.n, 1), dtype=bool)
+        # per scene, the obstacles' bounding boxes (S, M, 4) x0, y0, x1, y1 [m]; padding: an empty box
+        corners = np.where(self.scene_mask[..., None, None], self.scene_obstacles, np.nan)
+        lo, hi = corners.min(axis=2), corners.max(axis=2)
+        self._scene_boxes = np.where(
+            self.scene_mask[..., None], np.concatenate([lo, hi], axis=-1), [np.inf, np.inf, -np.inf, -np.inf]
+        )
+
+    def _centres(self, pose: np.ndarray) -> np.ndarray:
+        """(..., 2) [m] centre of the car's rectangle at rear-axle poses (..., 3)."""
+        off = self.vehicle.centre_offset
+        return pose[..., :2] + off * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], axis=-1)
+
+    def _obstacles_of(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacles (K, M', 4, 2) and mask (K, M') to test rows (K,) against at their current poses: the
+        scene's own, or the window's (``EnvConfig.obstacle_window``), culled again where it is stale."""
+        if self._win_centre is None:
+            idx = self.scene[rows]
+            return self.scene_obstacles[idx], self.scene_mask[idx]
+        centre = self._centres(self.pose[rows])
+        moved = np.hypot(*(centre - self._win_centre[rows]).T)  # [m]
+        stale = ~(moved <= self._win_slack) | (self._win_scene[rows] != self.scene[rows])
+        if stale.any():
+            r = rows[stale]
+            idx = self.scene[r]
+            packed, packed_mask = geometry.cull_obstacles(
+                centre[stale], self._win_radius, self.scene_obstacles[idx], self.scene_mask[idx]
+            )
+            grow = packed.shape[1] - self._win_mask.shape[1]
+            if grow > 0:
+                self._win_obstacles = np.pad(self._win_obstacles, ((0, 0), (0, grow), (0, 0), (0, 0)))
+                self._win_mask = np.pad(self._win_mask, ((0, 0), (0, grow)))
+            self._win_mask[r] = False
+            self._win_obstacles[r, : packed.shape[1]] = packed
+            self._win_mask[r, : packed.shape[1]] = packed_mask
+            self._win_centre[r], self._win_scene[r] = centre[stale], idx
+        return self._win_obstacles[rows], self._win_mask[rows]
+
+    def _paths_hit(self, scene_idx, poses, margin) -> np.ndarray:
+        """(Q, n) bool: :func:`poses_hit` of sampled paths (Q, n, 3) on scenes ``scene_idx`` (Q,) with the
+        body grown by ``margin`` [m]. Where the obstacle window applies, each path is tested only against
+        the obstacles whose bounding box meets the box around all its sampled footprints (an expansion
+        path may leave the window: it runs from the car to the slot), packed from the scene's arrays."""
+        kernel = self.config.geometry_kernel
+        if self._win_centre is None:
+            obstacles, mask = self.scene_obstacles[scene_idx], self.scene_mask[scene_idx]
+            return poses_hit(poses, self.vehicle, obstacles, mask, kernel, margin)
+        v = self.vehicle
+        reach = math.hypot(v.length / 2 + margin, v.width / 2 + margin) + WINDOW_GUARD  # [m]
+        centres = self._centres(poses)  # (Q, n, 2) [m]
+        lo, hi = centres.min(axis=1) - reach, centres.max(axis=1) + reach  # (Q, 2) the paths' boxes
+        box = self._scene_boxes[scene_idx]  # (Q, M, 4): x0, y0, x1, y1 [m], padding never meets
+        keep = (box[..., 0] <= hi[:, :1]) & (box[..., 2] >= lo[:, :1])
+        keep &= (box[..., 1] <= hi[:, 1:]) & (box[..., 3] >= lo[:, 1:])
+        rank = np.cumsum(keep, axis=1) - 1  # place of each kept obstacle in its row
+        width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
+        q, m = np.nonzero(keep)
+        obstacles = np.zeros((len(scene_idx), width, 4, 2))
+        obstacles[q, rank[q, m]] = self.scene_obstacles[scene_idx[q], m]
+        mask = np.zeros((len(scene_idx), width), dtype=bool)
+        mask[q, rank[q, m]] = True
+        return poses_hit(poses, v, obstacles, mask, kernel, margin)
 
     # -------------------------------------------------------------------------------- reset / observe
     def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
@@ -444,11 +545,17 @@ class ParkingCore:
         envs = slice(None) if envs is None else envs
         idx, pose = self.scene[envs], self.pose[envs]
         off = self.vehicle.centre_offset
-        # geometry drops obstacles out of reach itself; a compaction here measured no faster
+        if self._win_centre is None:
+            obstacles, mask = self.scene_obstacles[idx], self.scene_mask[idx]
+            view_obstacles, view_mask = self.scene_view_obstacles[idx], self.scene_view_mask[idx]
+        else:  # the window's obstacles, and the four quads outside the map (the last four view entries)
+            obstacles, mask = self._obstacles_of(self._rows[envs])
+            view_obstacles = np.concatenate([obstacles, self.scene_view_obstacles[idx, -4:]], axis=1)
+            view_mask = np.concatenate([mask, self.scene_view_mask[idx, -4:]], axis=1)
         bev = geometry.rasterize_bev(
             pose,
-            self.scene_view_obstacles[idx],
-            self.scene_view_mask[idx],
+            view_obstacles,
+            view_mask,
             shape=c.bev_shape,
             resolution=c.bev_resolution,
             origin_offset=off,
@@ -458,8 +565,8 @@ class ParkingCore:
         # lidar: the obstacles from geometry.cast_lidar, the map edge analytically (four quads fewer)
         lidar = geometry.cast_lidar(
             pose,
-            self.scene_obstacles[idx],
-            self.scene_mask[idx],
+            obstacles,
+            mask,
             n_rays=c.lidar_rays,
             max_range=c.lidar_range,
             origin_offset=off,
@@ -582,7 +689,9 @@ class ParkingCore:
         frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, n_sub)
         sub = step_poses(self.pose[:, None, :], step_length[:, None] * frac, steer[:, None], v)
         oob = poses_outside_bounds(sub, v, self.scene_bounds[idx], c.geometry_kernel)
-        hit = poses_hit(sub, v, self.scene_obstacles[idx], self.scene_mask[idx], c.geometry_kernel)
+        hit = poses_hit(
+            sub, v, *self._obstacles_of(self._rows), c.geometry_kernel
+        )  # window at the start pose
         bad = oob | hit
         any_bad = bad.any(axis=1)
         first = np.where(any_bad, bad.argmax(axis=1), n_sub - 1)
@@ -717,14 +826,7 @@ class ParkingCore:
         bad = poses_outside_bounds(
             poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel, margin
         )
-        bad |= poses_hit(
-            poses,
-            self.vehicle,
-            self.scene_obstacles[scene_idx],
-            self.scene_mask[scene_idx],
-            self.config.geometry_kernel,
-            margin,
-        )
+        bad |= self._paths_hit(scene_idx, poses, margin)
         return ~bad.any(axis=1)
 
     def _record_expansion(self, envs, start, segs, kinds, n_chunks) -> None:

@@ -66,6 +66,7 @@ __all__ = [
     "bev_cell_centres",
     "cast_lidar",
     "convex_overlap_area",
+    "cull_obstacles",
     "footprints_collide",
     "points_in_quads",
     "poses_collide",
@@ -91,6 +92,10 @@ BEV_RESOLUTION = 0.25
 _NEXT = [1, 2, 3, 0]
 """index of vertex k + 1 around a quad; one fancy index is cheaper than np.roll on small arrays"""
 _NEXT_ARRAY = np.array(_NEXT)
+
+_CULL_MIN_OBSTACLES = 32
+"""obstacles per scene above which :func:`cast_lidar` computes vertex directions only in range (below,
+the range test costs more than the arctan2 it saves; a generated scene holds about 20)"""
 
 
 # --- input checks ---------------------------------------------------------------------------------
@@ -330,6 +335,31 @@ def _pack_rows(keep: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.nda
     packed_mask = np.zeros((keep.shape[0], width), dtype=bool)
     packed_mask[rows, slots] = True
     return packed, packed_mask
+
+
+def cull_obstacles(
+    points: np.ndarray, radius: float, obstacles: np.ndarray, mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per row n, the valid obstacles whose axis-aligned bounding box comes within ``radius`` [m] of
+    ``points[n]`` (N, 2), packed to the front: returns (obstacles (N, M', 4, 2), mask (N, M')), M' the
+    largest kept count in the batch (at least 1), padding zero and masked out.
+
+    The box holds the quad, so every obstacle with a point within ``radius`` of ``points[n]`` is kept (a
+    superset of them): an exact kernel run on the kept obstacles for a query that only reaches that far
+    (a lidar of range r <= radius from the point, a raster or a footprint inside the disk) answers as on
+    all of them, and none of the kernels depends on the obstacles' order. For big maps (occupancy grids,
+    drip_lite.grids), where one scene holds hundreds of pieces and the car sees a few dozen."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"points has shape {points.shape}; expected (N, 2) positions [m]")
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ValueError(f"radius is {radius!r}; expected a non-negative distance [m]")
+    obstacles, mask = _scene_obstacles(obstacles, mask, points.shape[0])
+    x0, y0, x1, y1 = _boxes(obstacles)  # (N, M) each [m]
+    px, py = points[:, :1], points[:, 1:]
+    gap_x = np.maximum(np.maximum(x0 - px, px - x1), 0.0)  # distance from the point to the box, per axis
+    gap_y = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
+    return _pack_rows(mask & (gap_x * gap_x + gap_y * gap_y <= radius * radius), obstacles)
 
 
 def footprints_collide(footprints: np.ndarray, obstacles: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -618,10 +648,22 @@ def cast_lidar(
     if kernel == "numba":
         ray_angles = 2 * np.pi / n_rays * np.arange(n_rays)
         out = np.empty((n_envs, n_rays))
+        # numpy's arctan2 is not libm's to the last bit: the kernel takes these directions. On a big map,
+        # only those of the obstacles whose box is in range (a superset of the ones the kernel reads: it
+        # skips the others before looking at a direction; 1e-6 m wider than its own test, so rounding
+        # cannot drop one it reads), so that far obstacles cost no arctan2.
+        if obstacles.shape[1] > _CULL_MIN_OBSTACLES:
+            gap_x = np.maximum(np.maximum(_min4(x), -_max4(x)), 0.0)  # (N, M) [m]
+            gap_y = np.maximum(np.maximum(_min4(y), -_max4(y)), 0.0)
+            reach = float(max_range) + 1e-6
+            near = (mask & (gap_x * gap_x + gap_y * gap_y <= reach * reach))[..., None]
+            directions = np.arctan2(y, x, out=np.zeros_like(x), where=np.broadcast_to(near, x.shape))
+        else:
+            directions = np.arctan2(y, x)
         _k_lidar(
             x,
             y,
-            np.arctan2(y, x),  # numpy's arctan2 is not libm's to the last bit: the kernel takes these
+            directions,
             poses[:, 2],
             np.cos(poses[:, 2]),
             np.sin(poses[:, 2]),
@@ -1041,12 +1083,25 @@ def _k_bev(x0, y0, cos_h, sin_h, offset, obstacles, mask, resolution, supersampl
 def _k_poses_collide(x, y, cos_t, sin_t, centre_offset, half_length, half_width, obstacles, mask, out):
     """:func:`poses_collide` as loops: rear axles x, y (N, P) with heading cos / sin (N, P); the bounding
     test, then the rectangle-vs-quad separating-axis test of :func:`_rectangles_hit_quads` on the 4
-    edge normals of each obstacle; writes bool (N, P) into ``out``."""
+    edge normals of each obstacle; writes bool (N, P) into ``out``. Per env, only the obstacles whose box
+    meets the box around all its footprints are tabulated and visited (the others fail every pose's
+    bounding test anyway), so a big map's far obstacles cost one box test per env, not one per pose."""
     n_envs, n_poses = x.shape
     n_obstacles = mask.shape[1]
     tol = TOUCH_TOLERANCE
     table = np.empty((n_obstacles, 20))  # per obstacle: box (4), normals x (4), y (4), low (4), high (4)
+    near = np.empty(n_obstacles, dtype=np.int64)  # env n's obstacles that meet the box of all its poses
     for n in range(n_envs):
+        # the box around all of env n's footprints: an obstacle outside it passes no pose's box test
+        bx0, by0, bx1, by1 = np.inf, np.inf, -np.inf, -np.inf
+        for i in range(n_poses):
+            cos, sin = cos_t[n, i], sin_t[n, i]
+            cx, cy = x[n, i] + centre_offset * cos, y[n, i] + centre_offset * sin
+            reach_x = half_length * abs(cos) + half_width * abs(sin)
+            reach_y = half_length * abs(sin) + half_width * abs(cos)
+            bx0, by0 = min(bx0, cx - reach_x), min(by0, cy - reach_y)
+            bx1, by1 = max(bx1, cx + reach_x), max(by1, cy + reach_y)
+        n_near = 0
         for m in range(n_obstacles):
             if not mask[n, m]:
                 continue
@@ -1055,6 +1110,15 @@ def _k_poses_collide(x, y, cos_t, sin_t, centre_offset, half_length, half_width,
             table[m, 1] = _k_min4(q[0, 1], q[1, 1], q[2, 1], q[3, 1])
             table[m, 2] = _k_max4(q[0, 0], q[1, 0], q[2, 0], q[3, 0])
             table[m, 3] = _k_max4(q[0, 1], q[1, 1], q[2, 1], q[3, 1])
+            if not (
+                bx0 <= table[m, 2] + tol
+                and table[m, 0] <= bx1 + tol
+                and by0 <= table[m, 3] + tol
+                and table[m, 1] <= by1 + tol
+            ):
+                continue
+            near[n_near] = m
+            n_near += 1
             for k in range(4):
                 ex = q[(k + 1) % 4, 0] - q[k, 0]
                 ey = q[(k + 1) % 4, 1] - q[k, 1]
@@ -1074,9 +1138,8 @@ def _k_poses_collide(x, y, cos_t, sin_t, centre_offset, half_length, half_width,
             reach_y = half_length * abs(sin) + half_width * abs(cos)
             fx0, fy0, fx1, fy1 = cx - reach_x, cy - reach_y, cx + reach_x, cy + reach_y
             hit = False
-            for m in range(n_obstacles):
-                if not mask[n, m]:
-                    continue
+            for j in range(n_near):
+                m = near[j]
                 if not (
                     fx0 <= table[m, 2] + tol
                     and table[m, 0] <= fx1 + tol

@@ -12,6 +12,7 @@ from drip_lite.geometry import (
     bev_cell_centres,
     cast_lidar,
     convex_overlap_area,
+    cull_obstacles,
     footprints_collide,
     points_in_quads,
     poses_collide,
@@ -608,3 +609,51 @@ def test_unknown_kernel_is_refused_with_a_message():
         cast_lidar(np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), kernel="cuda")
     with pytest.raises(ValueError, match="kernel is 'fortran'"):
         rasterize_bev(np.zeros((1, 3)), np.zeros((1, 1, 4, 2)), np.ones((1, 1), bool), kernel="fortran")
+
+
+def test_culled_obstacles_hold_every_one_within_reach_and_give_the_same_readings():
+    """cull_obstacles keeps every valid obstacle within the radius (shapely distance) and only those whose
+    box comes that close; lidar of that range, a raster inside the disc and poses near the point answer
+    exactly as on all the obstacles."""
+    rng = np.random.default_rng(11)
+    n_envs, n_obstacles, radius = 16, 80, 6.0  # [m]
+    obstacles = np.concatenate(
+        [
+            ellipse_quads(rng, n_envs * n_obstacles // 2, spread=20.0),
+            rectangles(rng, n_envs * n_obstacles // 2, spread=20.0),
+        ]
+    )
+    obstacles = rng.permutation(obstacles).reshape(n_envs, n_obstacles, 4, 2)
+    mask = rng.uniform(size=(n_envs, n_obstacles)) < 0.9
+    obstacles[~mask] = np.nan  # padding may hold anything
+    poses = random_poses(rng, n_envs, spread=10.0)
+    kept, kept_mask = cull_obstacles(poses[:, :2], radius, obstacles, mask)
+    assert kept.shape[1] < n_obstacles  # it dropped something
+    for n in range(n_envs):
+        point = shapely.Point(poses[n, :2])
+        near = {
+            m for m in np.flatnonzero(mask[n]) if shapely.Polygon(obstacles[n, m]).distance(point) <= radius
+        }
+        # each kept quad is one of row n's valid ones, its box within the radius
+        rows = kept[n][kept_mask[n]]
+        matches = [np.flatnonzero(np.all(np.isclose(obstacles[n], q), axis=(1, 2)) & mask[n]) for q in rows]
+        assert all(len(m) == 1 for m in matches)
+        kept_ids = {int(m[0]) for m in matches}
+        assert near <= kept_ids
+        lo, hi = obstacles[n, sorted(kept_ids)].min(1), obstacles[n, sorted(kept_ids)].max(1)
+        gap = np.maximum(np.maximum(lo - poses[n, :2], poses[n, :2] - hi), 0.0)
+        assert np.all(np.hypot(*gap.T) <= radius)
+    lidar = cast_lidar(poses, obstacles, mask, max_range=radius)
+    assert np.array_equal(lidar, cast_lidar(poses, kept, kept_mask, max_range=radius))
+    bev = dict(shape=(16, 16), resolution=0.5, supersample=3)  # 8 m square: corners 5.66 m away
+    assert np.array_equal(
+        rasterize_bev(poses, obstacles, mask, **bev), rasterize_bev(poses, kept, kept_mask, **bev)
+    )
+    # sample poses whose footprints lie within the radius: rear axle 1 m around the point, 3.5 m reach
+    near_poses = poses[:, None, :] + np.concatenate(
+        [rng.uniform(-0.7, 0.7, (n_envs, 32, 2)), rng.uniform(-np.pi, np.pi, (n_envs, 32, 1))], axis=-1
+    )
+    for kernel in KERNELS:
+        full = poses_collide(near_poses, PAPER_SUV, obstacles, mask, kernel=kernel)
+        assert full.any() and not full.all()
+        assert np.array_equal(full, poses_collide(near_poses, PAPER_SUV, kept, kept_mask, kernel=kernel))

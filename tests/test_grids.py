@@ -12,6 +12,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon, box
 
+from drip_lite.env import RUNNING, EnvConfig, ParkingCore, poses_hit
 from drip_lite.grids import (
     PNG_FREE,
     PNG_OCCUPIED,
@@ -27,7 +28,7 @@ from drip_lite.grids import (
     replay_actions,
     save_grid,
 )
-from drip_lite.scenes import validate_scene
+from drip_lite.scenes import generate_scene, validate_scene
 from drip_lite.vehicle import PAPER_SUV
 
 GRIDS = Path(__file__).resolve().parent.parent / "data" / "grids"
@@ -397,6 +398,28 @@ def test_rotated_shipped_grid_parks_with_the_same_witness():
     assert info["success"] and info["steps"] == w["steps"]
 
 
+@pytest.mark.parametrize("yaw", [0.6, -2.0])
+def test_grid_drawn_at_any_angle_parks_with_the_same_witness_and_draws_back_turned(yaw):
+    """The same image with its map frame turned by ``yaw`` (origin yaw, slot and start turned with it):
+    the scene is the unturned one, the witness parks in the same steps, and its trajectory mapped back to
+    the map frame is the unturned one turned by ``yaw``."""
+    grid = load_grid(GRIDS / "garage_bay.json")
+    actions = np.array(grid.meta["witness"]["actions"])
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    s = grid.slot
+    slot = SlotSpec(tuple(rot @ np.array(s.centre)), s.mouth_heading + yaw, s.width, s.depth)
+    start = grid.meta["start"]
+    start = [*(rot @ np.array(start[:2])), start[2] + yaw]
+    twin = grid_to_scene(grid.occupied, grid.resolution, "bay", slot, start, origin=(0.0, 0.0, yaw))
+    assert twin.n_cell_obstacles == len(twin.scene.obstacles) == len(grid.scene.obstacles)
+    assert np.allclose(twin.scene.obstacles, grid.scene.obstacles, atol=1e-9)
+    base, traj = replay_actions(grid.scene, actions)
+    info, traj_twin = replay_actions(twin.scene, actions)
+    assert base["success"] and info["success"] and info["steps"] == base["steps"]
+    back = twin.transform.poses_to_map(traj_twin)[:, :2]
+    assert np.allclose(back, grid.transform.poses_to_map(traj)[:, :2] @ rot.T, atol=1e-6)
+
+
 # ------------------------------------------------------------------------------------------- shipped grids
 
 
@@ -438,3 +461,85 @@ def test_drawing_puts_scene_results_back_in_the_map_frame():
     line = ax.lines[-1].get_xydata()
     assert np.allclose(line, grid.transform.poses_to_map(traj)[:, :2])
     assert np.allclose(line[0], grid.meta["start"][:2])
+
+
+# ------------------------------------------------------------------------------------------- culling
+
+
+def run_core(scenes, config, n_envs=48, n_steps=40, seed=0):
+    """Seeded episodes in one ParkingCore (expansion on): every row starts on a random scene at a random
+    collision-free pose of it, drives uniform random actions and restarts when its episode ends. Returns
+    per step the observation, reward, status, pose and steps of every row, and the core."""
+    rng = np.random.default_rng(seed)
+    core = ParkingCore(scenes, n_envs, config=config)
+    probe = ParkingCore(scenes, 1, config=EnvConfig(obstacle_window=None))
+
+    def restart(rows):
+        picks = rng.integers(0, len(scenes), len(rows))
+        core.reset(rows, picks)
+        for row, k in zip(rows.tolist(), picks.tolist(), strict=True):
+            x0, y0, x1, y1 = probe.scene_bounds[k]
+            while True:  # a free pose anywhere on the map, so the windows sit everywhere
+                pose = np.array([[rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi)]])
+                obstacles, mask = probe.scene_obstacles[[k]], probe.scene_mask[[k]]
+                if not poses_hit(pose[None], PAPER_SUV, obstacles, mask, margin=0.2)[0, 0]:
+                    break
+            core.pose[row] = pose[0]
+
+    restart(np.arange(n_envs))
+    record = []
+    for _ in range(n_steps):
+        obs = core.observe()
+        reward, _, _ = core.step(rng.uniform(-1, 1, (n_envs, 2)))
+        record.append(
+            (obs["bev"], obs["lidar"], reward, core.status.copy(), core.pose.copy(), core.steps.copy())
+        )
+        ended = np.flatnonzero(core.status != RUNNING)
+        if ended.size:
+            restart(ended)
+    return record, core
+
+
+@pytest.mark.parametrize("slack", [0.3, 2.5])
+def test_obstacle_window_gives_the_same_episodes_as_every_obstacle(slack):
+    """EnvConfig.obstacle_window culls per row; observations (BEV, lidar), collisions, expansions and
+    rewards are bit for bit those of the env that tests every obstacle, on a grid scene and on generated
+    ones (the window forced on for them), rows switching scenes on restart."""
+    grid = load_grid(GRIDS / "garage_bay.json")
+    rng = np.random.default_rng([5, 0])
+    scenes = [grid.scene, generate_scene("bay", "medium", rng), generate_scene("parallel", "hard", rng)]
+    culled, core = run_core(scenes, EnvConfig(obstacle_window=slack, window_min_obstacles=0))
+    full, reference = run_core(scenes, EnvConfig(obstacle_window=None))
+    assert core._win_centre is not None and reference._win_centre is None
+    assert core._win_mask.sum(1).max() < grid.n_cell_obstacles  # the windows did drop obstacles
+    statuses = np.concatenate([step[3] for step in full])
+    assert {2, 1} <= set(statuses.tolist())  # collisions and successes (expansion) both happened
+    for a, b in zip(culled, full, strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y)
+
+
+def test_grid_case_study_counts_every_run_and_is_reused_while_current(tmp_path):
+    from drip_lite.grids import load_or_evaluate_grids
+
+    files = [GRIDS / "garage_bay.json", GRIDS / "wall_protrusion.json"]
+    policies = {"random": "random", "stand still": "expansion_only"}
+    path = tmp_path / "grids.json"
+    doc = load_or_evaluate_grids(path, policies, files, runs=2, seed=0, keep_trajectories=1)
+    assert set(doc["results"]) == {"garage_bay", "wall_protrusion"}
+    for rows in doc["results"].values():
+        for row in rows.values():
+            assert row["runs"] == 2 and sum(row["terminations"].values()) == 2
+            assert row["success"] == sum(row["per_run"]["success"])
+            assert row["steps"] == pytest.approx(np.mean(row["per_run"]["steps"]))
+            assert len(row["trajectories"]) == 1
+    # the car standing still parks only by the expansion from its start; the start is the map-frame one
+    grid = load_grid(files[0])
+    assert np.allclose(
+        doc["results"]["garage_bay"]["stand still"]["trajectories"][0][0], grid.meta["start"], atol=1e-3
+    )
+    stamp = path.stat().st_mtime_ns
+    assert load_or_evaluate_grids(path, policies, files, runs=2, seed=0) == doc  # current: read back
+    assert path.stat().st_mtime_ns == stamp
+    again = load_or_evaluate_grids(path, policies, files, runs=1, seed=0, keep_trajectories=1)
+    assert again["runs"] == 1 and json.loads(path.read_text()) == again
