@@ -8,9 +8,9 @@ reading the PNG, merging the cells and building + validating the scene; how many
 become (one per cell, the row runs, the row-run partition merged vertically, the greedy cover that
 load_grid uses); and the env's batched steps/s (N = 256, uniform random actions, full observation) on
 each grid scene with the obstacle window (``EnvConfig.obstacle_window``, the default) and without it
-(every obstacle every step), and on a generated scene, measured in turn in the same run, with the ratios
-generated / grid. Rates are per second of this process's CPU time (``time.process_time``, one thread), so
-that other work on a shared machine does not enter them.
+(every obstacle every step), and on a generated scene, measured in interleaved rounds in the same run
+(medians), with the ratios generated / grid. Rates are per second of this process's CPU time
+(``time.process_time``, one thread), so that other work on a shared machine does not enter them.
 Goals: load <= 1 s; grid steps/s within 2x of a generated scene's.
 """
 
@@ -95,7 +95,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--seconds", type=float, default=3.0, help="time per steps/s measurement [s]")
+    parser.add_argument("--seconds", type=float, default=3.0, help="CPU time per configuration [s]")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds per grid (medians)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as d:
         image, meta = big_garage()
@@ -139,8 +140,9 @@ def main() -> None:
     generated = generate_scene("bay", "medium", np.random.default_rng([0, 0]))
     print(
         f"  env steps per CPU second, batched N=256, uniform random actions, full observation, "
-        f"{args.seconds:g} s each; generated scene: bay/medium, {len(generated.obstacles)} obstacles "
-        "(measured before each grid); ratio = generated / grid"
+        f"{args.seconds:g} s each in {args.rounds} interleaved rounds (medians); generated scene: "
+        f"bay/medium, {len(generated.obstacles)} obstacles (measured with each grid); "
+        "ratio = generated / grid"
     )
     print(
         f"    {'scene':32s} {'obstacles':>9s} {'window':>9s} {'none':>9s} {'generated':>10s} "
@@ -150,9 +152,23 @@ def main() -> None:
     for expansion in (False, True):
         print(f"    analytic expansion {'on (tried every step)' if expansion else 'off'}:")
         for name, g in grids.items():
-            base = steps_per_s(generated, args.seconds, expansion=expansion)
-            rate = steps_per_s(g.scene, args.seconds, expansion=expansion)
-            bare = steps_per_s(g.scene, args.seconds, expansion=expansion, window=False)
+            # rounds of (generated, window, none), args.seconds in all per configuration; medians, so that
+            # a change in the machine's load during one measurement does not decide a ratio
+            t = args.seconds / args.rounds
+            base, rate, bare = (
+                float(np.median(r))
+                for r in zip(
+                    *[
+                        (
+                            steps_per_s(generated, t, expansion=expansion),
+                            steps_per_s(g.scene, t, expansion=expansion),
+                            steps_per_s(g.scene, t, expansion=expansion, window=False),
+                        )
+                        for _ in range(args.rounds)
+                    ],
+                    strict=True,
+                )
+            )
             print(
                 f"    {name:32s} {len(g.scene.obstacles):9d} {rate:9,.0f} {bare:9,.0f} {base:10,.0f} "
                 f"{base / rate:6.2f}x {base / bare:10.2f}x{'' if expansion else '  (goal <= 2x)'}"

@@ -138,9 +138,10 @@ class EnvConfig:
     drip_lite.grids; benchmarks/grids.py): each row keeps only the obstacles whose bounding box lies
     within reach of its car's centre (the lidar's range, the BEV's corners, the footprint swept by one
     step) plus D and a 0.5 m guard (``geometry.cull_obstacles``), and culls again once the centre has
-    moved more than D or the row changed scene; an expansion path is tested only against the obstacles
-    whose box meets the box around its sampled footprints. The answers of every kernel are unchanged,
-    so the episodes are identical to None (every obstacle every step; tests/test_grids.py compares them)"""
+    moved more than D or the row changed scene (an expansion path, which runs from the car to the slot,
+    is left to the collision kernel's own cull by the box around its poses). The answers of every kernel
+    are unchanged, so the episodes are identical to None (every obstacle every step; tests/test_grids.py
+    compares them)"""
     window_min_obstacles: int = 32
     """the window applies only when the scenes hold more than this many obstacles (a generated scene
     holds about 20; below this, culling costs more than it saves)"""
@@ -450,12 +451,6 @@ class ParkingCore:
         self._win_scene = np.full(self.n, -1)
         self._win_obstacles = np.zeros((self.n, 1, 4, 2))
         self._win_mask = np.zeros((self.n, 1), dtype=bool)
-        # per scene, the obstacles' bounding boxes (S, M, 4) x0, y0, x1, y1 [m]; padding: an empty box
-        corners = np.where(self.scene_mask[..., None, None], self.scene_obstacles, np.nan)
-        lo, hi = corners.min(axis=2), corners.max(axis=2)
-        self._scene_boxes = np.where(
-            self.scene_mask[..., None], np.concatenate([lo, hi], axis=-1), [np.inf, np.inf, -np.inf, -np.inf]
-        )
 
     def _centres(self, pose: np.ndarray) -> np.ndarray:
         """(..., 2) [m] centre of the car's rectangle at rear-axle poses (..., 3)."""
@@ -486,31 +481,6 @@ class ParkingCore:
             self._win_mask[r, : packed.shape[1]] = packed_mask
             self._win_centre[r], self._win_scene[r] = centre[stale], idx
         return self._win_obstacles[rows], self._win_mask[rows]
-
-    def _paths_hit(self, scene_idx, poses, margin) -> np.ndarray:
-        """(Q, n) bool: :func:`poses_hit` of sampled paths (Q, n, 3) on scenes ``scene_idx`` (Q,) with the
-        body grown by ``margin`` [m]. Where the obstacle window applies, each path is tested only against
-        the obstacles whose bounding box meets the box around all its sampled footprints (an expansion
-        path may leave the window: it runs from the car to the slot), packed from the scene's arrays."""
-        kernel = self.config.geometry_kernel
-        if self._win_centre is None:
-            obstacles, mask = self.scene_obstacles[scene_idx], self.scene_mask[scene_idx]
-            return poses_hit(poses, self.vehicle, obstacles, mask, kernel, margin)
-        v = self.vehicle
-        reach = math.hypot(v.length / 2 + margin, v.width / 2 + margin) + WINDOW_GUARD  # [m]
-        centres = self._centres(poses)  # (Q, n, 2) [m]
-        lo, hi = centres.min(axis=1) - reach, centres.max(axis=1) + reach  # (Q, 2) the paths' boxes
-        box = self._scene_boxes[scene_idx]  # (Q, M, 4): x0, y0, x1, y1 [m], padding never meets
-        keep = (box[..., 0] <= hi[:, :1]) & (box[..., 2] >= lo[:, :1])
-        keep &= (box[..., 1] <= hi[:, 1:]) & (box[..., 3] >= lo[:, 1:])
-        rank = np.cumsum(keep, axis=1) - 1  # place of each kept obstacle in its row
-        width = max(int(rank[:, -1].max(initial=-1)) + 1, 1)
-        q, m = np.nonzero(keep)
-        obstacles = np.zeros((len(scene_idx), width, 4, 2))
-        obstacles[q, rank[q, m]] = self.scene_obstacles[scene_idx[q], m]
-        mask = np.zeros((len(scene_idx), width), dtype=bool)
-        mask[q, rank[q, m]] = True
-        return poses_hit(poses, v, obstacles, mask, kernel, margin)
 
     # -------------------------------------------------------------------------------- reset / observe
     def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
@@ -826,7 +796,14 @@ class ParkingCore:
         bad = poses_outside_bounds(
             poses, self.vehicle, self.scene_bounds[scene_idx], self.config.geometry_kernel, margin
         )
-        bad |= self._paths_hit(scene_idx, poses, margin)
+        bad |= poses_hit(
+            poses,
+            self.vehicle,
+            self.scene_obstacles[scene_idx],
+            self.scene_mask[scene_idx],
+            self.config.geometry_kernel,
+            margin,
+        )
         return ~bad.any(axis=1)
 
     def _record_expansion(self, envs, start, segs, kinds, n_chunks) -> None:
