@@ -7,10 +7,11 @@ parked cars as imperfect blobs, pillars and speckle, drawn with drip_lite.grids.
 reading the PNG, merging the cells and building + validating the scene; how many obstacles the cells
 become (one per cell, the row runs, the row-run partition merged vertically, the greedy cover that
 load_grid uses); and the env's batched steps/s (N = 256, uniform random actions, full observation) on
-each grid scene with the obstacle window (``EnvConfig.obstacle_window``, the default) and without it
-(every obstacle every step), and on a generated scene, measured in interleaved rounds in the same run
-(medians), with the ratios generated / grid. Rates are per second of this process's CPU time
-(``time.process_time``, one thread), so that other work on a shared machine does not enter them.
+each grid scene with the default config (the obstacle window, ``EnvConfig.obstacle_window``, where it
+applies: column "window") and without the window (every obstacle every step), and on a generated
+scene, measured in interleaved rounds in the same run (medians), with the ratios generated / grid.
+Rates are per second of this process's CPU time (``time.process_time``, one thread), so that other
+work on a shared machine does not enter them.
 Goals: load <= 1 s; grid steps/s within 2x of a generated scene's.
 """
 
@@ -27,7 +28,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from drip_lite.env import EnvConfig, make_vector_env  # noqa: E402
+from drip_lite.env import EnvConfig, ParkingCore, make_vector_env  # noqa: E402
 from drip_lite.grids import GridCanvas, load_grid, merge_cells, read_occupancy, save_grid  # noqa: E402
 from drip_lite.scenes import generate_scene  # noqa: E402
 from drip_lite.vehicle import PAPER_SUV  # noqa: E402
@@ -77,7 +78,7 @@ def big_garage(seed: int = 0) -> tuple[np.ndarray, dict]:
 def steps_per_s(
     scene, seconds: float, n_envs: int = 256, expansion: bool = False, window: bool = True
 ) -> float:
-    """Env steps per CPU second on ``scene``; ``window``: the default obstacle window, or none."""
+    """Env steps per CPU second on ``scene``; ``window``: the default config, or no obstacle window."""
     config = EnvConfig() if window else EnvConfig(obstacle_window=None)
     env = make_vector_env(n_envs, scenes=[scene], seed=0, analytic_expansion=expansion, config=config)
     env.reset(seed=0)
@@ -145,7 +146,7 @@ def main() -> None:
         "ratio = generated / grid"
     )
     print(
-        f"    {'scene':32s} {'obstacles':>9s} {'window':>9s} {'none':>9s} {'generated':>10s} "
+        f"    {'scene':32s} {'obstacles':>9s} {'window':>6s} {'default':>9s} {'none':>9s} {'generated':>10s} "
         f"{'ratio':>7s} {'ratio, none':>11s}"
     )
     steps_per_s(generated, 0.5)  # compile (or load) the kernels before timing anything
@@ -169,9 +170,11 @@ def main() -> None:
                     strict=True,
                 )
             )
+            uses = "on" if ParkingCore([g.scene], 1)._win_centre is not None else "off"
             print(
-                f"    {name:32s} {len(g.scene.obstacles):9d} {rate:9,.0f} {bare:9,.0f} {base:10,.0f} "
-                f"{base / rate:6.2f}x {base / bare:10.2f}x{'' if expansion else '  (goal <= 2x)'}"
+                f"    {name:32s} {len(g.scene.obstacles):9d} {uses:>6s} {rate:9,.0f} {bare:9,.0f} "
+                f"{base:10,.0f} {base / rate:6.2f}x {base / bare:10.2f}x"
+                f"{'' if expansion else '  (goal <= 2x)'}"
             )
 
 

@@ -145,6 +145,10 @@ class EnvConfig:
     window_min_obstacles: int = 32
     """the window applies only when the scenes hold more than this many obstacles (a generated scene
     holds about 20; below this, culling costs more than it saves)"""
+    window_max_cover: float = 0.5
+    """and only when its disc covers at most this fraction of the largest map's area: on a smaller map
+    it keeps most obstacles and costs more than it saves (benchmarks/grids.py: the shipped 17-28 m grids
+    ran 5-15 % slower with it, the 40 m x 40 m map 1.8x faster)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
 
 
@@ -445,8 +449,12 @@ class ParkingCore:
         view = max(c.lidar_range, math.hypot(height * c.bev_resolution, width * c.bev_resolution) / 2)
         travel = float(point_travel_per_metre(v.max_steer, v))  # [m] per metre of rear-axle arc
         body = math.hypot(v.length / 2, v.width / 2) + c.max_step_length * travel
-        self._win_slack = float(slack)
-        self._win_radius = max(view, body) + self._win_slack + WINDOW_GUARD
+        radius = max(view, body) + float(slack) + WINDOW_GUARD  # [m]
+        b = self.scene_bounds
+        largest = float(((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])).max())  # [m^2]
+        if math.pi * radius**2 > c.window_max_cover * largest:
+            return
+        self._win_slack, self._win_radius = float(slack), radius
         self._win_centre = np.full((self.n, 2), np.inf)  # [m] where each row was culled; inf: never
         self._win_scene = np.full(self.n, -1)
         self._win_obstacles = np.zeros((self.n, 1, 4, 2))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -508,7 +509,9 @@ def test_obstacle_window_gives_the_same_episodes_as_every_obstacle(slack):
     grid = load_grid(GRIDS / "garage_bay.json")
     rng = np.random.default_rng([5, 0])
     scenes = [grid.scene, generate_scene("bay", "medium", rng), generate_scene("parallel", "hard", rng)]
-    culled, core = run_core(scenes, EnvConfig(obstacle_window=slack, window_min_obstacles=0))
+    culled, core = run_core(
+        scenes, EnvConfig(obstacle_window=slack, window_min_obstacles=0, window_max_cover=np.inf)
+    )
     full, reference = run_core(scenes, EnvConfig(obstacle_window=None))
     assert core._win_centre is not None and reference._win_centre is None
     assert core._win_mask.sum(1).max() < grid.n_cell_obstacles  # the windows did drop obstacles
@@ -543,3 +546,17 @@ def test_grid_case_study_counts_every_run_and_is_reused_while_current(tmp_path):
     assert path.stat().st_mtime_ns == stamp
     again = load_or_evaluate_grids(path, policies, files, runs=1, seed=0, keep_trajectories=1)
     assert again["runs"] == 1 and json.loads(path.read_text()) == again
+
+
+def test_obstacle_window_applies_only_to_big_maps_with_many_obstacles():
+    small = load_grid(GRIDS / "garage_bay.json").scene  # 17.7 m x 28 m: the window would keep most of it
+    generated = generate_scene("bay", "medium", np.random.default_rng([5, 0]))
+    # as many pieces as a grid, on a 60 m x 41 m map
+    big = replace(generated, obstacles=np.concatenate([generated.obstacles] * 3))
+    big = replace(big, bounds=np.array([-30.0, -1.0, 30.0, 40.0]))
+    assert ParkingCore([small], 2)._win_centre is None
+    assert ParkingCore([generated], 2)._win_centre is None
+    assert ParkingCore([big], 2)._win_centre is not None
+    assert ParkingCore([big], 2, config=EnvConfig(obstacle_window=None))._win_centre is None
+    with pytest.raises(ValueError, match="obstacle_window is -1.0; expected None or a distance"):
+        ParkingCore([big], 2, config=EnvConfig(obstacle_window=-1.0))
