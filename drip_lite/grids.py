@@ -7,7 +7,7 @@ module turns such a grid into a :class:`drip_lite.scenes.Scene` that the env's c
 BEV understand, and back: :func:`load_grid` reads one metadata file (``data/grids/NAME.json``, format
 below), :func:`grid_to_scene` does the same from arrays, :func:`draw_grid` draws results in the map's own
 frame. data/grids/README.md describes the three shipped grids (synthetic, not LiDAR captures);
-notebooks/09_grid_maps.ipynb (issue 11) is to plan on them.
+notebooks/09_grid_maps.ipynb plans on them (:func:`evaluate_on_grids`, the paper's real-world table).
 
 Grid conventions (after ROS ``map_server``, so that a map saved by a ROS stack loads as it is):
 
@@ -25,10 +25,11 @@ Grid conventions (after ROS ``map_server``, so that a map saved by a ROS stack l
   or as free (``unknown: "free"``).
 
 Obstacles. Every occupied cell must be an obstacle, and the env's cost grows with the number of
-obstacles per scene (every kernel loops over a scene's padded obstacle array; benchmarks/grids.py
-measures it), so cells are merged into few axis-aligned rectangles by :func:`merge_cells`: a greedy
-cover whose rectangles may overlap (their union is exactly the occupied cells), which needs fewer pieces
-than the row-run partition merged vertically (benchmarks/grids.py prints both counts).
+obstacles near the car (the kernels cull far ones by bounding boxes, and on a big map each env row keeps
+only the obstacles within reach, ``EnvConfig.obstacle_window``; benchmarks/grids.py measures it), so
+cells are merged into few axis-aligned rectangles by :func:`merge_cells`: a greedy cover whose
+rectangles may overlap (their union is exactly the occupied cells), which needs fewer pieces than the
+row-run partition merged vertically (benchmarks/grids.py prints both counts).
 
 Frames. The env requires the scene frame of environment.md ("The scene frame": the slot is
 [x0, x1] x [0, depth] with its mouth towards +y). A map whose slot is rotated is moved rigidly into that
