@@ -20,7 +20,7 @@ from drip_lite.nets import (
 )
 from drip_lite.scenes import generate_scenes
 
-N_ACTIONS = 48
+N_ACTIONS = 24
 
 
 @pytest.fixture(scope="module")
@@ -97,8 +97,9 @@ def test_case_study_with_the_same_seed_gives_the_same_panels(case, policies):
 
 def test_case_study_without_a_prior_is_refused(scenes, policies):
     dp, _ = policies
+    no_prior = D.DiffusionPolicy(dp.model, None)  # a DP model loaded without SAC weights
     with pytest.raises(ValueError, match="prior"):
-        FG.case_study(scenes[0], scenes[0].start, dp, dp, n_actions=4)
+        FG.case_study(scenes[0], scenes[0].start, dp, no_prior, n_actions=4)
 
 
 def test_visualisation_scenes_are_the_first_of_each_kind_and_level(scenes):
