@@ -175,7 +175,7 @@ def draw_case_study(case: CaseStudy, cmap: str = "summer") -> Figure:
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
     norm = matplotlib.colors.Normalize(lo, max(hi, lo + 1e-9))
 
-    fig = Figure(figsize=(20, 9.5))
+    fig = Figure(figsize=(20, 10), layout="constrained")
     axes = fig.subplots(2, 4)
     draw_scene(case.scene, ax=axes[0, 0], show_start=False, title="(a) the scene and the pose")
     foot = PAPER_SUV.footprint(case.pose)
