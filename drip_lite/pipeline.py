@@ -589,7 +589,8 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
 
     b = BUDGETS[profile]
     out = {}
-    # name -> (policy, trials); the planners are deterministic given the scene (one trial says it all)
+    # name -> (policy, trials): every row 10 trials per scene; a planner's are one plan replayed (it plans
+    # once per scene), so they cost one plan per scene
     refs = {
         "sac": (str(paths.sac), b.test_trials),
         "random": ("random", b.test_trials),
@@ -597,8 +598,8 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
     }
     if profile == "full":
         refs["search"] = ("search", b.test_trials)
-        refs["hybrid_astar_paper"] = ("hybrid_astar", 1)
-        refs["hybrid_astar_generous"] = ("hybrid_astar_generous", 1)
+        refs["hybrid_astar_paper"] = ("hybrid_astar", b.test_trials)
+        refs["hybrid_astar_generous"] = ("hybrid_astar_generous", b.test_trials)
         if (paths.checkpoints / "ppo.pt").exists():
             refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
     for name, (policy, trials) in refs.items():
