@@ -15,6 +15,10 @@ from drip_lite.config import PROFILES
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from drip_lite.reproduce import reproduce
 
+    if args.profile == "paper" and not args.no_notebooks:
+        print("drip-lite reproduce: --profile paper runs the pipeline only; add --no-notebooks", file=sys.stderr)
+        return 2
+
     timings = reproduce(args.profile, device=args.device, notebooks_too=not args.no_notebooks)
     print(f"reproduce ({args.profile}): {len(timings)} stages in {sum(timings.values()):.0f} s")
     return 0
@@ -217,7 +221,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the whole pipeline (scenes, SAC, rollouts, every diffusion run, evaluation, tables, figures), "
         "then the numbered notebooks, under a profile",
     )
-    p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument(
+        "--profile",
+        choices=(*PROFILES, "paper"),
+        default="full",
+        help="paper = Table I's budgets (a GPU's work; with --no-notebooks)",
+    )
     p.add_argument("--device", default="cpu", help="torch device of the training runs (cuda where available)")
     p.add_argument("--no-notebooks", action="store_true", help="run the pipeline stages only")
     p.set_defaults(func=_cmd_reproduce)

@@ -81,7 +81,8 @@ def reproduce(
     """
     from tqdm import tqdm
 
-    check_profile(profile)
+    if notebooks_too or profile != "paper":  # "paper": Table I's budgets, the pipeline's stages only
+        check_profile(profile)
     timings: dict[str, float] = {}
     if stages:
         from drip_lite.pipeline import Paths, run_pipeline, write_timings
