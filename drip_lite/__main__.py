@@ -16,7 +16,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from drip_lite.reproduce import reproduce
 
     if args.profile == "paper" and not args.no_notebooks:
-        print("drip-lite reproduce: --profile paper runs the pipeline only; add --no-notebooks", file=sys.stderr)
+        print(
+            "drip-lite reproduce: --profile paper runs the pipeline only; add --no-notebooks", file=sys.stderr
+        )
         return 2
 
     timings = reproduce(args.profile, device=args.device, notebooks_too=not args.no_notebooks)
