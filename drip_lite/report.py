@@ -546,10 +546,11 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
         "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
     }
-    if wit is not None:
+    if wit is not None and wit.get("per_level"):
+        counts = ", ".join(f"{lvl} {v['witnesses']} / {v['scenes']}" for lvl, v in wit["per_level"].items())
         sec["witnesses"] = (
-            "Witnesses (test scenes with a collision-free parking found by a planner): "
-            f"{wit.get('per_level')}\n"
+            "Solvability witnesses (test scenes where Hybrid A* with a generous budget or a wide beam search "
+            f"found a collision-free parking within 50 steps, `data/results/witnesses.json`): {counts}.\n"
         )
     return Report(sec, figures, head)
 
