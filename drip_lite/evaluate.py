@@ -324,6 +324,8 @@ def evaluate_policy(
     method = getattr(pol, "name", str(policy))
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
     doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
+    if hasattr(pol, "n_network_evals"):  # a diffusion policy: eps_theta calls per planning step (Alg. 2)
+        doc["network_evals"] = int(pol.n_network_evals)
     if getattr(pol, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
         secs = np.array([pol.plan_seconds[id(s)] for s in scenes])  # [s] CPU, in scene order
         levels = np.array([s.level for s in scenes])

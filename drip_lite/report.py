@@ -224,7 +224,7 @@ def claims(checks: Sequence[tuple[str, Sequence[Mapping], Sequence[Mapping], str
             continue
         d = paired_difference(a, b, lvl)
         v = verdict(d)
-        word = {"": "", ">": "holds (A > B)", "<": "reversed (A < B)", "no difference": "no difference"}[v]
+        word = {">": "holds (A > B)", "<": "reversed (A < B)", "no difference": "no difference"}[v]
         rows.append(
             f"| {text} | {lvl} | {100 * d[0]:+.1f} | [{100 * d[1]:+.1f}, {100 * d[2]:+.1f}] | {word} |"
         )
@@ -385,7 +385,7 @@ def load_results(results_dir: str | Path) -> tuple[dict[str, dict], dict[str, di
 
 
 def write_report(
-    results_dir: Path, docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], plan, budget
+    results_dir: Path, docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], budget
 ) -> Path:
     """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
     import matplotlib.pyplot as plt

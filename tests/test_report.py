@@ -93,7 +93,7 @@ def test_report_writes_the_tables_and_figures_and_marks_missing_rows_pending(tmp
             name = m if s == 0 else f"{m}_s{s}"
             docs[name] = _doc(rng.uniform(0, 1, 12))
     refs = {"sac": _doc(rng.uniform(0, 1, 12))}
-    out = R.write_report(tmp_path, docs, refs, [], BUDGETS["ci"])
+    out = R.write_report(tmp_path, docs, refs, BUDGETS["ci"])
     text = out.read_text()
     assert "## Table II" in text and "| DRIP (IL) | 2 |" in text
     assert "| HA* | – | pending" in text and "| PPO | – | pending" in text
