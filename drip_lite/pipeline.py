@@ -336,6 +336,7 @@ def scene_paths(profile: str = "full", paths: Paths | None = None) -> dict[str, 
 def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str, Path]:
     """The scene files of :func:`scene_paths`, each made if missing: a shipped set by its recorded command,
     a ``paper`` set of that size with the same seeds, the quick / ci test subset from the full test set."""
+    from drip_lite.rollouts import evenly_spaced
     from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
     b = BUDGETS[profile]
@@ -355,7 +356,7 @@ def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str,
             save_scenes(generate_scenes(n, seed, split=split, progress=True), path, meta=meta)
     if b.test_scenes is not None and not out["test"].exists():
         test = load_scenes(full_test)
-        pick = test[:: max(1, len(test) // b.test_scenes)][: b.test_scenes]
+        pick = evenly_spaced(test, b.test_scenes)
         meta = {"split": "test", "subset_of": "data/scenes/test.json", "n": len(pick)}
         save_scenes(pick, out["test"], meta=meta)
     return out
@@ -388,39 +389,16 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
 
 
 def stage_rollouts(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
-    """Collect (or reuse) the rollout file and return the dataset with observations rebuilt."""
-    from drip_lite.evaluate import load_policy, repo_relative
-    from drip_lite.rollouts import collect_rollouts, load_rollouts
+    """Collect (or reuse, :func:`drip_lite.rollouts.load_or_collect`) the rollout file and return the dataset
+    with observations rebuilt."""
+    from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts
     from drip_lite.scenes import load_scenes
 
     b = BUDGETS[profile]
-    scenes = load_scenes(train_scenes)
-    if b.collect_scenes is not None:
-        scenes = scenes[:: max(1, len(scenes) // b.collect_scenes)][: b.collect_scenes]
-    sha = file_sha256(paths.sac)
-    current = False
-    if paths.rollouts.exists():
-        with np.load(paths.rollouts, allow_pickle=False) as z:
-            summary = json.loads(str(z["summary"]))
-        current = (
-            summary.get("policy_sha256") == sha
-            and summary.get("rollouts_per_scene") == b.collect_rollouts
-            and sum(summary.get("scenes", {}).values()) == len(scenes)
-        )
-    if not current:
-        collect_rollouts(
-            load_policy(str(paths.sac), mode="prior"),
-            scenes,
-            paths.rollouts,
-            rollouts_per_scene=b.collect_rollouts,
-            seed=0,
-            meta={
-                "policy": repo_relative(paths.sac),
-                "scenes_file": repo_relative(train_scenes),
-                "policy_sha256": sha,
-            },
-        )
-    arr = load_rollouts(paths.rollouts, scenes)
+    load_or_collect(
+        paths.rollouts, paths.sac, train_scenes, b.collect_rollouts, seed=0, n_scenes=b.collect_scenes
+    )
+    arr = load_rollouts(paths.rollouts, evenly_spaced(load_scenes(train_scenes), b.collect_scenes))
     return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
 
 

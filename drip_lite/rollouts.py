@@ -300,6 +300,15 @@ def load_rollouts(
     return out
 
 
+def evenly_spaced(items: Sequence, n: int | None) -> list:
+    """``n`` items spread evenly over ``items`` (every ``len // n``-th, the first ``n``); all when ``n`` is
+    None. The quick / ci profiles' subsets of a scene file."""
+    items = list(items)
+    if n is None:
+        return items
+    return items[:: max(1, len(items) // n)][:n]
+
+
 def load_or_collect(
     path: str | os.PathLike,
     policy_file: str | os.PathLike,
@@ -307,13 +316,16 @@ def load_or_collect(
     rollouts_per_scene: int = 4,
     seed: int = 0,
     progress: bool = True,
+    n_scenes: int | None = None,
 ) -> dict:
-    """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, rollouts
-    per scene and seed); otherwise collect it again. Returns its summary."""
+    """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, number
+    of scenes, rollouts per scene and seed); otherwise collect it again. Returns its summary. ``n_scenes``:
+    collect on that many evenly spaced scenes of the file (:func:`evenly_spaced`; None = all)."""
     from drip_lite.evaluate import load_policy, repo_relative
     from drip_lite.scenes import load_scenes
 
     path, policy_file = Path(path), Path(policy_file)
+    scenes = evenly_spaced(load_scenes(scenes_file), n_scenes)
     meta = {
         "policy": repo_relative(policy_file),
         "scenes_file": repo_relative(scenes_file),
@@ -322,14 +334,15 @@ def load_or_collect(
     if path.exists():
         with np.load(path, allow_pickle=False) as z:
             summary = json.loads(str(z["summary"]))
-        if all(summary.get(k) == v for k, v in meta.items()) and (
-            summary.get("rollouts_per_scene"),
-            summary.get("seed"),
-        ) == (rollouts_per_scene, seed):
+        if (
+            all(summary.get(k) == v for k, v in meta.items())
+            and (summary.get("rollouts_per_scene"), summary.get("seed")) == (rollouts_per_scene, seed)
+            and sum(summary.get("scenes", {}).values()) == len(scenes)
+        ):
             return summary
     return collect_rollouts(
         load_policy(str(policy_file), mode="prior"),
-        load_scenes(scenes_file),
+        scenes,
         path,
         rollouts_per_scene=rollouts_per_scene,
         seed=seed,
