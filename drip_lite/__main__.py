@@ -134,7 +134,7 @@ def _existing_file(text: str) -> str:
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from drip_lite.sac import sac_config, train
 
-    cfg = sac_config(args.profile, seed=args.seed, device=args.device)
+    cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask)
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -170,6 +170,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             k_ratio=args.k_ratio,
             json_out=args.json,
             grid=args.grid,
+            mask=args.mask,
         )
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite evaluate: {e}", file=sys.stderr)
@@ -278,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.add_argument(
+        "--action-mask", action="store_true", help="act through the lidar action mask while training (HOPE)"
+    )
     p.set_defaults(func=_cmd_train_sac)
 
     p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
@@ -304,6 +308,11 @@ def build_parser() -> argparse.ArgumentParser:
         type=_existing_file,
         default=None,
         help="evaluate on the scene of an occupancy-grid file (data/grids/NAME.json) instead of --scenes",
+    )
+    p.add_argument(
+        "--mask",
+        action="store_true",
+        help="play the policy through the lidar action mask (drip_lite.action_mask; learned policies only)",
     )
     p.set_defaults(func=_cmd_evaluate)
 

@@ -301,12 +301,14 @@ def evaluate_policy(
     json_out: str | None = None,
     progress: bool = True,
     grid: str | None = None,
+    mask: bool = False,
     **policy_kwargs,
 ) -> dict:
     """The ``evaluate`` command: load ``policy`` (:func:`load_policy`), run every scene of
     ``scenes_file`` x ``trials`` (or, with ``grid``, the one scene built from that occupancy-grid file by
     :func:`drip_lite.grids.load_grid`), time the policy at batch 1, and return (and write to
-    ``json_out``) the result document."""
+    ``json_out``) the result document. ``mask``: play a learned policy through the lidar action mask
+    (:class:`drip_lite.action_mask.LidarMaskedPolicy`, default settings); the method is named "...+mask"."""
     from drip_lite.scenes import load_scenes
 
     if k_ratio is not None:
@@ -314,6 +316,12 @@ def evaluate_policy(
             raise ValueError(f"--k-ratio is {k_ratio!r}; expected a fraction in (0, 1]")
         policy_kwargs["k_ratio"] = k_ratio
     pol = load_policy(policy, **policy_kwargs)
+    if mask:
+        if policy in BUILTIN_POLICIES:
+            raise ValueError(f"--mask is for learned policies (checkpoints); {policy!r} is a built-in one")
+        from drip_lite.action_mask import LidarMaskedPolicy
+
+        pol = LidarMaskedPolicy(pol)
     if grid is not None:
         from drip_lite.grids import load_grid
 

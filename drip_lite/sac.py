@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
 from drip_lite.checkpoints import load_checkpoint, load_state_checked, save_checkpoint
 from drip_lite.evaluate import BasePolicy
 from drip_lite.nets import (
@@ -101,6 +102,14 @@ class SACConfig:
     ``bc_decay_steps`` updates"""
     bc_decay_steps: int = 20_000
     """updates over which bc_weight decays to 0"""
+    action_mask: bool = False
+    """act through the lidar action mask while training (HOPE's protocol, :mod:`drip_lite.action_mask`):
+    the stored action is the one played; the actor's Gaussian is unchanged, so mu_RL, sigma_RL are read
+    from it as without the mask"""
+    mask_proposals: int = 8
+    """draws per row the mask may take before it shortens the safest one"""
+    mask_margin: float = 0.05
+    """[m] the footprint's growth in the mask's check"""
     max_wall_s: float | None = None
     """stop after this much training wall time [s] even if ``total_env_steps`` is not reached (the
     equal-wall-time ablations of notebook 03)"""
@@ -421,6 +430,13 @@ class SACTrainer:
         cfg = self.cfg
         if self.bc_steps == 0 and self.env_steps < cfg.learning_starts:
             return self.rng.uniform(-1, 1, size=(cfg.num_envs, 2))
+        if cfg.action_mask:
+            return masked_choice(self._draw, obs, cfg.mask_proposals, cfg.mask_margin)[0]
+        return self._draw(obs)
+
+    @torch.no_grad()
+    def _draw(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """a = tanh(u), u ~ N(m, s^2) from the actor, for the rows of ``obs``."""
         m, log_s = self.agent.actor(self.agent.encoder(obs_to_tensor(obs, self.device)))
         u = m + log_s.exp() * torch.as_tensor(self.rng.standard_normal(m.shape), dtype=torch.float32)
         return torch.tanh(u).cpu().numpy()
@@ -484,6 +500,8 @@ class SACTrainer:
         from drip_lite.evaluate import run_episodes, summarize
 
         pol = SACPolicy(self.agent.encoder, self.agent.actor, mode="sample", device=self.device)
+        if self.cfg.action_mask:  # judged as it acts
+            pol = LidarMaskedPolicy(pol, self.cfg.mask_proposals, self.cfg.mask_margin)
         res = run_episodes(pol, self.val, trials=1, seed=seed)
         return summarize(res, self.val, "sac", 1, seed)["success_rate"]
 

@@ -1,6 +1,7 @@
 """The evaluation harness: reproducible runs, the bootstrap CI, Table III metrics, the JSON document."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -153,6 +154,16 @@ def test_evaluate_json_follows_the_documented_schema(scenes, tmp_path):
     assert set(doc["gear_shifts"]) == {"avg", "avg_best"}
     assert doc["ms_per_step"] > 0
     assert doc["scenes"] == len(scenes) and doc["trials"] == 2
+
+
+def test_evaluate_with_the_mask_names_the_method_and_refuses_planners(scenes, tmp_path):
+    path = tmp_path / "scenes.json"
+    save_scenes(scenes, path)
+    with pytest.raises(ValueError, match="learned policies"):
+        evaluate_policy("search", str(path), trials=1, mask=True, progress=False)
+    sac = Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "sac.pt"
+    doc = evaluate_policy(str(sac), str(path), trials=2, seed=3, mask=True, progress=False)
+    assert doc["method"] == "sac+mask" and doc["scenes"] == len(scenes)
 
 
 def test_summarize_overall_is_the_mean_over_scenes(scenes):

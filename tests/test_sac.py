@@ -149,3 +149,23 @@ def test_a_checkpoint_written_before_a_config_field_existed_counts_it_as_default
     assert same_config(stored, SACConfig())
     assert not same_config(stored, SACConfig(mc_lower_bound=True))
     assert not same_config(_config_dict(SACConfig(gamma=0.9)), SACConfig())
+
+
+def test_training_through_the_action_mask_stores_the_played_lidar_safe_actions(tiny, tmp_path):
+    from drip_lite.action_mask import safe_fraction
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    tr = SACTrainer(_cfg(root, action_mask=True, mask_proposals=4))
+    tr.bc_steps = 1  # act with the actor, not the uniform warm-up
+    obs = {k: v.copy() for k, v in tr.obs.items()}
+    tr.env_step()
+    played = tr.buffer.data["action"][: tr.cfg.num_envs].astype(np.float64)
+    f = safe_fraction(played, obs["lidar"])
+    # every played step is lidar-safe over its whole (possibly shortened) length; a shortened step is
+    # re-checked at its own sub-step spacing, so allow one sub-step of slack
+    assert (f >= 1.0 - 0.1).all()
+    unmasked = SACTrainer(_cfg(root))
+    unmasked.bc_steps = 1
+    unmasked.env_step()
+    assert not np.array_equal(played, unmasked.buffer.data["action"][: tr.cfg.num_envs])
