@@ -26,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from numba import njit
 
 from drip_lite.env import EnvConfig
 from drip_lite.geometry import points_in_quads
@@ -103,14 +104,19 @@ def safe_fraction(
     vehicle: Vehicle = PAPER_SUV,
     config: EnvConfig | None = None,
     margin: float = 0.05,
+    kernel: str = "numba",
 ) -> np.ndarray:
     """The lidar-safe fraction (N,) in [0, 1] of each normalised action (N, 2) = (step, steering): the
     largest share of its arc, at the env's sub-step spacing, along which the footprint grown by
-    ``margin`` [m] contains none of :func:`lidar_points` of the matching lidar row (N, R)."""
+    ``margin`` [m] contains none of :func:`lidar_points` of the matching lidar row (N, R).
+    ``kernel``: "numba" (a compiled loop that stops at a row's first blocked sub-pose) or "numpy" (the
+    array program); the same answers."""
     config = config or EnvConfig()
     a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
     if a.ndim != 2 or a.shape[1] != 2 or len(a) != len(lidar):
         raise ValueError(f"actions has shape {a.shape}; expected ({len(lidar)}, 2) to match the lidar rows")
+    if kernel not in ("numba", "numpy"):
+        raise ValueError(f"kernel is {kernel!r}; expected 'numba' or 'numpy'")
     step = a[:, 0] * config.max_step_length  # [m]
     steer = a[:, 1] * vehicle.max_steer  # [rad]
     n_row = substeps_for(step, steer, vehicle, config.substep_travel)
@@ -118,17 +124,51 @@ def safe_fraction(
     frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, S)
     start = np.array([-vehicle.centre_offset, 0.0, 0.0])  # rear axle in the ego frame
     poses = step_poses(start, step[:, None] * frac, steer[:, None], vehicle)  # (N, S, 3)
-    quads = vehicle.footprint(poses.reshape(-1, 3), margin=margin).reshape(len(a), n_sub, 4, 2)
     pts = lidar_points(lidar, config)  # (N, P, 2)
     near = np.linalg.norm(pts, axis=-1) < vehicle.half_diagonal + config.max_step_length + margin + 0.5
     width = max(int(near.sum(axis=1).max()), 1)  # only points the step could reach matter
     order = np.argsort(~near, axis=1, kind="stable")[:, :width]
     pts = np.take_along_axis(pts, order[..., None], axis=1)  # (N, W, 2)
-    inside = points_in_quads(pts[:, None, :, :], quads[:, :, None, :, :])  # (N, S, W)
-    blocked = inside.any(axis=-1)  # (N, S)
-    first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), n_sub)  # first blocked sub-pose
-    safe = np.where(first >= n_sub, 1.0, np.take_along_axis(frac, np.maximum(first - 1, 0)[:, None], 1)[:, 0])
-    return np.where(first == 0, 0.0, safe)
+    if kernel == "numba":
+        box = np.array(
+            [
+                -vehicle.rear_overhang - margin,
+                vehicle.wheelbase + vehicle.front_overhang + margin,
+                vehicle.width / 2 + margin,
+            ]
+        )
+        first = _k_first_blocked(poses, pts, box)
+    else:
+        quads = vehicle.footprint(poses.reshape(-1, 3), margin=margin).reshape(len(a), n_sub, 4, 2)
+        inside = points_in_quads(pts[:, None, :, :], quads[:, :, None, :, :])  # (N, S, W)
+        blocked = inside.any(axis=-1)  # (N, S)
+        first = np.where(blocked.any(axis=1), blocked.argmax(axis=1), n_sub)  # first blocked sub-pose
+    last_free = np.take_along_axis(frac, np.clip(first - 1, 0, n_sub - 1)[:, None], 1)[:, 0]
+    return np.where(first >= n_sub, 1.0, np.where(first == 0, 0.0, last_free))
+
+
+@njit(cache=True)
+def _k_first_blocked(poses, pts, box):
+    """Per row, the index of the first sub-pose (N, S, 3) whose body box (rear, front, half width in the
+    rear-axle frame [m]) holds one of the row's points (N, W, 2); S where none does."""
+    n, n_sub, n_pts = poses.shape[0], poses.shape[1], pts.shape[1]
+    out = np.full(n, n_sub, dtype=np.int64)
+    for i in range(n):
+        for k in range(n_sub):
+            x, y, th = poses[i, k, 0], poses[i, k, 1], poses[i, k, 2]
+            c, s = np.cos(th), np.sin(th)
+            hit = False
+            for j in range(n_pts):
+                dx, dy = pts[i, j, 0] - x, pts[i, j, 1] - y
+                u = c * dx + s * dy
+                v = -s * dx + c * dy
+                if box[0] <= u <= box[1] and -box[2] <= v <= box[2]:
+                    hit = True
+                    break
+            if hit:
+                out[i] = k
+                break
+    return out
 
 
 def masked_choice(

@@ -118,3 +118,18 @@ def test_masked_policy_is_reproducible_and_refuses_bad_options():
         LidarMaskedPolicy(RandomPolicy(), margin=-0.1)
     with pytest.raises(ValueError, match="lidar has shape"):
         lidar_points(np.zeros((2, 5)))
+
+
+def test_the_compiled_and_the_array_safe_fraction_agree():
+    scenes = load_scenes("data/scenes/val.json")[::5]
+    core = ParkingCore(scenes, len(scenes))
+    core.reset(np.arange(len(scenes)), np.arange(len(scenes)))
+    lidar = core.observe()["lidar"]
+    for seed in range(3):
+        a = np.random.default_rng(seed).uniform(-1, 1, size=(len(scenes), 2))
+        for margin in (0.0, 0.05):
+            fast = safe_fraction(a, lidar, margin=margin, kernel="numba")
+            slow = safe_fraction(a, lidar, margin=margin, kernel="numpy")
+            assert np.allclose(fast, slow)
+    with pytest.raises(ValueError, match="kernel"):
+        safe_fraction(a, lidar, kernel="cuda")
