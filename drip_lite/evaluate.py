@@ -332,6 +332,8 @@ def evaluate_policy(
     method = getattr(pol, "name", str(policy))
     doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
     doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
+    if mask:
+        doc["mask"] = True
     if hasattr(pol, "n_network_evals"):  # a diffusion policy: eps_theta calls per planning step (Alg. 2)
         doc["network_evals"] = int(pol.n_network_evals)
     if getattr(pol, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
@@ -499,8 +501,8 @@ def load_or_evaluate(
     **policy_kwargs,
 ) -> dict:
     """The result document at ``json_path`` when it is current (same result version, policy, scene file,
-    trials and seed, and, for a checkpoint file, the same file content by hash); otherwise evaluate and write
-    it. Content, not file times: a fresh clone's checkout sets every mtime."""
+    trials, seed and ``mask`` option, and, for a checkpoint file, the same file content by hash);
+    otherwise evaluate and write it. Content, not file times: a fresh clone's checkout sets every mtime."""
     from drip_lite.rollouts import file_sha256
 
     path = Path(json_path)
@@ -515,6 +517,7 @@ def load_or_evaluate(
             doc.get("trials"),
             doc.get("seed"),
         ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
+        same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
         if same and doc.get("policy_sha256") == sha:
             return doc
     doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)

@@ -262,3 +262,17 @@ def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():
         success_on_witnessed(per_scene[:5], doc)
     with pytest.raises(ValueError, match="not complete"):
         success_on_witnessed(per_scene, doc | {"complete": False})
+
+
+def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp_path):
+    from drip_lite import evaluate as E
+
+    path = tmp_path / "scenes.json"
+    save_scenes(scenes[:3], path)
+    sac = str(Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "sac.pt")
+    out = tmp_path / "r.json"
+    plain = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False)
+    masked = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
+    assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
+    again = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
+    assert again == json.loads(out.read_text())
