@@ -7,7 +7,7 @@
 The shipped tables refine one prior (``data/checkpoints/sac.pt``, seed 0). This script runs the
 pipeline's own stages (:mod:`drip_lite.pipeline`: rollouts by ``load_or_collect``, ``stage_evaluate``
 with the headline plan's runs) under another root whose ``checkpoints/sac.pt`` is ``--prior``, for
-``--methods`` (default: DP, prior init only and DRIP (IL), under a minute each, and DRIP (RL), ~2.5 min;
+``--methods`` (default: DP, prior init only and DRIP (IL), under a minute each, and DRIP (RL), ~3 min;
 DQL's ~9 min runs are left out), three training seeds each, every test scene x 10 trials. The result
 documents (each carrying its spec, with the content hashes of that prior and its rollouts) are copied
 to ``--out``; notebook 07 compares them with the prior's own test row
