@@ -429,7 +429,27 @@ class ParkingCore:
         self.expansion_poses: dict[int, np.ndarray] = {}
         # the driven RS path itself: (start (3,), segments (5,) [m], kinds (5,)) per env, for checks
         self.expansion_paths: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # each row's scene obstacles, gathered once per episode (at its first use after a reset) instead of
+        # per call: on a grid scene of ~80 pieces a gather copies ~1.4 MB per call at N = 256
+        self._row_scene = np.full(n, -1)  # the scene each row's copies hold; -1: none yet
+        self._row_obstacles = np.zeros((n, *self.scene_obstacles.shape[1:]))
+        self._row_mask = np.zeros((n, self.scene_mask.shape[1]), dtype=bool)
+        self._row_view_obstacles = np.zeros((n, *self.scene_view_obstacles.shape[1:]))
+        self._row_view_mask = np.zeros((n, self.scene_view_mask.shape[1]), dtype=bool)
         self._init_window()
+
+    def _scene_rows(self, envs=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obstacles, mask, view obstacles, view mask) of ``envs`` (default all; no copy then): the rows of
+        ``scene_obstacles`` / ``scene_view_obstacles`` of each env's scene, as read at its last reset."""
+        stale = np.flatnonzero(self._row_scene != self.scene)
+        if stale.size:
+            idx = self.scene[stale]
+            self._row_obstacles[stale], self._row_mask[stale] = self.scene_obstacles[idx], self.scene_mask[idx]
+            self._row_view_obstacles[stale] = self.scene_view_obstacles[idx]
+            self._row_view_mask[stale] = self.scene_view_mask[idx]
+            self._row_scene[stale] = idx
+        arrays = (self._row_obstacles, self._row_mask, self._row_view_obstacles, self._row_view_mask)
+        return arrays if envs is None else tuple(a[envs] for a in arrays)
 
     # -------------------------------------------------------------------------------- obstacle window
     def _init_window(self) -> None:
@@ -469,8 +489,8 @@ class ParkingCore:
         """Obstacles (K, M', 4, 2) and mask (K, M') to test rows (K,) against at their current poses: the
         scene's own, or the window's (``EnvConfig.obstacle_window``), culled again where it is stale."""
         if self._win_centre is None:
-            idx = self.scene[rows]
-            return self.scene_obstacles[idx], self.scene_mask[idx]
+            obstacles, mask = self._scene_rows(None if rows is self._rows else rows)[:2]
+            return obstacles, mask
         centre = self._centres(self.pose[rows])
         moved = np.hypot(*(centre - self._win_centre[rows]).T)  # [m]
         stale = ~(moved <= self._win_slack) | (self._win_scene[rows] != self.scene[rows])
@@ -494,6 +514,7 @@ class ParkingCore:
     def reset(self, envs: np.ndarray, scene_indices: np.ndarray) -> None:
         envs = np.asarray(envs, dtype=np.int64)
         self.scene[envs] = scene_indices
+        self._row_scene[envs] = -1  # read the scene's obstacles afresh at the next use
         self.pose[envs] = self.scene_start[scene_indices]
         for arr in (
             self.steps,
@@ -520,12 +541,12 @@ class ParkingCore:
         rear axle), heading up / ray 0 straight ahead; a BEV cell is 1 when any of its
         ``bev_supersample``^2 sample points lies in an obstacle or outside the map."""
         c = self.config
+        rows = envs
         envs = slice(None) if envs is None else envs
         idx, pose = self.scene[envs], self.pose[envs]
         off = self.vehicle.centre_offset
         if self._win_centre is None:
-            obstacles, mask = self.scene_obstacles[idx], self.scene_mask[idx]
-            view_obstacles, view_mask = self.scene_view_obstacles[idx], self.scene_view_mask[idx]
+            obstacles, mask, view_obstacles, view_mask = self._scene_rows(rows)
         else:  # the window's obstacles, and the four quads outside the map (the last four view entries)
             obstacles, mask = self._obstacles_of(self._rows[envs])
             view_obstacles = np.concatenate([obstacles, self.scene_view_obstacles[idx, -4:]], axis=1)

@@ -93,11 +93,6 @@ _NEXT = [1, 2, 3, 0]
 """index of vertex k + 1 around a quad; one fancy index is cheaper than np.roll on small arrays"""
 _NEXT_ARRAY = np.array(_NEXT)
 
-_CULL_MIN_OBSTACLES = 32
-"""obstacles per scene above which :func:`cast_lidar` computes vertex directions only in range (below,
-the range test costs more than the arctan2 it saves; a generated scene holds about 20)"""
-
-
 # --- input checks ---------------------------------------------------------------------------------
 
 
@@ -125,6 +120,9 @@ def _scene_obstacles(obstacles: np.ndarray, mask: np.ndarray, n_envs: int) -> tu
             f"mask has shape {mask.shape} and dtype {mask.dtype}; expected bool {obstacles.shape[:2]} "
             "(True where the obstacle is real, False for padding)"
         )
+    # a finite sum means every entry is finite (a NaN or inf would carry into it): one pass, no bool array
+    if np.isfinite(obstacles.sum()):
+        return obstacles, mask
     finite = np.isfinite(obstacles)
     if not finite.all():
         if not finite.reshape(*mask.shape, 8).all(-1)[mask].all():
@@ -648,18 +646,12 @@ def cast_lidar(
     if kernel == "numba":
         ray_angles = 2 * np.pi / n_rays * np.arange(n_rays)
         out = np.empty((n_envs, n_rays))
-        # numpy's arctan2 is not libm's to the last bit: the kernel takes these directions. On a big map,
-        # only those of the obstacles whose box is in range (a superset of the ones the kernel reads: it
-        # skips the others before looking at a direction; 1e-6 m wider than its own test, so rounding
-        # cannot drop one it reads), so that far obstacles cost no arctan2.
-        if obstacles.shape[1] > _CULL_MIN_OBSTACLES:
-            gap_x = np.maximum(np.maximum(_min4(x), -_max4(x)), 0.0)  # (N, M) [m]
-            gap_y = np.maximum(np.maximum(_min4(y), -_max4(y)), 0.0)
-            reach = float(max_range) + 1e-6
-            near = (mask & (gap_x * gap_x + gap_y * gap_y <= reach * reach))[..., None]
-            directions = np.arctan2(y, x, out=np.zeros_like(x), where=np.broadcast_to(near, x.shape))
-        else:
-            directions = np.arctan2(y, x)
+        # numpy's arctan2 is not libm's to the last bit: the kernel takes these directions, of every
+        # vertex (the kernel reads only those of obstacles in range). Every vertex, also on a big map:
+        # numpy's vectorised arctan2 costs ~2.6 ns a vertex, less than a range test to skip far ones
+        # (a masked ``where=`` arctan2 runs ~2.5x slower per vertex than the plain one; measured with
+        # benchmarks/grids.py, environment.md "Big maps"), and the values are the same either way.
+        directions = np.arctan2(y, x)
         _k_lidar(
             x,
             y,
@@ -963,14 +955,24 @@ def _k_lidar(x, y, vertex_angle, theta, cos_h, sin_h, obstacles, mask, cos_r, si
     step = 2 * np.pi / n_rays  # [rad] between rays
     two_pi = 2 * np.pi
     cross = np.empty(4)
+    cos_d, sin_d = np.empty(n_rays), np.empty(n_rays)
     for n in range(n_envs):
         for j in range(n_rays):
             out[n, j] = max_range
+            # ray directions by the angle-sum formulas, once per env (the same products as per pair)
+            cos_d[j] = cos_h[n] * cos_r[j] - sin_h[n] * sin_r[j]
+            sin_d[j] = sin_h[n] * cos_r[j] + cos_h[n] * sin_r[j]
         inside = False
         for m in range(n_obstacles):
             if not mask[n, m]:
                 continue
             xs, ys = x[n, m], y[n, m]
+            # out of range first: such an obstacle can neither hold the sensor (its box would be at
+            # distance 0) nor meet a ray within range, so neither its edges nor its directions matter
+            gap_x = max(max(_k_min4(xs[0], xs[1], xs[2], xs[3]), -_k_max4(xs[0], xs[1], xs[2], xs[3])), 0.0)
+            gap_y = max(max(_k_min4(ys[0], ys[1], ys[2], ys[3]), -_k_max4(ys[0], ys[1], ys[2], ys[3])), 0.0)
+            if not gap_x**2 + gap_y**2 <= max_range**2:
+                continue
             area = _k_signed_area(obstacles[n, m])
             orientation = -1.0 if area < 0 else 1.0  # as if counter-clockwise
             left = True
@@ -979,11 +981,8 @@ def _k_lidar(x, y, vertex_angle, theta, cos_h, sin_h, obstacles, mask, cos_r, si
                 cross[k] = orientation * (xs[k] * ys[k1] - ys[k] * xs[k1])  # p x q
                 left = left and cross[k] >= 0
             if left and area != 0:
-                inside = True
-            gap_x = max(max(_k_min4(xs[0], xs[1], xs[2], xs[3]), -_k_max4(xs[0], xs[1], xs[2], xs[3])), 0.0)
-            gap_y = max(max(_k_min4(ys[0], ys[1], ys[2], ys[3]), -_k_max4(ys[0], ys[1], ys[2], ys[3])), 0.0)
-            if not gap_x**2 + gap_y**2 <= max_range**2:
-                continue
+                inside = True  # every reading is 0: the other obstacles cannot change that
+                break
             for k in range(4):
                 if not cross[k] < 0:  # facing: the sensor strictly right of the edge line
                     continue
@@ -997,9 +996,7 @@ def _k_lidar(x, y, vertex_angle, theta, cos_h, sin_h, obstacles, mask, cos_r, si
                 ex, ey = xs[b] - xs[a], ys[b] - ys[a]
                 for i in range(count):
                     ray = int(first + i) % n_rays
-                    cos_d = cos_h[n] * cos_r[ray] - sin_h[n] * sin_r[ray]
-                    sin_d = sin_h[n] * cos_r[ray] + cos_h[n] * sin_r[ray]
-                    t = cross[k] / (cos_d * ey - sin_d * ex)  # [m] along the ray to the edge line
+                    t = cross[k] / (cos_d[ray] * ey - sin_d[ray] * ex)  # [m] along the ray to the edge line
                     if t < out[n, ray]:
                         out[n, ray] = t
         if inside:

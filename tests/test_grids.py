@@ -522,6 +522,22 @@ def test_obstacle_window_gives_the_same_episodes_as_every_obstacle(slack):
             assert np.array_equal(x, y)
 
 
+def test_numba_kernels_give_the_numpy_programs_episodes_on_a_grid_scene():
+    """On a grid scene (80 pieces, more than a generated scene's ~20, where cast_lidar, the BEV and the
+    per-row obstacle copies take their big-map paths) the compiled kernels give bit for bit the episodes
+    of the numpy array programs: observations, rewards, statuses, poses, rows switching between the grid
+    and a generated scene on restart."""
+    grid = load_grid(GRIDS / "garage_turnaround.json")
+    scenes = [grid.scene, generate_scene("bay", "medium", np.random.default_rng([5, 0]))]
+    compiled, core = run_core(scenes, EnvConfig(), n_envs=24, n_steps=30)
+    reference, _ = run_core(scenes, EnvConfig(geometry_kernel="numpy"), n_envs=24, n_steps=30)
+    assert core._win_centre is None and grid.n_cell_obstacles > 64
+    assert len(set(core.scene.tolist())) == 2  # both scenes in the batch at the end
+    for a, b in zip(compiled, reference, strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y)
+
+
 def test_grid_case_study_counts_every_run_and_is_reused_while_current(tmp_path):
     from drip_lite.grids import load_or_evaluate_grids
 
