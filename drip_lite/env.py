@@ -444,7 +444,8 @@ class ParkingCore:
         stale = np.flatnonzero(self._row_scene != self.scene)
         if stale.size:
             idx = self.scene[stale]
-            self._row_obstacles[stale], self._row_mask[stale] = self.scene_obstacles[idx], self.scene_mask[idx]
+            self._row_obstacles[stale] = self.scene_obstacles[idx]
+            self._row_mask[stale] = self.scene_mask[idx]
             self._row_view_obstacles[stale] = self.scene_view_obstacles[idx]
             self._row_view_mask[stale] = self.scene_view_mask[idx]
             self._row_scene[stale] = idx
