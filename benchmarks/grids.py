@@ -13,6 +13,11 @@ scene, measured in interleaved rounds in the same run (medians), with the ratios
 Rates are per second of this process's CPU time (``time.process_time``, one thread), so that other
 work on a shared machine does not enter them.
 Goals: load <= 1 s; grid steps/s within 2x of a generated scene's.
+
+Measured (shared 2-core machine, ``--seconds 1.5``, expansion off, ratio generated / grid, two runs):
+big_garage 1.87x / 1.23x, garage_bay 1.35x / 1.51x, garage_turnaround 1.96x / 2.06x, wall_protrusion
+1.45x / 1.50x; the code before commit e2c0903 in the same period: 2.37x, 1.85x, 2.37x, 1.75x
+(environment.md, "Big maps").
 """
 
 from __future__ import annotations

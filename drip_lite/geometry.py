@@ -649,8 +649,8 @@ def cast_lidar(
         # numpy's arctan2 is not libm's to the last bit: the kernel takes these directions, of every
         # vertex (the kernel reads only those of obstacles in range). Every vertex, also on a big map:
         # numpy's vectorised arctan2 costs ~2.6 ns a vertex, less than a range test to skip far ones
-        # (a masked ``where=`` arctan2 runs ~2.5x slower per vertex than the plain one; measured with
-        # benchmarks/grids.py, environment.md "Big maps"), and the values are the same either way.
+        # (on 256 x 84 x 4 vertices: 0.23 ms plain, 0.56 ms masked with ``where=`` at 75 % kept, before
+        # the test's own cost; environment.md "Big maps"), and the values are the same either way.
         directions = np.arctan2(y, x)
         _k_lidar(
             x,
