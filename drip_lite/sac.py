@@ -566,8 +566,13 @@ def same_config(stored: dict, cfg: SACConfig) -> bool:
 
 
 def resume_path(out: Path) -> Path:
-    """Where ``train`` keeps its resumable state for output ``out`` (not shipped: build/)."""
-    return ROOT / "build" / "resume" / (Path(out).name + ".resume")
+    """Where ``train`` keeps its resumable state for output ``out`` (not shipped: build/): named after the
+    file and a hash of its absolute path, so two outputs of the same name in different folders never
+    resume each other's runs."""
+    import hashlib
+
+    tag = hashlib.sha1(str(Path(out).resolve()).encode()).hexdigest()[:8]
+    return ROOT / "build" / "resume" / f"{Path(out).name}.{tag}.resume"
 
 
 def train(

@@ -169,3 +169,12 @@ def test_training_through_the_action_mask_stores_the_played_lidar_safe_actions(t
     unmasked.bc_steps = 1
     unmasked.env_step()
     assert not np.array_equal(played, unmasked.buffer.data["action"][: tr.cfg.num_envs])
+
+
+def test_outputs_of_the_same_name_in_different_folders_keep_separate_resume_files(tmp_path):
+    from drip_lite.sac import resume_path
+
+    a, b = tmp_path / "x" / "sac.pt", tmp_path / "y" / "sac.pt"
+    assert resume_path(a) != resume_path(b)
+    assert resume_path(a) == resume_path(tmp_path / "x" / ".." / "x" / "sac.pt")  # same file, same place
+    assert resume_path(a).name.startswith("sac.pt.")
