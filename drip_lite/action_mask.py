@@ -6,19 +6,21 @@ the action among the candidates with weights Gaussian density x that fraction. O
 continuous actions and the diffusion ones have no density, so the rule here is one that needs only
 samples, and is the same for every method in a table:
 
-1. draw ``proposals`` actions from the policy for each row (the policy as it is: SAC's squashed
-   Gaussian, a diffusion chain, ...);
-2. for each, the lidar-safe fraction f of its step: the share of the arc, checked at the env's own
-   sub-step spacing, along which the footprint (grown by ``margin``) covers none of the obstacle points
-   that the lidar observation shows (:func:`lidar_points`);
-3. play the first proposal with f = 1; if none has, the one with the largest f, its step shortened to
-   f (the car stops short of what it sees; f = 0 is standing still).
+1. draw an action from the policy for each row (the policy as it is: SAC's squashed Gaussian, a
+   diffusion chain, ...);
+2. its lidar-safe fraction f: the share of the arc, checked at the env's own sub-step spacing, along
+   which the footprint (grown by ``margin``) covers none of the obstacle points that the lidar
+   observation shows (:func:`lidar_points`);
+3. a row with f < 1 draws again, up to ``proposals`` draws; it plays its first draw with f = 1, or
+   else the one with the largest f, its step shortened to f (the car stops short of what it sees;
+   f = 0 is standing still).
 
-What the mask knows is only the observation (36 lidar distances, points between neighbouring hits
-filled in where they are close, as HOPE interpolates its rays), so it can miss a corner between rays:
-the env's own collision check still ends such an episode. It changes neither the policy's distribution
-nor what the diffusion methods start from (mu_RL, sigma_RL are read from the unmasked actor), only
-which of its samples is executed.
+What the mask knows is only the observation (36 lidar distances; the surface between neighbouring hits
+filled in, with box corners between rays recovered, where HOPE interpolates its rays), so it can miss
+what falls between rays: the env's own collision check still ends such an episode. It changes neither
+the policy's distribution nor what the diffusion methods start from (mu_RL, sigma_RL are read from the
+unmasked actor), only which of its samples is executed. Measured (notebook 03): it trades collisions
+for timeouts, and does not help the prior at 36 rays.
 """
 
 from __future__ import annotations
