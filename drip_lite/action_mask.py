@@ -33,7 +33,7 @@ from numba import njit
 from drip_lite.env import EnvConfig
 from drip_lite.geometry import points_in_quads
 from drip_lite.scenes import Scene
-from drip_lite.vehicle import PAPER_SUV, Vehicle, step_poses, substeps_for
+from drip_lite.vehicle import PAPER_SUV, Vehicle, row_substep_poses
 
 
 def lidar_points(
@@ -121,11 +121,10 @@ def safe_fraction(
         raise ValueError(f"kernel is {kernel!r}; expected 'numba' or 'numpy'")
     step = a[:, 0] * config.max_step_length  # [m]
     steer = a[:, 1] * vehicle.max_steer  # [rad]
-    n_row = substeps_for(step, steer, vehicle, config.substep_travel)
-    n_sub = int(n_row.max())
-    frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, S)
     start = np.array([-vehicle.centre_offset, 0.0, 0.0])  # rear axle in the ego frame
-    poses = step_poses(start, step[:, None] * frac, steer[:, None], vehicle)  # (N, S, 3)
+    # the env's own sub-poses of the step (env.ParkingCore.step checks the same ones)
+    poses, frac = row_substep_poses(start, step, steer, vehicle, config.substep_travel)  # (N, S, 3), (N, S)
+    n_sub = poses.shape[1]
     pts = lidar_points(lidar, config)  # (N, P, 2)
     near = np.linalg.norm(pts, axis=-1) < vehicle.half_diagonal + config.max_step_length + margin + 0.5
     width = max(int(near.sum(axis=1).max()), 1)  # only points the step could reach matter

@@ -52,8 +52,7 @@ from drip_lite.vehicle import (
     PAPER_SUV,
     Vehicle,
     point_travel_per_metre,
-    step_poses,
-    substeps_for,
+    row_substep_poses,
     wrap_angle,
 )
 
@@ -684,10 +683,8 @@ class ParkingCore:
         # 2. drive the arc, checking sub-poses
         # each row's sub-poses at its own spacing (rows with fewer sub-steps repeat their end pose), so an
         # episode's collision checks do not depend on which other episodes share the batch
-        n_row = substeps_for(step_length, steer, v, c.substep_travel)  # (N,)
-        n_sub = int(n_row.max())
-        frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, n_sub)
-        sub = step_poses(self.pose[:, None, :], step_length[:, None] * frac, steer[:, None], v)
+        sub, frac = row_substep_poses(self.pose, step_length, steer, v, c.substep_travel)  # (N, S, 3)
+        n_sub = sub.shape[1]
         oob = poses_outside_bounds(sub, v, self.scene_bounds[idx], c.geometry_kernel)
         hit = poses_hit(
             sub, v, *self._obstacles_of(self._rows), c.geometry_kernel

@@ -73,6 +73,7 @@ __all__ = [
     "rear_axle_radius_from_curb_radius",
     "step_poses",
     "substeps_for",
+    "row_substep_poses",
     "wrap_angle",
 ]
 
@@ -335,3 +336,19 @@ def substeps_for(
     travel = np.abs(step_length) * point_travel_per_metre(steer, vehicle)  # [m] farthest point, whole step
     # The 1e-12 keeps an exact multiple (e.g. 1.0 m in 0.25 m pieces) from gaining a sub-step to rounding.
     return np.maximum(np.ceil(travel / max_point_travel - 1e-12), 1).astype(np.int64)
+
+
+def row_substep_poses(
+    poses: np.ndarray, step_length: np.ndarray, steer: np.ndarray, vehicle: Vehicle, max_point_travel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The collision-checked sub-poses of one step per row: row i of ``poses`` (N, 3) drives
+    ``step_length[i]`` [m] at ``steer[i]`` [rad] in :func:`substeps_for` pieces of its own, so a row's
+    checks do not depend on the other rows of the batch (rows with fewer pieces repeat their end pose).
+    Returns (sub-poses (N, S, 3), fractions of the step (N, S) in (0, 1]), S the most pieces of any row.
+    ``poses`` may also be one (3,) pose shared by every row."""
+    n_row = substeps_for(step_length, steer, vehicle, max_point_travel)  # (N,)
+    n_sub = int(n_row.max())
+    frac = np.minimum(np.arange(1, n_sub + 1)[None, :], n_row[:, None]) / n_row[:, None]  # (N, S)
+    start = np.asarray(poses, dtype=np.float64)
+    start = start if start.ndim == 1 else start[:, None, :]
+    return step_poses(start, step_length[:, None] * frac, steer[:, None], vehicle), frac

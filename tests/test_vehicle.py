@@ -17,6 +17,7 @@ from drip_lite.vehicle import (
     body_ray_lengths,
     point_travel_per_metre,
     rear_axle_radius_from_curb_radius,
+    row_substep_poses,
     step_poses,
     substeps_for,
     wrap_angle,
@@ -314,3 +315,22 @@ def test_substeps_with_half_spacing_margin_never_miss_what_a_dense_sweep_hits():
     # Without the margin, checks d apart do miss some grazes: the margin is not decoration.
     assert (truth & ~plain).any()
     assert 0.1 < truth.mean() < 0.9
+
+
+def test_row_substep_poses_space_each_row_by_its_own_step_and_end_on_it():
+    rng = np.random.default_rng(4)
+    poses = np.column_stack([rng.uniform(-5, 5, 6), rng.uniform(-5, 5, 6), rng.uniform(-np.pi, np.pi, 6)])
+    step = np.array([1.25, -0.3, 0.0, 0.7, -1.25, 0.05])  # [m]
+    steer = rng.uniform(-PAPER_SUV.max_steer, PAPER_SUV.max_steer, 6)  # [rad]
+    sub, frac = row_substep_poses(poses, step, steer, PAPER_SUV, 0.1)
+    n_row = substeps_for(step, steer, PAPER_SUV, 0.1)
+    assert sub.shape == (6, n_row.max(), 3) and frac.shape == (6, n_row.max())
+    assert np.allclose(frac[:, -1], 1.0)  # every row ends on its whole step
+    for i in range(6):  # row i alone gives the same sub-poses: the batch does not matter
+        alone, _ = row_substep_poses(poses[i : i + 1], step[i : i + 1], steer[i : i + 1], PAPER_SUV, 0.1)
+        assert np.array_equal(sub[i, : n_row[i]], alone[0])
+        assert np.array_equal(sub[i, n_row[i] :], np.repeat(alone[0, -1:], n_row.max() - n_row[i], 0))
+    shared, _ = row_substep_poses(poses[0], step, steer, PAPER_SUV, 0.1)  # one (3,) start for all rows
+    assert np.array_equal(
+        shared, row_substep_poses(np.tile(poses[0], (6, 1)), step, steer, PAPER_SUV, 0.1)[0]
+    )
