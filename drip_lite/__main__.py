@@ -89,6 +89,7 @@ def _int_at_least(low: int, what: str):
 # numpy's default_rng([seed, i]) takes no negative entropy, hence seeds >= 0
 _positive_int = _int_at_least(1, "a number of scenes")
 _seed = _int_at_least(0, "a seed")
+_env_steps = _int_at_least(1, "a number of environment steps")
 
 
 def _scene_file(text: str) -> str:
@@ -134,7 +135,10 @@ def _existing_file(text: str) -> str:
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from drip_lite.sac import sac_config, train
 
-    cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask)
+    budget = {} if args.env_steps is None else {"total_env_steps": args.env_steps}
+    if args.train_max_steps is not None:
+        budget["train_max_steps"] = args.train_max_steps
+    cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -281,6 +285,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
     p.add_argument(
         "--action-mask", action="store_true", help="act through the lidar action mask while training (HOPE)"
+    )
+    p.add_argument(
+        "--env-steps",
+        type=_env_steps,
+        default=None,
+        help="environment steps to train for (all envs together), instead of the profile's budget",
+    )
+    p.add_argument(
+        "--train-max-steps",
+        type=_int_at_least(1, "a number of interaction steps"),
+        default=None,
+        help="interaction steps per training episode (default 50; evaluation always uses 50)",
     )
     p.set_defaults(func=_cmd_train_sac)
 

@@ -2,6 +2,7 @@
 Gaussian reading of the squashed policy, demonstrations replayed."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -178,3 +179,26 @@ def test_outputs_of_the_same_name_in_different_folders_keep_separate_resume_file
     assert resume_path(a) != resume_path(b)
     assert resume_path(a) == resume_path(tmp_path / "x" / ".." / "x" / "sac.pt")  # same file, same place
     assert resume_path(a).name.startswith("sac.pt.")
+
+
+def test_train_sac_cli_overrides_the_budget_and_the_training_episode_length(monkeypatch, tmp_path):
+    from drip_lite import sac as sac_module
+    from drip_lite.__main__ import main
+
+    seen = {}
+
+    def fake_train(cfg, out):
+        seen["cfg"], seen["out"] = cfg, out
+        return {"env_steps": cfg.total_env_steps, "updates": 0, "wall_s": 0.0, "log": []}
+
+    monkeypatch.setattr(sac_module, "train", fake_train)
+    out = str(tmp_path / "s.pt")
+    assert main(["train-sac", "--profile", "ci", "--out", out]) == 0
+    default = seen["cfg"]
+    assert default == sac_config("ci")
+    argv = ["train-sac", "--profile", "ci", "--env-steps", "1234", "--train-max-steps", "80", "--out", out]
+    assert main(argv) == 0
+    assert seen["cfg"] == replace(default, total_env_steps=1234, train_max_steps=80)
+    for bad in (["--env-steps", "0"], ["--train-max-steps", "-3"], ["--env-steps", "many"]):
+        with pytest.raises(SystemExit):
+            main(["train-sac", "--profile", "ci", "--out", out, *bad])
