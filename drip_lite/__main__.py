@@ -90,6 +90,7 @@ def _int_at_least(low: int, what: str):
 _positive_int = _int_at_least(1, "a number of scenes")
 _seed = _int_at_least(0, "a seed")
 _env_steps = _int_at_least(1, "a number of environment steps")
+_interaction_steps = _int_at_least(1, "a number of interaction steps")
 
 
 def _scene_file(text: str) -> str:
@@ -135,9 +136,8 @@ def _existing_file(text: str) -> str:
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from drip_lite.sac import sac_config, train
 
-    budget = {} if args.env_steps is None else {"total_env_steps": args.env_steps}
-    if args.train_max_steps is not None:
-        budget["train_max_steps"] = args.train_max_steps
+    given = {"total_env_steps": args.env_steps, "train_max_steps": args.train_max_steps}
+    budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
     cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
@@ -294,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--train-max-steps",
-        type=_int_at_least(1, "a number of interaction steps"),
+        type=_interaction_steps,
         default=None,
         help="interaction steps per training episode (default 50; evaluation always uses 50)",
     )
