@@ -6,6 +6,7 @@ Commands appear here as the modules that implement them land (ARCHITECTURE.md, "
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -93,6 +94,17 @@ _env_steps = _int_at_least(1, "a number of environment steps")
 _interaction_steps = _int_at_least(1, "a number of interaction steps")
 
 
+def _penalty(text: str) -> float:
+    """argparse type: a finite reward <= 0 (a crash must not pay)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; expected a reward <= 0") from None
+    if not math.isfinite(value) or value > 0:
+        raise argparse.ArgumentTypeError(f"{value} is not a finite reward <= 0")
+    return value
+
+
 def _scene_file(text: str) -> str:
     """argparse type: a path a scene file can be written to (not a directory, parent not a file)."""
     path = Path(text)
@@ -136,7 +148,11 @@ def _existing_file(text: str) -> str:
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from drip_lite.sac import sac_config, train
 
-    given = {"total_env_steps": args.env_steps, "train_max_steps": args.train_max_steps}
+    given = {
+        "total_env_steps": args.env_steps,
+        "train_max_steps": args.train_max_steps,
+        "collision_reward": args.collision_reward,
+    }
     budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
     cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
     payload = train(cfg, args.out)
@@ -297,6 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_interaction_steps,
         default=None,
         help="interaction steps per training episode (default 50; evaluation always uses 50)",
+    )
+    p.add_argument(
+        "--collision-reward",
+        type=_penalty,
+        default=None,
+        help="terminal reward of a training crash or exit from the map (default -5; HOPE: minus success)",
     )
     p.set_defaults(func=_cmd_train_sac)
 

@@ -64,6 +64,10 @@ class SACConfig:
     """interaction steps per training episode (evaluation always uses 50, Sec. V-A); HOPE trains longer"""
     gamma: float = 0.98
     """discount factor (paper, Table I)"""
+    collision_reward: float = -5.0
+    """terminal reward of a training episode that collides or leaves the map (``RewardConfig.collision``
+    and ``out_of_bounds``; success pays +10). HOPE pays -5 for a crash and +5 for parking, a ratio of 1:1
+    where ours is 1:2. Training only: evaluation counts successes"""
     tau: float = 0.005
     """Polyak factor of the target encoder + critics"""
     batch_size: int = 256
@@ -309,6 +313,16 @@ def _concat(a: dict, b: dict | None) -> dict:
     return a if b is None else {k: np.concatenate([a[k], b[k]]) for k in a}
 
 
+def training_env_config(cfg: SACConfig):
+    """The :class:`~drip_lite.env.EnvConfig` SAC trains in: the env's defaults with ``cfg``'s terminal reward
+    for a collision or an exit from the map (demonstrations are replayed with the same rewards)."""
+    from drip_lite.env import EnvConfig
+
+    env = EnvConfig()
+    crash = float(cfg.collision_reward)
+    return replace(env, reward=replace(env.reward, collision=crash, out_of_bounds=crash))
+
+
 class SACTrainer:
     """Training state (agent, optimisers, buffers, env, counters) that can be saved and resumed."""
 
@@ -332,8 +346,13 @@ class SACTrainer:
         # evenly spaced, so a subset keeps the file's level mix (the files come in blocks by level)
         pick = np.linspace(0, len(val) - 1, min(cfg.eval_scenes, len(val))).round().astype(int)
         self.val = [val[i] for i in pick]
+        self.env_config = training_env_config(cfg)
         self.envs = make_vector_env(
-            cfg.num_envs, scenes=self.scenes, seed=cfg.seed, max_steps=cfg.train_max_steps
+            cfg.num_envs,
+            scenes=self.scenes,
+            seed=cfg.seed,
+            max_steps=cfg.train_max_steps,
+            config=self.env_config,
         )
         self.obs, _ = self.envs.reset(seed=cfg.seed)
         e = cfg.encoder
@@ -342,7 +361,7 @@ class SACTrainer:
         if cfg.demo_file:
             plans = json.loads((self.root / cfg.demo_file).read_text())["plans"]
             self.demos = replay_plans(
-                plans, self.scenes, train_max_steps=cfg.train_max_steps, gamma=cfg.gamma
+                plans, self.scenes, self.env_config, train_max_steps=cfg.train_max_steps, gamma=cfg.gamma
             )
         self.demo_poses: dict[int, np.ndarray] = {}
         if self.demos is not None:

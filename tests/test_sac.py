@@ -181,7 +181,7 @@ def test_outputs_of_the_same_name_in_different_folders_keep_separate_resume_file
     assert resume_path(a).name.startswith("sac.pt.")
 
 
-def test_train_sac_cli_overrides_the_budget_and_the_training_episode_length(monkeypatch, tmp_path):
+def test_train_sac_cli_overrides_budget_training_episode_length_and_crash_reward(monkeypatch, tmp_path):
     from drip_lite import sac as sac_module
     from drip_lite.__main__ import main
 
@@ -199,6 +199,32 @@ def test_train_sac_cli_overrides_the_budget_and_the_training_episode_length(monk
     argv = ["train-sac", "--profile", "ci", "--env-steps", "1234", "--train-max-steps", "80", "--out", out]
     assert main(argv) == 0
     assert seen["cfg"] == replace(default, total_env_steps=1234, train_max_steps=80)
-    for bad in (["--env-steps", "0"], ["--train-max-steps", "-3"], ["--env-steps", "many"]):
+    assert main(["train-sac", "--profile", "ci", "--collision-reward", "-10", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, collision_reward=-10.0)
+    for bad in (
+        ["--env-steps", "0"],
+        ["--train-max-steps", "-3"],
+        ["--env-steps", "many"],
+        ["--collision-reward", "2"],
+        ["--collision-reward", "nan"],
+    ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
+
+
+def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_nothing_else():
+    from drip_lite.env import EnvConfig
+    from drip_lite.sac import SACTrainer, _config_dict, same_config, training_env_config
+
+    assert training_env_config(sac_config("ci")) == EnvConfig()  # the default trains in the env as it is
+    crash = training_env_config(sac_config("ci", collision_reward=-10.0))
+    assert crash.reward.collision == crash.reward.out_of_bounds == -10.0
+    assert replace(crash, reward=EnvConfig().reward) == EnvConfig()
+    assert replace(crash.reward, collision=-5.0, out_of_bounds=-5.0) == EnvConfig().reward
+    tr = SACTrainer(sac_config("ci", collision_reward=-10.0))
+    assert tr.envs.config.reward.collision == -10.0
+    # a checkpoint written before the field existed reads as trained with the old -5
+    stored = _config_dict(sac_config("ci"))
+    del stored["collision_reward"]
+    assert same_config(stored, sac_config("ci"))
+    assert not same_config(stored, sac_config("ci", collision_reward=-10.0))
