@@ -152,6 +152,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "total_env_steps": args.env_steps,
         "train_max_steps": args.train_max_steps,
         "collision_reward": args.collision_reward,
+        "env_steps_per_update": args.env_steps_per_update,
     }
     budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
     cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
@@ -313,6 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_interaction_steps,
         default=None,
         help="interaction steps per training episode (default 50; evaluation always uses 50)",
+    )
+    p.add_argument(
+        "--env-steps-per-update",
+        type=_env_steps,
+        default=None,
+        help="one gradient step per this many env steps (default 8: the update-to-data ratio 1/8)",
     )
     p.add_argument(
         "--collision-reward",

@@ -181,7 +181,7 @@ def test_outputs_of_the_same_name_in_different_folders_keep_separate_resume_file
     assert resume_path(a).name.startswith("sac.pt.")
 
 
-def test_train_sac_cli_overrides_budget_training_episode_length_and_crash_reward(monkeypatch, tmp_path):
+def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_reward(monkeypatch, tmp_path):
     from drip_lite import sac as sac_module
     from drip_lite.__main__ import main
 
@@ -201,12 +201,15 @@ def test_train_sac_cli_overrides_budget_training_episode_length_and_crash_reward
     assert seen["cfg"] == replace(default, total_env_steps=1234, train_max_steps=80)
     assert main(["train-sac", "--profile", "ci", "--collision-reward", "-10", "--out", out]) == 0
     assert seen["cfg"] == replace(default, collision_reward=-10.0)
+    assert main(["train-sac", "--profile", "ci", "--env-steps-per-update", "16", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, env_steps_per_update=16)
     for bad in (
         ["--env-steps", "0"],
         ["--train-max-steps", "-3"],
         ["--env-steps", "many"],
         ["--collision-reward", "2"],
         ["--collision-reward", "nan"],
+        ["--env-steps-per-update", "0"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
