@@ -105,6 +105,17 @@ def _penalty(text: str) -> float:
     return value
 
 
+def _length(text: str) -> float:
+    """argparse type: a finite length > 0 [m]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; expected a length > 0 [m]") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{value} is not a finite length > 0 [m]")
+    return value
+
+
 def _scene_file(text: str) -> str:
     """argparse type: a path a scene file can be written to (not a directory, parent not a file)."""
     path = Path(text)
@@ -146,6 +157,8 @@ def _existing_file(text: str) -> str:
 
 
 def _cmd_train_sac(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from drip_lite.sac import sac_config, train
 
     given = {
@@ -156,6 +169,8 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     }
     budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
     cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
+    if args.lidar_near is not None:
+        cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -320,6 +335,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_env_steps,
         default=None,
         help="one gradient step per this many env steps (default 8: the update-to-data ratio 1/8)",
+    )
+    p.add_argument(
+        "--lidar-near",
+        type=_length,
+        default=None,
+        help="[m] add the encoder's near-field lidar channel exp(-clearance / this) (EncoderConfig)",
     )
     p.add_argument(
         "--collision-reward",

@@ -48,6 +48,12 @@ class EncoderConfig:
     stride-2 convolution"""
     use_bev: bool = True
     """False drops the BEV branch (lidar + target only)"""
+    lidar_near_m: float = 0.0
+    """0 = off. Else the lidar branch also reads, per ray, exp(-c / lidar_near_m) of the clearance
+    c = max(d - b, 0) [m] between the car's body (b: ``vehicle.body_ray_lengths`` of the paper's car, the
+    sensor at its centre) and the hit d. Divided by the 10 m range, the 0.1-1 m that decide whether a step
+    collides are 1-10 % of an input; this channel spreads them over most of (0, 1] (HOPE feeds its policy
+    the clearance, not the distance)"""
 
 
 def obs_to_tensor(obs: dict[str, np.ndarray], device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
@@ -79,7 +85,18 @@ class ObservationEncoder(nn.Module):
             )
             with torch.no_grad():
                 feats += self.bev(torch.zeros(1, 1, *c.bev_shape)).shape[1]
-        self.lidar = nn.Sequential(nn.Linear(c.lidar_rays, 128), nn.ReLU())
+        if not (np.isfinite(c.lidar_near_m) and c.lidar_near_m >= 0):
+            raise ValueError(
+                f"EncoderConfig.lidar_near_m is {c.lidar_near_m!r}; expected 0 (off) or a length > 0 [m]"
+            )
+        lidar_in = c.lidar_rays
+        if c.lidar_near_m > 0:
+            from drip_lite.vehicle import PAPER_SUV, body_ray_lengths
+
+            body = torch.as_tensor(body_ray_lengths(PAPER_SUV, c.lidar_rays), dtype=torch.float32)
+            self.register_buffer("body", body, persistent=False)  # [m], rebuilt from the config
+            lidar_in *= 2
+        self.lidar = nn.Sequential(nn.Linear(lidar_in, 128), nn.ReLU())
         self.target = nn.Sequential(nn.Linear(c.target_dim, 64), nn.ReLU())
         feats += 128 + 64
         self.fuse = nn.Sequential(nn.Linear(feats, c.latent_dim), nn.LayerNorm(c.latent_dim), nn.ELU())
@@ -88,11 +105,21 @@ class ObservationEncoder(nn.Module):
     def latent_dim(self) -> int:
         return self.config.latent_dim
 
+    def lidar_features(self, lidar: torch.Tensor) -> torch.Tensor:
+        """(N, rays) distances [m] -> the lidar branch's input: d / range, then, with ``lidar_near_m``,
+        the near-field channel exp(-max(d - body, 0) / lidar_near_m)."""
+        c = self.config
+        x = lidar / c.lidar_range
+        if c.lidar_near_m <= 0:
+            return x
+        near = torch.exp(-torch.clamp(lidar - self.body, min=0.0) / c.lidar_near_m)
+        return torch.cat([x, near], dim=-1)
+
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         c = self.config
         scale = torch.ones(c.target_dim, device=obs["target"].device)
         scale[:2] = 1.0 / c.target_scale
-        parts = [self.lidar(obs["lidar"] / c.lidar_range), self.target(obs["target"] * scale)]
+        parts = [self.lidar(self.lidar_features(obs["lidar"])), self.target(obs["target"] * scale)]
         if c.use_bev:
             parts.insert(0, self.bev(obs["bev"].unsqueeze(1)))
         return self.fuse(torch.cat(parts, dim=-1))

@@ -203,6 +203,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, collision_reward=-10.0)
     assert main(["train-sac", "--profile", "ci", "--env-steps-per-update", "16", "--out", out]) == 0
     assert seen["cfg"] == replace(default, env_steps_per_update=16)
+    assert main(["train-sac", "--profile", "ci", "--lidar-near", "0.5", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, encoder=replace(default.encoder, lidar_near_m=0.5))
     for bad in (
         ["--env-steps", "0"],
         ["--train-max-steps", "-3"],
@@ -210,6 +212,7 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--collision-reward", "2"],
         ["--collision-reward", "nan"],
         ["--env-steps-per-update", "0"],
+        ["--lidar-near", "0"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
@@ -231,3 +234,40 @@ def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_noth
     del stored["collision_reward"]
     assert same_config(stored, sac_config("ci"))
     assert not same_config(stored, sac_config("ci", collision_reward=-10.0))
+
+
+def test_lidar_near_field_channel_is_exp_of_the_body_clearance_and_off_by_default():
+    from drip_lite.vehicle import PAPER_SUV, body_ray_lengths
+
+    plain = ObservationEncoder(EncoderConfig(use_bev=False))
+    assert plain.lidar[0].in_features == 36 and "body" not in dict(plain.named_buffers())
+    rng = np.random.default_rng(3)
+    lidar = torch.as_tensor(rng.uniform(0.0, 10.0, size=(5, 36)), dtype=torch.float32)
+    torch.testing.assert_close(plain.lidar_features(lidar), lidar / 10.0)
+    enc = ObservationEncoder(EncoderConfig(use_bev=False, lidar_near_m=0.5))
+    assert enc.lidar[0].in_features == 72
+    body = body_ray_lengths(PAPER_SUV, 36)  # [m] sensor to body edge: 2.26 ahead, 0.93 to the side
+    feats = enc.lidar_features(lidar).numpy()
+    np.testing.assert_allclose(feats[:, :36], lidar.numpy() / 10.0, rtol=1e-6)
+    clearance = np.maximum(lidar.numpy() - body, 0.0)
+    np.testing.assert_allclose(feats[:, 36:], np.exp(-clearance / 0.5), rtol=1e-5)
+    # a hit on the body edge reads 1, one 1 m out along the ray exp(-2)
+    touching = torch.as_tensor(body[None], dtype=torch.float32)
+    np.testing.assert_allclose(enc.lidar_features(touching)[0, 36:].numpy(), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(enc.lidar_features(touching + 1.0)[0, 36:].numpy(), np.exp(-2.0), rtol=1e-5)
+    # the body is rebuilt from the config, so a checkpoint's state dict has the same keys either way
+    assert set(enc.state_dict()) == set(plain.state_dict())
+    for bad in (-0.5, float("nan")):
+        with pytest.raises(ValueError, match="lidar_near_m"):
+            ObservationEncoder(EncoderConfig(use_bev=False, lidar_near_m=bad))
+
+
+def test_a_prior_trained_with_the_near_field_channel_saves_and_loads_with_it(tiny, tmp_path):
+    root, _, _ = tiny
+    cfg = _cfg(root)
+    cfg = replace(cfg, total_env_steps=160, encoder=replace(cfg.encoder, lidar_near_m=0.5))
+    train(cfg, tmp_path / "near.pt", progress=False, resume=tmp_path / "near.resume")
+    policy = load_policy(str(tmp_path / "near.pt"))
+    assert policy.encoder.config.lidar_near_m == 0.5 and policy.encoder.lidar[0].in_features == 72
+    res = run_episodes(policy, generate_scenes(2, seed=4), trials=1)
+    assert len(res["success"]) == 2
