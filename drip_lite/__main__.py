@@ -94,26 +94,23 @@ _env_steps = _int_at_least(1, "a number of environment steps")
 _interaction_steps = _int_at_least(1, "a number of interaction steps")
 
 
-def _penalty(text: str) -> float:
-    """argparse type: a finite reward <= 0 (a crash must not pay)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number; expected a reward <= 0") from None
-    if not math.isfinite(value) or value > 0:
-        raise argparse.ArgumentTypeError(f"{value} is not a finite reward <= 0")
-    return value
+def _finite_float(ok, what: str):
+    """argparse type: a finite number for which ``ok(value)`` holds, ``what`` naming it in the error."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; expected {what}") from None
+        if not math.isfinite(value) or not ok(value):
+            raise argparse.ArgumentTypeError(f"{value} is not {what}")
+        return value
+
+    return parse
 
 
-def _length(text: str) -> float:
-    """argparse type: a finite length > 0 [m]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number; expected a length > 0 [m]") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{value} is not a finite length > 0 [m]")
-    return value
+_penalty = _finite_float(lambda v: v <= 0, "a finite reward <= 0")  # a crash must not pay
+_length = _finite_float(lambda v: v > 0, "a finite length > 0 [m]")
 
 
 def _scene_file(text: str) -> str:
