@@ -5,8 +5,9 @@ state dict and a config that a checkpoint carries (a mismatch is refused with bo
 Size (notebook 03, "The encoder"): the paper uses HOPE's pretrained 512-D transformer on a GPU. On a
 2-core CPU the whole SAC update must run at tens of updates per second, so f_phi is a small CNN over
 the 32 x 32 BEV (a patch conv and a 3 x 3 conv, 4.9k weights) plus MLPs over lidar and target, fused
-into a ``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN: the shipped SAC prior runs so
-(notebook 03, levers).
+into a ``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN, and ``lidar_near_m`` adds a
+near-field channel to the lidar branch: the shipped SAC prior runs with both (no BEV, 0.5 m; notebook 03,
+levers).
 
 The prior (Eq. (15) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
 a = tanh(u) (SAC's squashing). The diffusion methods need N(mu_RL, sigma_RL^2) in the normalised action

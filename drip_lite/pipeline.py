@@ -114,10 +114,12 @@ BUDGETS: dict[str, Budget] = {
         scene_counts=(7_000, 700, 700),
     ),
 }
-"""``full``: three training seeds everywhere; the budget sweep's largest budget is Table I's 60 epochs of the
-36k-pair dataset (a cap of 34,000; 60 x 565 = 33,900 steps are run). ``paper``: Table I's budgets
-(7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU
-(``--device cuda``); built and checked in tests, not run here."""
+"""``full``: three training seeds everywhere; the budget sweep's largest budget is a cap of 34,000 steps,
+Table I's 60 epochs of the 36k-pair dataset of the prior shipped before the near-field lidar channel,
+about 41 epochs of the current 53k-pair one (60 epochs would be 50,160 steps; the cap was kept so that the
+rerun on the new prior fit one session). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
+profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
+checked in tests, not run here."""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")

@@ -143,8 +143,10 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         demo_start_prob=0.3,
         total_env_steps=500_000,
         # lidar + target only: at equal wall time the BEV branch cost more than it brought (notebook 03,
-        # "Which levers mattered": 75 / 53 / 12.5 % vs 72.5 / 28 / 0 % on val after 15 minutes)
-        encoder=EncoderConfig(use_bev=False),
+        # "Which levers mattered": 75 / 53 / 12.5 % vs 72.5 / 28 / 0 % on val after 15 minutes); the
+        # near-field channel exp(-clearance / 0.5 m) lifted val from 56.6 / 55.6 to 70.1 / 67.5 % on
+        # seeds 0 / 1 at the same budget ("The last levers")
+        encoder=EncoderConfig(use_bev=False, lidar_near_m=0.5),
     )
     budgets = {
         "ci": dict(

@@ -132,3 +132,17 @@ def test_validation_subset_keeps_the_mix_of_levels_of_a_sorted_file():
     counts = {lvl: sub.count(lvl) for lvl in set(sub)}
     assert len(sub) == 40 and counts == {"hard": 12, "medium": 16, "normal": 12}  # 0, 3.56, 7.13, ... 139
     assert evenly_spaced(levels[:3], 8) == levels[:3]
+
+
+def test_shipped_ppo_is_the_full_profile_with_the_priors_encoder():
+    """The shipped PPO row is reused only while its config is the full profile's, whose encoder is the SAC
+    prior's (the comparison of the two RL rows is at the same encoder)."""
+    from pathlib import Path
+
+    from drip_lite.ppo import _config_dict
+
+    root = Path(__file__).resolve().parent.parent / "data/checkpoints"
+    ppo = load_checkpoint(root / "ppo.pt", kinds=("ppo",))
+    sac = load_checkpoint(root / "sac.pt", kinds=("sac",))
+    assert ppo["config"] == _config_dict(ppo_config("full"))
+    assert ppo["encoder_config"] == sac["encoder_config"]

@@ -271,3 +271,16 @@ def test_a_prior_trained_with_the_near_field_channel_saves_and_loads_with_it(tin
     assert policy.encoder.config.lidar_near_m == 0.5 and policy.encoder.lidar[0].in_features == 72
     res = run_episodes(policy, generate_scenes(2, seed=4), trials=1)
     assert len(res["success"]) == 2
+
+
+def test_shipped_prior_is_the_full_profile_so_the_pipeline_reuses_it():
+    """`make reproduce` retrains the prior (and so every diffusion run) when the shipped checkpoint's config
+    is not the full profile's; the shipped one reads the near-field lidar channel."""
+    from pathlib import Path
+
+    from drip_lite.sac import same_config
+
+    ck = load_checkpoint(Path(__file__).resolve().parent.parent / "data/checkpoints/sac.pt", kinds=("sac",))
+    assert same_config(ck["config"], sac_config("full"))
+    assert ck["encoder_config"]["lidar_near_m"] == 0.5
+    assert ck["env_steps"] == sac_config("full").total_env_steps
