@@ -110,7 +110,7 @@ def _finite_float(ok, what: str):
 
 
 _penalty = _finite_float(lambda v: v <= 0, "a finite reward <= 0")  # a crash must not pay
-_length = _finite_float(lambda v: v > 0, "a finite length > 0 [m]")
+_near_length = _finite_float(lambda v: v >= 0, "0 (off) or a finite length > 0 [m]")
 
 
 def _scene_file(text: str) -> str:
@@ -335,9 +335,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--lidar-near",
-        type=_length,
+        type=_near_length,
         default=None,
-        help="[m] add the encoder's near-field lidar channel exp(-clearance / this) (EncoderConfig)",
+        help="[m] the encoder's near-field lidar channel exp(-clearance / this) (EncoderConfig; the full "
+        "profile's is 0.5; 0 = off, the base configuration of notebook 03's lever rows)",
     )
     p.add_argument(
         "--collision-reward",

@@ -205,6 +205,9 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, env_steps_per_update=16)
     assert main(["train-sac", "--profile", "ci", "--lidar-near", "0.5", "--out", out]) == 0
     assert seen["cfg"] == replace(default, encoder=replace(default.encoder, lidar_near_m=0.5))
+    # 0 switches the channel off: the base configuration, now that the full profile reads it
+    assert main(["train-sac", "--profile", "ci", "--lidar-near", "0", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, encoder=replace(default.encoder, lidar_near_m=0.0))
     for bad in (
         ["--env-steps", "0"],
         ["--train-max-steps", "-3"],
@@ -212,7 +215,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--collision-reward", "2"],
         ["--collision-reward", "nan"],
         ["--env-steps-per-update", "0"],
-        ["--lidar-near", "0"],
+        ["--lidar-near", "-0.5"],
+        ["--lidar-near", "inf"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
