@@ -92,6 +92,7 @@ _positive_int = _int_at_least(1, "a number of scenes")
 _seed = _int_at_least(0, "a seed")
 _env_steps = _int_at_least(1, "a number of environment steps")
 _interaction_steps = _int_at_least(1, "a number of interaction steps")
+_trials = _int_at_least(1, "a number of episodes per scene")
 
 
 def _finite_float(ok, what: str):
@@ -163,9 +164,17 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "train_max_steps": args.train_max_steps,
         "collision_reward": args.collision_reward,
         "env_steps_per_update": args.env_steps_per_update,
+        "eval_trials": args.eval_trials,
     }
     budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
-    cfg = sac_config(args.profile, seed=args.seed, device=args.device, action_mask=args.action_mask, **budget)
+    cfg = sac_config(
+        args.profile,
+        seed=args.seed,
+        device=args.device,
+        action_mask=args.action_mask,
+        keep_best_val=args.keep_best_val,
+        **budget,
+    )
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
     payload = train(cfg, args.out)
@@ -174,6 +183,9 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
         f"{payload['wall_s'] / 60:.1f} min; validation success {val}"
     )
+    if "selected" in payload:
+        sel = payload["selected"]
+        print(f"networks of the check at {sel['env_steps']} env steps: validation success {sel['val']}")
     return 0
 
 
@@ -339,6 +351,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="[m] the encoder's near-field lidar channel exp(-clearance / this) (EncoderConfig; the full "
         "profile's is 0.5; 0 = off, the base configuration of notebook 03's lever rows)",
+    )
+    p.add_argument(
+        "--keep-best-val",
+        action="store_true",
+        help="write the networks of the best validation check instead of the last ones (SACConfig)",
+    )
+    p.add_argument(
+        "--eval-trials",
+        type=_trials,
+        default=None,
+        help="sampled episodes per validation scene in each check (default 1)",
     )
     p.add_argument(
         "--collision-reward",

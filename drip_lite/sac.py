@@ -120,7 +120,14 @@ class SACConfig:
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes"""
     eval_scenes: int = 140
-    """validation scenes per check (N evenly spaced ones of ``val_scenes``), one sampled episode each"""
+    """validation scenes per check (N evenly spaced ones of ``val_scenes``)"""
+    eval_trials: int = 1
+    """sampled episodes per validation scene in each check (more: a less noisy check)"""
+    keep_best_val: bool = False
+    """write the networks of the validation check with the highest overall success (the periodic checks
+    and the final one) instead of the last ones. SAC's validation success swings by several points from
+    one check to the next (notebook 03's curves), so the last snapshot is one draw from that swing. The
+    choice is made on ``val_scenes``, never on test; the checkpoint's ``selected`` says which check won"""
     checkpoint_every_s: float = 300.0
     """wall seconds between resumable checkpoints"""
     threads: int = 1
@@ -375,6 +382,7 @@ class SACTrainer:
         self.episode_rows: list[list[int]] = [[] for _ in range(cfg.num_envs)]  # buffer indices per env
         self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
         self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
+        self.best: dict | None = None  # keep_best_val: the best validation check and its networks
 
     # ---------------------------------------------------------------------------------- updates
     def _sample(self, n: int) -> dict[str, np.ndarray]:
@@ -517,14 +525,35 @@ class SACTrainer:
 
     # ---------------------------------------------------------------------------------- evaluation
     def validate(self, seed: int = 0) -> dict[str, float]:
-        """Success by level on the first ``eval_scenes`` validation scenes, one sampled episode each."""
+        """Success by level on the ``eval_scenes`` validation scenes, ``eval_trials`` sampled episodes
+        each."""
         from drip_lite.evaluate import run_episodes, summarize
 
         pol = SACPolicy(self.agent.encoder, self.agent.actor, mode="sample", device=self.device)
         if self.cfg.action_mask:  # judged as it acts
             pol = LidarMaskedPolicy(pol, self.cfg.mask_proposals, self.cfg.mask_margin)
-        res = run_episodes(pol, self.val, trials=1, seed=seed)
-        return summarize(res, self.val, "sac", 1, seed)["success_rate"]
+        trials = self.cfg.eval_trials
+        res = run_episodes(pol, self.val, trials=trials, seed=seed)
+        return summarize(res, self.val, "sac", trials, seed)["success_rate"]
+
+    def record_validation(self, val: dict[str, float]) -> None:
+        """Log a validation check and, with ``keep_best_val``, keep a copy of the networks if its overall
+        success beats every earlier check (ties keep the earlier, shorter-trained one)."""
+        self.log.append(
+            {"env_steps": self.env_steps, "updates": self.updates, "wall_s": round(self.wall, 1), "val": val}
+        )
+        if self.cfg.keep_best_val and (self.best is None or val["overall"] > self.best["val"]["overall"]):
+            a = self.agent
+            self.best = {
+                "env_steps": self.env_steps,
+                "updates": self.updates,
+                "wall_s": round(self.wall, 1),
+                "val": val,
+                "nets": {
+                    name: {k: v.detach().clone() for k, v in net.state_dict().items()}
+                    for name, net in (("encoder", a.encoder), ("actor", a.actor), ("critic", a.critic))
+                },
+            }
 
     # ---------------------------------------------------------------------------------- save / resume
     def policy_payload(self) -> dict:
@@ -540,6 +569,15 @@ class SACTrainer:
             "wall_s": self.wall,
         }
 
+    def selected_payload(self) -> dict:
+        """The checkpoint to ship: :meth:`policy_payload`, with ``keep_best_val`` the best check's networks
+        in place of the last ones and ``selected`` naming that check (the counters stay the run's)."""
+        payload = self.policy_payload()
+        if self.cfg.keep_best_val and self.best is not None:
+            payload.update(self.best["nets"])
+            payload["selected"] = {k: v for k, v in self.best.items() if k != "nets"}
+        return payload
+
     def save_resume(self, path: Path) -> None:
         """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs."""
         state = {
@@ -550,6 +588,7 @@ class SACTrainer:
             "counters": (self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall),
             "recent": self.recent,
             "log": self.log,
+            "best": self.best,
             "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer, self.episode_rows)),
         }
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
@@ -569,6 +608,7 @@ class SACTrainer:
         torch.set_rng_state(s["torch_rng"])
         self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
+        self.best = s.get("best")  # resume files written before keep_best_val have none
         self.rng, self.envs, self.obs, self.buffer, self.episode_rows = pickle.loads(s["pickled"])
 
 
@@ -650,9 +690,7 @@ def train(
         if tr.wall - last_eval >= cfg.eval_every_s:
             last_eval = tr.wall
             val = tr.validate()
-            tr.log.append(
-                {"env_steps": tr.env_steps, "updates": tr.updates, "wall_s": round(tr.wall, 1), "val": val}
-            )
+            tr.record_validation(val)
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {val}")
         if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
             last_ckpt = tr.wall
@@ -663,9 +701,8 @@ def train(
             bar.close()
             return tr.policy_payload()
     bar.close()
-    val = tr.validate()
-    tr.log.append({"env_steps": tr.env_steps, "updates": tr.updates, "wall_s": round(tr.wall, 1), "val": val})
-    payload = tr.policy_payload()
+    tr.record_validation(tr.validate())
+    payload = tr.selected_payload()
     save_checkpoint(out, "sac", payload)
     rpath.unlink(missing_ok=True)
     return payload

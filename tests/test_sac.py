@@ -208,7 +208,10 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     # 0 switches the channel off: the base configuration, now that the full profile reads it
     assert main(["train-sac", "--profile", "ci", "--lidar-near", "0", "--out", out]) == 0
     assert seen["cfg"] == replace(default, encoder=replace(default.encoder, lidar_near_m=0.0))
+    assert main(["train-sac", "--profile", "ci", "--keep-best-val", "--eval-trials", "3", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, keep_best_val=True, eval_trials=3)
     for bad in (
+        ["--eval-trials", "0"],
         ["--env-steps", "0"],
         ["--train-max-steps", "-3"],
         ["--env-steps", "many"],
@@ -288,3 +291,54 @@ def test_shipped_prior_is_the_full_profile_so_the_pipeline_reuses_it():
     assert same_config(ck["config"], sac_config("full"))
     assert ck["encoder_config"]["lidar_near_m"] == 0.5
     assert ck["env_steps"] == sac_config("full").total_env_steps
+
+
+def _scripted_validation(monkeypatch, seen: list):
+    """Replace SACTrainer.validate by a score that depends only on the update count (so a resumed run
+    is scored as the uninterrupted one), recording the actor's weights at every check."""
+    from drip_lite.sac import SACTrainer
+
+    def validate(self, seed=0):
+        seen.append((self.updates, {k: v.clone() for k, v in self.agent.actor.state_dict().items()}))
+        score = 0.9 if self.updates == 20 else 0.1 + 0.01 * (self.updates % 7)
+        return {"normal": score, "medium": score, "hard": score, "overall": score}
+
+    monkeypatch.setattr(SACTrainer, "validate", validate)
+
+
+def test_keep_best_val_writes_the_networks_of_the_best_validation_check(tiny, tmp_path, monkeypatch):
+    root, _, _ = tiny
+    seen: list = []
+    _scripted_validation(monkeypatch, seen)
+    cfg = _cfg(root, keep_best_val=True, eval_every_s=0.0)  # a check after every vector step
+    payload = train(cfg, tmp_path / "best.pt", progress=False, resume=tmp_path / "best.resume")
+    assert payload["selected"]["updates"] == 20 and payload["selected"]["val"]["overall"] == 0.9
+    at_20 = next(w for u, w in seen if u == 20)
+    for k, v in at_20.items():
+        torch.testing.assert_close(payload["actor"][k], v, rtol=0, atol=0)
+    stored = load_checkpoint(tmp_path / "best.pt", kinds=("sac",))
+    for k, v in at_20.items():
+        torch.testing.assert_close(stored["actor"][k], v, rtol=0, atol=0)
+    assert payload["updates"] == 640 // 8  # the counters stay the whole run's
+    last = seen[-1][1]
+    assert any(not torch.equal(payload["actor"][k], last[k]) for k in last)  # not the last networks
+    # without the option the last networks are written and nothing is "selected"
+    plain_cfg = replace(cfg, keep_best_val=False)
+    plain = train(plain_cfg, tmp_path / "last.pt", progress=False, resume=tmp_path / "last.resume")
+    assert "selected" not in plain
+    for k, v in seen[-1][1].items():
+        torch.testing.assert_close(plain["actor"][k], v, rtol=0, atol=0)
+
+
+def test_a_killed_keep_best_val_run_resumes_with_its_best_check(tiny, tmp_path, monkeypatch):
+    root, _, _ = tiny
+    _scripted_validation(monkeypatch, [])
+    cfg = _cfg(root, keep_best_val=True, eval_every_s=0.0)
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    # killed after the best check (20 updates): the resumed run must still ship that check's networks
+    train(cfg, tmp_path / "b.pt", progress=False, stop_after_updates=40, resume=tmp_path / "b.resume")
+    rest = train(cfg, tmp_path / "b.pt", progress=False, resume=tmp_path / "b.resume")
+    assert rest["selected"]["updates"] == 20 and rest["selected"]["val"] == full["selected"]["val"]
+    for part_name in ("encoder", "actor", "critic"):
+        for k, v in full[part_name].items():
+            torch.testing.assert_close(rest[part_name][k], v, rtol=0, atol=0)
