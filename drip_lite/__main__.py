@@ -165,6 +165,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "collision_reward": args.collision_reward,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
+        "eval_every_steps": args.eval_every_steps,
     }
     budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
     cfg = sac_config(
@@ -356,6 +357,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--keep-best-val",
         action="store_true",
         help="write the networks of the best validation check instead of the last ones (SACConfig)",
+    )
+    p.add_argument(
+        "--eval-every-steps",
+        type=_env_steps,
+        default=None,
+        help="env steps between validation checks (default: every eval_every_s wall seconds, 300 in full)",
     )
     p.add_argument(
         "--eval-trials",

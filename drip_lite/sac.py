@@ -119,6 +119,9 @@ class SACConfig:
     equal-wall-time ablations of notebook 03)"""
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes"""
+    eval_every_steps: int | None = None
+    """env steps between the checks; when set it replaces ``eval_every_s``, so the checks fall on the same
+    steps on any machine (with ``keep_best_val`` the written networks then do not depend on its speed)"""
     eval_scenes: int = 140
     """validation scenes per check (N evenly spaced ones of ``val_scenes``)"""
     eval_trials: int = 1
@@ -127,7 +130,9 @@ class SACConfig:
     """write the networks of the validation check with the highest overall success (the periodic checks
     and the final one) instead of the last ones. SAC's validation success swings by several points from
     one check to the next (notebook 03's curves), so the last snapshot is one draw from that swing. The
-    choice is made on ``val_scenes``, never on test; the checkpoint's ``selected`` says which check won"""
+    choice is made on ``val_scenes``, never on test; the checkpoint's ``selected`` says which check won.
+    Checks timed by ``eval_every_s`` fall on other steps on a slower machine; ``eval_every_steps`` fixes
+    them"""
     checkpoint_every_s: float = 300.0
     """wall seconds between resumable checkpoints"""
     threads: int = 1
@@ -658,6 +663,7 @@ def train(
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall
+    last_eval_step = tr.env_steps
     bar = tqdm(total=cfg.total_env_steps, initial=tr.env_steps, desc="SAC", unit="step", disable=not progress)
     while tr.demos is not None and tr.bc_steps < cfg.bc_pretrain_steps:
         loss = tr.bc_step()
@@ -687,8 +693,12 @@ def train(
                     **info,
                 }
             )
-        if tr.wall - last_eval >= cfg.eval_every_s:
-            last_eval = tr.wall
+        if cfg.eval_every_steps is not None:  # a check each time the step count crosses a multiple
+            due = tr.env_steps // cfg.eval_every_steps > last_eval_step // cfg.eval_every_steps
+        else:
+            due = tr.wall - last_eval >= cfg.eval_every_s
+        if due:
+            last_eval, last_eval_step = tr.wall, tr.env_steps
             val = tr.validate()
             tr.record_validation(val)
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {val}")

@@ -210,8 +210,11 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, encoder=replace(default.encoder, lidar_near_m=0.0))
     assert main(["train-sac", "--profile", "ci", "--keep-best-val", "--eval-trials", "3", "--out", out]) == 0
     assert seen["cfg"] == replace(default, keep_best_val=True, eval_trials=3)
+    assert main(["train-sac", "--profile", "ci", "--eval-every-steps", "64000", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, eval_every_steps=64000)
     for bad in (
         ["--eval-trials", "0"],
+        ["--eval-every-steps", "0"],
         ["--env-steps", "0"],
         ["--train-max-steps", "-3"],
         ["--env-steps", "many"],
@@ -342,3 +345,20 @@ def test_a_killed_keep_best_val_run_resumes_with_its_best_check(tiny, tmp_path, 
     for part_name in ("encoder", "actor", "critic"):
         for k, v in full[part_name].items():
             torch.testing.assert_close(rest[part_name][k], v, rtol=0, atol=0)
+
+
+def test_eval_every_steps_checks_at_the_same_env_steps_whatever_the_wall_clock(tiny, tmp_path, monkeypatch):
+    root, _, _ = tiny
+    _scripted_validation(monkeypatch, [])
+    # eval_every_s=0 would check after every vector step; eval_every_steps must override it
+    cfg = _cfg(root, keep_best_val=True, eval_every_s=0.0, eval_every_steps=200)
+    payload = train(cfg, tmp_path / "s.pt", progress=False, resume=tmp_path / "s.resume")
+    checks = [row["env_steps"] for row in payload["log"] if "val" in row]
+    # 8 envs: the step count crosses 200, 400, 600 at 200, 400, 600; then the final check at 640
+    assert checks == [200, 400, 600, 640]
+    # a run killed between two checks and resumed checks at the same steps
+    train(cfg, tmp_path / "k.pt", progress=False, stop_after_updates=30, resume=tmp_path / "k.resume")
+    rest = train(cfg, tmp_path / "k.pt", progress=False, resume=tmp_path / "k.resume")
+    assert [row["env_steps"] for row in rest["log"] if "val" in row] == checks
+    same = ("env_steps", "updates", "val")  # wall_s is the clock's
+    assert {k: rest["selected"][k] for k in same} == {k: payload["selected"][k] for k in same}
