@@ -130,6 +130,9 @@ def _ours(args, budget_s, val, table) -> None:
         total_env_steps=10**9,
         seed=args.seed,
         eval_every_s=300.0,  # the same validation curve as the other runs
+        eval_every_steps=None,
+        eval_trials=1,
+        keep_best_val=False,  # the last networks, as stable-baselines3's run is read
     )
     t0 = time.perf_counter()
     payload = train(cfg, "build/ablations/sac_plain.pt", progress=False)
