@@ -1,18 +1,24 @@
 """Table II's imitation rows rebuilt on a second SAC prior: does the ordering against the prior hold?
 
     PYTHONPATH=. OMP_NUM_THREADS=1 .venv/bin/python benchmarks/second_prior.py \
-        [--prior data/checkpoints/levers/sac_seed1_near.pt] [--root build/prior_seed1_near] \
-        [--out data/results/prior_seed1_near]
+        [--prior data/checkpoints/levers/sac_seed0_near.pt] [--root build/prior_seed0_near] \
+        [--out data/results/prior_seed0_near]
 
-The shipped tables refine one prior (``data/checkpoints/sac.pt``, seed 0 of the near-field configuration).
-This script runs the pipeline's own stages (:mod:`drip_lite.pipeline`: rollouts by ``load_or_collect``,
-``stage_evaluate`` with the headline plan's runs) under another root whose ``checkpoints/sac.pt`` is
-``--prior``, for ``--methods`` (default: DP, prior init only and DRIP (IL), under a minute each, and DRIP
-(RL), ~3 min; DQL's ~9 min runs are left out), three training seeds each, every test scene x 10 trials.
-The result documents (each carrying its spec, with the content hashes of that prior and its rollouts) are
-copied to ``--out``; notebook 07 compares them with the prior's own test row
-(``data/results/sac_levers/seed1_near_test.json``, notebook 03). On one core: rollouts 1 min, an IL run
-with its evaluation ~45 s, a DRIP (RL) run ~3 min."""
+The shipped tables refine one prior (``data/checkpoints/sac.pt``: seed 1 of the near-field configuration,
+the networks of its best validation check). This script runs the pipeline's own stages
+(:mod:`drip_lite.pipeline`: rollouts by ``load_or_collect``, ``stage_evaluate`` with the headline plan's runs)
+under another root whose ``checkpoints/sac.pt`` is ``--prior``, for ``--methods`` (default: DP, prior init
+only and DRIP (IL), under a minute each, and DRIP (RL), ~3 min; DQL's ~9 min runs are left out), three
+training seeds each, every test scene x 10 trials. The result documents (each carrying its spec, with the
+content hashes of that prior and its rollouts) are copied to ``--out``; notebook 07 compares them with the
+prior's own test row (``data/results/sac_levers/seed{0,1}_near_test.json``, notebook 03).
+
+Two second priors are shipped: ``prior_seed1_near`` (``--prior .../sac_seed1_near.pt --root
+build/prior_seed1_near --out data/results/prior_seed1_near``: seed 1's last networks) from this script, and
+``prior_seed0_near``, near-field seed 0's last networks, which were the shipped prior until the swap: its
+documents are the pipeline's own headline results of that time (commit 9713495, ``git show
+9713495:data/results/drip_il.json``), made under the main root; their spec names that prior's and its
+rollouts' hashes. On one core: rollouts 1 min, an IL run with its evaluation ~45 s, a DRIP (RL) run ~3 min."""
 
 from __future__ import annotations
 
@@ -34,9 +40,9 @@ METHODS = ("dp", "prior_init_only", "drip_il", "drip_rl")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--prior", default=str(ROOT / "data/checkpoints/levers/sac_seed1_near.pt"))
-    ap.add_argument("--root", default=str(ROOT / "build/prior_seed1_near"))
-    ap.add_argument("--out", default=str(ROOT / "data/results/prior_seed1_near"))
+    ap.add_argument("--prior", default=str(ROOT / "data/checkpoints/levers/sac_seed0_near.pt"))
+    ap.add_argument("--root", default=str(ROOT / "build/prior_seed0_near"))
+    ap.add_argument("--out", default=str(ROOT / "data/results/prior_seed0_near"))
     ap.add_argument("--methods", nargs="+", default=list(METHODS), help="headline methods to rerun")
     args = ap.parse_args()
     torch.set_num_threads(1)

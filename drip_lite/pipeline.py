@@ -116,8 +116,8 @@ BUDGETS: dict[str, Budget] = {
 }
 """``full``: three training seeds everywhere; the budget sweep's largest budget is a cap of 34,000 steps,
 Table I's 60 epochs of the 36k-pair dataset of the prior shipped before the near-field lidar channel,
-about 41 epochs of the current 53k-pair one (60 epochs would be 50,160 steps; the cap was kept so that the
-rerun on the new prior fit one session). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
+about 38 epochs of the current 56.5k-pair one (60 epochs would be 53,040 steps; the cap was kept so that the
+reruns on newer priors fit one session). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
 profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
 checked in tests, not run here."""
 
