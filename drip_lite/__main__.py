@@ -159,7 +159,10 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
 
     from drip_lite.sac import sac_config, train
 
-    given = {
+    given = {  # a flag left out keeps the profile's value (full: seed 1 and keep_best_val, the shipped prior)
+        "seed": args.seed,
+        "action_mask": args.action_mask,
+        "keep_best_val": args.keep_best_val,
         "total_env_steps": args.env_steps,
         "train_max_steps": args.train_max_steps,
         "collision_reward": args.collision_reward,
@@ -167,15 +170,8 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "eval_trials": args.eval_trials,
         "eval_every_steps": args.eval_every_steps,
     }
-    budget = {field: value for field, value in given.items() if value is not None}  # else the profile's
-    cfg = sac_config(
-        args.profile,
-        seed=args.seed,
-        device=args.device,
-        action_mask=args.action_mask,
-        keep_best_val=args.keep_best_val,
-        **budget,
-    )
+    chosen = {field: value for field, value in given.items() if value is not None}  # else the profile's
+    cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
     payload = train(cfg, args.out)
@@ -323,10 +319,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train-sac", help="SAC pretraining of the RL prior (notebook 03)")
     p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's; full: 1)")
     p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
     p.add_argument(
-        "--action-mask", action="store_true", help="act through the lidar action mask while training (HOPE)"
+        "--action-mask",
+        action="store_true",
+        default=None,
+        help="act through the lidar action mask while training (HOPE)",
     )
     p.add_argument(
         "--env-steps",
@@ -355,8 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--keep-best-val",
-        action="store_true",
-        help="write the networks of the best validation check instead of the last ones (SACConfig)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write the networks of the best validation check instead of the last ones (SACConfig; default: "
+        "the profile's, on in full; --no-keep-best-val writes the last networks)",
     )
     p.add_argument(
         "--eval-every-steps",

@@ -212,6 +212,14 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, keep_best_val=True, eval_trials=3)
     assert main(["train-sac", "--profile", "ci", "--eval-every-steps", "64000", "--out", out]) == 0
     assert seen["cfg"] == replace(default, eval_every_steps=64000)
+    # a flag left out keeps the profile's value: the command trains the shipped prior's configuration
+    assert main(["train-sac", "--profile", "full", "--out", out]) == 0
+    assert seen["cfg"] == sac_config("full")
+    assert (seen["cfg"].seed, seen["cfg"].keep_best_val) == (1, True)
+    assert main(["train-sac", "--profile", "full", "--seed", "0", "--no-keep-best-val", "--out", out]) == 0
+    assert seen["cfg"] == replace(sac_config("full"), seed=0, keep_best_val=False)
+    assert main(["train-sac", "--profile", "ci", "--action-mask", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, action_mask=True)
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
