@@ -189,7 +189,8 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
 def _cmd_train_ppo(args: argparse.Namespace) -> int:
     from drip_lite.ppo import ppo_config, train
 
-    cfg = ppo_config(args.profile, seed=args.seed, device=args.device)
+    chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
+    cfg = ppo_config(args.profile, device=args.device, **chosen)
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -382,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
     p.add_argument("--profile", choices=PROFILES, default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")
     p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
     p.set_defaults(func=_cmd_train_ppo)
 

@@ -146,3 +146,23 @@ def test_shipped_ppo_is_the_full_profile_with_the_priors_encoder():
     sac = load_checkpoint(root / "sac.pt", kinds=("sac",))
     assert ppo["config"] == _config_dict(ppo_config("full"))
     assert ppo["encoder_config"] == sac["encoder_config"]
+
+
+def test_train_ppo_cli_keeps_the_profiles_seed_unless_one_is_given(monkeypatch, tmp_path):
+    from dataclasses import replace
+
+    from drip_lite import ppo as ppo_module
+    from drip_lite.__main__ import main
+
+    seen = {}
+
+    def fake_train(cfg, out):
+        seen["cfg"] = cfg
+        return {"env_steps": 0, "updates": 0, "gradient_steps": 0, "wall_s": 0.0, "log": []}
+
+    monkeypatch.setattr(ppo_module, "train", fake_train)
+    out = str(tmp_path / "p.pt")
+    assert main(["train-ppo", "--profile", "full", "--out", out]) == 0
+    assert seen["cfg"] == ppo_config("full")
+    assert main(["train-ppo", "--profile", "full", "--seed", "3", "--out", out]) == 0
+    assert seen["cfg"] == replace(ppo_config("full"), seed=3)
