@@ -166,6 +166,8 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "total_env_steps": args.env_steps,
         "train_max_steps": args.train_max_steps,
         "collision_reward": args.collision_reward,
+        "timeout_reward": args.timeout_reward,
+        "target_entropy": args.target_entropy,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
         "eval_every_steps": args.eval_every_steps,
@@ -232,16 +234,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_collect(args: argparse.Namespace) -> int:
-    from drip_lite.evaluate import load_policy, repo_relative
+    from drip_lite.checkpoints import load_checkpoint
+    from drip_lite.evaluate import repo_relative
     from drip_lite.rollouts import collect_rollouts
+    from drip_lite.sac import SACPolicy
     from drip_lite.scenes import load_scenes
 
-    policy = load_policy(args.policy, mode="prior")
-    if not hasattr(policy, "prior"):
-        print(
-            f"drip-lite collect: --policy {args.policy!r} has no Gaussian prior; expected a SAC checkpoint",
-            file=sys.stderr,
-        )
+    try:  # the prior N(mu_RL, sigma_RL^2) is SAC's (Sec. IV-A): a file of another kind is refused by name
+        ck = load_checkpoint(args.policy, kinds=("sac",))
+        policy = SACPolicy.from_checkpoint(ck, mode="prior")
+    except (FileNotFoundError, ValueError) as e:
+        print(f"drip-lite collect: --policy: {e}", file=sys.stderr)
         return 2
     summary = collect_rollouts(
         policy,
@@ -378,6 +381,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="terminal reward of a training crash or exit from the map (default -5; HOPE: minus success)",
     )
+    p.add_argument(
+        "--timeout-reward",
+        type=_penalty,
+        default=None,
+        help="terminal reward of a training episode that runs out of steps (default 0)",
+    )
+    p.add_argument(
+        "--target-entropy",
+        type=_finite_float(lambda v: True, "a finite number"),
+        default=None,
+        help="SAC's entropy target H_target of the temperature loss [nats] (default -2 = -|A|)",
+    )
     p.set_defaults(func=_cmd_train_sac)
 
     p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
@@ -395,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the paper-like budget, hybrid_astar_generous = at the generous one)",
     )
     p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
-    p.add_argument("--trials", type=_positive_int, default=10, help="episodes per scene (paper: 10)")
+    p.add_argument("--trials", type=_trials, default=10, help="episodes per scene (paper: 10)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--json", default=None, help="write the result document here")
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K for the diffusion methods")

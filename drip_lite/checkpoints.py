@@ -52,6 +52,14 @@ def load_checkpoint(path: str | os.PathLike, kinds: tuple[str, ...] | None = Non
     return ck
 
 
+def require_entries(ck: dict, names: tuple[str, ...], what: str) -> None:
+    """Refuse a checkpoint dict that lacks any of ``names`` (a truncated save, a hand-edited file), naming
+    the missing entries and ``what`` the file was read as, instead of a bare KeyError further down."""
+    missing = [n for n in names if n not in ck]
+    if missing:
+        raise ValueError(f"{what} checkpoint lacks {', '.join(map(repr, missing))}; expected {list(names)}")
+
+
 def load_state_checked(module: torch.nn.Module, state: dict, what: str) -> None:
     """``module.load_state_dict(state)`` with a message naming the mismatched tensors and both shapes."""
     own = module.state_dict()

@@ -80,7 +80,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from drip_lite import schedules as S
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, save_checkpoint
+from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
 from drip_lite.config import DiffusionScheduleConfig
 from drip_lite.evaluate import BasePolicy
 from drip_lite.nets import (
@@ -1120,6 +1120,7 @@ def model_from_checkpoint(
         method_spec(method)
         if method != kind:
             raise ValueError(f"checkpoint holds a {kind!r} model; expected {method!r}")
+    require_entries(ck, ("encoder_config", "config", "k_star", "encoder", "head"), repr(kind))
     enc_cfg = encoder_config_from_dict(dict(ck["encoder_config"]))
     if encoder_config is not None and encoder_config != enc_cfg:
         raise ValueError(f"checkpoint's {kind!r} encoder has shape {enc_cfg}; expected {encoder_config}")

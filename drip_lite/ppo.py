@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, save_checkpoint
+from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -461,6 +461,7 @@ class PPOPolicy(SACPolicy):
     def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> PPOPolicy:
         if ck.get("kind") != "ppo":
             raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected 'ppo'")
+        require_entries(ck, ("encoder_config", "encoder", "actor"), "PPO")
         enc = ObservationEncoder(encoder_config_from_dict(ck["encoder_config"]))
         load_state_checked(enc, ck["encoder"], "PPO actor encoder")
         actor = GaussianActorHead(enc.latent_dim)

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, save_checkpoint
+from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
 from drip_lite.evaluate import BasePolicy
 from drip_lite.nets import (
     EncoderConfig,
@@ -68,6 +68,10 @@ class SACConfig:
     """terminal reward of a training episode that collides or leaves the map (``RewardConfig.collision``
     and ``out_of_bounds``; success pays +10). HOPE pays -5 for a crash and +5 for parking, a ratio of 1:1
     where ours is 1:2. Training only: evaluation counts successes"""
+    timeout_reward: float = 0.0
+    """terminal reward of a training episode that runs out of interaction steps (``RewardConfig.timeout``).
+    The issue's hypothesis: with a timeout at 0 and a crash at -5, hovering is a safe local optimum; a
+    negative value makes it cost. Training only"""
     tau: float = 0.005
     """Polyak factor of the target encoder + critics"""
     batch_size: int = 256
@@ -330,13 +334,15 @@ def _concat(a: dict, b: dict | None) -> dict:
 
 
 def training_env_config(cfg: SACConfig):
-    """The :class:`~drip_lite.env.EnvConfig` SAC trains in: the env's defaults with ``cfg``'s terminal reward
-    for a collision or an exit from the map (demonstrations are replayed with the same rewards)."""
+    """The :class:`~drip_lite.env.EnvConfig` SAC trains in: the env's defaults with ``cfg``'s terminal rewards
+    for a collision or an exit from the map and for a timeout (demonstrations are replayed with the same
+    rewards)."""
     from drip_lite.env import EnvConfig
 
     env = EnvConfig()
     crash = float(cfg.collision_reward)
-    return replace(env, reward=replace(env.reward, collision=crash, out_of_bounds=crash))
+    reward = replace(env.reward, collision=crash, out_of_bounds=crash, timeout=float(cfg.timeout_reward))
+    return replace(env, reward=reward)
 
 
 class SACTrainer:
@@ -741,6 +747,7 @@ class SACPolicy(BasePolicy):
     def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> SACPolicy:
         if ck.get("kind") != "sac":
             raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected 'sac'")
+        require_entries(ck, ("encoder_config", "encoder", "actor"), "SAC")
         enc = ObservationEncoder(encoder_config_from_dict(ck["encoder_config"]))
         load_state_checked(enc, ck["encoder"], "SAC encoder")
         actor = GaussianActorHead(enc.latent_dim)

@@ -104,6 +104,37 @@ def test_checkpoint_of_another_kind_or_shape_is_refused(tmp_path):
     torch.save({"weights": 1}, tmp_path / "foreign.pt")
     with pytest.raises(ValueError, match="not a drip_lite checkpoint"):
         load_policy(str(tmp_path / "foreign.pt"))
+    # a SAC checkpoint without its actor (a truncated or hand-edited save): the missing entry is named
+    save_checkpoint(tmp_path / "no_actor.pt", "sac", {k: v for k, v in good.items() if k != "actor"})
+    with pytest.raises(ValueError, match="SAC checkpoint lacks 'actor'"):
+        load_policy(str(tmp_path / "no_actor.pt"))
+    (tmp_path / "cut.pt").write_bytes((tmp_path / "dp.pt").read_bytes()[:200])  # a save cut short
+    with pytest.raises(ValueError, match="could not be read as a torch file"):
+        load_policy(str(tmp_path / "cut.pt"))
+
+
+def test_collect_refuses_a_checkpoint_that_is_not_a_sac_prior_by_name(tmp_path, capsys):
+    from drip_lite.__main__ import main
+
+    enc = ObservationEncoder(EncoderConfig(latent_dim=64))
+    from drip_lite.nets import encoder_config_dict
+
+    entries = {
+        "encoder_config": encoder_config_dict(EncoderConfig(latent_dim=64)),
+        "encoder": enc.state_dict(),
+    }
+    save_checkpoint(tmp_path / "dp.pt", "dp", entries)
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    save_checkpoint(tmp_path / "sac.pt", "sac", entries)  # no actor
+    for name, message in (
+        ("dp.pt", "holds a 'dp' model; expected one of ['sac']"),
+        ("foreign.pt", "not a drip_lite checkpoint"),
+        ("sac.pt", "SAC checkpoint lacks 'actor'"),
+    ):
+        argv = ["collect", "--policy", str(tmp_path / name), "--out", str(tmp_path / "r.npz")]
+        assert main(argv) == 2, name
+        assert message in capsys.readouterr().err, name
+    assert not (tmp_path / "r.npz").exists()
 
 
 def test_squashed_moments_match_monte_carlo_of_the_tanh_gaussian():
@@ -220,6 +251,10 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(sac_config("full"), seed=0, keep_best_val=False)
     assert main(["train-sac", "--profile", "ci", "--action-mask", "--out", out]) == 0
     assert seen["cfg"] == replace(default, action_mask=True)
+    assert main(["train-sac", "--profile", "ci", "--timeout-reward", "-5", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, timeout_reward=-5.0)
+    assert main(["train-sac", "--profile", "ci", "--target-entropy", "-1", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, target_entropy=-1.0)
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
@@ -231,9 +266,25 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--env-steps-per-update", "0"],
         ["--lidar-near", "-0.5"],
         ["--lidar-near", "inf"],
+        ["--timeout-reward", "1"],
+        ["--target-entropy", "nan"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
+
+
+def test_timeout_reward_sets_the_training_envs_timeout_reward_and_nothing_else():
+    from drip_lite.env import EnvConfig
+    from drip_lite.sac import _config_dict, same_config, training_env_config
+
+    env = training_env_config(sac_config("ci", timeout_reward=-5.0))
+    assert env.reward.timeout == -5.0
+    assert replace(env.reward, timeout=0.0) == EnvConfig().reward
+    # a checkpoint written before the field existed reads as trained with a timeout at 0
+    stored = _config_dict(sac_config("ci"))
+    del stored["timeout_reward"]
+    assert same_config(stored, sac_config("ci"))
+    assert not same_config(stored, sac_config("ci", timeout_reward=-5.0))
 
 
 def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_nothing_else():
