@@ -4,10 +4,19 @@ Both run plain SAC (no demonstrations, no BC, no demo starts) on the training sc
 gradient step per 8 environment steps, batch 256, gamma 0.98, for the same wall time; both are then
 evaluated by the same harness on the validation scenes (2 sampled episodes per scene, from the true
 start). SB3 sees the same Dict observation through its default ``MultiInputPolicy`` (the 32 x 32 BEV is
-not a 3-D image space, so SB3 flattens it into an MLP); ours uses its CNN encoder.
+not a 3-D image space, so SB3 flattens it into an MLP). Ours uses, by ``--encoder``:
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_vs_sb3.py --minutes 10 \
-        --out data/results/sac_vs_sb3.json
+* ``bev`` (default): ``EncoderConfig()``, the BEV CNN + lidar + target encoder that the full profile had when
+  ``data/results/sac_vs_sb3.json`` was measured (15 minutes each, 21bfcb9);
+* ``shipped``: the shipped prior's encoder, ``sac_config("full").encoder`` (no BEV, the near-field lidar
+  channel); its table is ``data/results/sac_vs_sb3_shipped_encoder.json``.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_vs_sb3.py --minutes 15 --which ours --encoder shipped \
+        --out data/results/sac_vs_sb3_shipped_encoder.json &
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac_vs_sb3.py --minutes 15 --which sb3 \
+        --out data/results/sac_vs_sb3_shipped_encoder.json
+
+(the two sides side by side, one core each; each merges its row into the file when it ends)
 
 stable-baselines3 is a benchmark-only extra (``pip install -e .[benchmark]``), not a runtime dependency.
 """
@@ -26,6 +35,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from drip_lite.evaluate import BasePolicy, run_episodes, summarize, write_json  # noqa: E402
+from drip_lite.nets import EncoderConfig  # noqa: E402
 from drip_lite.sac import SACPolicy, sac_config, train  # noqa: E402
 from drip_lite.scenes import load_scenes  # noqa: E402
 
@@ -101,27 +111,36 @@ def main() -> None:
         default="both",
         help="run one side only (two processes on two cores), the table merges the JSON",
     )
+    ap.add_argument(
+        "--encoder",
+        choices=("bev", "shipped"),
+        default="bev",
+        help="our encoder: bev = EncoderConfig() (the measured table), shipped = sac_config('full').encoder",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     val = load_scenes("data/scenes/val.json")
     budget_s = args.minutes * 60
     table = {}
-    if args.out and os.path.exists(args.out):
-        table = json.loads(open(args.out).read())
 
     # ours, plain
     if args.which in ("ours", "both"):
         _ours(args, budget_s, val, table)
     if args.which in ("sb3", "both"):
         _sb3(args, budget_s, val, table)
-    if args.out:
+    if args.out:  # merged with what is there when this side ends (the other side may have written since)
+        table = {**(json.loads(open(args.out).read()) if os.path.exists(args.out) else {}), **table}
         write_json(table, args.out)
     _print(table, args.minutes)
+
+
+OURS_ENCODERS = {"bev": EncoderConfig(), "shipped": sac_config("full").encoder}
 
 
 def _ours(args, budget_s, val, table) -> None:
     cfg = replace(
         sac_config("full"),
+        encoder=OURS_ENCODERS[args.encoder],
         demo_file=None,
         bc_pretrain_steps=0,
         bc_weight=0.0,
@@ -135,13 +154,19 @@ def _ours(args, budget_s, val, table) -> None:
         keep_best_val=False,  # the last networks, as stable-baselines3's run is read
     )
     t0 = time.perf_counter()
-    payload = train(cfg, "build/ablations/sac_plain.pt", progress=False)
+    out = (
+        "build/ablations/sac_plain.pt"
+        if args.encoder == "bev"
+        else "build/ablations/sac_plain_shipped_enc.pt"
+    )
+    payload = train(cfg, out, progress=False)
     ours_wall = time.perf_counter() - t0
     from drip_lite.checkpoints import load_checkpoint
 
-    ours = SACPolicy.from_checkpoint(load_checkpoint("build/ablations/sac_plain.pt"))
+    ours = SACPolicy.from_checkpoint(load_checkpoint(out))
     res = run_episodes(ours, val, trials=2, seed=1)
     table["drip_lite SAC"] = dict(
+        encoder=args.encoder,
         env_steps=payload["env_steps"],
         updates=payload["updates"],
         wall_s=ours_wall,
