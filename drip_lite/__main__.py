@@ -30,7 +30,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     from drip_lite.pipeline import run_pipeline
 
-    i, n = (int(x) for x in args.shard.split("/"))
+    if args.shard is None:  # the shared queue: start one per core, each takes the next unclaimed run
+        run_pipeline(args.profile, device=args.device, worker=True)
+        return 0
+    try:
+        i, n = (int(x) for x in args.shard.split("/"))
+    except ValueError:
+        print(f"drip-lite pipeline-worker: --shard {args.shard!r}; expected i/n, e.g. 0/2", file=sys.stderr)
+        return 2
     run_pipeline(args.profile, device=args.device, shard=(i, n))
     return 0
 
@@ -282,11 +289,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "pipeline-worker",
-        help="run one share of the pipeline's training runs (to use several cores: start one per core with "
-        "--shard 0/2 and 1/2, then `reproduce` reuses their results)",
+        help="train and evaluate the pipeline's runs alongside other workers (to use several cores: start "
+        "one per core; each takes the next run no other worker holds, most expensive first; then `reproduce` "
+        "reuses their results)",
     )
     p.add_argument("--profile", choices=PROFILES, default="full")
-    p.add_argument("--shard", required=True, help="i/n: this worker's share")
+    p.add_argument(
+        "--shard",
+        default=None,
+        help="i/n: a fixed share of the runs instead of the shared queue (the same split however many are "
+        "already done)",
+    )
     p.add_argument("--device", default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)
 

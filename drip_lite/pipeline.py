@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -469,6 +470,40 @@ def _run_cost(run: TrainRun, profile: str) -> float:
     return per_step * (run.max_steps or 5650)
 
 
+@contextmanager
+def claimed(paths: Paths, name: str, wait: bool = True) -> Iterator[bool]:
+    """An exclusive claim on ``name`` among the processes that share ``paths``: ``fcntl.flock`` on a lock
+    file under ``build/claims/``. Yields True when held; with ``wait=False`` it yields False at once while
+    another process holds it. The OS drops a process's locks when it ends, so a killed worker leaves no
+    stale claim."""
+    import hashlib
+
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no claims (run one worker, or split with --shard)
+        yield True
+        return
+    folder = ROOT / "build" / "claims" / hashlib.sha1(str(paths.root.resolve()).encode()).hexdigest()[:8]
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f"{name}.lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def queue_order(plan: Sequence[EvalRun], profile: str) -> list[TrainRun]:
+    """The training runs of ``plan`` in the order workers take them: most expensive first (:func:`_run_cost`),
+    so the last run left is a short one."""
+    runs = {ev.train for ev in plan if ev.train is not None}
+    return sorted(runs, key=lambda r: (-_run_cost(r, profile), r.name))
+
+
 def shard_plan(plan: Sequence[EvalRun], profile: str, shard: tuple[int, int]) -> list[EvalRun]:
     """The part of ``plan`` that process ``shard[0]`` of ``shard[1]`` runs: whole training runs (every
     evaluation of a checkpoint in one shard, so no two processes train the same run), balanced greedily by
@@ -476,11 +511,8 @@ def shard_plan(plan: Sequence[EvalRun], profile: str, shard: tuple[int, int]) ->
     i, n = shard
     if not 0 <= i < n:
         raise ValueError(f"shard is {shard!r}; expected (i, n) with 0 <= i < n")
-    runs = sorted(
-        {ev.train for ev in plan if ev.train is not None}, key=lambda r: (-_run_cost(r, profile), r.name)
-    )
     load, owner = [0.0] * n, {}
-    for r in runs:
+    for r in queue_order(plan, profile):
         j = int(np.argmin(load))
         owner[r], load[j] = j, load[j] + _run_cost(r, profile)
     return [ev for ev in plan if ev.train is not None and owner[ev.train] == i]
@@ -493,12 +525,17 @@ def run_pipeline(
     groups: Sequence[str] | None = None,
     shard: tuple[int, int] | None = None,
     paths: Paths | None = None,
+    worker: bool = False,
 ) -> dict[str, float]:
     """Every stage of ``profile`` (module docstring); returns and writes the stage timings [s].
 
-    ``groups``: only these plan groups (headline, ablation, k_sweep, dp_best, budget); ``shard`` = (i, n):
-    only this worker's share of the training runs, no report (:func:`shard_plan`); ``paths``: another root
-    than the profile's (tests)."""
+    ``groups``: only these plan groups (headline, ablation, k_sweep, dp_best, budget); ``worker``: one of
+    several processes sharing the training runs through claims (:func:`claimed`): each takes the next run no
+    other live process holds, most expensive first (:func:`queue_order`), and writes no report; ``shard`` =
+    (i, n): instead a fixed share of the runs (:func:`shard_plan`); ``paths``: another root than the
+    profile's (tests). The prior and its rollouts are made under one claim, so processes started together
+    wait for one SAC training instead of each running its own; the unsplit run waits for a run a worker
+    holds and then reuses its result."""
     import torch
 
     from drip_lite import report
@@ -511,17 +548,32 @@ def run_pipeline(
     t0 = time.perf_counter()
     scene_files = stage_scenes(profile, paths)
     timer.add("scenes", time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    stage_sac(profile, paths, scene_files)
-    timer.add("sac", time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    data = stage_rollouts(profile, paths, scene_files["train"])
-    data_fp = data_fingerprint(paths)
-    timer.add("rollouts", time.perf_counter() - t0)
+    with claimed(paths, "prior"):  # one SAC training and one collection, whoever comes first
+        t0 = time.perf_counter()
+        stage_sac(profile, paths, scene_files)
+        timer.add("sac", time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        data = stage_rollouts(profile, paths, scene_files["train"])
+        data_fp = data_fingerprint(paths)
+        timer.add("rollouts", time.perf_counter() - t0)
     plan = [ev for ev in experiment_plan(profile) if groups is None or ev.group in groups]
-    if shard is not None:  # a worker of a split run: its runs only; the report is the unsplit run's job
+
+    def evaluate_run(evs: Sequence[EvalRun]) -> dict[str, dict]:
+        return {
+            ev.name: stage_evaluate(ev, profile, paths, data, data_fp, scene_files, device, timer, False)
+            for ev in evs
+        }
+
+    if shard is not None:  # a worker of a fixed split: its runs only; the report is the unsplit run's job
         for ev in shard_plan(plan, profile, shard):
-            stage_evaluate(ev, profile, paths, data, data_fp, scene_files, device, timer, False)
+            with claimed(paths, ev.train.name):
+                evaluate_run([ev])
+        return timer.stages
+    if worker:  # a worker of a shared queue: every run no other process holds, until none is left
+        for run in queue_order(plan, profile):
+            with claimed(paths, run.name, wait=False) as held:
+                if held:
+                    evaluate_run([ev for ev in plan if ev.train == run])
         return timer.stages
     t0 = time.perf_counter()
     refs = reference_results(profile, paths, scene_files)
@@ -530,7 +582,11 @@ def run_pipeline(
 
     docs = {}
     for ev in tqdm(plan, desc=f"pipeline ({profile})", unit="run", disable=not progress):
-        docs[ev.name] = stage_evaluate(ev, profile, paths, data, data_fp, scene_files, device, timer, False)
+        if ev.train is None:
+            docs.update(evaluate_run([ev]))
+            continue
+        with claimed(paths, ev.train.name):  # a worker training it: wait, then reuse its result
+            docs.update(evaluate_run([ev]))
     t0 = time.perf_counter()
     report.write_report(paths.results, docs, refs, BUDGETS[profile])
     timer.add("tables and figures", time.perf_counter() - t0)

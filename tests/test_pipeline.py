@@ -48,6 +48,62 @@ def test_shards_split_the_plan_into_whole_training_runs():
         P.shard_plan(plan, "full", (2, 2))
 
 
+def test_a_claim_is_exclusive_and_a_killed_holder_leaves_none(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    paths = P.Paths(tmp_path)
+    with P.claimed(paths, "run_a") as first:
+        with P.claimed(paths, "run_a", wait=False) as second, P.claimed(paths, "run_b", wait=False) as other:
+            assert (first, second, other) == (True, False, True)
+    with P.claimed(paths, "run_a", wait=False) as again:
+        assert again, "released when its holder is done"
+    # a process that dies holding a claim: the OS drops the lock with it
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; from drip_lite import pipeline as P\n"
+            "with P.claimed(P.Paths(Path(sys.argv[1])), 'run_a'):\n"
+            "    print('held', flush=True); time.sleep(60)",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert holder.stdout.readline().strip() == "held"
+    with P.claimed(paths, "run_a", wait=False) as while_alive:
+        assert not while_alive
+    holder.kill()
+    holder.wait()
+    time.sleep(0.1)
+    with P.claimed(paths, "run_a", wait=False) as after_kill:
+        assert after_kill
+
+
+def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_first(tmp_path, monkeypatch):
+    paths = P.Paths(tmp_path)
+    monkeypatch.setattr(P, "stage_scenes", lambda profile, paths: {"train": None})
+    monkeypatch.setattr(P, "stage_sac", lambda *a: None)
+    monkeypatch.setattr(P, "stage_rollouts", lambda *a: None)
+    monkeypatch.setattr(P, "data_fingerprint", lambda paths: {})
+    done = []
+    monkeypatch.setattr(P, "stage_evaluate", lambda ev, *a: done.append(ev) or {})
+    plan = P.experiment_plan("full")
+    order = P.queue_order(plan, "full")
+    busy = order[0]  # another worker is training the most expensive run
+    with P.claimed(paths, busy.name):
+        P.run_pipeline("full", progress=False, paths=paths, worker=True)
+    assert busy not in {ev.train for ev in done}
+    assert sorted(ev.name for ev in done) == sorted(ev.name for ev in plan if ev.train not in (None, busy))
+    # whole runs, in the queue's order: every evaluation of a checkpoint right after one another
+    runs_in_order = list(dict.fromkeys(ev.train for ev in done))
+    assert runs_in_order == order[1:]
+    costs = [P._run_cost(r, "full") for r in runs_in_order]
+    assert costs == sorted(costs, reverse=True)
+
+
 def test_paper_profile_holds_table_one_budgets():
     b = P.BUDGETS["paper"]
     assert b.scene_counts == (7_000, 700, 700)
