@@ -28,10 +28,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
-    from drip_lite.pipeline import run_pipeline
+    from drip_lite.pipeline import ClaimsUnavailable, run_pipeline
 
     if args.shard is None:  # the shared queue: start one per core, each takes the next unclaimed run
-        run_pipeline(args.profile, device=args.device, worker=True)
+        try:
+            run_pipeline(args.profile, device=args.device, worker=True)
+        except ClaimsUnavailable as e:
+            print(f"drip-lite pipeline-worker: {e}", file=sys.stderr)
+            return 2
         return 0
     try:
         i, n = (int(x) for x in args.shard.split("/"))

@@ -391,16 +391,24 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
     return paths.sac
 
 
-def stage_rollouts(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
-    """Collect (or reuse, :func:`drip_lite.rollouts.load_or_collect`) the rollout file and return the dataset
-    with observations rebuilt."""
-    from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts
-    from drip_lite.scenes import load_scenes
+def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
+    """Collect the rollout file unless it is current (:func:`drip_lite.rollouts.load_or_collect`)."""
+    from drip_lite.rollouts import load_or_collect
 
     b = BUDGETS[profile]
     load_or_collect(
         paths.rollouts, paths.sac, train_scenes, b.collect_rollouts, seed=0, n_scenes=b.collect_scenes
     )
+
+
+def stage_rollouts(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
+    """Collect (or reuse, :func:`stage_collect`) the rollout file and return the dataset with observations
+    rebuilt."""
+    from drip_lite.rollouts import evenly_spaced, load_rollouts
+    from drip_lite.scenes import load_scenes
+
+    b = BUDGETS[profile]
+    stage_collect(profile, paths, train_scenes)
     arr = load_rollouts(paths.rollouts, evenly_spaced(load_scenes(train_scenes), b.collect_scenes))
     return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
 
@@ -470,31 +478,52 @@ def _run_cost(run: TrainRun, profile: str) -> float:
     return per_step * (run.max_steps or 5650)
 
 
+class ClaimsUnavailable(RuntimeError):
+    """Raised by :func:`claimed` with ``required=True`` where no claim can be taken."""
+
+
 @contextmanager
-def claimed(paths: Paths, name: str, wait: bool = True) -> Iterator[bool]:
-    """An exclusive claim on ``name`` among the processes that share ``paths``: ``fcntl.flock`` on a lock
-    file under ``build/claims/``. Yields True when held; with ``wait=False`` it yields False at once while
-    another process holds it. The OS drops a process's locks when it ends, so a killed worker leaves no
-    stale claim."""
+def claimed(paths: Paths, name: str, wait: bool = True, required: bool = False) -> Iterator[bool]:
+    """An exclusive claim on ``name`` among the processes of this machine that share ``paths``: an
+    ``fcntl.flock`` on a lock file in the temporary folder. Yields True when held; with ``wait=False`` it
+    yields False at once while another process holds it. The OS drops a process's locks when it ends, so a
+    killed worker leaves no stale claim. Where no lock can be taken (no ``fcntl``, a file system that refuses
+    locks) it warns and yields True unclaimed, or raises :class:`ClaimsUnavailable` when ``required``."""
     import hashlib
+    import tempfile
+    import warnings
 
     try:
         import fcntl
-    except ImportError:  # not POSIX: no claims (run one worker, or split with --shard)
-        yield True
-        return
-    folder = ROOT / "build" / "claims" / hashlib.sha1(str(paths.root.resolve()).encode()).hexdigest()[:8]
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / f"{name}.lock", "w") as f:
+    except ImportError:
+        fcntl = None
+    handle, problem, held = None, None, True
+    if fcntl is None:
+        problem = "fcntl is not available (not a POSIX system)"
+    else:
+        tag = hashlib.sha1(str(paths.root.resolve()).encode()).hexdigest()[:8]
+        folder = Path(tempfile.gettempdir()) / "drip_lite_claims" / tag
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+            folder.mkdir(parents=True, exist_ok=True)
+            handle = open(folder / f"{name}.lock", "w")  # noqa: SIM115 (closed in the finally below)
+            fcntl.flock(handle, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+            held = False
+        except OSError as e:
+            problem = f"{type(e).__name__}: {e}"
+    if problem is not None:
+        if handle is not None:
+            handle.close()
+            handle = None
+        message = f"no claim on {name!r} can be taken ({problem})"
+        if required:
+            raise ClaimsUnavailable(message + "; split the work with --shard i/n instead")
+        warnings.warn(message + "; going on unclaimed", stacklevel=3)
+    try:
+        yield held
+    finally:
+        if handle is not None:
+            handle.close()  # closing the file drops its lock
 
 
 def queue_order(plan: Sequence[EvalRun], profile: str) -> list[TrainRun]:
@@ -545,17 +574,21 @@ def run_pipeline(
     torch.set_num_threads(1)  # measured: one thread is fastest on the 2-core machine (notebook 03)
     paths = paths or Paths.of(profile)
     timer = Timer()
-    t0 = time.perf_counter()
-    scene_files = stage_scenes(profile, paths)
-    timer.add("scenes", time.perf_counter() - t0)
-    with claimed(paths, "prior"):  # one SAC training and one collection, whoever comes first
+    # one scene generation, SAC training and collection, whoever comes first; the others wait and reuse them
+    with claimed(paths, "prior", required=worker):
+        t0 = time.perf_counter()
+        scene_files = stage_scenes(profile, paths)
+        timer.add("scenes", time.perf_counter() - t0)
         t0 = time.perf_counter()
         stage_sac(profile, paths, scene_files)
         timer.add("sac", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        data = stage_rollouts(profile, paths, scene_files["train"])
-        data_fp = data_fingerprint(paths)
+        stage_collect(profile, paths, scene_files["train"])
         timer.add("rollouts", time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    data = stage_rollouts(profile, paths, scene_files["train"])  # current now: the observations rebuilt
+    data_fp = data_fingerprint(paths)
+    timer.add("rollouts", time.perf_counter() - t0)
     plan = [ev for ev in experiment_plan(profile) if groups is None or ev.group in groups]
 
     def evaluate_run(evs: Sequence[EvalRun]) -> dict[str, dict]:
@@ -570,10 +603,16 @@ def run_pipeline(
                 evaluate_run([ev])
         return timer.stages
     if worker:  # a worker of a shared queue: every run no other process holds, until none is left
+        skipped = []
         for run in queue_order(plan, profile):
             with claimed(paths, run.name, wait=False) as held:
                 if held:
                     evaluate_run([ev for ev in plan if ev.train == run])
+                else:
+                    skipped.append(run)
+        for run in skipped:  # held by others when passed: wait for each (reused at once if its holder
+            with claimed(paths, run.name):  # finished it; trained here if its holder was killed)
+                evaluate_run([ev for ev in plan if ev.train == run])
         return timer.stages
     t0 = time.perf_counter()
     refs = reference_results(profile, paths, scene_files)

@@ -72,20 +72,37 @@ def test_a_claim_is_exclusive_and_a_killed_holder_leaves_none(tmp_path):
         stdout=subprocess.PIPE,
         text=True,
     )
-    assert holder.stdout.readline().strip() == "held"
-    with P.claimed(paths, "run_a", wait=False) as while_alive:
-        assert not while_alive
-    holder.kill()
-    holder.wait()
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with P.claimed(paths, "run_a", wait=False) as while_alive:
+            assert not while_alive
+    finally:
+        holder.kill()
+        holder.wait()
     time.sleep(0.1)
     with P.claimed(paths, "run_a", wait=False) as after_kill:
         assert after_kill
 
 
+def test_without_file_locks_a_claim_warns_and_a_queue_worker_refuses(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "fcntl", None)  # as on a system without fcntl: importing it fails
+    paths = P.Paths(tmp_path)
+    with pytest.warns(UserWarning, match="going on unclaimed"), P.claimed(paths, "run_a") as held:
+        assert held
+    with pytest.raises(P.ClaimsUnavailable, match="--shard"), P.claimed(paths, "prior", required=True):
+        pass
+
+
 def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_first(tmp_path, monkeypatch):
+    import threading
+    import time
+
     paths = P.Paths(tmp_path)
     monkeypatch.setattr(P, "stage_scenes", lambda profile, paths: {"train": None})
     monkeypatch.setattr(P, "stage_sac", lambda *a: None)
+    monkeypatch.setattr(P, "stage_collect", lambda *a: None)
     monkeypatch.setattr(P, "stage_rollouts", lambda *a: None)
     monkeypatch.setattr(P, "data_fingerprint", lambda paths: {})
     done = []
@@ -93,15 +110,27 @@ def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_firs
     plan = P.experiment_plan("full")
     order = P.queue_order(plan, "full")
     busy = order[0]  # another worker is training the most expensive run
+    others = [ev for ev in plan if ev.train not in (None, busy)]
+    worker = threading.Thread(
+        target=P.run_pipeline,
+        kwargs=dict(profile="full", progress=False, paths=paths, worker=True),
+        daemon=True,
+    )
     with P.claimed(paths, busy.name):
-        P.run_pipeline("full", progress=False, paths=paths, worker=True)
-    assert busy not in {ev.train for ev in done}
-    assert sorted(ev.name for ev in done) == sorted(ev.name for ev in plan if ev.train not in (None, busy))
+        worker.start()
+        deadline = time.time() + 30
+        while len(done) < len(others) and time.time() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)  # the worker now waits for the busy run
+        first_pass = list(done)
+    worker.join(timeout=30)
+    assert not worker.is_alive(), "the worker did not finish after the claim was released"
+    assert sorted(ev.name for ev in first_pass) == sorted(ev.name for ev in others)
     # whole runs, in the queue's order: every evaluation of a checkpoint right after one another
-    runs_in_order = list(dict.fromkeys(ev.train for ev in done))
+    runs_in_order = list(dict.fromkeys(ev.train for ev in first_pass))
     assert runs_in_order == order[1:]
-    costs = [P._run_cost(r, "full") for r in runs_in_order]
-    assert costs == sorted(costs, reverse=True)
+    # then the run another process held: waited for, and taken once released (reused, had it finished it)
+    assert [ev.train for ev in done[len(first_pass) :]] == [busy] * sum(ev.train == busy for ev in plan)
 
 
 def test_paper_profile_holds_table_one_budgets():
