@@ -11,11 +11,13 @@ rows of notebook 03 dropped). Per row, the pieces of one pass of the loop (one v
 * env physics: ``VectorEnv.step`` (kinematics, collision checks, lidar, BEV, reward, resets);
 * acting: the encoder + actor forward pass at batch 32 and the tanh-Gaussian draw;
 * bookkeeping: the rest of ``SACTrainer.env_step`` (replay buffer, episode rows);
-* update, batch: drawing 256 transitions (a quarter from the demonstrations) and making tensors;
-* update, networks: forward + backward + Adam of critics, encoder, actor and alpha, and the Polyak step;
+* update, batch: drawing 256 transitions (a quarter from the demonstrations);
+* update, networks: the batch as tensors, forward + backward + Adam of critics, encoder, actor and alpha,
+  and the Polyak step;
 
-and the loop itself timed as it runs (``env_step`` then 4 ``update``), next to the sum of its parts. The
-ratios between rows are what to read: absolute times drift with the machine.
+each timed inside the loop as it runs (``env_step`` then 4 ``update``), so the shares add up to the pass (the
+rest is the loop's own overhead). The ratios between rows are what to read: absolute times drift with the
+machine.
 """
 
 from __future__ import annotations
@@ -29,45 +31,64 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
-from drip_lite.sac import SACTrainer, _batch_tensors, sac_config  # noqa: E402
+from drip_lite.sac import SACTrainer, sac_config  # noqa: E402
 
 
-def timed(fn, seconds: float) -> float:
-    """Mean seconds per call of ``fn`` over about ``seconds`` of calls."""
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        fn()
-        n += 1
-    return (time.perf_counter() - t0) / n
+class Stopwatch:
+    """Wraps a callable and sums the seconds spent in it."""
+
+    def __init__(self, fn):
+        self.fn, self.seconds = fn, 0.0
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
 
 
 def measure(cfg, seconds: float) -> dict[str, float]:
-    """Seconds per call of each piece of the loop, and of one pass of the loop, for ``cfg``."""
+    """Seconds per pass of the loop for ``cfg`` (one ``env_step``, then its updates), and how much of a pass
+    each piece takes, all timed inside the same passes."""
     torch.set_num_threads(cfg.threads)
     tr = SACTrainer(replace(cfg, bc_pretrain_steps=0))
     for _ in range(20):  # fill the buffer past one batch
         tr.env_step()
     tr.bc_steps = 1  # act with the policy, not the uniform warm-up noise
-    updates_per_pass = cfg.num_envs // cfg.env_steps_per_update
-    a = tr.act(tr.obs)
-    t = {
-        "env physics": timed(lambda: tr.envs.step(a), seconds / 2),
-        "acting": timed(lambda: tr.act(tr.obs), seconds / 2),
-        "env_step": timed(tr.env_step, seconds / 2),
-        "update, batch": timed(lambda: _batch_tensors(tr._sample(cfg.batch_size), tr.device), seconds / 2),
-        "update": timed(tr.update, seconds),
+    k = cfg.num_envs // cfg.env_steps_per_update  # updates per pass
+    pieces = {
+        "env physics": (
+            tr.envs,
+            "step",
+        ),  # VectorEnv.step: kinematics, collisions, lidar, BEV, reward, resets
+        "acting": (tr, "act"),  # encoder + actor forward at batch 32, the tanh-Gaussian draw
+        "env_step": (tr, "env_step"),  # the above + the replay buffer and episode bookkeeping
+        "update batch": (tr, "_sample"),  # drawing 256 transitions (a quarter from the demonstrations)
+        "update": (tr, "update"),  # the batch, tensors, forward/backward/Adam of every network, Polyak
     }
-
-    def one_pass():
+    watches = {}
+    for name, (owner, attr) in pieces.items():
+        watches[name] = Stopwatch(getattr(owner, attr))
+        setattr(owner, attr, watches[name])
+    passes, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
         tr.env_step()
-        for _ in range(updates_per_pass):
+        for _ in range(k):
             tr.update()
-
-    t["loop pass"] = timed(one_pass, seconds)
-    t["bookkeeping"] = max(t["env_step"] - t["env physics"] - t["acting"], 0.0)
-    t["update, networks"] = t["update"] - t["update, batch"]
-    t["updates per pass"] = updates_per_pass
-    return t
+        passes += 1
+    wall = time.perf_counter() - t0
+    t = {name: w.seconds / passes for name, w in watches.items()}
+    return {
+        "pass": wall / passes,
+        "updates per pass": k,
+        "env physics": t["env physics"],
+        "acting": t["acting"],
+        "bookkeeping": t["env_step"] - t["env physics"] - t["acting"],
+        "update batch": t["update batch"],
+        "update networks": t["update"] - t["update batch"],
+        "loop overhead": wall / passes - t["env_step"] - t["update"],
+    }
 
 
 def main() -> None:
@@ -83,36 +104,21 @@ def main() -> None:
     rows = {label: measure(cfg, args.seconds) for label, cfg in configs.items()}
     n = shipped.num_envs
     print(
-        f"SAC training loop, sac_config('full'): {n} envs, "
-        f"one update per {shipped.env_steps_per_update} env steps"
+        f"SAC training loop, sac_config('full'): {n} envs, one update per {shipped.env_steps_per_update} env "
+        f"steps, {args.seconds:.0f} s of passes per row"
     )
+    shares = ("env physics", "acting", "bookkeeping", "update batch", "update networks", "loop overhead")
     print(
-        f"{'':22s} {'env steps/s':>11s} {'updates/s':>9s} {'vs shipped':>10s} {'parts sum':>9s} | share of a "
-        "pass: env physics, acting, bookkeeping, update batch, update networks"
+        f"{'':22s} {'env steps/s':>11s} {'updates/s':>9s} {'vs shipped':>10s} | share of a pass: "
+        + ", ".join(shares)
     )
-    base = rows["shipped (1 thread)"]["loop pass"]
-    for label, t in rows.items():
-        k = t["updates per pass"]
-        parts = {
-            "env physics": t["env physics"],
-            "acting": t["acting"],
-            "bookkeeping": t["bookkeeping"],
-            "update batch": k * t["update, batch"],
-            "update networks": k * t["update, networks"],
-        }
-        total = sum(parts.values())
-        shares = "  ".join(f"{v / total:5.1%}" for v in parts.values())
-        print(
-            f"{label:22s} {n / t['loop pass']:11.0f} {k / t['loop pass']:9.1f} {base / t['loop pass']:9.2f}x "
-            f"{total / t['loop pass']:8.2f}x | {shares}"
-        )
-    print("(vs shipped: loop speed relative to the first row; parts sum: the pieces' time over the loop's)")
+    base = rows["shipped (1 thread)"]["pass"]
     for label, t in rows.items():
         print(
-            f"{label:22s} ms per call: env physics {t['env physics'] * 1e3:.1f}, "
-            f"acting {t['acting'] * 1e3:.1f}, "
-            f"update {t['update'] * 1e3:.1f} (batch {t['update, batch'] * 1e3:.1f})"
+            f"{label:22s} {n / t['pass']:11.0f} {t['updates per pass'] / t['pass']:9.1f} "
+            f"{base / t['pass']:9.2f}x | " + "  ".join(f"{t[s] / t['pass']:5.1%}" for s in shares)
         )
+    print("(vs shipped: loop speed relative to the first row; every share is timed inside the same passes)")
 
 
 if __name__ == "__main__":

@@ -167,6 +167,7 @@ def _ours(args, budget_s, val, table) -> None:
     res = run_episodes(ours, val, trials=2, seed=1)
     table["drip_lite SAC"] = dict(
         encoder=args.encoder,
+        minutes=args.minutes,
         env_steps=payload["env_steps"],
         updates=payload["updates"],
         wall_s=ours_wall,
@@ -202,6 +203,7 @@ def _sb3(args, budget_s, val, table) -> None:
     sb3_wall = time.perf_counter() - t0
     res = run_episodes(SB3Policy(model), val, trials=2, seed=1)
     table["stable-baselines3 SAC"] = dict(
+        minutes=args.minutes,
         env_steps=int(model.num_timesteps),
         updates=int(model._n_updates),
         wall_s=sb3_wall,
