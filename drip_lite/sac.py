@@ -71,7 +71,7 @@ class SACConfig:
     timeout_reward: float = 0.0
     """terminal reward of a training episode that runs out of interaction steps (``RewardConfig.timeout``).
     The issue's hypothesis: with a timeout at 0 and a crash at -5, hovering is a safe local optimum; a
-    negative value makes it cost. Training only"""
+    negative value makes it cost (-5 traded timeouts for collisions, no gain: notebook 03). Training only"""
     tau: float = 0.005
     """Polyak factor of the target encoder + critics"""
     batch_size: int = 256
@@ -85,7 +85,7 @@ class SACConfig:
     env_steps_per_update: int = 8
     """one gradient step per this many env steps (update-to-data ratio 1/8; 93 % of wall time is updates)"""
     target_entropy: float = -2.0
-    """H_target = -|A| (SAC's heuristic)"""
+    """H_target = -|A| (SAC's heuristic); -1 (wider sampling) parked less on both seeds tried (notebook 03)"""
     init_alpha: float = 0.1
     """initial entropy coefficient"""
     min_log_alpha: float = -7.0
