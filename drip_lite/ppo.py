@@ -43,13 +43,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
+from drip_lite.checkpoints import load_checkpoint, save_checkpoint
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
     ObservationEncoder,
     encoder_config_dict,
-    encoder_config_from_dict,
     mlp,
     obs_to_tensor,
     squash_with_log_prob,
@@ -456,17 +455,7 @@ class PPOPolicy(SACPolicy):
     ``prior``: the moment-matched Gaussian N(mu_RL, sigma_RL^2), clipped) and the same ``prior``."""
 
     name = "ppo"
-
-    @classmethod
-    def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> PPOPolicy:
-        if ck.get("kind") != "ppo":
-            raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected 'ppo'")
-        require_entries(ck, ("encoder_config", "encoder", "actor"), "PPO")
-        enc = ObservationEncoder(encoder_config_from_dict(ck["encoder_config"]))
-        load_state_checked(enc, ck["encoder"], "PPO actor encoder")
-        actor = GaussianActorHead(enc.latent_dim)
-        load_state_checked(actor, ck["actor"], "PPO actor head")
-        return cls(enc, actor, mode=mode)
+    label = "PPO"  # from_checkpoint is SAC's: the actor's encoder and head, of kind 'ppo'
 
 
 def load_or_train(path: str | Path, cfg: PPOConfig, retrain: bool = False, progress: bool = True) -> dict:

@@ -735,6 +735,9 @@ class SACPolicy(BasePolicy):
     N(mu_RL, sigma_RL^2), clipped to the action box (what the diffusion methods start from)."""
 
     name = "sac"
+    """the method name, and the checkpoint kind :meth:`from_checkpoint` reads"""
+    label = "SAC"
+    """what the error messages call the checkpoint"""
 
     def __init__(
         self, encoder: ObservationEncoder, actor: GaussianActorHead, mode: str = "sample", device="cpu"
@@ -745,13 +748,14 @@ class SACPolicy(BasePolicy):
 
     @classmethod
     def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> SACPolicy:
-        if ck.get("kind") != "sac":
-            raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected 'sac'")
-        require_entries(ck, ("encoder_config", "encoder", "actor"), "SAC")
+        """The policy of a checkpoint of kind :attr:`name`: encoder + Gaussian actor head (PPO's too)."""
+        if ck.get("kind") != cls.name:
+            raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected {cls.name!r}")
+        require_entries(ck, ("encoder_config", "encoder", "actor"), cls.label)
         enc = ObservationEncoder(encoder_config_from_dict(ck["encoder_config"]))
-        load_state_checked(enc, ck["encoder"], "SAC encoder")
+        load_state_checked(enc, ck["encoder"], f"{cls.label} encoder")
         actor = GaussianActorHead(enc.latent_dim)
-        load_state_checked(actor, ck["actor"], "SAC actor head")
+        load_state_checked(actor, ck["actor"], f"{cls.label} actor head")
         return cls(enc, actor, mode=mode)
 
     @torch.no_grad()
