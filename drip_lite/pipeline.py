@@ -401,16 +401,21 @@ def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
     )
 
 
-def stage_rollouts(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
-    """Collect (or reuse, :func:`stage_collect`) the rollout file and return the dataset with observations
-    rebuilt."""
+def rollout_dataset(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
+    """The dataset of the (current) rollout file, observations rebuilt by replay."""
     from drip_lite.rollouts import evenly_spaced, load_rollouts
     from drip_lite.scenes import load_scenes
 
-    b = BUDGETS[profile]
-    stage_collect(profile, paths, train_scenes)
-    arr = load_rollouts(paths.rollouts, evenly_spaced(load_scenes(train_scenes), b.collect_scenes))
+    arr = load_rollouts(
+        paths.rollouts, evenly_spaced(load_scenes(train_scenes), BUDGETS[profile].collect_scenes)
+    )
     return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+
+
+def stage_rollouts(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
+    """Collect (or reuse, :func:`stage_collect`) the rollout file and return its :func:`rollout_dataset`."""
+    stage_collect(profile, paths, train_scenes)
+    return rollout_dataset(profile, paths, train_scenes)
 
 
 def stage_train(
@@ -586,7 +591,7 @@ def run_pipeline(
         stage_collect(profile, paths, scene_files["train"])
         timer.add("rollouts", time.perf_counter() - t0)
     t0 = time.perf_counter()
-    data = stage_rollouts(profile, paths, scene_files["train"])  # current now: the observations rebuilt
+    data = rollout_dataset(profile, paths, scene_files["train"])  # outside the claim: each process rebuilds
     data_fp = data_fingerprint(paths)
     timer.add("rollouts", time.perf_counter() - t0)
     plan = [ev for ev in experiment_plan(profile) if groups is None or ev.group in groups]
@@ -603,16 +608,17 @@ def run_pipeline(
                 evaluate_run([ev])
         return timer.stages
     if worker:  # a worker of a shared queue: every run no other process holds, until none is left
+        evals_of = {run: [ev for ev in plan if ev.train == run] for run in queue_order(plan, profile)}
         skipped = []
-        for run in queue_order(plan, profile):
+        for run, evs in evals_of.items():
             with claimed(paths, run.name, wait=False) as held:
                 if held:
-                    evaluate_run([ev for ev in plan if ev.train == run])
+                    evaluate_run(evs)
                 else:
                     skipped.append(run)
         for run in skipped:  # held by others when passed: wait for each (reused at once if its holder
             with claimed(paths, run.name):  # finished it; trained here if its holder was killed)
-                evaluate_run([ev for ev in plan if ev.train == run])
+                evaluate_run(evals_of[run])
         return timer.stages
     t0 = time.perf_counter()
     refs = reference_results(profile, paths, scene_files)

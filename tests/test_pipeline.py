@@ -103,7 +103,7 @@ def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_firs
     monkeypatch.setattr(P, "stage_scenes", lambda profile, paths: {"train": None})
     monkeypatch.setattr(P, "stage_sac", lambda *a: None)
     monkeypatch.setattr(P, "stage_collect", lambda *a: None)
-    monkeypatch.setattr(P, "stage_rollouts", lambda *a: None)
+    monkeypatch.setattr(P, "rollout_dataset", lambda *a: None)
     monkeypatch.setattr(P, "data_fingerprint", lambda paths: {})
     done = []
     monkeypatch.setattr(P, "stage_evaluate", lambda ev, *a: done.append(ev) or {})
