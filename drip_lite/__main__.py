@@ -246,7 +246,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _cmd_collect(args: argparse.Namespace) -> int:
     from drip_lite.checkpoints import load_checkpoint
-    from drip_lite.evaluate import repo_relative
+    from drip_lite.files import repo_relative
     from drip_lite.rollouts import collect_rollouts
     from drip_lite.sac import SACPolicy
     from drip_lite.scenes import load_scenes

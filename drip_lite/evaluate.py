@@ -18,10 +18,11 @@ import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from drip_lite.files import REPO_ROOT, file_sha256, repo_relative, write_json
+from drip_lite.policy import BasePolicy, ExpansionOnlyPolicy, Policy, RandomPolicy
 from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, EnvConfig, ParkingCore, chunk_counts
 from drip_lite.scenes import LEVEL_NAMES, Scene
 
@@ -35,51 +36,6 @@ EPISODE_KEYS = (
     "gear_shifts",
     "used_expansion",
 )
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """What the harness needs of a policy. ``act`` gets the batched observation dict of all N rows (as
-    :meth:`ParkingCore.observe` returns it) and the harness's seeded generator, and returns (N, 2) actions
-    in [-1, 1]^2 = (step length, steering), normalised. ``begin`` is told when new episodes start in rows
-    ``rows`` on ``scenes[scene_indices]`` (planners plan there; learned policies ignore it)."""
-
-    name: str
-
-    def begin(self, rows: np.ndarray, scenes: Sequence[Scene], scene_indices: np.ndarray) -> None: ...
-
-    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray: ...
-
-
-class BasePolicy:
-    """Convenience base: a no-op ``begin``."""
-
-    name = "policy"
-
-    def begin(self, rows: np.ndarray, scenes: Sequence[Scene], scene_indices: np.ndarray) -> None:
-        return None
-
-    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
-        raise NotImplementedError
-
-
-class RandomPolicy(BasePolicy):
-    """Actions uniform in [-1, 1]^2 (the reference row ``random``; environment.md, "Levels")."""
-
-    name = "random"
-
-    def act(self, obs, rng):
-        return rng.uniform(-1.0, 1.0, size=(len(obs["target"]), 2))
-
-
-class ExpansionOnlyPolicy(BasePolicy):
-    """The zero action: the car stands still, so only the Reeds-Shepp shortcut from the start can park
-    (the reference row ``expansion_only``)."""
-
-    name = "expansion_only"
-
-    def act(self, obs, rng):
-        return np.zeros((len(obs["target"]), 2))
 
 
 def run_episodes(
@@ -285,13 +241,6 @@ def ms_per_step(policy: Policy, scenes: Sequence[Scene], n_calls: int = 50, seed
     return float(np.median(times) * 1e3)
 
 
-def write_json(doc: dict, path: str | os.PathLike) -> None:
-    """Write ``doc`` whole or not at all (temporary name, then rename)."""
-    from drip_lite.rollouts import atomic_write_text
-
-    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
-
-
 def evaluate_policy(
     policy: str,
     scenes_file: str,
@@ -476,21 +425,6 @@ def success_by_level(scenes: Sequence[Scene], results: dict[str, np.ndarray]) ->
 
 # ------------------------------------------------------------------------------------------- reuse
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-
-
-def repo_relative(spec: str | os.PathLike) -> str:
-    """An existing path inside the repository as a path relative to its root (so results written from
-    the CLI and from a notebook name the same file); anything else (a built-in name) unchanged."""
-    p = Path(spec)
-    if p.exists():
-        try:
-            return p.resolve().relative_to(REPO_ROOT).as_posix()
-        except ValueError:
-            return str(p)
-    return str(spec)
-
-
 def load_or_evaluate(
     json_path: str | os.PathLike,
     policy: str,
@@ -503,7 +437,6 @@ def load_or_evaluate(
     """The result document at ``json_path`` when it is current (same result version, policy, scene file,
     trials, seed and ``mask`` option, and, for a checkpoint file, the same file content by hash);
     otherwise evaluate and write it. Content, not file times: a fresh clone's checkout sets every mtime."""
-    from drip_lite.rollouts import file_sha256
 
     path = Path(json_path)
     ck = Path(policy)

@@ -70,7 +70,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +78,7 @@ from typing import Any
 import numpy as np
 
 from drip_lite import geometry
+from drip_lite.files import atomic_write, file_sha256, repo_relative, write_json
 from drip_lite.scenes import GOAL_HEADINGS, KINDS, LEVEL_NAMES, LEVELS, Scene, goal_in_slot
 from drip_lite.vehicle import PAPER_SUV, Vehicle, wrap_angle
 
@@ -756,23 +756,6 @@ def load_grid(path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV) -> GridScen
     )
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Call ``write(file_name)`` on a uniquely named temporary file next to ``path``, then rename it over
-    ``path``: the file appears whole or not at all."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_grid(path: str | os.PathLike, image: np.ndarray, meta: dict) -> None:
     """Write ``image`` (H, W) uint8 grey values (:data:`PNG_OCCUPIED` / ``_UNKNOWN`` / ``_FREE``) as an
     8-bit grey PNG next to the metadata file ``path`` (``meta["image"]``) and ``meta`` as JSON; each file
@@ -785,9 +768,9 @@ def save_grid(path: str | os.PathLike, image: np.ndarray, meta: dict) -> None:
         raise ValueError(f"image has shape {image.shape} and dtype {image.dtype}; expected (H, W) uint8")
     doc = {"grid_schema_version": GRID_SCHEMA_VERSION, **meta}
     png = path.parent / doc["image"]
-    _atomic_write(png, lambda tmp: Image.fromarray(image, mode="L").save(tmp, format="PNG", optimize=True))
+    atomic_write(png, lambda tmp: Image.fromarray(image, mode="L").save(tmp, format="PNG", optimize=True))
     text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in doc.items()) + "\n}\n"
-    _atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 # ------------------------------------------------------------------------------------------- pictures
@@ -962,28 +945,21 @@ GRID_RESULTS_SCHEMA = 1
 """version of the document :func:`evaluate_on_grids` writes"""
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def grid_sources(policies: dict[str, str], grid_files: Sequence[str | os.PathLike]) -> dict:
     """What a result of :func:`evaluate_on_grids` depends on: per policy its spec and, for a checkpoint
     file, the SHA-256 of its bytes; per grid the SHA-256 of its metadata file and of its image."""
-    from drip_lite.evaluate import repo_relative
 
     out: dict = {"policies": {}, "grids": {}}
     for name, spec in policies.items():
         p = Path(spec)
-        out["policies"][name] = {"spec": repo_relative(spec), "sha256": _sha256(p) if p.is_file() else None}
+        out["policies"][name] = {"spec": repo_relative(spec), "sha256": file_sha256(p) if p.is_file() else None}
     for f in grid_files:
         f = Path(f)
         image = json.loads(f.read_text())["image"]
         out["grids"][f.stem] = {
             "file": repo_relative(f),
-            "sha256": _sha256(f),
-            "image_sha256": _sha256(f.parent / image),
+            "sha256": file_sha256(f),
+            "image_sha256": file_sha256(f.parent / image),
         }
     return out
 
@@ -1080,7 +1056,6 @@ def load_or_evaluate_grids(
     re-runs its rows only (and not Hybrid A*'s planning). Each policy evaluated is merged into the file
     at once (written atomically), so an interrupted run keeps what it finished. ``kwargs`` go to
     :func:`evaluate_on_grids`. Returns the document with the policies in the order given."""
-    from drip_lite.evaluate import write_json
 
     path = Path(json_path)
     sources = grid_sources(policies, grid_files)

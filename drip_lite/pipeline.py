@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from drip_lite import diffusion as D
-from drip_lite.rollouts import file_sha256
+from drip_lite.files import file_sha256, repo_relative, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES_DIR = ROOT / "data" / "scenes"
@@ -285,7 +285,6 @@ def current_spec(
 ) -> dict[str, Any]:
     """The spec a result document of ``ev`` must carry to be current (what :func:`stage_evaluate` writes and
     :func:`stale_results` checks)."""
-    from drip_lite.evaluate import repo_relative
 
     b = BUDGETS[profile]
     trials = b.test_trials if ev.split == "test" else b.val_trials
@@ -368,7 +367,6 @@ def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str,
 def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
     """The SAC prior of the profile (reused when its stored config is the profile's). On generated scene
     sets (``paper``) the search-planner demonstrations are planned for those scenes first."""
-    from drip_lite.evaluate import repo_relative
     from drip_lite.sac import load_or_train, sac_config
 
     cfg = sac_config(profile)
@@ -444,7 +442,7 @@ def stage_evaluate(
     progress: bool = True,
 ) -> dict:
     """The result document of ``ev``: reused when its stored spec is this one, else (train and) evaluate."""
-    from drip_lite.evaluate import evaluate_policy, write_json
+    from drip_lite.evaluate import evaluate_policy
 
     spec = current_spec(ev, profile, data_fp, scene_files)
     out = paths.results / f"{ev.name}.json"
@@ -645,7 +643,6 @@ def write_timings(
     """``results/timings.json``: seconds per stage of this run (and per notebook, when ``reproduce`` ran
     them), and the training seconds each group's runs took when they were trained (from their result
     documents: what a run from scratch would add, as measured on this machine, under its load then)."""
-    from drip_lite.evaluate import write_json
 
     out = paths.results / "timings.json"
     doc = {"profile": profile, "seconds": seconds, "total_s": round(sum(seconds.values()), 1)}

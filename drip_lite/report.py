@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from drip_lite.files import atomic_write_text
+
 LEVELS = ("normal", "medium", "hard")
 ALL_LEVELS = (*LEVELS, "overall")
 
@@ -390,7 +392,6 @@ def write_report(
     """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
     import matplotlib.pyplot as plt
 
-    from drip_lite.rollouts import atomic_write_text
 
     results_dir = Path(results_dir)
     figdir = results_dir / "figures"

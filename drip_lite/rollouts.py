@@ -17,35 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+from drip_lite.files import atomic_write_text, file_sha256
 from drip_lite.scenes import Scene
 
 DEMO_PLANNER = {"beam": 48, "step_fractions": [1.0, 0.4]}
 """the search planner's settings for demonstrations (environment.md: it parks 100 / 90 / 50 % of test
 normal / medium / hard scenes with these)"""
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Content hash of a file: what "current" is judged by (file times change with every checkout)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (temporary name in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def plan_demonstrations(

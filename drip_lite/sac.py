@@ -35,7 +35,7 @@ from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
 from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
-from drip_lite.evaluate import BasePolicy
+from drip_lite.policy import BasePolicy
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,

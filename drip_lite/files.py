@@ -1,0 +1,69 @@
+"""Files, the bottom layer every other module may use: writes that appear whole or not at all, content
+hashes (what "current" is judged by), paths relative to the repository root, and JSON documents.
+
+A reader looking for "how does this project write a file safely" finds it here, and only here.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+"""the repository's root folder (the parent of the ``drip_lite`` package)"""
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Content hash of a file: what "current" is judged by (file times change with every checkout)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], object], suffix: str = ".tmp") -> None:
+    """Call ``write(temporary_file_name)`` on a uniquely named file next to ``path``, then rename it over
+    ``path``: the file appears whole or not at all, and two writers never share a temporary name.
+    ``suffix`` ends the temporary name (a writer that picks its format from the extension, as matplotlib
+    and PIL do, needs the real one, e.g. ``".tmp.png"``). The file gets the permissions of a plain new
+    file (umask applied), not ``mkstemp``'s private 0600."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (temporary name in the same folder, then rename)."""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_json(doc: dict, path: str | os.PathLike) -> None:
+    """Write ``doc`` as indented JSON, whole or not at all (temporary name, then rename)."""
+    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+
+
+def repo_relative(spec: str | os.PathLike) -> str:
+    """An existing path inside the repository as a path relative to its root (so results written from
+    the CLI and from a notebook name the same file); anything else (a built-in name) unchanged."""
+    p = Path(spec)
+    if p.exists():
+        try:
+            return p.resolve().relative_to(REPO_ROOT).as_posix()
+        except ValueError:
+            return str(p)
+    return str(spec)
