@@ -43,6 +43,8 @@ lab: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	# the layers of ARCHITECTURE.md: no upward import, no cycle, no torch in the world ([tool.importlinter])
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 
 clean-venv:
 	rm -rf $(VENV)

@@ -21,7 +21,7 @@ import torch  # noqa: E402
 
 from drip_lite.action_mask import LidarMaskedPolicy, safe_fraction  # noqa: E402
 from drip_lite.env import ParkingCore  # noqa: E402
-from drip_lite.evaluate import load_policy  # noqa: E402
+from drip_lite.policies import load_policy  # noqa: E402
 from drip_lite.scenes import load_scenes  # noqa: E402
 
 

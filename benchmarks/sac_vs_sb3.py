@@ -34,7 +34,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from drip_lite.evaluate import BasePolicy, run_episodes, summarize, write_json  # noqa: E402
+from drip_lite.evaluate import BasePolicy, run_episodes, summarize  # noqa: E402
+from drip_lite.files import write_json  # noqa: E402
 from drip_lite.nets import EncoderConfig  # noqa: E402
 from drip_lite.sac import SACPolicy, sac_config, train  # noqa: E402
 from drip_lite.scenes import load_scenes  # noqa: E402

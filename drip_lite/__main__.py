@@ -215,7 +215,7 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from drip_lite.evaluate import evaluate_policy
+    from drip_lite.results import evaluate_policy
 
     try:
         doc = evaluate_policy(

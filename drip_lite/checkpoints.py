@@ -77,23 +77,3 @@ def load_state_checked(module: torch.nn.Module, state: dict, what: str) -> None:
             f"shape mismatches {wrong[:4]})"
         )
     module.load_state_dict(state)
-
-
-def load_checkpoint_policy(path: str | os.PathLike, **kwargs):
-    """The evaluation policy stored in ``path`` (dispatch on the checkpoint's kind)."""
-    ck = load_checkpoint(path)
-    if ck["kind"] == "sac":
-        from drip_lite.sac import SACPolicy
-
-        return SACPolicy.from_checkpoint(ck, **kwargs)
-    if ck["kind"] == "ppo":
-        from drip_lite.ppo import PPOPolicy
-
-        return PPOPolicy.from_checkpoint(ck, **kwargs)
-    try:
-        from drip_lite.diffusion import policy_from_checkpoint
-    except ImportError:
-        raise ValueError(
-            f"checkpoint {str(path)!r} holds a {ck['kind']!r} model, which this version cannot evaluate"
-        ) from None
-    return policy_from_checkpoint(ck, **kwargs)

@@ -15,6 +15,10 @@ Profile = Literal["ci", "quick", "full"]
 PROFILES: tuple[str, ...] = ("ci", "quick", "full")
 PROFILE_ENV_VAR = "DRIP_PROFILE"
 
+BUDGET_SWEEP_METHODS: tuple[str, ...] = ("dp", "prior_init_only", "drip_il")
+"""the diffusion methods of the budget sweep (the pipeline trains them at several step budgets; the report
+draws their curves)"""
+
 
 def check_profile(name: str) -> Profile:
     """Return ``name`` if it is a known profile, else raise a ValueError that lists the choices."""

@@ -1027,6 +1027,7 @@ class ParkingEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        # start-up time: plots imports matplotlib, which only rendering needs
         from drip_lite.plots import render_frame
 
         status = TERMINATIONS[int(self.core.status[0])]

@@ -2,8 +2,10 @@
 
 Every scene of a set x ``trials`` episodes, batched through one :class:`~drip_lite.env.ParkingCore` (a
 row that finishes takes the next queued episode), scored by the env's own success rule under the
-50-step budget. Any policy plugs in through :class:`Policy`: ``act(obs, rng) -> actions`` on the batched
-observation dict, plus an optional ``begin`` hook for planners that see the map.
+50-step budget. Any policy object plugs in through :class:`drip_lite.policy.Policy`: ``act(obs, rng) ->
+actions`` on the batched observation dict, plus an optional ``begin`` hook for planners that see the map.
+The harness loads nothing by name or kind: :mod:`drip_lite.policies` maps a name or a checkpoint file to
+a policy, and :mod:`drip_lite.results` writes the documents of named policies.
 
 Metrics (Table III): path length [m] (rear-axle arc length, expansion included), interaction steps,
 gear shifts (sign changes of consecutive non-zero step lengths, the expansion's segments included), each
@@ -16,119 +18,22 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from drip_lite.files import REPO_ROOT, file_sha256, repo_relative, write_json
-from drip_lite.policy import BasePolicy, ExpansionOnlyPolicy, Policy, RandomPolicy
-from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, EnvConfig, ParkingCore, chunk_counts
-from drip_lite.scenes import LEVEL_NAMES, Scene
-
-EPISODE_KEYS = (
-    "scene",
-    "trial",
-    "success",
-    "termination",
-    "steps",
-    "path_length",
-    "gear_shifts",
-    "used_expansion",
-)
-
-
-def run_episodes(
-    policy: Policy,
-    scenes: Sequence[Scene],
-    trials: int = 10,
-    seed: int = 0,
-    wave: int = 256,
-    config: EnvConfig | None = None,
-    analytic_expansion: bool = True,
-    progress: bool = False,
-    keep_trajectories: bool = False,
-) -> dict[str, np.ndarray]:
-    """Run ``trials`` episodes of ``policy`` on every scene, at most ``wave`` at once. Returns per-episode
-    arrays (episode order: scene-major, then trial): scene, trial, success, termination (index into
-    ``env.TERMINATIONS``), steps, path_length [m], gear_shifts, used_expansion; with
-    ``keep_trajectories`` also ``trajectories``, a list of (T + 1, 3) pose arrays (expansion paths
-    densely sampled). The same seed gives the same numbers."""
-    from tqdm import tqdm
-
-    if trials < 1:
-        raise ValueError(f"trials is {trials!r}; expected a positive integer")
-    if not scenes:
-        raise ValueError("scenes is empty; expected at least one Scene")
-    rng = np.random.default_rng(seed)
-    n_ep = len(scenes) * trials
-    queue_scene = np.repeat(np.arange(len(scenes)), trials)
-    queue_trial = np.tile(np.arange(trials), len(scenes))
-    n = min(wave, n_ep)
-    core = ParkingCore(scenes, n, config=config, analytic_expansion=analytic_expansion)
-    out = {k: np.zeros(n_ep, dtype=np.int64) for k in ("steps", "gear_shifts", "termination")}
-    out["path_length"] = np.zeros(n_ep)
-    out["used_expansion"] = np.zeros(n_ep, dtype=bool)
-    trajectories: list = [None] * n_ep
-    episode = np.arange(n)  # episode index each row runs (-1 = idle)
-    core.reset(np.arange(n), queue_scene[:n])
-    policy.begin(np.arange(n), scenes, queue_scene[:n])
-    next_ep = n
-    bar = tqdm(
-        total=n_ep, desc=f"evaluate {getattr(policy, 'name', 'policy')}", unit="ep", disable=not progress
-    )
-    while (episode >= 0).any():
-        actions = np.asarray(policy.act(core.observe(), rng), dtype=np.float64)
-        if actions.shape != (n, 2):
-            raise ValueError(
-                f"policy {policy.name!r} returned actions of shape {actions.shape}; expected ({n}, 2)"
-            )
-        actions = np.where((episode >= 0)[:, None], actions, 0.0)
-        core.step(actions)
-        ended = np.flatnonzero((episode >= 0) & (core.status != RUNNING))
-        if ended.size == 0:
-            continue
-        ep = episode[ended]
-        out["termination"][ep] = core.status[ended]
-        out["steps"][ep] = core.steps[ended]
-        out["path_length"][ep] = core.path_length[ended]
-        out["gear_shifts"][ep] = core.gear_shifts[ended]
-        out["used_expansion"][ep] = core.used_expansion[ended]
-        if keep_trajectories:
-            for row, e in zip(ended.tolist(), ep.tolist(), strict=True):
-                trajectories[e] = episode_trajectory(core, row)
-        bar.update(ended.size)
-        take = min(ended.size, n_ep - next_ep)
-        fresh, idle = ended[:take], ended[take:]
-        episode[fresh] = np.arange(next_ep, next_ep + take)
-        next_ep += take
-        episode[idle] = -1
-        # restart every ended row (idle ones on their old scene, harmless); only fresh rows are told
-        core.reset(
-            ended,
-            np.where(episode[ended] >= 0, queue_scene[np.maximum(episode[ended], 0)], core.scene[ended]),
-        )
-        # idle rows sit at the step budget, so the core never tries the expansion for them again
-        core.steps[idle] = core.config.max_steps
-        if take:
-            policy.begin(fresh, scenes, queue_scene[episode[fresh]])
-    bar.close()
-    out["success"] = out["termination"] == SUCCESS
-    out["scene"], out["trial"] = queue_scene, queue_trial
-    if keep_trajectories:
-        out["trajectories"] = trajectories
-    return out
-
-
-def episode_trajectory(core: ParkingCore, row: int) -> np.ndarray:
-    """Rear-axle poses (T, 3) of row's finished episode: the pose after each policy step, then, when the
-    analytic expansion parked it, the Reeds-Shepp path sampled densely (for drawing)."""
-    traj = core.trajectory(row)
-    if core.status[row] == SUCCESS and core.used_expansion[row] and row in core.expansion_paths:
-        _, segs, _ = core.expansion_paths[row]
-        n_chunks = int(chunk_counts(segs[None], core.config.max_step_length)[0])
-        traj = np.concatenate([traj[: len(traj) - n_chunks], core.expansion_poses[row][1:]])
-    return traj
+from drip_lite import geometry
+from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, ParkingCore
+from drip_lite.episodes import EPISODE_KEYS as EPISODE_KEYS  # the harness's names, re-exported
+from drip_lite.episodes import per_scene_success, run_episodes, success_rates
+from drip_lite.grids import GridScene
+from drip_lite.planners import remaining_rs_length
+from drip_lite.policy import BasePolicy as BasePolicy
+from drip_lite.policy import Policy
+from drip_lite.scenes import LEVEL_NAMES, Scene, level_spec
+from drip_lite.vehicle import PAPER_SUV
 
 
 def bootstrap_ci(
@@ -144,13 +49,6 @@ def bootstrap_ci(
     means = x[rng.integers(0, x.size, size=(n_boot, x.size))].mean(axis=1)
     a = (1.0 - level) / 2
     return (float(np.quantile(means, a)), float(np.quantile(means, 1 - a)))
-
-
-def per_scene_success(results: dict[str, np.ndarray], n_scenes: int) -> np.ndarray:
-    """(S,) success fraction of each scene over its trials."""
-    s = np.bincount(results["scene"], weights=results["success"].astype(float), minlength=n_scenes)
-    c = np.bincount(results["scene"], minlength=n_scenes)
-    return s / np.maximum(c, 1)
 
 
 def trajectory_metrics(results: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
@@ -169,7 +67,7 @@ def trajectory_metrics(results: dict[str, np.ndarray]) -> dict[str, dict[str, fl
 
 RESULT_VERSION = 2
 """Version of the result document: 2 added ``by_level``, ``per_scene`` and ``levels``; older documents
-are evaluated again by :func:`load_or_evaluate`."""
+are evaluated again by :func:`drip_lite.results.load_or_evaluate`."""
 
 
 def summarize(
@@ -183,10 +81,9 @@ def summarize(
     """The ``evaluate --json`` document (ARCHITECTURE.md, "evaluate --json writes")."""
     levels = np.array([s.level for s in scenes])
     frac = per_scene_success(results, len(scenes))
-    success, ci = {}, {}
+    success, ci = success_rates(results, scenes), {}
     for name in (*LEVEL_NAMES, "overall"):
         sel = np.ones(len(scenes), bool) if name == "overall" else levels == name
-        success[name] = float(frac[sel].mean()) if sel.any() else float("nan")
         ci[name] = list(bootstrap_ci(frac[sel], seed=seed))
     term = np.bincount(results["termination"], minlength=len(TERMINATIONS)) / len(results["termination"])
     row_level = levels[results["scene"]]
@@ -241,52 +138,27 @@ def ms_per_step(policy: Policy, scenes: Sequence[Scene], n_calls: int = 50, seed
     return float(np.median(times) * 1e3)
 
 
-def evaluate_policy(
-    policy: str,
-    scenes_file: str,
+def evaluation_document(
+    policy: Policy,
+    scenes: Sequence[Scene],
     trials: int = 10,
     seed: int = 0,
-    k_ratio: float | None = None,
-    json_out: str | None = None,
     progress: bool = True,
-    grid: str | None = None,
-    mask: bool = False,
-    **policy_kwargs,
+    names: Mapping[str, Any] | None = None,
 ) -> dict:
-    """The ``evaluate`` command: load ``policy`` (:func:`load_policy`), run every scene of
-    ``scenes_file`` x ``trials`` (or, with ``grid``, the one scene built from that occupancy-grid file by
-    :func:`drip_lite.grids.load_grid`), time the policy at batch 1, and return (and write to
-    ``json_out``) the result document. ``mask``: play a learned policy through the lidar action mask
-    (:class:`drip_lite.action_mask.LidarMaskedPolicy`, default settings); the method is named "...+mask"."""
-    from drip_lite.scenes import load_scenes
-
-    if k_ratio is not None:
-        if not 0.0 < k_ratio <= 1.0:
-            raise ValueError(f"--k-ratio is {k_ratio!r}; expected a fraction in (0, 1]")
-        policy_kwargs["k_ratio"] = k_ratio
-    pol = load_policy(policy, **policy_kwargs)
-    if mask:
-        if policy in BUILTIN_POLICIES:
-            raise ValueError(f"--mask is for learned policies (checkpoints); {policy!r} is a built-in one")
-        from drip_lite.action_mask import LidarMaskedPolicy
-
-        pol = LidarMaskedPolicy(pol)
-    if grid is not None:
-        from drip_lite.grids import load_grid
-
-        scenes, scenes_file = [load_grid(grid).scene], grid
-    else:
-        scenes = load_scenes(scenes_file)
-    res = run_episodes(pol, scenes, trials=trials, seed=seed, progress=progress)
-    method = getattr(pol, "name", str(policy))
-    doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(pol, scenes))
-    doc["policy"], doc["scenes_file"] = repo_relative(policy), repo_relative(scenes_file)
-    if mask:
-        doc["mask"] = True
-    if hasattr(pol, "n_network_evals"):  # a diffusion policy: eps_theta calls per planning step (Alg. 2)
-        doc["network_evals"] = int(pol.n_network_evals)
-    if getattr(pol, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
-        secs = np.array([pol.plan_seconds[id(s)] for s in scenes])  # [s] CPU, in scene order
+    """Run every scene of ``scenes`` x ``trials`` with ``policy`` (any object with ``act``), time it at
+    batch 1, and return the result document (:func:`summarize`; ARCHITECTURE.md, "evaluate --json
+    writes"). ``names``: entries that say what was evaluated (the policy's spec, the scene file, the
+    mask option), placed after the summary. A diffusion policy adds its eps_theta calls per step, a
+    planner its planning times and plans."""
+    res = run_episodes(policy, scenes, trials=trials, seed=seed, progress=progress)
+    method = getattr(policy, "name", "policy")
+    doc = summarize(res, scenes, method, trials, seed, ms_per_step=ms_per_step(policy, scenes))
+    doc.update(names or {})
+    if hasattr(policy, "n_network_evals"):  # a diffusion policy: eps_theta calls per planning step (Alg. 2)
+        doc["network_evals"] = int(policy.n_network_evals)
+    if getattr(policy, "plan_seconds", None):  # a planner: ms_per_step times replaying its plan, not planning
+        secs = np.array([policy.plan_seconds[id(s)] for s in scenes])  # [s] CPU, in scene order
         levels = np.array([s.level for s in scenes])
         doc["plan_seconds"] = {
             "median": float(np.median(secs)),
@@ -302,46 +174,13 @@ def evaluate_policy(
             },
         }
         # per scene, in scene order: the plan found, its planning time [s], its node expansions
-        plans = [pol.plans[id(s)] for s in scenes]
+        plans = [policy.plans[id(s)] for s in scenes]
         doc["plans"] = {
             "found": [bool(p["success"]) for p in plans],
             "seconds": [round(float(x), 4) for x in secs],
             "expansions": [int(p.get("expansions", -1)) for p in plans],
         }
-    if json_out:
-        write_json(doc, json_out)
     return doc
-
-
-BUILTIN_POLICIES = ("random", "expansion_only", "search", "hybrid_astar", "hybrid_astar_generous")
-"""hybrid_astar: Hybrid A* at the paper-like budget (150 expansions / 0.5 s per scene); _generous: at
-the generous one (5,000 / 60 s); :data:`drip_lite.planners.HYBRID_ASTAR_POLICIES`"""
-
-
-def load_policy(spec: str, **kwargs) -> Policy:
-    """A built-in policy by name (``BUILTIN_POLICIES``) or a checkpoint file (SAC; the diffusion methods
-    join). A missing file or unknown name is refused with the choices."""
-    if spec in ("random", "expansion_only"):
-        if kwargs:
-            raise ValueError(f"policy {spec!r} takes no options; got {sorted(kwargs)}")
-        return RandomPolicy() if spec == "random" else ExpansionOnlyPolicy()
-    if spec == "search":
-        from drip_lite.planners import SearchPolicy
-
-        return SearchPolicy(**kwargs)
-    if spec in ("hybrid_astar", "hybrid_astar_generous"):
-        from drip_lite.planners import HYBRID_ASTAR_POLICIES, HybridAStarPolicy
-
-        return HybridAStarPolicy(**{"budget": HYBRID_ASTAR_POLICIES[spec], "name": spec, **kwargs})
-    path = Path(spec)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"--policy {spec!r} is neither a built-in policy ({', '.join(BUILTIN_POLICIES)}) nor an existing "
-            "checkpoint file"
-        )
-    from drip_lite.checkpoints import load_checkpoint_policy
-
-    return load_checkpoint_policy(path, **kwargs)
 
 
 # ------------------------------------------------------------------------------------------- calibration
@@ -421,42 +260,6 @@ def success_by_level(scenes: Sequence[Scene], results: dict[str, np.ndarray]) ->
         row["episodes"] = int(sel.sum())
         table[level] = row
     return table
-
-
-# ------------------------------------------------------------------------------------------- reuse
-
-def load_or_evaluate(
-    json_path: str | os.PathLike,
-    policy: str,
-    scenes_file: str,
-    trials: int = 10,
-    seed: int = 0,
-    progress: bool = True,
-    **policy_kwargs,
-) -> dict:
-    """The result document at ``json_path`` when it is current (same result version, policy, scene file,
-    trials, seed and ``mask`` option, and, for a checkpoint file, the same file content by hash);
-    otherwise evaluate and write it. Content, not file times: a fresh clone's checkout sets every mtime."""
-
-    path = Path(json_path)
-    ck = Path(policy)
-    sha = file_sha256(ck) if ck.is_file() else None
-    if path.exists():
-        doc = json.loads(path.read_text())
-        same = (
-            doc.get("version"),
-            doc.get("policy"),
-            doc.get("scenes_file"),
-            doc.get("trials"),
-            doc.get("seed"),
-        ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
-        same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
-        if same and doc.get("policy_sha256") == sha:
-            return doc
-    doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
-    doc["policy_sha256"] = sha
-    write_json(doc, path)
-    return doc
 
 
 # ------------------------------------------------------------------------------------------- witnesses
@@ -539,7 +342,6 @@ def action_feasibility(scene: Scene, pose: np.ndarray, actions: np.ndarray, max_
     Reeds-Shepp path with at most ``max_gear_changes`` gear changes from the post-action pose to the goal
     (inf = infeasible, a colliding action included), and the post-action poses (K, 3). The paper's
     case-study panels colour actions by this (notebook 01, panel (b-1))."""
-    from drip_lite.planners import remaining_rs_length
 
     actions = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
     k = len(actions)
@@ -556,9 +358,6 @@ def case_study_pose(scene: Scene, n_actions: int = 400, seed: int = 0) -> np.nda
     """An informative pose for the case-study figures: in the aisle beside the slot, collision-free, where
     15-60 % of uniform actions allow a one-gear-change park-in (the first such pose on a small grid of
     headings and positions; notebook 01 uses the same rule)."""
-    from drip_lite import geometry
-    from drip_lite.scenes import level_spec
-    from drip_lite.vehicle import PAPER_SUV
 
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(n_actions, 2))
@@ -580,3 +379,69 @@ def case_study_pose(scene: Scene, n_actions: int = 400, seed: int = 0) -> np.nda
                 if 0.15 <= share <= 0.6:
                     return pose
     return pose
+
+
+# ------------------------------------------------------------------------------------------- grid maps
+
+
+def _thin(poses: np.ndarray, spacing: float) -> np.ndarray:
+    """The poses (T, 3) of a trajectory at least ``spacing`` [m] apart (first and last kept), for storing."""
+    keep, last = [0], poses[0, :2]
+    for i in range(1, len(poses) - 1):
+        if np.hypot(*(poses[i, :2] - last)) >= spacing:
+            keep.append(i)
+            last = poses[i, :2]
+    if len(poses) > 1:
+        keep.append(len(poses) - 1)
+    return poses[keep]
+
+
+def grid_rows(
+    policy: Policy,
+    grids: Sequence[GridScene],
+    runs: int = 20,
+    seed: int = 0,
+    keep_trajectories: int = 5,
+    progress: bool = False,
+) -> dict[str, dict]:
+    """One policy's rows of the real-world case study's table (paper Sec. V, Table V in the PDF, label
+    tab:real_world_scenarios): ``runs`` seeded episodes on each grid scene
+    (:func:`drip_lite.grids.load_grid`), all grids in one batch (:func:`run_episodes`).
+
+    Returns ``{grid name: row}``, a row holding ``success`` (count), ``runs``, the means over all runs of
+    ``path_length`` [m], ``steps`` and ``gear_shifts`` (the paper averages over every run, its 0/5 rows
+    have numbers too) and over the successful ones (``*_success``, None without a success),
+    ``terminations`` (counts), ``per_run`` (success, steps, path_length, gear_shifts of each run),
+    ``trajectories`` (the first ``keep_trajectories`` runs' rear-axle poses in the grid's *map* frame,
+    thinned to 0.2 m, to draw on the image) and, for a planner, ``plan_seconds`` (CPU seconds of its one
+    plan per grid; its runs replay it)."""
+    if runs < 1:
+        raise ValueError(f"runs is {runs!r}; expected a positive number of episodes per grid")
+    scenes = [g.scene for g in grids]
+    rows: dict[str, dict] = {}
+    res = run_episodes(policy, scenes, trials=runs, seed=seed, progress=progress, keep_trajectories=True)
+    plan_seconds = getattr(policy, "plan_seconds", None) or {}
+    for k, g in enumerate(grids):
+        sel = np.flatnonzero(res["scene"] == k)
+        ok = res["success"][sel]
+        row: dict = {"success": int(ok.sum()), "runs": int(len(sel))}
+        for key in ("path_length", "steps", "gear_shifts"):
+            values = res[key][sel].astype(np.float64)
+            row[key] = float(values.mean())
+            row[f"{key}_success"] = float(values[ok].mean()) if ok.any() else None
+        term = np.bincount(res["termination"][sel], minlength=len(TERMINATIONS))
+        row["terminations"] = {TERMINATIONS[i]: int(term[i]) for i in range(1, len(TERMINATIONS))}
+        row["per_run"] = {
+            "success": ok.tolist(),
+            "steps": res["steps"][sel].tolist(),
+            "path_length": np.round(res["path_length"][sel], 4).tolist(),
+            "gear_shifts": res["gear_shifts"][sel].tolist(),
+        }
+        row["trajectories"] = [
+            np.round(_thin(g.transform.poses_to_map(res["trajectories"][i]), 0.2), 3).tolist()
+            for i in sel[:keep_trajectories]
+        ]
+        if id(g.scene) in plan_seconds:
+            row["plan_seconds"] = float(plan_seconds[id(g.scene)])
+        rows[g.name] = row
+    return rows

@@ -118,6 +118,7 @@ def case_study(
     ``sample(obs, rng) -> (start, a0)``; ``drip_policy`` also needs ``prior.moments``). Each panel's
     actions are scored by :func:`drip_lite.evaluate.action_feasibility` (the same seed gives the same
     numbers)."""
+    # start-up time: torch (and nets) only for the panels of learned policies
     import torch
 
     from drip_lite.nets import obs_to_tensor

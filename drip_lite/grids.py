@@ -7,7 +7,8 @@ module turns such a grid into a :class:`drip_lite.scenes.Scene` that the env's c
 BEV understand, and back: :func:`load_grid` reads one metadata file (``data/grids/NAME.json``, format
 below), :func:`grid_to_scene` does the same from arrays, :func:`draw_grid` draws results in the map's own
 frame. data/grids/README.md describes the three shipped grids (synthetic, not LiDAR captures);
-notebooks/09_grid_maps.ipynb plans on them (:func:`evaluate_on_grids`, the paper's real-world table).
+notebooks/09_grid_maps.ipynb plans on them (the paper's real-world table,
+:func:`drip_lite.results.evaluate_on_grids`). This module loads maps; it runs no episodes.
 
 Grid conventions (after ROS ``map_server``, so that a map saved by a ROS stack loads as it is):
 
@@ -78,7 +79,8 @@ from typing import Any
 import numpy as np
 
 from drip_lite import geometry
-from drip_lite.files import atomic_write, file_sha256, repo_relative, write_json
+from drip_lite.env import ParkingEnv
+from drip_lite.files import atomic_write
 from drip_lite.scenes import GOAL_HEADINGS, KINDS, LEVEL_NAMES, LEVELS, Scene, goal_in_slot
 from drip_lite.vehicle import PAPER_SUV, Vehicle, wrap_angle
 
@@ -808,6 +810,7 @@ def draw_grid(
     returns), mapped back through ``grid.transform``: :func:`drip_lite.plots.draw_scene` on
     :func:`map_frame_scene` (occupied cells grey, slot green, successful runs yellow, failed red).
     ``draw_kwargs``: vehicle, show_start, footprint_every, title. Returns the axes."""
+    # start-up time: plots imports matplotlib, which only drawing needs
     from drip_lite.plots import draw_scene
 
     back = [grid.transform.poses_to_map(np.asarray(t)) for t in trajectories or []]
@@ -926,7 +929,6 @@ def replay_actions(
     :class:`~drip_lite.env.ParkingEnv` on ``scene`` with the analytic expansion, stopping when the episode
     ends. Returns the episode's info (empty dict when the actions ran out first) and its trajectory
     (scene frame). Used to re-check the witness plans stored with the shipped grids."""
-    from drip_lite.env import ParkingEnv
 
     env = ParkingEnv(scenes=[scene], vehicle=vehicle, **env_kwargs)
     env.reset(options={"scene_index": 0})
@@ -936,155 +938,3 @@ def replay_actions(
         if terminated or truncated:
             break
     return info, env.trajectory()
-
-
-# ------------------------------------------------------------------------------------------- the case study
-
-
-GRID_RESULTS_SCHEMA = 1
-"""version of the document :func:`evaluate_on_grids` writes"""
-
-
-def grid_sources(policies: dict[str, str], grid_files: Sequence[str | os.PathLike]) -> dict:
-    """What a result of :func:`evaluate_on_grids` depends on: per policy its spec and, for a checkpoint
-    file, the SHA-256 of its bytes; per grid the SHA-256 of its metadata file and of its image."""
-
-    out: dict = {"policies": {}, "grids": {}}
-    for name, spec in policies.items():
-        p = Path(spec)
-        out["policies"][name] = {"spec": repo_relative(spec), "sha256": file_sha256(p) if p.is_file() else None}
-    for f in grid_files:
-        f = Path(f)
-        image = json.loads(f.read_text())["image"]
-        out["grids"][f.stem] = {
-            "file": repo_relative(f),
-            "sha256": file_sha256(f),
-            "image_sha256": file_sha256(f.parent / image),
-        }
-    return out
-
-
-def _thin(poses: np.ndarray, spacing: float) -> np.ndarray:
-    """The poses (T, 3) of a trajectory at least ``spacing`` [m] apart (first and last kept), for storing."""
-    keep, last = [0], poses[0, :2]
-    for i in range(1, len(poses) - 1):
-        if np.hypot(*(poses[i, :2] - last)) >= spacing:
-            keep.append(i)
-            last = poses[i, :2]
-    if len(poses) > 1:
-        keep.append(len(poses) - 1)
-    return poses[keep]
-
-
-def evaluate_on_grids(
-    policies: dict[str, str],
-    grid_files: Sequence[str | os.PathLike],
-    runs: int = 20,
-    seed: int = 0,
-    keep_trajectories: int = 5,
-    policy_kwargs: dict[str, dict] | None = None,
-    progress: bool = False,
-) -> dict:
-    """The real-world case study's table (paper Sec. V, Table V in the PDF, label tab:real_world_scenarios)
-    on occupancy grids: every policy (display name -> a checkpoint file or a built-in name, loaded by
-    :func:`drip_lite.evaluate.load_policy`, with ``policy_kwargs[name]``) runs ``runs`` episodes on each
-    grid (:func:`load_grid`), seeded, all grids in one batch (:func:`drip_lite.evaluate.run_episodes`).
-
-    Returns ``{"schema", "runs", "seed", "sources" (:func:`grid_sources`), "results": {grid: {policy:
-    row}}}``, a row holding ``success`` (count), ``runs``, the means over all runs of ``path_length`` [m],
-    ``steps`` and ``gear_shifts`` (the paper averages over every run, its 0/5 rows have numbers too) and
-    over the successful ones (``*_success``, None without a success), ``terminations`` (counts),
-    ``per_run`` (success, steps, path_length, gear_shifts of each run), ``trajectories`` (the first
-    ``keep_trajectories`` runs' rear-axle poses in the grid's *map* frame, thinned to 0.2 m, to draw on the
-    image) and, for a planner, ``plan_seconds`` (CPU seconds of its one plan per grid; its runs replay it).
-    Derived in notebooks/09_grid_maps.ipynb."""
-    from drip_lite.env import TERMINATIONS
-    from drip_lite.evaluate import load_policy, run_episodes
-
-    if runs < 1:
-        raise ValueError(f"runs is {runs!r}; expected a positive number of episodes per grid")
-    grids = [load_grid(f) for f in grid_files]
-    scenes = [g.scene for g in grids]
-    results: dict = {g.name: {} for g in grids}
-    for name, spec in policies.items():
-        policy = load_policy(spec, **(policy_kwargs or {}).get(name, {}))
-        res = run_episodes(policy, scenes, trials=runs, seed=seed, progress=progress, keep_trajectories=True)
-        plan_seconds = getattr(policy, "plan_seconds", None) or {}
-        for k, g in enumerate(grids):
-            sel = np.flatnonzero(res["scene"] == k)
-            ok = res["success"][sel]
-            row: dict = {"success": int(ok.sum()), "runs": int(len(sel))}
-            for key in ("path_length", "steps", "gear_shifts"):
-                values = res[key][sel].astype(np.float64)
-                row[key] = float(values.mean())
-                row[f"{key}_success"] = float(values[ok].mean()) if ok.any() else None
-            term = np.bincount(res["termination"][sel], minlength=len(TERMINATIONS))
-            row["terminations"] = {TERMINATIONS[i]: int(term[i]) for i in range(1, len(TERMINATIONS))}
-            row["per_run"] = {
-                "success": ok.tolist(),
-                "steps": res["steps"][sel].tolist(),
-                "path_length": np.round(res["path_length"][sel], 4).tolist(),
-                "gear_shifts": res["gear_shifts"][sel].tolist(),
-            }
-            row["trajectories"] = [
-                np.round(_thin(g.transform.poses_to_map(res["trajectories"][i]), 0.2), 3).tolist()
-                for i in sel[:keep_trajectories]
-            ]
-            if id(g.scene) in plan_seconds:
-                row["plan_seconds"] = float(plan_seconds[id(g.scene)])
-            results[g.name][name] = row
-    return {
-        "schema": GRID_RESULTS_SCHEMA,
-        "runs": int(runs),
-        "seed": int(seed),
-        "sources": grid_sources(policies, grid_files),
-        "results": results,
-    }
-
-
-def load_or_evaluate_grids(
-    json_path: str | os.PathLike,
-    policies: dict[str, str],
-    grid_files: Sequence[str | os.PathLike],
-    runs: int = 20,
-    seed: int = 0,
-    **kwargs,
-) -> dict:
-    """The document of :func:`evaluate_on_grids` at ``json_path``, evaluating only what is not current
-    there: a policy's rows are reused while the file has the same schema, runs, seed and grid files
-    (:func:`grid_sources`) and that policy's source (the checkpoint's bytes), so retraining one checkpoint
-    re-runs its rows only (and not Hybrid A*'s planning). Each policy evaluated is merged into the file
-    at once (written atomically), so an interrupted run keeps what it finished. ``kwargs`` go to
-    :func:`evaluate_on_grids`. Returns the document with the policies in the order given."""
-
-    path = Path(json_path)
-    sources = grid_sources(policies, grid_files)
-
-    def current() -> dict:
-        doc = json.loads(path.read_text()) if path.exists() else {}
-        same = (doc.get("schema"), doc.get("runs"), doc.get("seed")) == (GRID_RESULTS_SCHEMA, runs, seed)
-        if not same or doc.get("sources", {}).get("grids") != sources["grids"]:
-            return {**sources, "policies": {}}, {g: {} for g in sources["grids"]}
-        kept = {
-            name: src
-            for name, src in doc["sources"]["policies"].items()
-            if all(name in doc["results"].get(g, {}) for g in sources["grids"])
-        }
-        return {**sources, "policies": kept}, doc["results"]
-
-    for name, spec in policies.items():
-        have, results = current()
-        if have["policies"].get(name) == sources["policies"][name]:
-            continue
-        part = evaluate_on_grids({name: spec}, grid_files, runs=runs, seed=seed, **kwargs)
-        have, results = current()  # again: another process may have written meanwhile
-        have["policies"][name] = sources["policies"][name]
-        for g, rows in part["results"].items():
-            results.setdefault(g, {})[name] = rows[name]
-        doc = {"schema": GRID_RESULTS_SCHEMA, "runs": int(runs), "seed": int(seed), "sources": have}
-        write_json({**doc, "results": results}, path)
-    have, results = current()
-    doc = {"schema": GRID_RESULTS_SCHEMA, "runs": int(runs), "seed": int(seed)}
-    doc["sources"] = {"policies": {n: have["policies"][n] for n in policies}, "grids": have["grids"]}
-    doc["results"] = {g: {n: results[g][n] for n in policies} for g in sources["grids"]}
-    return doc

@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from drip_lite.vehicle import PAPER_SUV, body_ray_lengths
+
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
 """bounds of log s(o) of the pre-tanh Gaussian (CleanRL uses [-5, 2]; above 1 tanh saturates anyway)"""
 
@@ -92,8 +94,6 @@ class ObservationEncoder(nn.Module):
             )
         lidar_in = c.lidar_rays
         if c.lidar_near_m > 0:
-            from drip_lite.vehicle import PAPER_SUV, body_ray_lengths
-
             body = torch.as_tensor(body_ray_lengths(PAPER_SUV, c.lidar_rays), dtype=torch.float32)
             self.register_buffer("body", body, persistent=False)  # [m], rebuilt from the config
             lidar_in *= 2

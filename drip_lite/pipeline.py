@@ -31,7 +31,14 @@ from typing import Any
 import numpy as np
 
 from drip_lite import diffusion as D
+from drip_lite import report
+from drip_lite.checkpoints import load_checkpoint
+from drip_lite.config import BUDGET_SWEEP_METHODS
 from drip_lite.files import file_sha256, repo_relative, write_json
+from drip_lite.results import evaluate_policy, load_or_evaluate
+from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
+from drip_lite.sac import load_or_train, sac_config
+from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES_DIR = ROOT / "data" / "scenes"
@@ -124,7 +131,6 @@ checked in tests, not run here."""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")
-BUDGET_SWEEP_METHODS = ("dp", "prior_init_only", "drip_il")
 
 
 @dataclass(frozen=True)
@@ -300,7 +306,6 @@ def checkpoint_current(
     plus the data fingerprint stored in the checkpoint's ``info``)."""
     if not D.checkpoint_is_current(path, run.method, run.config(profile), run.seed, n_pairs):
         return False
-    from drip_lite.checkpoints import load_checkpoint
 
     return load_checkpoint(path).get("info", {}).get("data") == data_fp
 
@@ -338,8 +343,6 @@ def scene_paths(profile: str = "full", paths: Paths | None = None) -> dict[str, 
 def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str, Path]:
     """The scene files of :func:`scene_paths`, each made if missing: a shipped set by its recorded command,
     a ``paper`` set of that size with the same seeds, the quick / ci test subset from the full test set."""
-    from drip_lite.rollouts import evenly_spaced
-    from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
     b = BUDGETS[profile]
     out = scene_paths(profile, paths)
@@ -367,13 +370,9 @@ def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str,
 def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
     """The SAC prior of the profile (reused when its stored config is the profile's). On generated scene
     sets (``paper``) the search-planner demonstrations are planned for those scenes first."""
-    from drip_lite.sac import load_or_train, sac_config
 
     cfg = sac_config(profile)
     if BUDGETS[profile].scene_counts is not None:
-        from drip_lite.rollouts import plan_demonstrations
-        from drip_lite.scenes import load_scenes
-
         demos = paths.root / "demos" / "search_train.json"
         if not demos.exists():
             plan_demonstrations(
@@ -391,7 +390,6 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
 
 def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
     """Collect the rollout file unless it is current (:func:`drip_lite.rollouts.load_or_collect`)."""
-    from drip_lite.rollouts import load_or_collect
 
     b = BUDGETS[profile]
     load_or_collect(
@@ -401,8 +399,6 @@ def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
 
 def rollout_dataset(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
     """The dataset of the (current) rollout file, observations rebuilt by replay."""
-    from drip_lite.rollouts import evenly_spaced, load_rollouts
-    from drip_lite.scenes import load_scenes
 
     arr = load_rollouts(
         paths.rollouts, evenly_spaced(load_scenes(train_scenes), BUDGETS[profile].collect_scenes)
@@ -442,7 +438,6 @@ def stage_evaluate(
     progress: bool = True,
 ) -> dict:
     """The result document of ``ev``: reused when its stored spec is this one, else (train and) evaluate."""
-    from drip_lite.evaluate import evaluate_policy
 
     spec = current_spec(ev, profile, data_fp, scene_files)
     out = paths.results / f"{ev.name}.json"
@@ -465,7 +460,6 @@ def stage_evaluate(
         **ev.options_dict,
     )
     doc["group"], doc["spec"] = ev.group, spec
-    from drip_lite.checkpoints import load_checkpoint
 
     info = load_checkpoint(ck).get("info", {})
     doc["train_info"] = {k: info.get(k) for k in ("steps", "seconds", "k_star", "n_pairs", "seed")}
@@ -570,8 +564,6 @@ def run_pipeline(
     holds and then reuses its result."""
     import torch
 
-    from drip_lite import report
-
     if profile not in BUDGETS:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(BUDGETS)}")
     torch.set_num_threads(1)  # measured: one thread is fastest on the 2-core machine (notebook 03)
@@ -663,8 +655,7 @@ def write_timings(
 
 def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) -> dict[str, dict]:
     """The reference rows of Table II (SAC, random, expansion only, search planner, and the baselines'
-    rows where their result files exist): evaluated through ``evaluate.load_or_evaluate``."""
-    from drip_lite.evaluate import load_or_evaluate
+    rows where their result files exist): evaluated through ``results.load_or_evaluate``."""
 
     b = BUDGETS[profile]
     out = {}

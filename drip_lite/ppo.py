@@ -44,6 +44,8 @@ import torch
 from torch import nn
 
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.env import make_vector_env
+from drip_lite.episodes import run_episodes, success_rates
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -53,7 +55,13 @@ from drip_lite.nets import (
     obs_to_tensor,
     squash_with_log_prob,
 )
-from drip_lite.sac import SACPolicy, _config_dict, resume_path  # the same config dict and resume place
+from drip_lite.sac import (  # the same config dict and resume place
+    SACPolicy,
+    _config_dict,
+    resume_path,
+    sac_config,
+)
+from drip_lite.scenes import load_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS_KEYS = ("bev", "lidar", "target")
@@ -133,7 +141,6 @@ def ppo_config(profile: str, **overrides) -> PPOConfig:
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
-    from drip_lite.sac import sac_config
 
     # the same encoder as the SAC prior of this profile (a fair comparison of the two RL rows)
     shared = {"encoder": sac_config(profile).encoder}
@@ -208,8 +215,6 @@ class PPOTrainer:
     updates."""
 
     def __init__(self, cfg: PPOConfig, root: Path = ROOT):
-        from drip_lite.env import make_vector_env
-        from drip_lite.scenes import load_scenes
 
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
@@ -322,12 +327,10 @@ class PPOTrainer:
     # ---------------------------------------------------------------------------------- evaluation
     def validate(self, seed: int = 0) -> dict[str, float]:
         """Success by level on the first ``eval_scenes`` validation scenes, one sampled episode each."""
-        from drip_lite.evaluate import run_episodes, summarize
-
         pol = PPOPolicy(self.agent.encoder, self.agent.actor, mode="sample", device=self.device)
         res = run_episodes(pol, self.val, trials=1, seed=seed)
         self.agent.train()  # the policy wrapper switched the shared modules to eval mode
-        return summarize(res, self.val, "ppo", 1, seed)["success_rate"]
+        return success_rates(res, self.val)
 
     def log_validation(self) -> dict[str, float]:
         """:meth:`validate` and append the result to the training log (the curve of notebook 08)."""

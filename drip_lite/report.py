@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from drip_lite.config import BUDGET_SWEEP_METHODS
 from drip_lite.files import atomic_write_text
 
 LEVELS = ("normal", "medium", "hard")
@@ -392,7 +393,6 @@ def write_report(
     """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
     import matplotlib.pyplot as plt
 
-
     results_dir = Path(results_dir)
     figdir = results_dir / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
@@ -501,8 +501,6 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
 
     budget_md = "not run in this profile"
     if budget.budget_steps:
-        from drip_lite.pipeline import BUDGET_SWEEP_METHODS
-
         curves = {}
         lines = ["| method | " + " | ".join(f"{n} steps" for n in _budget_steps(docs)) + " |"]
         lines.append("|---|" + "---|" * len(_budget_steps(docs)))

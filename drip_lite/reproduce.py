@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from drip_lite.config import PROFILE_ENV_VAR, check_profile
+from drip_lite.pipeline import Paths, run_pipeline, write_timings
 
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
@@ -85,8 +86,6 @@ def reproduce(
         check_profile(profile)
     timings: dict[str, float] = {}
     if stages:
-        from drip_lite.pipeline import Paths, run_pipeline, write_timings
-
         timings.update({f"stage: {k}": v for k, v in run_pipeline(profile, device=device).items()})
     if not notebooks_too:
         return timings

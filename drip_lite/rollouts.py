@@ -7,7 +7,6 @@ stored actions through the env, which is deterministic given the scene (notebook
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -17,8 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drip_lite.files import atomic_write_text, file_sha256
-from drip_lite.scenes import Scene
+from drip_lite.checkpoints import load_checkpoint
+from drip_lite.env import RUNNING, SUCCESS, ParkingCore
+from drip_lite.files import atomic_write_text, file_sha256, repo_relative
+from drip_lite.planners import search_plan
+from drip_lite.sac import SACPolicy
+from drip_lite.scenes import Scene, load_scenes
 
 DEMO_PLANNER = {"beam": 48, "step_fractions": [1.0, 0.4]}
 """the search planner's settings for demonstrations (environment.md: it parks 100 / 90 / 50 % of test
@@ -42,8 +45,6 @@ def plan_demonstrations(
     "failed": [index, ...], "seconds": {index: s}}``.
     """
     from tqdm import tqdm
-
-    from drip_lite.planners import search_plan
 
     out = Path(out)
     data = {"planner": DEMO_PLANNER, "scenes_file": scenes_file, "plans": {}, "failed": [], "seconds": {}}
@@ -94,8 +95,6 @@ def collect_rollouts(
     is deterministic, so :func:`load_rollouts` rebuilds them by replaying the actions (and checks that
     every replayed episode parks again). Returns the summary stored with it."""
     from tqdm import tqdm
-
-    from drip_lite.env import RUNNING, SUCCESS, ParkingCore
 
     rng = np.random.default_rng(seed)
     queue = np.repeat(np.arange(len(scenes)), rollouts_per_scene)
@@ -201,7 +200,6 @@ def load_rollouts(
     sigma_rl, reward, next obs (``next_bev`` ...), done (1 at the last step of an episode: it parked),
     expansion, scene, episode; and ``summary``. ``check``: refuse the file if a replay does not park
     (the file does not belong to these scenes, or the env changed)."""
-    from drip_lite.env import SUCCESS, ParkingCore
 
     path = Path(path)
     if not path.is_file():
@@ -298,8 +296,6 @@ def load_or_collect(
     """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, number
     of scenes, rollouts per scene and seed); otherwise collect it again. Returns its summary. ``n_scenes``:
     collect on that many evenly spaced scenes of the file (:func:`evenly_spaced`; None = all)."""
-    from drip_lite.evaluate import load_policy, repo_relative
-    from drip_lite.scenes import load_scenes
 
     path, policy_file = Path(path), Path(policy_file)
     scenes = evenly_spaced(load_scenes(scenes_file), n_scenes)
@@ -318,7 +314,7 @@ def load_or_collect(
         ):
             return summary
     return collect_rollouts(
-        load_policy(str(policy_file), mode="prior"),
+        SACPolicy.from_checkpoint(load_checkpoint(policy_file), mode="prior"),
         scenes,
         path,
         rollouts_per_scene=rollouts_per_scene,

@@ -35,7 +35,8 @@ from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
 from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
-from drip_lite.policy import BasePolicy
+from drip_lite.env import RUNNING, SUCCESS, EnvConfig, ParkingCore, _with_max_steps, make_vector_env
+from drip_lite.episodes import run_episodes, success_rates
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -46,6 +47,8 @@ from drip_lite.nets import (
     obs_to_tensor,
     squashed_moments,
 )
+from drip_lite.policy import BasePolicy
+from drip_lite.scenes import load_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -239,7 +242,6 @@ def replay_plans(
     """Replay stored plans (``{scene index: [[a0, a1], ...]}``) through one ParkingCore, all scenes in
     lockstep, and return their transitions (obs, action, reward, next obs, done) with the env's reward.
     Plans that do not park on replay are dropped (none should: the env is deterministic)."""
-    from drip_lite.env import RUNNING, SUCCESS, ParkingCore, _with_max_steps
 
     keys = sorted(plans, key=int)
     if not keys:
@@ -337,7 +339,6 @@ def training_env_config(cfg: SACConfig):
     """The :class:`~drip_lite.env.EnvConfig` SAC trains in: the env's defaults with ``cfg``'s terminal rewards
     for a collision or an exit from the map and for a timeout (demonstrations are replayed with the same
     rewards)."""
-    from drip_lite.env import EnvConfig
 
     env = EnvConfig()
     crash = float(cfg.collision_reward)
@@ -349,8 +350,6 @@ class SACTrainer:
     """Training state (agent, optimisers, buffers, env, counters) that can be saved and resumed."""
 
     def __init__(self, cfg: SACConfig, root: Path = ROOT):
-        from drip_lite.env import make_vector_env
-        from drip_lite.scenes import load_scenes
 
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
@@ -540,14 +539,12 @@ class SACTrainer:
     def validate(self, seed: int = 0) -> dict[str, float]:
         """Success by level on the ``eval_scenes`` validation scenes, ``eval_trials`` sampled episodes
         each."""
-        from drip_lite.evaluate import run_episodes, summarize
-
         pol = SACPolicy(self.agent.encoder, self.agent.actor, mode="sample", device=self.device)
         if self.cfg.action_mask:  # judged as it acts
             pol = LidarMaskedPolicy(pol, self.cfg.mask_proposals, self.cfg.mask_margin)
         trials = self.cfg.eval_trials
         res = run_episodes(pol, self.val, trials=trials, seed=seed)
-        return summarize(res, self.val, "sac", trials, seed)["success_rate"]
+        return success_rates(res, self.val)
 
     def record_validation(self, val: dict[str, float]) -> None:
         """Log a validation check and, with ``keep_best_val``, keep a copy of the networks if its overall

@@ -7,8 +7,8 @@ import pytest
 
 from drip_lite.action_mask import LidarMaskedPolicy, lidar_points, masked_choice, safe_fraction
 from drip_lite.env import COLLISION, EnvConfig, ParkingCore
-from drip_lite.evaluate import RandomPolicy
 from drip_lite.geometry import cast_lidar
+from drip_lite.policy import RandomPolicy
 from drip_lite.scenes import load_scenes, rectangle
 from drip_lite.vehicle import PAPER_SUV
 

@@ -10,7 +10,7 @@ import torch
 
 from drip_lite import diffusion as D
 from drip_lite import schedules as S
-from drip_lite.checkpoints import load_checkpoint_policy, save_checkpoint
+from drip_lite.checkpoints import save_checkpoint
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -18,6 +18,7 @@ from drip_lite.nets import (
     encoder_config_dict,
     obs_to_tensor,
 )
+from drip_lite.policies import load_checkpoint_policy
 
 RL_METHODS = [m for m, s in D.METHODS.items() if s.offline_rl]
 PRIOR_METHODS = [m for m, s in D.METHODS.items() if s.prior_start]

@@ -8,17 +8,15 @@ import pytest
 
 from drip_lite.env import SUCCESS, ParkingCore
 from drip_lite.evaluate import (
-    BasePolicy,
-    ExpansionOnlyPolicy,
-    RandomPolicy,
     bootstrap_ci,
-    evaluate_policy,
-    load_policy,
     run_episodes,
     success_on_witnessed,
     summarize,
     trajectory_metrics,
 )
+from drip_lite.policies import load_policy
+from drip_lite.policy import BasePolicy, ExpansionOnlyPolicy, RandomPolicy
+from drip_lite.results import evaluate_policy
 from drip_lite.scenes import generate_scenes, save_scenes
 
 
@@ -194,6 +192,7 @@ def test_action_feasibility_is_inf_for_a_colliding_action_and_finite_for_a_free_
 
 def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_path, monkeypatch):
     from drip_lite import evaluate as E
+    from drip_lite import results
 
     calls = []
 
@@ -201,29 +200,29 @@ def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_p
         calls.append((policy, trials))
         return {
             "version": E.RESULT_VERSION,
-            "policy": E.repo_relative(policy),
-            "scenes_file": E.repo_relative(scenes_file),
+            "policy": results.repo_relative(policy),
+            "scenes_file": results.repo_relative(scenes_file),
             "trials": trials,
             "seed": seed,
         }
 
-    monkeypatch.setattr(E, "evaluate_policy", fake_evaluate)
+    monkeypatch.setattr(results, "evaluate_policy", fake_evaluate)
     ck = tmp_path / "policy.pt"
     ck.write_bytes(b"weights v1")
     out = tmp_path / "result.json"
     scenes = str(tmp_path / "scenes.json")
-    E.load_or_evaluate(out, str(ck), scenes, trials=2)
-    E.load_or_evaluate(out, str(ck), scenes, trials=2)
+    results.load_or_evaluate(out, str(ck), scenes, trials=2)
+    results.load_or_evaluate(out, str(ck), scenes, trials=2)
     assert len(calls) == 1, "the second call reuses the current result"
-    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    results.load_or_evaluate(out, str(ck), scenes, trials=3)
     assert len(calls) == 2, "other trials: evaluated again"
     ck.write_bytes(b"weights v2")  # a retrained checkpoint, whatever its file time
-    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    results.load_or_evaluate(out, str(ck), scenes, trials=3)
     assert len(calls) == 3, "another checkpoint content: evaluated again"
     doc = json.loads(out.read_text())
     doc["version"] = 1
     out.write_text(json.dumps(doc))
-    E.load_or_evaluate(out, str(ck), scenes, trials=3)
+    results.load_or_evaluate(out, str(ck), scenes, trials=3)
     assert len(calls) == 4, "an older result version: evaluated again"
 
 
@@ -265,14 +264,14 @@ def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():
 
 
 def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp_path):
-    from drip_lite import evaluate as E
+    from drip_lite import results
 
     path = tmp_path / "scenes.json"
     save_scenes(scenes[:3], path)
     sac = str(Path(__file__).resolve().parent.parent / "data" / "checkpoints" / "sac.pt")
     out = tmp_path / "r.json"
-    plain = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False)
-    masked = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
+    plain = results.load_or_evaluate(out, sac, str(path), trials=1, progress=False)
+    masked = results.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
-    again = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
+    again = results.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert again == json.loads(out.read_text())

@@ -10,7 +10,7 @@ import torch
 
 from drip_lite import diffusion as D
 from drip_lite import figures as FG
-from drip_lite.evaluate import ExpansionOnlyPolicy, RandomPolicy, action_feasibility
+from drip_lite.evaluate import action_feasibility
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -18,6 +18,7 @@ from drip_lite.nets import (
     encoder_config_dict,
     obs_to_tensor,
 )
+from drip_lite.policy import ExpansionOnlyPolicy, RandomPolicy
 from drip_lite.scenes import generate_scenes
 
 N_ACTIONS = 24

@@ -539,7 +539,7 @@ def test_numba_kernels_give_the_numpy_programs_episodes_on_a_grid_scene():
 
 
 def test_grid_case_study_counts_every_run_and_is_reused_while_current(tmp_path):
-    from drip_lite.grids import load_or_evaluate_grids
+    from drip_lite.results import load_or_evaluate_grids
 
     files = [GRIDS / "garage_bay.json", GRIDS / "wall_protrusion.json"]
     policies = {"random": "random", "stand still": "expansion_only"}

@@ -194,8 +194,9 @@ def test_a_solvability_witness_is_a_verified_env_parking():
 
 
 def test_evaluate_names_choose_the_hybrid_astar_budget_and_the_result_lists_each_plan(scenes, tmp_path):
-    from drip_lite.evaluate import evaluate_policy, load_policy
     from drip_lite.planners import GENEROUS_BUDGET
+    from drip_lite.policies import load_policy
+    from drip_lite.results import evaluate_policy
     from drip_lite.scenes import save_scenes
 
     paper, generous = load_policy("hybrid_astar"), load_policy("hybrid_astar_generous")

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
-from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.evaluate import run_episodes
 from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
+from drip_lite.policies import load_policy
 from drip_lite.ppo import PPOPolicy, evenly_spaced, gae, load_or_train, ppo_config, train
 from drip_lite.scenes import generate_scenes, save_scenes
 

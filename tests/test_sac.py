@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
-from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.evaluate import run_episodes
 from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, squashed_moments
+from drip_lite.policies import load_policy
 from drip_lite.sac import SACPolicy, replay_plans, sac_config, train
 from drip_lite.scenes import generate_scenes, save_scenes
 

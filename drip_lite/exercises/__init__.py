@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable
 from typing import TypeVar
 
+from drip_lite.exercises import solutions
 from drip_lite.exercises.checkers import (
     ExerciseFailed,
     check_csc_words,
@@ -42,7 +43,6 @@ def fill_blank(fn: F) -> F:
     """``fn`` itself, or with ``DRIP_SOLUTIONS=1`` the reference solution of the same name."""
     if not solutions_enabled():
         return fn
-    from drip_lite.exercises import solutions
 
     reference = getattr(solutions, fn.__name__, None)
     if reference is None:

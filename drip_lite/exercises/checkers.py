@@ -19,6 +19,7 @@ import numpy as np
 
 from drip_lite import reeds_shepp as RS
 from drip_lite import schedules as S
+from drip_lite.env import gear_changes_of
 from drip_lite.exercises import solutions as ref
 
 
@@ -418,6 +419,7 @@ def check_k_star_and_grid(select_k_star: Callable, truncated_grid: Callable | No
 def _toy_eps_model(model=None, seed: int = 0):
     """eps_theta(a, k) on numpy arrays from a toy EpsMLP (seeded, untrained if ``model`` is None),
     recording the k of every call."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
     import torch
 
     from drip_lite import toy
@@ -630,8 +632,6 @@ def check_trajectory_metrics(trajectory_metrics: Callable) -> bool:
         c.expect(f"{case}: gear shifts", inputs, shifts, exp_shifts, hint)
     c.ok("10 hand-made trajectories: reversals, zero steps, reverse starts, expansion segments")
 
-    from drip_lite.env import gear_changes_of
-
     rng = np.random.default_rng(4)
     for i in range(50):
         steps = rng.choice([-1.0, 0.0, 1.0], size=rng.integers(0, 8)) * rng.uniform(0.1, 1.25)
@@ -667,6 +667,7 @@ def check_trajectory_metrics(trajectory_metrics: Callable) -> bool:
 # ----------------------------------------------------------------------------------------------
 def _as_float64(x: Any) -> Any:
     """A torch tensor as a float64 numpy array (detached); anything else unchanged."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
     import torch
 
     if torch.is_tensor(x):
@@ -721,6 +722,7 @@ def _close(got: Any, expected: Any, atol: float, rtol: float) -> bool:
 def _stand_in_eps(k_star: int, batch: int, seed: int):
     """The library's DRIP model (diffusion.DiffusionModel, method drip_il, a small EpsHead) at ``k_star``
     on a fixed latent h (batch, 16), and eps_theta(a_k, k) recording its k: (model, h, eps_theta, calls)."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
     import torch
 
     from drip_lite import diffusion
@@ -750,6 +752,7 @@ def check_prior_aligned_training_step(training_pair: Callable, drip_loss: Callab
     alpha_bars)``: L_DP of Eq. (22) (new loss) (lines 9-10) as a 0-d tensor; ``eps_theta(a_k, k)`` is the
     library's DRIP model on a fixed latent h. Expected values come from the library
     (schedules.prior_aligned_sample, diffusion.dp_loss)."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
     import torch
     import torch.nn.functional as F
 
