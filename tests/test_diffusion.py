@@ -150,7 +150,7 @@ def test_drip_trains_on_the_aligned_pair_and_the_others_on_the_standard_one(meth
         seen.append((loss.item(), reference_loss(*args, aligned=True), reference_loss(*args, aligned=False)))
         return loss
 
-    monkeypatch.setattr(D, "dp_loss", spy)
+    monkeypatch.setattr(D.training, "dp_loss", spy)  # the module whose train() looks dp_loss up
     D.train(method, data, dataclasses.replace(SMALL, max_steps=2), sac=sac, progress=False)
     assert len(seen) == 2
     aligned = D.METHODS[method].aligned

@@ -1,0 +1,293 @@
+"""Training (Alg. 1) for every method: :func:`train` (the pair of Eq. (22) (new loss) or Eq. (14) (dp loss),
+L_DP, and for offline RL the critics' TD step :func:`_critic_step` and the value term of Eq. (27) (dql)),
+what it returns (:class:`TrainResult`), its helpers (k* of a run, Eq. (17) (k selection), Alg. 1 line 3;
+the number of gradient steps; minibatches; the AdamW step, line 19), and :func:`untrained`, the same
+initialisation without data (for the benchmarks).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from drip_lite.checkpoints import load_checkpoint, load_state_checked
+from drip_lite.diffusion.chain import ChainStep, chain_start, ddim_chain, k_from_ratio, select_k_star_on_grid
+from drip_lite.diffusion.checkpoint_io import save_diffusion_checkpoint
+from drip_lite.diffusion.config import ACTION_DIM, PRIOR_STARTS, DiffusionConfig, alpha_bars_of, method_spec
+from drip_lite.diffusion.data import TransitionData
+from drip_lite.diffusion.inference import DiffusionPolicy
+from drip_lite.diffusion.losses import dp_loss, q_value_term
+from drip_lite.diffusion.networks import Critic, DiffusionModel, RLPrior
+from drip_lite.nets import EncoderConfig, encoder_config_from_dict
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the model, the prior it was trained with, the critics (offline RL), the
+    per-step loss history and ``info`` (seed, steps, pairs, mean sigma_RL, device, seconds); :meth:`save`
+    writes the checkpoint."""
+
+    model: DiffusionModel
+    prior: RLPrior | None
+    critic: Critic | None
+    history: dict[str, np.ndarray]
+    info: dict[str, Any]
+
+    @property
+    def method(self) -> str:
+        return self.model.method
+
+    def policy(self, **kwargs) -> DiffusionPolicy:
+        """The evaluation policy (:class:`DiffusionPolicy`; keyword arguments are its options)."""
+        return DiffusionPolicy(self.model, self.prior, **kwargs)
+
+    def save(self, path: str | Path) -> None:
+        """Write the checkpoint (kind = method name), atomically."""
+        save_diffusion_checkpoint(path, self.model, self.prior, self.critic, self.history, self.info)
+
+
+def _load_sac(sac: str | Path | Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+    if sac is None or isinstance(sac, Mapping):
+        return sac
+    return load_checkpoint(sac, kinds=("sac",))
+
+
+def _resolve_encoder_config(config: DiffusionConfig, sac: Mapping[str, Any] | None) -> EncoderConfig:
+    sac_cfg = encoder_config_from_dict(dict(sac["encoder_config"])) if sac is not None else None
+    if config.encoder is None:
+        return sac_cfg or EncoderConfig()
+    if sac_cfg is not None and config.encoder != sac_cfg:
+        raise ValueError(
+            f"config.encoder is {config.encoder}, but the SAC checkpoint's encoder is {sac_cfg}; every "
+            "method uses the prior's encoder shape (leave config.encoder None)"
+        )
+    return config.encoder
+
+
+def resolve_k_star(config: DiffusionConfig, sigma_rl: np.ndarray, alpha_bars: np.ndarray) -> int:
+    """k* of a run: from ``config.k_ratio`` when set, else Eq. (17) (k selection) on the dataset's sigma_RL
+    over the inference grid (Alg. 1 line 3)."""
+    K = len(alpha_bars) - 1
+    if config.k_ratio is not None:
+        return k_from_ratio(config.k_ratio, K)
+    return select_k_star_on_grid(sigma_rl, alpha_bars, config.schedule.inference_steps)
+
+
+def n_train_steps(config: DiffusionConfig, n_data: int) -> int:
+    """Gradient steps of a run: ``epochs`` passes of ceil(N / batch) steps, capped at ``max_steps``."""
+    if config.epochs <= 0 or config.batch_size < 1:
+        raise ValueError(
+            f"epochs = {config.epochs!r}, batch_size = {config.batch_size!r}; expected both positive"
+        )
+    steps = max(1, math.ceil(config.epochs * math.ceil(n_data / config.batch_size)))
+    if config.max_steps is not None:
+        if config.max_steps < 1:
+            raise ValueError(f"max_steps is {config.max_steps!r}; expected a positive integer or None")
+        steps = min(steps, config.max_steps)
+    return steps
+
+
+def _batches(n: int, batch_size: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    """Minibatch indices forever: a fresh permutation each epoch, in consecutive slices."""
+    while True:
+        perm = rng.permutation(n)
+        for i in range(0, n, batch_size):
+            yield perm[i : i + batch_size]
+
+
+def _adamw_step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, max_norm: float | None) -> None:
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if max_norm is not None:
+        nn.utils.clip_grad_norm_(params, max_norm)
+    opt.step()
+
+
+def train(
+    method: str,
+    data: TransitionData,
+    config: DiffusionConfig | None = None,
+    sac: str | Path | Mapping[str, Any] | None = None,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> TrainResult:
+    """Alg. 1 for every method of :data:`METHODS` (IL and offline RL).
+
+    Each step: sample (o, a^(0), mu_RL, sigma_RL) from ``data`` (line 5; the prior's moments are the dataset's
+    stored ones, line 6), k ~ U{1..K}, eps ~ N(0, I); the pair (a^(k), eps_target) from the method's table
+    (lines 7-8: Eq. (22) (new loss) for DRIP, Eq. (14) (dp loss) otherwise); L_DP (lines 9-10). Offline RL
+    adds, first, a TD step of the twin critics towards r + gamma (1 - done) min Q_target(o', a') with a' from
+    the current policy's chain at o', then the value term of Eq. (27) (dql) on a_hat0 from the deterministic
+    DDIM chain (lines 11-15), truncated at k* from the prior for DRIP-RL.
+
+    ``sac``: the SAC checkpoint (path or dict with ``encoder``, ``encoder_config``, ``actor``); needed by
+    every method except ``dp`` and ``dql`` (encoder initialisation, the prior at inference).
+    ``device``: "cpu", or "cuda" where a user has one. The same seed gives the same weights (on one device).
+    """
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    spec = method_spec(method)
+    config = config or DiffusionConfig()
+    if config.prior_start not in PRIOR_STARTS:
+        raise ValueError(f"prior_start is {config.prior_start!r}; expected one of {', '.join(PRIOR_STARTS)}")
+    if not isinstance(data, TransitionData):
+        raise TypeError(f"data is a {type(data).__name__}; expected a TransitionData (see its docstring)")
+    if spec.offline_rl and not data.has_transitions:
+        raise ValueError(
+            f"method {method!r} is offline RL and needs reward, next_obs and done in the dataset"
+        )
+    sac_ck = _load_sac(sac)
+    if sac_ck is None and (spec.rl_init or spec.prior_start):
+        raise ValueError(
+            f"method {method!r} needs the SAC checkpoint (encoder initialisation and the prior); got sac=None"
+        )
+    enc_cfg = _resolve_encoder_config(config, sac_ck)
+    device = torch.device(device)
+    prior = RLPrior.from_state(sac_ck).to(device) if sac_ck is not None else None
+    alpha_bars = alpha_bars_of(config.schedule)
+    k_star = resolve_k_star(config, data.sigma_rl, alpha_bars)
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    model = DiffusionModel(method, config, enc_cfg, k_star)
+    if spec.rl_init:
+        load_state_checked(model.encoder, sac_ck["encoder"], f"SAC encoder for {method!r}")
+    model.to(device).train()
+    opt = torch.optim.AdamW(
+        [
+            {"params": model.head.parameters(), "lr": config.head_lr},
+            {"params": model.encoder.parameters(), "lr": config.encoder_lr},
+        ],
+        weight_decay=config.weight_decay,
+    )
+    critic = critic_target = critic_opt = None
+    steps_chain: list[ChainStep] = []
+    if spec.offline_rl:
+        critic = Critic(enc_cfg, config.critic_hidden).to(device)
+        critic.encoder.load_state_dict(model.encoder.state_dict())  # same start as the actor's f_phi
+        critic_target = copy.deepcopy(critic).requires_grad_(False)
+        critic_opt = torch.optim.AdamW(
+            critic.parameters(), lr=config.critic_lr, weight_decay=config.weight_decay
+        )
+        steps_chain = model.train_steps()
+        if spec.prior_start and data.next_mu_rl is None and prior is None:
+            raise ValueError(f"method {method!r}: the TD target needs the prior at o' (next_mu_rl or SAC)")
+
+    K = model.K
+    n_steps = n_train_steps(config, len(data))
+    hist = {k: np.full(n_steps, np.nan) for k in ("loss_dp", "loss_q", "loss_critic", "q_mean")}
+    batches = _batches(len(data), config.batch_size, rng)
+    bar = tqdm(range(n_steps), desc=f"train {method}", unit="step", disable=not progress)
+    for step in bar:
+        b = data.batch(next(batches), device)
+        a0, mu, sigma = b["action"], b["mu_rl"], b["sigma_rl"]
+        B = a0.shape[0]
+        if spec.offline_rl:
+            hist["loss_critic"][step], hist["q_mean"][step] = _critic_step(
+                model, critic, critic_target, critic_opt, prior, b, steps_chain, gen, config
+            )
+        h = model.encoder(b["obs"])
+        k = torch.randint(1, K + 1, (B,), generator=gen, device=device)  # Alg. 1 line 5
+        eps = torch.randn(B, ACTION_DIM, generator=gen, device=device)
+        loss = l_dp = dp_loss(model, h, a0, mu, k, eps)  # lines 7-10
+        if spec.offline_rl:
+            z = torch.randn(B, ACTION_DIM, generator=gen, device=device)
+            start = chain_start(
+                z, spec.prior_start, mu, sigma, steps_chain[0].k, alpha_bars, config.prior_start
+            )
+            with torch.no_grad():
+                h_critic = critic.encoder(b["obs"])
+            l_q, _ = q_value_term(model, critic, h_critic, h, start, steps_chain, config.lam)  # lines 11-15
+            loss = l_dp + l_q
+            hist["loss_q"][step] = l_q.item()
+        _adamw_step(opt, loss, model.parameters(), config.max_grad_norm)  # line 19
+        hist["loss_dp"][step] = l_dp.item()
+        if step % 20 == 0:
+            bar.set_postfix(loss_dp=f"{hist['loss_dp'][step]:.4f}")
+    bar.close()
+    model.eval()
+    if critic is not None:
+        critic.eval()
+    info = {
+        "seed": int(seed),
+        "steps": n_steps,
+        "n_pairs": len(data),
+        "sigma_rl_mean": float(data.sigma_rl.mean()),
+        "k_star": int(k_star),
+        "device": str(device),
+        "seconds": round(time.perf_counter() - t_start, 2),
+    }
+    return TrainResult(model, prior, critic, hist, info)
+
+
+def _critic_step(
+    model: DiffusionModel,
+    critic: Critic,
+    critic_target: Critic,
+    opt: torch.optim.Optimizer,
+    prior: RLPrior | None,
+    b: dict[str, Any],
+    steps_chain: Sequence[ChainStep],
+    gen: torch.Generator,
+    config: DiffusionConfig,
+) -> tuple[float, float]:
+    """One TD step of the twin critics with target networks (Diffusion-QL): y = r + gamma (1 - done)
+    min(Q'_1, Q'_2)(o', a'), a' = the current diffusion policy's chain at o' (no gradient); then Polyak.
+    Returns (TD loss, mean Q on the batch)."""
+    spec = model.spec
+    with torch.no_grad():
+        o2 = b["next_obs"]
+        h2 = model.encoder(o2)
+        mu2 = sigma2 = None
+        if spec.prior_start:
+            if "next_mu_rl" in b:
+                mu2, sigma2 = b["next_mu_rl"], b["next_sigma_rl"]
+            else:
+                mu2, sigma2 = prior.moments(o2)
+        z = torch.randn(h2.shape[0], ACTION_DIM, generator=gen, device=h2.device)
+        start = chain_start(
+            z, spec.prior_start, mu2, sigma2, steps_chain[0].k, model.alpha_bars, config.prior_start
+        )
+        a2 = ddim_chain(lambda a, k: model.eps(a, k, h2), start, steps_chain, clip=config.clip_sample)
+        q1t, q2t = critic_target(o2, a2)
+        y = b["reward"] + config.gamma * (1.0 - b["done"]) * torch.min(q1t, q2t)
+    q1, q2 = critic(b["obs"], b["action"])
+    loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+    _adamw_step(opt, loss, critic.parameters(), config.max_grad_norm)
+    with torch.no_grad():
+        for p, pt in zip(critic.parameters(), critic_target.parameters(), strict=True):
+            pt.lerp_(p, config.tau)
+    return loss.item(), 0.5 * (q1 + q2).mean().item()
+
+
+def untrained(
+    method: str,
+    sac: Mapping[str, Any] | None = None,
+    config: DiffusionConfig | None = None,
+    k_star: int | None = None,
+    seed: int = 0,
+) -> tuple[DiffusionModel, RLPrior | None]:
+    """A freshly initialised (model, prior) of ``method`` without data (benchmarks time these; k* defaults to
+    the Table I ratio 0.2)."""
+    config = config or DiffusionConfig()
+    torch.manual_seed(seed)
+    enc_cfg = _resolve_encoder_config(config, sac)
+    K = config.schedule.K
+    model = DiffusionModel(method, config, enc_cfg, k_from_ratio(0.2, K) if k_star is None else k_star)
+    if sac is not None and method_spec(method).rl_init:
+        load_state_checked(model.encoder, sac["encoder"], "SAC encoder")
+    prior = RLPrior.from_state(sac) if sac is not None else None
+    return model.eval(), prior
