@@ -1,6 +1,9 @@
 """The command line: ``python -m drip_lite COMMAND ...`` (also installed as ``drip-lite``).
 
 Commands appear here as the modules that implement them land (ARCHITECTURE.md, "Public names").
+
+Each command imports what it runs inside its own function, for start-up time: ``--help`` or ``scenes``
+should not pay for torch. There is no cycle to avoid (the CLI is the top layer, ARCHITECTURE.md, "Layers").
 """
 
 from __future__ import annotations

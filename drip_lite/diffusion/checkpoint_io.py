@@ -79,7 +79,7 @@ def policy_from_checkpoint(
     encoder_config: EncoderConfig | None = None,
     **kwargs,
 ) -> DiffusionPolicy:
-    """The :class:`DiffusionPolicy` of a checkpoint dict (``checkpoints.load_checkpoint_policy`` calls this);
+    """The :class:`DiffusionPolicy` of a checkpoint dict (``policies.load_checkpoint_policy`` calls this);
     ``kwargs`` are the policy's options (k_ratio, prior_start, clip, start_from_prior, device)."""
     model, prior = model_from_checkpoint(ck, method, encoder_config)
     return DiffusionPolicy(model, prior, **kwargs)
