@@ -186,35 +186,17 @@ def train(
         if spec.prior_start and data.next_mu_rl is None and prior is None:
             raise ValueError(f"method {method!r}: the TD target needs the prior at o' (next_mu_rl or SAC)")
 
-    K = model.K
     n_steps = n_train_steps(config, len(data))
     hist = {k: np.full(n_steps, np.nan) for k in ("loss_dp", "loss_q", "loss_critic", "q_mean")}
     batches = _batches(len(data), config.batch_size, rng)
     bar = tqdm(range(n_steps), desc=f"train {method}", unit="step", disable=not progress)
     for step in bar:
         b = data.batch(next(batches), device)
-        a0, mu, sigma = b["action"], b["mu_rl"], b["sigma_rl"]
-        B = a0.shape[0]
-        if spec.offline_rl:
-            hist["loss_critic"][step], hist["q_mean"][step] = _critic_step(
-                model, critic, critic_target, critic_opt, prior, b, steps_chain, gen, config
-            )
-        h = model.encoder(b["obs"])
-        k = torch.randint(1, K + 1, (B,), generator=gen, device=device)  # Alg. 1 line 5
-        eps = torch.randn(B, ACTION_DIM, generator=gen, device=device)
-        loss = l_dp = dp_loss(model, h, a0, mu, k, eps)  # lines 7-10
-        if spec.offline_rl:
-            z = torch.randn(B, ACTION_DIM, generator=gen, device=device)
-            start = chain_start(
-                z, spec.prior_start, mu, sigma, steps_chain[0].k, alpha_bars, config.prior_start
-            )
-            with torch.no_grad():
-                h_critic = critic.encoder(b["obs"])
-            l_q, _ = q_value_term(model, critic, h_critic, h, start, steps_chain, config.lam)  # lines 11-15
-            loss = l_dp + l_q
-            hist["loss_q"][step] = l_q.item()
-        _adamw_step(opt, loss, model.parameters(), config.max_grad_norm)  # line 19
-        hist["loss_dp"][step] = l_dp.item()
+        losses = _train_step(
+            model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, steps_chain
+        )
+        for key, value in losses.items():
+            hist[key][step] = value
         if step % 20 == 0:
             bar.set_postfix(loss_dp=f"{hist['loss_dp'][step]:.4f}")
     bar.close()
@@ -231,6 +213,49 @@ def train(
         "seconds": round(time.perf_counter() - t_start, 2),
     }
     return TrainResult(model, prior, critic, hist, info)
+
+
+def _train_step(
+    model: DiffusionModel,
+    opt: torch.optim.Optimizer,
+    b: dict[str, Any],
+    gen: torch.Generator,
+    config: DiffusionConfig,
+    alpha_bars: np.ndarray,
+    critic: Critic | None = None,
+    critic_target: Critic | None = None,
+    critic_opt: torch.optim.Optimizer | None = None,
+    prior: RLPrior | None = None,
+    steps_chain: Sequence[ChainStep] = (),
+) -> dict[str, float]:
+    """One gradient step of Alg. 1 on the batch ``b`` (:meth:`TransitionData.batch`): for the offline-RL
+    methods the critics' TD step first, then L_DP (lines 5-10) plus the value term (lines 11-15), one AdamW
+    step (line 19). Returns the step's losses by name (the entries of ``TrainResult.history``). Everything
+    :func:`train` does per step besides drawing the batch and logging; ``benchmarks/diffusion_train.py``
+    times it alone as the bare step."""
+    spec = method_spec(model.method)
+    a0, mu, sigma = b["action"], b["mu_rl"], b["sigma_rl"]
+    B, K, device = a0.shape[0], model.K, a0.device
+    out: dict[str, float] = {}
+    if spec.offline_rl:
+        out["loss_critic"], out["q_mean"] = _critic_step(
+            model, critic, critic_target, critic_opt, prior, b, steps_chain, gen, config
+        )
+    h = model.encoder(b["obs"])
+    k = torch.randint(1, K + 1, (B,), generator=gen, device=device)  # Alg. 1 line 5
+    eps = torch.randn(B, ACTION_DIM, generator=gen, device=device)
+    loss = l_dp = dp_loss(model, h, a0, mu, k, eps)  # lines 7-10
+    if spec.offline_rl:
+        z = torch.randn(B, ACTION_DIM, generator=gen, device=device)
+        start = chain_start(z, spec.prior_start, mu, sigma, steps_chain[0].k, alpha_bars, config.prior_start)
+        with torch.no_grad():
+            h_critic = critic.encoder(b["obs"])
+        l_q, _ = q_value_term(model, critic, h_critic, h, start, steps_chain, config.lam)  # lines 11-15
+        loss = l_dp + l_q
+        out["loss_q"] = l_q.item()
+    _adamw_step(opt, loss, model.parameters(), config.max_grad_norm)  # line 19
+    out["loss_dp"] = l_dp.item()
+    return out
 
 
 def _critic_step(
