@@ -145,11 +145,14 @@ def diffusion_config(profile: str) -> DiffusionConfig:
     - ``full``: 10 epochs (the reduced-scale reproduction on 2 CPU cores).
     - ``paper``: Table I's 60 epochs (for a user with a GPU; not run here, checked in a test).
 
-    Sizing (one thread, batch 64, two measurements while other jobs loaded the 2 cores to a load average
-    of 5-10, so an idle machine is faster): an IL step (one f_phi and one eps_theta forward + backward) took
-    30-70 ms; a DQL step 140-540 ms (the value term's 25-step chain with gradients, the TD target's 25-step
-    chain and three more encoder passes); a DRIP-RL step 70-280 ms (5-step chains). An epoch is
-    ceil(N / 64) steps, so 20k pairs x 10 epochs = 3,130 steps: 2-4 minutes per IL run, 7-28 per DQL run.
+    Sizing (``benchmarks/diffusion_train.py``: CPU seconds of one torch thread per gradient step, the loop
+    as it runs; 2026-12-23, on this 2-core machine with other jobs keeping the load near 7, so an idle core
+    may be faster). Batch 64 / 256: an IL step (one f_phi and one eps_theta forward + backward) 13 / 32 ms;
+    a DRIP-RL step (5-step chains) 58 / 127 ms; a DQL step (the value term's 25-step chain with gradients,
+    the TD target's 25-step chain, three more encoder passes) 256 / 770 ms. The loop costs 1.00-1.06x its
+    bare step. An epoch of the 56,528 shipped pairs is 884 steps at batch 64, so ``full``'s 10 epochs
+    (8,840 steps) take about 2 min per IL run, 9 min per DRIP-RL run and 38 min per DQL run of one core;
+    Table I's 60 epochs (53,040 steps) about 12 min, 51 min and 3.8 h.
     """
     if profile == "ci":
         return DiffusionConfig(epochs=1.0, max_steps=20)
