@@ -53,7 +53,12 @@ from drip_lite.nets import (
     obs_to_tensor,
     squash_with_log_prob,
 )
-from drip_lite.sac import SACPolicy, _config_dict, resume_path  # the same config dict and resume place
+from drip_lite.sac import (  # the same config dict and resume place
+    SACPolicy,
+    _config_dict,
+    finished_training,
+    resume_path,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS_KEYS = ("bev", "lidar", "target")
@@ -392,7 +397,8 @@ def train(
     resume file (``resume``, default ``resume_path(out)``) if a run with the same config was killed. An
     update is one rollout of ``num_envs x num_steps`` env steps and its ``update_epochs`` passes (CleanRL's
     iteration); the resume file is rewritten between updates every ``checkpoint_every_s`` and deleted at
-    the end. ``stop_after_updates`` saves it after that many updates and returns early (tests of
+    the end; ``out`` is written once, when the run has finished (``complete: True``).
+    ``stop_after_updates`` saves the resume file after that many updates and returns early (tests of
     resumption). Returns the checkpoint payload."""
     from tqdm import tqdm
 
@@ -430,17 +436,16 @@ def train(
         if tr.wall - last_eval >= cfg.eval_every_s:
             last_eval = tr.wall
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {tr.log_validation()}")
-        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
+        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:  # the resume file only: ``out`` stays as it was
             last_ckpt = tr.wall
             tr.save_resume(rpath)
-            save_checkpoint(out, "ppo", tr.policy_payload())
         if stop_after_updates is not None and tr.updates >= stop_after_updates:
             tr.save_resume(rpath)
             bar.close()
             return tr.policy_payload()
     bar.close()
     tr.log_validation()
-    payload = tr.policy_payload()
+    payload = {**tr.policy_payload(), "complete": True}
     save_checkpoint(out, "ppo", payload)
     rpath.unlink(missing_ok=True)
     return payload
@@ -459,12 +464,13 @@ class PPOPolicy(SACPolicy):
 
 
 def load_or_train(path: str | Path, cfg: PPOConfig, retrain: bool = False, progress: bool = True) -> dict:
-    """The PPO checkpoint at ``path`` when it exists and was trained with ``cfg`` (and ``retrain`` is
-    False); otherwise train it (resuming a killed run of the same config) and return the new one."""
+    """The PPO checkpoint at ``path`` when it exists, was trained with ``cfg`` and finished
+    (:func:`drip_lite.sac.finished_training`) (and ``retrain`` is False); otherwise train it (resuming a
+    killed run of the same config) and return the new one."""
     path = Path(path)
     if path.exists() and not retrain:
         ck = load_checkpoint(path, kinds=("ppo",))
-        if ck["config"] == _config_dict(cfg):
+        if ck["config"] == _config_dict(cfg) and finished_training(ck, cfg):
             return ck
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("ppo",))

@@ -35,7 +35,6 @@ from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
 from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
-from drip_lite.policy import BasePolicy
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -46,6 +45,7 @@ from drip_lite.nets import (
     obs_to_tensor,
     squashed_moments,
 )
+from drip_lite.policy import BasePolicy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -658,8 +658,10 @@ def train(
 ) -> dict:
     """Train SAC with ``cfg`` and write the policy checkpoint ``out``; resumes from the resume file
     (``resume``, default ``resume_path(out)``) if a run with the same config was killed. The resume file
-    is rewritten every ``checkpoint_every_s`` and deleted at the end. ``stop_after_updates`` saves it and
-    returns early (tests of resumption). Returns the checkpoint payload."""
+    is rewritten every ``checkpoint_every_s`` and deleted at the end; ``out`` is written once, when the
+    run has finished (with ``complete: True``), so a killed run leaves the file that was there before.
+    ``stop_after_updates`` saves the resume file and returns early (tests of resumption). Returns the
+    checkpoint payload."""
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
@@ -710,17 +712,16 @@ def train(
             val = tr.validate()
             tr.record_validation(val)
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {val}")
-        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
+        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:  # the resume file only: ``out`` stays as it was
             last_ckpt = tr.wall
             tr.save_resume(rpath)
-            save_checkpoint(out, "sac", tr.policy_payload())
         if stop_after_updates is not None and tr.updates >= stop_after_updates:
             tr.save_resume(rpath)
             bar.close()
             return tr.policy_payload()
     bar.close()
     tr.record_validation(tr.validate())
-    payload = tr.selected_payload()
+    payload = {**tr.selected_payload(), "complete": True}
     save_checkpoint(out, "sac", payload)
     rpath.unlink(missing_ok=True)
     return payload
@@ -778,13 +779,27 @@ class SACPolicy(BasePolicy):
         return np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
 
 
+def finished_training(ck: dict, cfg) -> bool:
+    """Whether checkpoint ``ck`` holds the end of a training run with ``cfg`` (a :class:`SACConfig` or
+    :class:`~drip_lite.ppo.PPOConfig`), not a snapshot of a killed one. Checkpoints written since issue 26
+    say so (``complete``); older ones, which wrote snapshots to the same path, count as finished when
+    their step count reached the budget (``total_env_steps``, or ``max_wall_s`` of training time)."""
+    if "complete" in ck:
+        return ck["complete"] is True
+    if int(ck.get("env_steps", 0)) >= cfg.total_env_steps:
+        return True
+    max_wall = getattr(cfg, "max_wall_s", None)
+    return max_wall is not None and float(ck.get("wall_s", 0.0)) >= max_wall
+
+
 def load_or_train(path: str | Path, cfg: SACConfig, retrain: bool = False, progress: bool = True) -> dict:
-    """The SAC checkpoint at ``path`` when it exists and was trained with ``cfg`` (and ``retrain`` is
-    False); otherwise train it (resuming a killed run of the same config) and return the new one."""
+    """The SAC checkpoint at ``path`` when it exists, was trained with ``cfg`` and finished
+    (:func:`finished_training`) (and ``retrain`` is False); otherwise train it (resuming a killed run of
+    the same config from its resume file) and return the new one."""
     path = Path(path)
     if path.exists() and not retrain:
         ck = load_checkpoint(path, kinds=("sac",))
-        if same_config(ck["config"], cfg):
+        if same_config(ck["config"], cfg) and finished_training(ck, cfg):
             return ck
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("sac",))

@@ -166,3 +166,35 @@ def test_train_ppo_cli_keeps_the_profiles_seed_unless_one_is_given(monkeypatch, 
     assert seen["cfg"] == ppo_config("full")
     assert main(["train-ppo", "--profile", "full", "--seed", "3", "--out", out]) == 0
     assert seen["cfg"] == replace(ppo_config("full"), seed=3)
+
+
+def test_a_killed_ppo_run_leaves_out_unchanged_and_load_or_train_resumes_it(tiny, tmp_path, monkeypatch):
+    import drip_lite.ppo as ppo
+    from drip_lite.ppo import PPOTrainer
+
+    class Killed(Exception):
+        pass
+
+    monkeypatch.setattr(ppo, "resume_path", lambda out: tmp_path / "k.resume")
+    cfg = _cfg(tiny, checkpoint_every_s=0.0)  # a resume file after every update
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    out = tmp_path / "ppo.pt"
+    out.write_bytes(b"the shipped baseline")
+    real, calls = PPOTrainer.update, [0]
+
+    def update(self, batch):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise Killed
+        return real(self, batch)
+
+    with monkeypatch.context() as m:
+        m.setattr(PPOTrainer, "update", update)
+        with pytest.raises(Killed):
+            train(cfg, out, progress=False)
+    assert out.read_bytes() == b"the shipped baseline" and (tmp_path / "k.resume").exists()
+    out.unlink()
+    ck = load_or_train(out, cfg, progress=False)
+    assert ck["complete"] is True and ck["updates"] == full["updates"]
+    for k, v in full["actor"].items():
+        torch.testing.assert_close(ck["actor"][k], v, rtol=0, atol=0)

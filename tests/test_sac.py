@@ -3,6 +3,7 @@ Gaussian reading of the squashed policy, demonstrations replayed."""
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -421,3 +422,88 @@ def test_eval_every_steps_checks_at_the_same_env_steps_whatever_the_wall_clock(t
     assert [row["env_steps"] for row in rest["log"] if "val" in row] == checks
     same = ("env_steps", "updates", "val")  # wall_s is the clock's
     assert {k: rest["selected"][k] for k in same} == {k: payload["selected"][k] for k in same}
+
+
+class _Killed(Exception):
+    """Stands for SIGKILL in the middle of a training run."""
+
+
+def _kill_after_updates(monkeypatch, n: int):
+    """Make SACTrainer.update raise _Killed at its n-th call (mid-step, between two resume saves)."""
+    from drip_lite.sac import SACTrainer
+
+    real, calls = SACTrainer.update, [0]
+
+    def update(self):
+        calls[0] += 1
+        if calls[0] == n:
+            raise _Killed
+        return real(self)
+
+    monkeypatch.setattr(SACTrainer, "update", update)
+
+
+def test_a_killed_train_leaves_the_file_at_out_unchanged(tiny, tmp_path, monkeypatch):
+    root, _, _ = tiny
+    out = tmp_path / "sac.pt"
+    out.write_bytes(b"the shipped prior")
+    _kill_after_updates(monkeypatch, 30)
+    cfg = _cfg(root, checkpoint_every_s=0.0)  # a resume file after every vector step
+    with pytest.raises(_Killed):
+        train(cfg, out, progress=False, resume=tmp_path / "r.resume")
+    assert out.read_bytes() == b"the shipped prior"
+    assert (tmp_path / "r.resume").exists()  # the state lives elsewhere until the run ends
+
+
+def test_a_kill_during_load_or_train_then_a_restart_resumes_and_finishes(tiny, tmp_path, monkeypatch):
+    import drip_lite.sac as sac
+    from drip_lite.sac import load_or_train
+
+    root, _, _ = tiny
+    monkeypatch.setattr(sac, "resume_path", lambda out: tmp_path / (Path(out).name + ".resume"))
+    cfg = _cfg(root, checkpoint_every_s=0.0)
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    with monkeypatch.context() as m:
+        _kill_after_updates(m, 30)
+        with pytest.raises(_Killed):
+            load_or_train(tmp_path / "b.pt", cfg, progress=False)
+    assert not (tmp_path / "b.pt").exists() and (tmp_path / "b.pt.resume").exists()
+    ck = load_or_train(tmp_path / "b.pt", cfg, progress=False)  # the restart
+    assert ck["complete"] is True and ck["env_steps"] == cfg.total_env_steps
+    assert ck["updates"] == full["updates"] and not (tmp_path / "b.pt.resume").exists()
+    for part_name in ("encoder", "actor", "critic"):
+        for k, v in full[part_name].items():
+            torch.testing.assert_close(ck[part_name][k], v, rtol=0, atol=0)
+
+
+def test_load_or_train_does_not_take_a_snapshot_of_a_killed_run_for_a_finished_prior(
+    tiny, tmp_path, monkeypatch
+):
+    """Before issue 26 a run wrote its unfinished networks to ``out`` every checkpoint_every_s (no
+    ``complete`` entry); such a file is trained on (from its resume file), not returned as done."""
+    import drip_lite.sac as sac
+    from drip_lite.sac import finished_training, load_or_train
+
+    root, _, _ = tiny
+    monkeypatch.setattr(sac, "resume_path", lambda out: tmp_path / (Path(out).name + ".resume"))
+    cfg = _cfg(root)
+    part = train(cfg, tmp_path / "p.pt", progress=False, stop_after_updates=30)
+    save_checkpoint(tmp_path / "p.pt", "sac", part)  # what the old periodic write left
+    assert not finished_training(load_checkpoint(tmp_path / "p.pt"), cfg)
+    ck = load_or_train(tmp_path / "p.pt", cfg, progress=False)
+    assert ck["complete"] is True and ck["env_steps"] == cfg.total_env_steps and ck["updates"] == 80
+    assert finished_training(ck, cfg)
+    assert not finished_training({**ck, "complete": False}, cfg)
+
+
+def test_shipped_priors_without_a_complete_entry_count_as_finished_by_their_budget():
+    from drip_lite.ppo import ppo_config
+    from drip_lite.sac import finished_training
+
+    root = Path(__file__).resolve().parent.parent / "data/checkpoints"
+    sac_ck = load_checkpoint(root / "sac.pt", kinds=("sac",))
+    ppo_ck = load_checkpoint(root / "ppo.pt", kinds=("ppo",))
+    assert "complete" not in sac_ck and "complete" not in ppo_ck  # written before the entry existed
+    assert finished_training(sac_ck, sac_config("full"))
+    assert finished_training(ppo_ck, ppo_config("full"))
+    assert not finished_training({**sac_ck, "env_steps": 544}, sac_config("full"))
