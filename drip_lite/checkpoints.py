@@ -7,13 +7,47 @@ expected"). Files are written to a temporary name, then renamed.
 from __future__ import annotations
 
 import os
+import pickle
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 FORMAT_VERSION = 1
+
+
+def _numpy_array_globals() -> list:
+    """The globals numpy's pickled arrays name, and nothing else: ``_reconstruct``, ``ndarray``, ``dtype``
+    and the classes of the plain dtypes stored (21 of the shipped checkpoints hold float64 arrays; resume
+    files hold float32 / float64 / int64 / bool / uint8 ones). An object array needs ``ObjectDType``,
+    which is not here, so it is refused like any other Python object."""
+    try:
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import _reconstruct
+    plain = (np.float64, np.float32, np.int64, np.int32, np.bool_, np.uint8)
+    return [_reconstruct, np.ndarray, np.dtype, *{type(np.dtype(t)) for t in plain}]
+
+
+NUMPY_ARRAY_GLOBALS = _numpy_array_globals()
+"""allowed, besides tensors and plain data, when a checkpoint is read (``torch.load(weights_only=True)``)"""
+
+BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
+"""numpy bit generators a stored generator state may name"""
+
+
+def generator_from_state(state: dict) -> np.random.Generator:
+    """The ``np.random.Generator`` whose ``bit_generator.state`` is ``state`` (a generator stored as plain
+    data in a resume file, so that reading it back runs no code)."""
+    name = state.get("bit_generator") if isinstance(state, dict) else None
+    if name not in BIT_GENERATORS:
+        raise ValueError(f"generator state names bit generator {name!r}; expected one of {BIT_GENERATORS}")
+    bit = getattr(np.random, name)()
+    bit.state = state
+    return np.random.Generator(bit)
 
 
 def save_checkpoint(path: str | os.PathLike, kind: str, payload: dict[str, Any]) -> None:
@@ -33,12 +67,28 @@ def save_checkpoint(path: str | os.PathLike, kind: str, payload: dict[str, Any])
 
 def load_checkpoint(path: str | os.PathLike, kinds: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Read a checkpoint written by :func:`save_checkpoint`; refuse a missing file, a file that is not a
-    drip_lite checkpoint, or (when ``kinds`` is given) one of another kind."""
+    drip_lite checkpoint, or (when ``kinds`` is given) one of another kind. Only tensors, plain data and
+    numpy arrays are read (``weights_only=True`` with :data:`NUMPY_ARRAY_GLOBALS`): a file that names any
+    other Python object is refused before anything in it runs."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(NUMPY_ARRAY_GLOBALS):
+            ck = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        text = str(e)
+        detail = text.split("WeightsUnpickler error:")[-1].split("Check the documentation")[0].strip()
+        found = re.search(r"GLOBAL (\S+)|but got (<[^>]*>)", text)
+        if found is None:  # not a pickle of plain data at all (a text file, a damaged one)
+            raise ValueError(
+                f"checkpoint {str(path)!r} could not be read as a torch file: {detail}"
+            ) from None
+        what = found.group(1) or found.group(2)
+        raise ValueError(
+            f"checkpoint {str(path)!r} holds a Python object other than tensors, numbers, strings and "
+            f"numpy arrays ({what}); refused: reading it could run code from the file"
+        ) from None
     except Exception as e:  # torch raises several types for a corrupt or foreign file
         raise ValueError(f"checkpoint {str(path)!r} could not be read as a torch file: {e}") from None
     if not isinstance(ck, dict) or "kind" not in ck or "format" not in ck:

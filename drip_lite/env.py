@@ -865,6 +865,48 @@ class ParkingCore:
             for i, p in enumerate(poses[: int(n_chunks[row])]):
                 self.history[e, min(base + 1 + i, T)] = (p[0], p[1], wrap_angle(p[2]))
 
+    # -------------------------------------------------------------------------------- save / restore
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays that change while episodes run (pose, counters, history, and the per-row obstacle
+        caches), not those fixed by the scenes and the config (``scene_*``, ``body_samples``, ``_rows``)."""
+        fixed = ("body_samples", "_rows", "_extra_steps")  # _extra_steps: a scratch value inside step()
+        return {
+            k: v
+            for k, v in vars(self).items()
+            if isinstance(v, np.ndarray) and not k.startswith("scene_") and k not in fixed
+        }
+
+    def state_dict(self) -> dict:
+        """The state of every row as plain arrays and numbers (no Python objects: a resume file stores it
+        and reads it back with ``torch.load(weights_only=True)``); :meth:`load_state_dict` restores it on a
+        core built from the same scenes and config, which then steps exactly as this one would."""
+        return {
+            "arrays": {k: v.copy() for k, v in self._state_arrays().items()},
+            "expansion_poses": {int(k): v.copy() for k, v in self.expansion_poses.items()},
+            "expansion_paths": {int(k): [a.copy() for a in v] for k, v in self.expansion_paths.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; refuse one of another number of rows, another set of arrays (another
+        config or version) or other dtypes, naming the first difference."""
+        own, arrays = self._state_arrays(), state["arrays"]
+        if set(arrays) != set(own):
+            raise ValueError(
+                f"env state holds arrays {sorted(arrays)}; expected {sorted(own)} (another env config?)"
+            )
+        for k, v in arrays.items():
+            if not isinstance(v, np.ndarray) or v.dtype != own[k].dtype or v.shape[:1] != own[k].shape[:1]:
+                got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+                raise ValueError(
+                    f"env state array {k!r} is {got}; expected {own[k].dtype} with {own[k].shape[0]} rows"
+                )
+        for k, v in arrays.items():
+            setattr(self, k, v.copy())
+        self.expansion_poses = {int(k): np.asarray(v) for k, v in state["expansion_poses"].items()}
+        self.expansion_paths = {
+            int(k): tuple(np.asarray(a) for a in v) for k, v in state["expansion_paths"].items()
+        }
+
     def info(self, env: int) -> dict:
         """Episode summary of env ``env`` (ARCHITECTURE.md: success, termination, path_length [m], steps,
         gear_shifts, used_expansion)."""
@@ -1114,6 +1156,17 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         else:
             obs = self.core.observe()
         return obs, reward.astype(np.float64), terminated, truncated, infos
+
+    def state_dict(self) -> dict:
+        """The envs' state (:meth:`ParkingCore.state_dict`) and the autoreset generator's, as plain data."""
+        return {"core": self.core.state_dict(), "rng": self._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` on envs built with the same scenes, config and ``num_envs``."""
+        from drip_lite.checkpoints import generator_from_state
+
+        self.core.load_state_dict(state["core"])
+        self._rng = generator_from_state(state["rng"])
 
 
 def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:

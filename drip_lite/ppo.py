@@ -34,7 +34,6 @@ tuning knob; the cost of the second encoder is small next to the env step. The c
 
 from __future__ import annotations
 
-import pickle
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -43,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.checkpoints import generator_from_state, load_checkpoint, save_checkpoint
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -57,6 +56,7 @@ from drip_lite.sac import (  # the same config dict and resume place
     SACPolicy,
     _config_dict,
     finished_training,
+    restore_resume_state,
     resume_path,
 )
 
@@ -359,7 +359,8 @@ class PPOTrainer:
         }
 
     def save_resume(self, path: Path) -> None:
-        """Everything needed to continue bit-exactly: networks, optimiser, env, RNGs, counters."""
+        """Everything needed to continue bit-exactly: networks, optimiser, env, RNGs, counters (tensors,
+        numpy arrays and plain data: no code runs when it is read back)."""
         state = {
             "agent": self.agent.state_dict(),
             "opt": self.opt.state_dict(),
@@ -367,7 +368,9 @@ class PPOTrainer:
             "counters": (self.env_steps, self.updates, self.gradient_steps, self.episodes, self.wall),
             "recent": self.recent,
             "log": self.log,
-            "pickled": pickle.dumps((self.rng, self.envs, self.obs)),
+            "rng": self.rng.bit_generator.state,
+            "envs": self.envs.state_dict(),
+            "obs": self.obs,
         }
         save_checkpoint(path, "ppo_resume", {"config": _config_dict(self.cfg), "state": state})
 
@@ -377,13 +380,17 @@ class PPOTrainer:
             raise ValueError(
                 f"resume file {str(path)!r} was written with another PPOConfig; delete it to start over"
             )
-        s = ck["state"]
+        restore_resume_state(path, lambda: self._restore(ck["state"]))
+
+    def _restore(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
         self.opt.load_state_dict(s["opt"])
         torch.set_rng_state(s["torch_rng"])
         self.env_steps, self.updates, self.gradient_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
-        self.rng, self.envs, self.obs = pickle.loads(s["pickled"])
+        self.rng = generator_from_state(s["rng"])
+        self.envs.load_state_dict(s["envs"])
+        self.obs = {k: np.asarray(s["obs"][k]) for k in self.obs}
 
 
 def train(

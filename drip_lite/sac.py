@@ -24,7 +24,6 @@ of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
 from __future__ import annotations
 
 import json
-import pickle
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -34,7 +33,13 @@ import torch
 from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
+from drip_lite.checkpoints import (
+    generator_from_state,
+    load_checkpoint,
+    load_state_checked,
+    require_entries,
+    save_checkpoint,
+)
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -221,6 +226,31 @@ class ReplayBuffer:
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, size=n)
         return {k: v[idx] for k, v in self.data.items()}
+
+    def state_dict(self) -> dict:
+        """The filled rows only (``size``; until the buffer wraps they are the first ones), with the write
+        position: a resume file early in a run stays small (the whole preallocated 400k-row buffer of the
+        full profile is 977 MB)."""
+        return {"size": self.size, "ptr": self.ptr, "data": {k: v[: self.size] for k, v in self.data.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` into a buffer of the same capacity and observation shapes."""
+        size, ptr, data = int(state["size"]), int(state["ptr"]), state["data"]
+        if not 0 <= size <= self.capacity or not 0 <= ptr < self.capacity or set(data) != set(self.data):
+            raise ValueError(
+                f"replay buffer state holds {size} rows at {ptr} of {sorted(data)}; expected at most "
+                f"{self.capacity} rows of {sorted(self.data)}"
+            )
+        for k, v in data.items():
+            own = self.data[k]
+            if not isinstance(v, np.ndarray) or v.dtype != own.dtype or v.shape != (size, *own.shape[1:]):
+                got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+                raise ValueError(
+                    f"replay buffer column {k!r} is {got}; expected {own.dtype} {(size, *own.shape[1:])}"
+                )
+        for k, v in data.items():
+            self.data[k][:size] = v
+        self.size, self.ptr = size, ptr
 
 
 def discounted_returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
@@ -592,7 +622,8 @@ class SACTrainer:
         return payload
 
     def save_resume(self, path: Path) -> None:
-        """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs."""
+        """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs, as
+        tensors, numpy arrays and plain data (read back with ``weights_only``: no code runs from the file)."""
         state = {
             "agent": self.agent.state_dict(),
             "opt": [o.state_dict() for o in (self.opt_actor, self.opt_critic, self.opt_alpha)],
@@ -602,7 +633,11 @@ class SACTrainer:
             "recent": self.recent,
             "log": self.log,
             "best": self.best,
-            "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer, self.episode_rows)),
+            "rng": self.rng.bit_generator.state,
+            "envs": self.envs.state_dict(),
+            "obs": self.obs,
+            "buffer": self.buffer.state_dict(),
+            "episode_rows": self.episode_rows,
         }
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
 
@@ -612,7 +647,9 @@ class SACTrainer:
             raise ValueError(
                 f"resume file {str(path)!r} was written with another SACConfig; delete it to start over"
             )
-        s = ck["state"]
+        restore_resume_state(path, lambda: self._restore(ck["state"]))
+
+    def _restore(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
         for o, st in zip((self.opt_actor, self.opt_critic, self.opt_alpha), s["opt"], strict=True):
             o.load_state_dict(st)
@@ -622,7 +659,27 @@ class SACTrainer:
         self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
         self.best = s.get("best")  # resume files written before keep_best_val have none
-        self.rng, self.envs, self.obs, self.buffer, self.episode_rows = pickle.loads(s["pickled"])
+        self.rng = generator_from_state(s["rng"])
+        self.envs.load_state_dict(s["envs"])
+        self.buffer.load_state_dict(s["buffer"])
+        self.obs = {k: np.asarray(s["obs"][k]) for k in self.obs}
+        self.episode_rows = [[int(i) for i in rows] for rows in s["episode_rows"]]
+        if len(self.episode_rows) != self.cfg.num_envs:
+            raise ValueError(
+                f"{len(self.episode_rows)} rows of episode indices; expected {self.cfg.num_envs}"
+            )
+
+
+def restore_resume_state(path: Path, restore) -> None:
+    """Call ``restore()`` (a trainer reading a resume file's state); a state that does not fit (a file of
+    an older version, hand-edited or damaged) is refused with a message naming the file."""
+    try:
+        restore()
+    except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
+        raise ValueError(
+            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e}); "
+            "delete it to start over"
+        ) from None
 
 
 def _config_dict(cfg: SACConfig) -> dict:

@@ -507,3 +507,17 @@ def test_shipped_priors_without_a_complete_entry_count_as_finished_by_their_budg
     assert finished_training(sac_ck, sac_config("full"))
     assert finished_training(ppo_ck, ppo_config("full"))
     assert not finished_training({**sac_ck, "env_steps": 544}, sac_config("full"))
+
+
+def test_a_resume_file_holds_plain_data_and_only_the_filled_rows_of_the_replay_buffer(tiny, tmp_path):
+    from drip_lite.checkpoints import NUMPY_ARRAY_GLOBALS
+
+    root, _, _ = tiny
+    cfg = replace(_cfg(root), buffer_size=100_000)  # preallocated: 100k rows of ~2.4 kB, ~240 MB
+    train(cfg, tmp_path / "b.pt", progress=False, stop_after_updates=10, resume=tmp_path / "b.resume")
+    assert (tmp_path / "b.resume").stat().st_size < 20e6  # networks + optimisers: ~5 MB
+    with torch.serialization.safe_globals(NUMPY_ARRAY_GLOBALS):  # tensors, numpy arrays, plain data only
+        state = torch.load(tmp_path / "b.resume", weights_only=True)["state"]
+    buf = state["buffer"]
+    assert buf["size"] == buf["ptr"] and 0 < buf["size"] < 1000
+    assert all(len(v) == buf["size"] for v in buf["data"].values())
