@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from drip_lite.config import PROFILES
+from drip_lite.files import refuse_output_over_inputs
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -57,6 +58,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.k_ratio is not None:
         cfg.k_ratio = args.k_ratio
     try:
+        refuse_output_over_inputs(args.out, {"--data": args.data, "--scenes": args.scenes, "--sac": args.sac})
         arr = load_rollouts(args.data, load_scenes(args.scenes))
         data = D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
         needs_sac = args.method not in ("dp", "dql")
@@ -165,6 +167,14 @@ def _existing_file(text: str) -> str:
     return text
 
 
+def _training_inputs(cfg) -> dict[str, Path | None]:
+    """The files a SAC / PPO config reads (relative to the repository root, as the trainers read them)."""
+    from drip_lite.files import REPO_ROOT
+
+    names = ("train_scenes", "val_scenes", "demo_file")
+    return {n: REPO_ROOT / getattr(cfg, n) for n in names if getattr(cfg, n, None)}
+
+
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -187,6 +197,11 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
+    try:
+        refuse_output_over_inputs(args.out, _training_inputs(cfg))
+    except ValueError as e:
+        print(f"drip-lite train-sac: {e}", file=sys.stderr)
+        return 2
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -204,6 +219,11 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
+    try:
+        refuse_output_over_inputs(args.out, _training_inputs(cfg))
+    except ValueError as e:
+        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
+        return 2
     payload = train(cfg, args.out)
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
@@ -218,6 +238,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from drip_lite.evaluate import evaluate_policy
 
     try:
+        inputs = {"--policy": args.policy, "--scenes": args.scenes, "--grid": args.grid}
+        if args.json is not None:
+            refuse_output_over_inputs(args.json, inputs, out_name="--json")
         doc = evaluate_policy(
             args.policy,
             args.scenes,
@@ -251,6 +274,11 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from drip_lite.sac import SACPolicy
     from drip_lite.scenes import load_scenes
 
+    try:
+        refuse_output_over_inputs(args.out, {"--scenes": args.scenes, "--policy": args.policy})
+    except ValueError as e:
+        print(f"drip-lite collect: {e}", file=sys.stderr)
+        return 2
     try:  # the prior N(mu_RL, sigma_RL^2) is SAC's (Sec. IV-A): a file of another kind is refused by name
         ck = load_checkpoint(args.policy, kinds=("sac",))
         policy = SACPolicy.from_checkpoint(ck, mode="prior")

@@ -10,7 +10,7 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -67,3 +67,22 @@ def repo_relative(spec: str | os.PathLike) -> str:
         except ValueError:
             return str(p)
     return str(spec)
+
+
+def refuse_output_over_inputs(
+    out: str | os.PathLike, inputs: Mapping[str, str | os.PathLike | None], out_name: str = "--out"
+) -> None:
+    """Refuse (``ValueError``) an output ``out`` that is the same file as one of ``inputs`` (what names
+    it, e.g. ``"--scenes"`` -> its path; None and names of no existing file are skipped): by path, after
+    ``..`` and links, or as a hard link. The command would destroy what it reads; refused before any work,
+    so the input stays as it was."""
+    out = Path(out)
+    for name, spec in inputs.items():
+        if spec is None or not Path(spec).is_file():
+            continue
+        same = os.path.samefile(out, spec) if out.exists() else out.resolve() == Path(spec).resolve()
+        if same:
+            raise ValueError(
+                f"{out_name} {str(out)!r} is the same file as {name} {str(spec)!r}; refused: writing it "
+                "would overwrite an input of the command (choose another output path)"
+            )
