@@ -1032,6 +1032,7 @@ class ParkingEnv(gymnasium.Env):
         self.config, self.vehicle = config, vehicle
         self.observation_space = observation_space(config)
         self.action_space = ACTION_SPACE
+        self._running = False  # an episode is under way: reset() called and it has not ended since
 
     @property
     def scenes(self) -> list[Scene]:
@@ -1042,17 +1043,25 @@ class ParkingEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        options = _checked_options(options, ("scene_index",))
         if "scene_index" in options:
-            i = int(options["scene_index"])
-            if not 0 <= i < len(self.scenes):
-                raise ValueError(f"options['scene_index'] is {i}; expected 0 <= i < {len(self.scenes)}")
+            i = options["scene_index"]
+            n = len(self.scenes)
+            if isinstance(i, bool) or not isinstance(i, int | np.integer) or not 0 <= i < n:
+                raise ValueError(f"options['scene_index'] is {i!r}; expected an integer 0 <= i < {n}")
+            i = int(i)
         else:
             i = int(self.np_random.integers(len(self.scenes)))
         self.core.reset(np.array([0]), np.array([i]))
+        self._running = True
         return self._obs(), {"scene_index": i}
 
     def step(self, action):
+        if not self._running:
+            raise RuntimeError(
+                "step() called without an episode under way (before reset(), or after the episode "
+                "terminated or was truncated); call reset() first"
+            )
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(
@@ -1060,6 +1069,7 @@ class ParkingEnv(gymnasium.Env):
             )
         reward, terminated, truncated = self.core.step(a[None])
         info = self.core.info(0) if (terminated[0] or truncated[0]) else {}
+        self._running = not (terminated[0] or truncated[0])
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def trajectory(self) -> np.ndarray:
@@ -1104,6 +1114,8 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         seed: int | None = None,
     ):
         config = _with_max_steps(config, max_steps)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs is {num_envs!r}; expected an integer >= 1")
         self.num_envs = int(num_envs)
         self.core = ParkingCore(resolve_scenes(scenes), self.num_envs, vehicle, config, analytic_expansion)
         self.config = config
@@ -1115,11 +1127,12 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self._rng = np.random.default_rng(seed)
         self.render_mode = None
+        self._started = False  # reset() called (afterwards every env autoresets: always running)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        options = options or {}
+        options = _checked_options(options, ("scene_indices",))
         if "scene_indices" in options:
             picks = np.asarray(options["scene_indices"])
             n_scenes = len(self.core.scenes)
@@ -1136,9 +1149,19 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         else:
             picks = self._rng.integers(len(self.core.scenes), size=self.num_envs)
         self.core.reset(np.arange(self.num_envs), picks)
+        self._started = True
         return self.core.observe(), {"scene_index": picks.copy()}
 
     def step(self, actions):
+        if not self._started:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        n = self.num_envs
+        shape = np.shape(actions)
+        if shape not in ((n, 2), (2 * n,)):  # a (2, N) array would hand each env another's numbers
+            raise ValueError(
+                f"actions have shape {shape}; expected ({n}, 2) = one (step length, steering) row per env, "
+                f"or those rows flattened, ({2 * n},)"
+            )
         reward, terminated, truncated = self.core.step(actions)
         done = terminated | truncated
         infos: dict = {}
@@ -1167,6 +1190,19 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
 
         self.core.load_state_dict(state["core"])
         self._rng = generator_from_state(state["rng"])
+
+
+def _checked_options(options: dict | None, known: tuple[str, ...]) -> dict:
+    """``reset``'s options, refusing keys the env does not read (they would be ignored silently)."""
+    options = {} if options is None else options
+    if not isinstance(options, dict):
+        raise TypeError(
+            f"options is a {type(options).__name__}; expected a dict with keys from {list(known)}"
+        )
+    unknown = sorted(set(options) - set(known), key=str)
+    if unknown:
+        raise ValueError(f"options has unknown keys {unknown}; expected keys from {list(known)}")
+    return options
 
 
 def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:

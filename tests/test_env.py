@@ -652,3 +652,60 @@ def test_an_episode_does_not_depend_on_the_other_episodes_in_its_batch(scenes):
         pair.reset(np.array([1]), np.array([7])) if pair.status[1] != RUNNING else None
     np.testing.assert_array_equal(pair.pose[0], alone.pose[0])
     assert pair.path_length[0] == alone.path_length[0] and pair.status[0] == alone.status[0]
+
+
+def test_vector_env_refuses_actions_shaped_two_by_n_and_keeps_rows_and_flat_rows(scenes):
+    envs = make_vector_env(3, scenes=scenes, seed=0)
+    envs.reset(seed=0)
+    rows = np.array([[0.5, 0.1], [-0.3, 0.2], [0.8, -0.9]])
+    with pytest.raises(ValueError, match=r"shape \(2, 3\); expected \(3, 2\)"):
+        envs.step(rows.T)
+    a = make_vector_env(3, scenes=scenes, seed=0)
+    b = make_vector_env(3, scenes=scenes, seed=0)
+    a.reset(seed=0), b.reset(seed=0)
+    out_rows, out_flat = a.step(rows), b.step(rows.reshape(-1))  # (N, 2) and the documented flat (2N,)
+    np.testing.assert_array_equal(out_rows[1], out_flat[1])
+    np.testing.assert_array_equal(a.core.pose, b.core.pose)
+
+
+def test_stepping_before_reset_or_after_the_episode_ended_raises(scenes):
+    env = ParkingEnv(scenes=scenes, max_steps=2)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(2))
+    env.reset(seed=0, options={"scene_index": 0})
+    ended = False
+    while not ended:
+        _, _, term, trunc, _ = env.step(np.array([0.0, 0.0]))
+        ended = term or trunc
+    with pytest.raises(RuntimeError, match="after the episode terminated or was truncated"):
+        env.step(np.zeros(2))
+    env.reset(seed=1)
+    env.step(np.zeros(2))  # a new episode steps again
+    with pytest.raises(RuntimeError, match="before reset"):
+        make_vector_env(2, scenes=scenes, seed=0).step(np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("index", [1.7, True, "1", -1, 24, np.float64(2.0)])
+def test_scene_index_must_be_an_integer_in_range(scenes, index):
+    env = ParkingEnv(scenes=scenes)
+    with pytest.raises(ValueError, match="scene_index"):
+        env.reset(seed=0, options={"scene_index": index})
+
+
+def test_scene_index_accepts_python_and_numpy_integers(scenes):
+    env = ParkingEnv(scenes=scenes)
+    assert env.reset(seed=0, options={"scene_index": 3})[1]["scene_index"] == 3
+    assert env.reset(seed=0, options={"scene_index": np.int64(5)})[1]["scene_index"] == 5
+
+
+def test_unknown_reset_option_keys_are_refused(scenes):
+    with pytest.raises(ValueError, match=r"unknown keys \['scene'\]"):
+        ParkingEnv(scenes=scenes).reset(seed=0, options={"scene": 2})
+    with pytest.raises(ValueError, match=r"unknown keys \['scene_index'\]"):
+        make_vector_env(2, scenes=scenes).reset(seed=0, options={"scene_index": 1})
+
+
+@pytest.mark.parametrize("n", [0, -2, 1.5, True])
+def test_make_vector_env_refuses_a_count_that_is_not_a_positive_integer(scenes, n):
+    with pytest.raises(ValueError, match=f"num_envs is {n!r}; expected an integer >= 1"):
+        make_vector_env(n, scenes=scenes)
