@@ -43,6 +43,13 @@ def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     except ValueError:
         print(f"drip-lite pipeline-worker: --shard {args.shard!r}; expected i/n, e.g. 0/2", file=sys.stderr)
         return 2
+    if not 0 <= i < n:
+        print(
+            f"drip-lite pipeline-worker: --shard {args.shard!r}; expected i/n with n >= 1 shards and "
+            "0 <= i < n, e.g. 0/2 and 1/2",
+            file=sys.stderr,
+        )
+        return 2
     run_pipeline(args.profile, device=args.device, shard=(i, n))
     return 0
 
@@ -128,15 +135,54 @@ _near_length = _finite_float(lambda v: v >= 0, "0 (off) or a finite length > 0 [
 
 
 def _scene_file(text: str) -> str:
-    """argparse type: a path a scene file can be written to (not a directory, parent not a file)."""
+    """argparse type: a path an output file (scenes, checkpoint, rollouts, result JSON) can be written to:
+    not a directory, no file among its parents, and a file can be created in the nearest existing folder
+    (the writes make a temporary file there and rename it), so that the command fails before its work,
+    not after it. A full disk is only found at the write; the commands report it as a message."""
     path = Path(text)
     if not text:
-        raise argparse.ArgumentTypeError("is empty; expected the path of a JSON file")
+        raise argparse.ArgumentTypeError("is empty; expected the path of a file")
     if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a directory; expected the path of a JSON file")
-    parent = next((p for p in path.parents if p.exists()), None)
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; expected the path of a file")
+    parent = next((p for p in path.absolute().parents if p.exists()), None)
     if parent is not None and not parent.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r}: {parent} is a file, not a directory")
+    if parent is not None:
+        import tempfile
+
+        try:
+            with tempfile.TemporaryFile(dir=parent, prefix=".drip-lite-probe-"):
+                pass
+        except OSError as e:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: no file can be written in {parent} ({e.strerror or e})"
+            ) from None
+    return text
+
+
+def _device(text: str) -> str:
+    """argparse type: a torch device this machine has (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    if text == "cpu":
+        return text  # no torch import for the default
+    import torch
+
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device; expected cpu, cuda[:i] or mps"
+        ) from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0 or (device.index or 0) >= count:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this machine has {count} CUDA device(s); use --device cpu"
+            )
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available here; use --device cpu")
+    elif device.type != "cpu":
+        raise argparse.ArgumentTypeError(f"{text!r}: drip_lite runs on cpu, cuda or mps")
     return text
 
 
@@ -202,7 +248,11 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"drip-lite train-sac: {e}", file=sys.stderr)
         return 2
-    payload = train(cfg, args.out)
+    try:
+        payload = train(cfg, args.out)
+    except ValueError as e:  # a resume file of another config, scene files that do not load
+        print(f"drip-lite train-sac: {e}", file=sys.stderr)
+        return 2
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
@@ -224,7 +274,11 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"drip-lite train-ppo: {e}", file=sys.stderr)
         return 2
-    payload = train(cfg, args.out)
+    try:
+        payload = train(cfg, args.out)
+    except ValueError as e:
+        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
+        return 2
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates "
@@ -254,6 +308,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite evaluate: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # checked before the work; a full disk shows only here (the old file stays)
+        print(f"drip-lite evaluate: could not write --json {args.json}: {e}", file=sys.stderr)
+        return 1
     sr, ci = doc["success_rate"], doc["ci95"]
     for lvl in ("normal", "medium", "hard", "overall"):
         if sr[lvl] != sr[lvl]:  # nan: no scene of this level in the set
@@ -315,7 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="full",
         help="paper = Table I's budgets (a GPU's work; with --no-notebooks)",
     )
-    p.add_argument("--device", default="cpu", help="torch device of the training runs (cuda where available)")
+    p.add_argument(
+        "--device",
+        type=_device,
+        default="cpu",
+        help="torch device of the training runs (cuda where available)",
+    )
     p.add_argument("--no-notebooks", action="store_true", help="run the pipeline stages only")
     p.set_defaults(func=_cmd_reproduce)
 
@@ -332,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="i/n: a fixed share of the runs instead of the shared queue (the same split however many are "
         "already done)",
     )
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=_device, default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)
 
     from drip_lite.diffusion import METHOD_NAMES
@@ -346,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sac", default="data/checkpoints/sac.pt", help="the SAC prior (encoder init, k*, prior)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K (default: Eq. (17) on the dataset)")
-    p.add_argument("--device", default="cpu", help="torch device (cuda where available)")
+    p.add_argument("--device", type=_device, default="cpu", help="torch device (cuda where available)")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("scenes", help="generate a scene set (environment.md, 'Scenes')")
@@ -369,7 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's; full: 1)")
-    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.add_argument(
+        "--device", type=_device, default="cpu", help="torch device of the networks (cuda where available)"
+    )
     p.add_argument(
         "--action-mask",
         action="store_true",
@@ -444,7 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=PROFILES, default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")
-    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.add_argument(
+        "--device", type=_device, default="cpu", help="torch device of the networks (cuda where available)"
+    )
     p.set_defaults(func=_cmd_train_ppo)
 
     p = sub.add_parser("evaluate", help="success by level, CIs and Table III metrics of a policy")
@@ -457,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
     p.add_argument("--trials", type=_trials, default=10, help="episodes per scene (paper: 10)")
     p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--json", default=None, help="write the result document here")
+    p.add_argument("--json", type=_scene_file, default=None, help="write the result document here")
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K for the diffusion methods")
     p.add_argument(
         "--grid",

@@ -215,7 +215,11 @@ def read_occupancy(path: str | os.PathLike, **kwargs) -> np.ndarray:
     if suffix == ".png":
         import matplotlib.image
 
-        return occupancy_from_image(matplotlib.image.imread(path), source=str(path), **kwargs)
+        try:
+            image = matplotlib.image.imread(path)
+        except (OSError, SyntaxError, ValueError) as e:  # PIL: truncated (OSError), not a PNG (SyntaxError)
+            raise ValueError(f"grid image {path}: not a readable PNG file ({e})") from None
+        return occupancy_from_image(image, source=str(path), **kwargs)
     if suffix == ".npy":
         kwargs.pop("negate", None)
         return occupancy_from_array(np.load(path, allow_pickle=False), source=str(path), **kwargs)
@@ -706,8 +710,10 @@ def load_grid(path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV) -> GridScen
         raise FileNotFoundError(f"grid file {path} does not exist")
     try:
         doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"grid file {path}: not valid JSON ({e})") from None
+    except RecursionError:  # json's decoder recurses once per level of nesting
+        raise ValueError(f"grid file {path}: JSON nested too deeply to be a grid file") from None
     where = f"grid file {path}"
     if not isinstance(doc, dict):
         raise ValueError(f"{where}: expected a JSON object with fields image, resolution, kind, slot, start")

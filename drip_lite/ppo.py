@@ -56,8 +56,10 @@ from drip_lite.sac import (  # the same config dict and resume place
     SACPolicy,
     _config_dict,
     finished_training,
+    read_resume,
     restore_resume_state,
     resume_path,
+    start_or_resume,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -375,7 +377,7 @@ class PPOTrainer:
         save_checkpoint(path, "ppo_resume", {"config": _config_dict(self.cfg), "state": state})
 
     def load_resume(self, path: Path) -> None:
-        ck = load_checkpoint(path, kinds=("ppo_resume",))
+        ck = read_resume(path, "ppo_resume")
         if ck["config"] != _config_dict(self.cfg):
             raise ValueError(
                 f"resume file {str(path)!r} was written with another PPOConfig; delete it to start over"
@@ -417,9 +419,7 @@ def train(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     rpath = Path(resume) if resume is not None else resume_path(out)
-    tr = PPOTrainer(cfg)
-    if rpath.exists():
-        tr.load_resume(rpath)
+    tr = start_or_resume(lambda: PPOTrainer(cfg), rpath)
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall

@@ -7,11 +7,11 @@ stored actions through the env, which is deterministic given the scene (notebook
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -208,16 +208,40 @@ def load_rollouts(
         raise FileNotFoundError(
             f"rollout file {str(path)!r} does not exist; build it with `python -m drip_lite collect`"
         )
-    z = np.load(path, allow_pickle=False)
     need = {"scene", "episode", "t", "action", "mu_rl", "sigma_rl", "reward", "expansion", "summary"}
-    if not need <= set(z.files):
-        raise ValueError(f"{str(path)!r} is not a rollout file: missing {sorted(need - set(z.files))}")
-    d = {k: z[k] for k in z.files}
-    summary = json.loads(str(d.pop("summary")))
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except ValueError as e:  # numpy's words suggest allow_pickle, which would run code from the file
+        raise ValueError(
+            f"rollout file {str(path)!r} is not an .npz archive of plain numeric arrays (it would need "
+            "unpickling, which can run code); build it with `python -m drip_lite collect`"
+        ) from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(
+            f"rollout file {str(path)!r} could not be read as a .npz archive (truncated or not an npz: "
+            f"{e}); build it with `python -m drip_lite collect`"
+        ) from None
+    if not need <= set(d):
+        raise ValueError(f"{str(path)!r} is not a rollout file: missing {sorted(need - set(d))}")
+    try:
+        summary = json.loads(str(d.pop("summary")))
+    except (json.JSONDecodeError, RecursionError):
+        summary = None
+    if not isinstance(summary, dict):
+        raise ValueError(f"rollout file {str(path)!r}: its 'summary' is not a JSON object")
     if summary.get("version") != DATASET_VERSION:
         raise ValueError(
             f"rollout file {str(path)!r} has version {summary.get('version')!r}; expected {DATASET_VERSION}"
         )
+    rows = {k: len(v) if np.ndim(v) else None for k, v in d.items()}
+    if len(set(rows.values())) != 1 or None in rows.values():
+        raise ValueError(
+            f"rollout file {str(path)!r} is inconsistent: its arrays have {rows} rows; expected one row "
+            "per pair in every array"
+        )
+    if len(d["scene"]) and d["scene"].min() < 0:
+        raise ValueError(f"rollout file {str(path)!r} refers to scene {int(d['scene'].min())}")
     if len(d["scene"]) and d["scene"].max() >= len(scenes):
         raise ValueError(
             f"rollout file {str(path)!r} refers to scene {int(d['scene'].max())}; "

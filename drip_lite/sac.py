@@ -642,7 +642,7 @@ class SACTrainer:
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
 
     def load_resume(self, path: Path) -> None:
-        ck = load_checkpoint(path, kinds=("sac_resume",))
+        ck = read_resume(path, "sac_resume")
         if not same_config(ck["config"], self.cfg):
             raise ValueError(
                 f"resume file {str(path)!r} was written with another SACConfig; delete it to start over"
@@ -670,16 +670,52 @@ class SACTrainer:
             )
 
 
+class UnreadableResume(ValueError):
+    """A resume file that cannot be read or restored: damaged, of an older version, hand-edited, or
+    holding Python objects (refused unread: :func:`drip_lite.checkpoints.load_checkpoint`)."""
+
+
+def read_resume(path: Path, kind: str) -> dict:
+    """The resume checkpoint ``path`` of ``kind`` (``sac_resume``, ``ppo_resume``), or UnreadableResume."""
+    try:
+        ck = load_checkpoint(path, kinds=(kind,))
+    except ValueError as e:
+        raise UnreadableResume(f"resume file {str(path)!r} cannot be used: {e}") from None
+    if not isinstance(ck.get("config"), dict) or not isinstance(ck.get("state"), dict):
+        raise UnreadableResume(f"resume file {str(path)!r} lacks its 'config' or 'state' entry")
+    return ck
+
+
 def restore_resume_state(path: Path, restore) -> None:
     """Call ``restore()`` (a trainer reading a resume file's state); a state that does not fit (a file of
-    an older version, hand-edited or damaged) is refused with a message naming the file."""
+    an older version, hand-edited or damaged) raises UnreadableResume naming the file."""
     try:
         restore()
     except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
-        raise ValueError(
-            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e}); "
-            "delete it to start over"
+        raise UnreadableResume(
+            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e})"
         ) from None
+
+
+def start_or_resume(make_trainer, path: Path):
+    """``make_trainer()``, resumed from the resume file ``path`` when there is one. A file that cannot be
+    used (:class:`UnreadableResume`) is set aside as ``<name>.unreadable`` (kept, not deleted) with a
+    warning naming both files, and the run starts over; one written with another config is refused
+    (ValueError: it belongs to another run)."""
+    import os
+    import warnings
+
+    tr = make_trainer()
+    if not path.exists():
+        return tr
+    try:
+        tr.load_resume(path)
+    except UnreadableResume as e:
+        aside = path.with_name(path.name + ".unreadable")
+        os.replace(path, aside)
+        warnings.warn(f"{e}; moved it to {str(aside)!r} and started the run over", stacklevel=3)
+        return make_trainer()  # the refused file may have restored part of the first one
+    return tr
 
 
 def _config_dict(cfg: SACConfig) -> dict:
@@ -724,9 +760,7 @@ def train(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     rpath = Path(resume) if resume is not None else resume_path(out)
-    tr = SACTrainer(cfg)
-    if rpath.exists():
-        tr.load_resume(rpath)
+    tr = start_or_resume(lambda: SACTrainer(cfg), rpath)
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall

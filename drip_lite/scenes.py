@@ -419,8 +419,10 @@ def load_scenes(path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV) -> list[S
     try:
         with open(path) as f:
             doc = json.load(f)
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:  # json's decoder recurses once per level of nesting
+        raise ValueError(f"{path}: JSON nested too deeply to be a scene file") from None
     return scenes_from_document(doc, source=str(path), vehicle=vehicle)
 
 

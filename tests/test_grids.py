@@ -576,3 +576,21 @@ def test_obstacle_window_applies_only_to_big_maps_with_many_obstacles():
     assert ParkingCore([big], 2, config=EnvConfig(obstacle_window=None))._win_centre is None
     with pytest.raises(ValueError, match="obstacle_window is -1.0; expected None or a distance"):
         ParkingCore([big], 2, config=EnvConfig(obstacle_window=-1.0))
+
+
+def test_a_truncated_png_or_a_text_file_named_png_is_refused_with_a_message(tmp_path):
+    path = write_grid(tmp_path)
+    doc = json.loads(path.read_text())
+    png = (Path(__file__).resolve().parent.parent / "data/grids/garage_bay.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(png[:300])
+    (tmp_path / "text.png").write_text("not a picture")
+    for name in ("cut.png", "text.png"):
+        path.write_text(json.dumps({**doc, "image": name}))
+        with pytest.raises(ValueError, match=f"grid image .*{name}: not a readable PNG file"):
+            load_grid(path)
+
+
+def test_a_deeply_nested_grid_file_is_refused_with_a_message(tmp_path):
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match="nested too deeply"):
+        load_grid(tmp_path / "deep.json")

@@ -73,3 +73,27 @@ def test_planner_demonstrations_resume_without_replanning(scenes, tmp_path):
     out.write_text(json.dumps(data))
     second = plan_demonstrations(scenes, out, indices=[0, 1, 2], progress=False)
     assert second["seconds"]["0"] == -1.0 and "2" in second["seconds"]
+
+
+def test_truncated_text_pickled_or_inconsistent_rollout_files_are_refused_with_a_message(
+    collected, scenes, tmp_path
+):
+    path, _ = collected
+    raw = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "text.npz").write_text("not an npz")
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    (tmp_path / "obj.npy").rename(tmp_path / "obj.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "short.npz", **{**arrays, "action": arrays["action"][:-3]})
+    cases = {
+        "cut.npz": "could not be read as a .npz archive",
+        "text.npz": "is not an .npz archive of plain numeric arrays",
+        "obj.npz": "is not an .npz archive of plain numeric arrays",
+        "short.npz": r"is inconsistent: .*'action': \d+",
+    }
+    for name, message in cases.items():
+        with pytest.raises(ValueError, match=message) as e:
+            load_rollouts(tmp_path / name, scenes)
+        assert "allow_pickle" not in str(e.value), name

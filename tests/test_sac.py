@@ -521,3 +521,17 @@ def test_a_resume_file_holds_plain_data_and_only_the_filled_rows_of_the_replay_b
     buf = state["buffer"]
     assert buf["size"] == buf["ptr"] and 0 < buf["size"] < 1000
     assert all(len(v) == buf["size"] for v in buf["data"].values())
+
+
+def test_a_corrupt_resume_file_is_set_aside_with_a_message_naming_it_and_the_run_starts_over(tiny, tmp_path):
+    root, _, _ = tiny
+    cfg = _cfg(root)
+    resume = tmp_path / "r.resume"
+    resume.write_bytes(b"PK\x03\x04 cut short")
+    with pytest.warns(
+        UserWarning, match=r"resume file .*r\.resume.* cannot be used.*moved it to .*r\.resume\.unreadable"
+    ):
+        payload = train(cfg, tmp_path / "sac.pt", progress=False, resume=resume)
+    assert payload["complete"] is True and payload["env_steps"] == cfg.total_env_steps
+    assert (tmp_path / "r.resume.unreadable").read_bytes() == b"PK\x03\x04 cut short"  # kept, not deleted
+    assert not resume.exists()

@@ -578,3 +578,11 @@ def test_save_load_save_is_identical_for_generated_and_moved_scenes(
         _assert_same_scene(a, b)
     save_scenes(loaded, second)
     assert second.read_bytes() == first.read_bytes()
+
+
+def test_a_deeply_nested_scene_file_is_refused_with_a_message_not_a_recursion_error(tmp_path):
+    from drip_lite.scenes import load_scenes
+
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match="deep.json: JSON nested too deeply"):
+        load_scenes(tmp_path / "deep.json")

@@ -1,0 +1,86 @@
+"""The command line: a bad flag or an output that cannot be written is refused with a message before the
+work starts (issue 26), not with a traceback after it."""
+
+import errno
+import tempfile
+
+import pytest
+import torch
+
+from drip_lite.__main__ import main
+from drip_lite.scenes import generate_scenes, save_scenes
+
+
+def _must_not_train(*args, **kwargs):
+    raise AssertionError("the work started")
+
+
+@pytest.fixture
+def no_training(monkeypatch):
+    import drip_lite.ppo
+    import drip_lite.sac
+
+    monkeypatch.setattr(drip_lite.sac, "train", _must_not_train)
+    monkeypatch.setattr(drip_lite.ppo, "train", _must_not_train)
+
+
+def _refused_by_argparse(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_a_json_output_that_is_a_directory_or_under_a_file_is_refused_before_evaluating(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    base = ["evaluate", "--policy", "random", "--trials", "1", "--json"]
+    assert "is a directory" in _refused_by_argparse([*base, str(tmp_path)], capsys)
+    assert "is a file, not a directory" in _refused_by_argparse(
+        [*base, str(tmp_path / "file" / "r.json")], capsys
+    )
+
+
+def test_an_output_in_a_folder_that_takes_no_file_is_refused_before_training(
+    tmp_path, monkeypatch, capsys, no_training
+):
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", read_only)  # root may write anywhere: fake a ro mount
+    err = _refused_by_argparse(["train-sac", "--profile", "ci", "--out", str(tmp_path / "sac.pt")], capsys)
+    assert "no file can be written in" in err and "Read-only file system" in err
+
+
+def test_a_full_disk_at_the_json_write_is_a_message_and_keeps_the_old_file(tmp_path, monkeypatch, capsys):
+    import drip_lite.evaluate
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(drip_lite.evaluate, "write_json", full)
+    save_scenes(generate_scenes(1, seed=3, split="test"), tmp_path / "s.json")
+    (tmp_path / "r.json").write_text("old")
+    argv = ["evaluate", "--policy", "random", "--scenes", str(tmp_path / "s.json"), "--trials", "1"]
+    assert main([*argv, "--json", str(tmp_path / "r.json")]) == 1
+    assert "could not write --json" in capsys.readouterr().err
+    assert (tmp_path / "r.json").read_text() == "old"
+
+
+@pytest.mark.parametrize("shard", ["3/2", "0/0", "-1/2", "2/2"])
+def test_a_shard_outside_zero_to_n_is_refused(shard, capsys):
+    assert main(["pipeline-worker", "--profile", "ci", f"--shard={shard}"]) == 2
+    assert "expected i/n with n >= 1 shards and 0 <= i < n" in capsys.readouterr().err
+
+
+def test_an_unknown_device_is_refused_by_name(capsys, no_training):
+    err = _refused_by_argparse(["train-sac", "--profile", "ci", "--device", "bogus"], capsys)
+    assert "'bogus' is not a torch device" in err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cuda_on_a_machine_without_a_gpu_is_refused(capsys, no_training):
+    for command in ("train-sac", "train-ppo", "train"):
+        argv = [command, "--device", "cuda"] + (
+            ["--method", "dp", "--out", "x.pt"] if command == "train" else []
+        )
+        assert "0 CUDA device(s); use --device cpu" in _refused_by_argparse(argv, capsys)
