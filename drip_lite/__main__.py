@@ -291,13 +291,21 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from drip_lite.evaluate import evaluate_policy
 
+    if args.grid is not None and args.scenes is not None:
+        print(
+            "drip-lite evaluate: --grid and --scenes given; --grid evaluates on the one scene of the grid "
+            "file and would ignore --scenes: give one of them",
+            file=sys.stderr,
+        )
+        return 2
+    scenes = args.scenes if args.scenes is not None else "data/scenes/test.json"
     try:
-        inputs = {"--policy": args.policy, "--scenes": args.scenes, "--grid": args.grid}
+        inputs = {"--policy": args.policy, "--scenes": scenes, "--grid": args.grid}
         if args.json is not None:
             refuse_output_over_inputs(args.json, inputs, out_name="--json")
         doc = evaluate_policy(
             args.policy,
-            args.scenes,
+            scenes,
             trials=args.trials,
             seed=args.seed,
             k_ratio=args.k_ratio,
@@ -520,7 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="checkpoint file or built-in name (random, expansion_only, search, hybrid_astar = Hybrid A* at "
         "the paper-like budget, hybrid_astar_generous = at the generous one)",
     )
-    p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
+    p.add_argument(
+        "--scenes", type=_existing_file, default=None, help="scene file (default data/scenes/test.json)"
+    )
     p.add_argument("--trials", type=_trials, default=10, help="episodes per scene (paper: 10)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--json", type=_scene_file, default=None, help="write the result document here")

@@ -236,9 +236,12 @@ def _parse_scene(d: Any, index: int) -> Scene:
             f"scene {index}: expected an object with fields kind, level, start, goal, "
             f"slot, obstacles, bounds; got {type(d).__name__}"
         )
-    for field in ("kind", "level", "start", "goal", "slot", "obstacles", "bounds"):
+    for field in SCENE_FIELDS:
         if field not in d:
             raise ValueError(f"scene {index}: field '{field}' is missing")
+    unknown = sorted(set(d) - set(SCENE_FIELDS))
+    if unknown:
+        raise ValueError(f"scene {index}: unknown fields {unknown}; a scene has {list(SCENE_FIELDS)}")
     kind, level = d["kind"], d["level"]
     if not isinstance(kind, str) or kind not in KINDS:
         raise ValueError(f"scene {index}: field 'kind' is {kind!r}; expected one of {', '.join(KINDS)}")
@@ -418,18 +421,60 @@ def load_scenes(path: str | os.PathLike, vehicle: Vehicle = PAPER_SUV) -> list[S
         raise FileNotFoundError(f"scene file {path} does not exist")
     try:
         with open(path) as f:
-            doc = json.load(f)
+            doc = json.load(f, object_pairs_hook=_refuse_duplicate_keys)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
     except RecursionError:  # json's decoder recurses once per level of nesting
         raise ValueError(f"{path}: JSON nested too deeply to be a scene file") from None
+    except _DuplicateKey as e:
+        raise ValueError(f"{path}: {e}") from None
     return scenes_from_document(doc, source=str(path), vehicle=vehicle)
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict:
+    """``json`` hook: an object naming a field twice (JSON keeps the last one silently) is refused."""
+    doc: dict = {}
+    for key, value in pairs:
+        if key in doc:
+            raise _DuplicateKey(f"field {key!r} appears twice in one object; expected each field once")
+        doc[key] = value
+    return doc
+
+
+FILE_FIELDS = ("schema_version", "vehicle", "meta", "scenes")
+"""the fields of a scene file (``meta`` is free-form: what wrote it)"""
+SCENE_FIELDS = ("kind", "level", "start", "goal", "slot", "obstacles", "bounds")
+"""the fields of one scene"""
+
+
+def _vehicle_problem(block: Any, vehicle: Vehicle) -> str | None:
+    """Why a file's ``vehicle`` block does not name ``vehicle`` (the car whose footprints the loader
+    checks and the env drives), or None. The scenes were generated and checked for that car: a file for
+    another one is refused, not loaded as the paper's SUV."""
+    if not isinstance(block, dict) or set(block) != {"length", "width"}:
+        return f"field 'vehicle' is {block!r}; expected {{'length': ..., 'width': ...}} [m]"
+    given = (block["length"], block["width"])
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in given):
+        return f"field 'vehicle' is {block!r}; expected numbers [m]"
+    if any(abs(float(g) - w) > 1e-9 for g, w in zip(given, (vehicle.length, vehicle.width), strict=True)):
+        return (
+            f"field 'vehicle' is a {given[0]:g} x {given[1]:g} m car; this loader checks and drives the "
+            f"{vehicle.length:g} x {vehicle.width:g} m one (scenes are sized for their car)"
+        )
+    return None
 
 
 def scenes_from_document(doc: Any, source: str = "scene file", vehicle: Vehicle = PAPER_SUV) -> list[Scene]:
     """Parse and validate the JSON document of a scene file (see :func:`load_scenes`)."""
     if not isinstance(doc, dict) or "scenes" not in doc:
         raise ValueError(f"{source}: expected an object with 'schema_version' and 'scenes'")
+    unknown = sorted(set(doc) - set(FILE_FIELDS))
+    if unknown:
+        raise ValueError(f"{source}: unknown fields {unknown}; a scene file has {list(FILE_FIELDS)}")
     version = doc.get("schema_version")
     if type(version) is not int or version != SCHEMA_VERSION:
         raise ValueError(
@@ -438,6 +483,10 @@ def scenes_from_document(doc: Any, source: str = "scene file", vehicle: Vehicle 
         )
     if not isinstance(doc["scenes"], list):
         raise ValueError(f"{source}: field 'scenes' must be a list")
+    if "vehicle" in doc:  # files written by save_scenes name their car; hand-written ones may not
+        problem = _vehicle_problem(doc["vehicle"], vehicle)
+        if problem:
+            raise ValueError(f"{source}: {problem}")
     scenes = []
     for i, d in enumerate(doc["scenes"]):
         try:

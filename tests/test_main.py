@@ -84,3 +84,13 @@ def test_cuda_on_a_machine_without_a_gpu_is_refused(capsys, no_training):
             ["--method", "dp", "--out", "x.pt"] if command == "train" else []
         )
         assert "0 CUDA device(s); use --device cpu" in _refused_by_argparse(argv, capsys)
+
+
+def test_grid_together_with_scenes_is_refused_instead_of_ignoring_scenes(tmp_path, capsys):
+    from drip_lite.files import REPO_ROOT
+
+    save_scenes(generate_scenes(1, seed=3, split="test"), tmp_path / "s.json")
+    grid = REPO_ROOT / "data/grids/garage_bay.json"
+    argv = ["evaluate", "--policy", "random", "--grid", str(grid), "--scenes", str(tmp_path / "s.json")]
+    assert main([*argv, "--trials", "1"]) == 2
+    assert "--grid and --scenes given" in capsys.readouterr().err

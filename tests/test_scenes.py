@@ -586,3 +586,40 @@ def test_a_deeply_nested_scene_file_is_refused_with_a_message_not_a_recursion_er
     (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ValueError, match="deep.json: JSON nested too deeply"):
         load_scenes(tmp_path / "deep.json")
+
+
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda d: d.__setitem__("scene", []), r"unknown fields \['scene'\]; a scene file has"),
+        (lambda d: d["scenes"][3].__setitem__("heading", 1.0), r"scene 3: unknown fields \['heading'\]"),
+        (lambda d: d.__setitem__("vehicle", {"length": 3.6, "width": 1.6}), "a 3.6 x 1.6 m car; this loader"),
+        (lambda d: d.__setitem__("vehicle", {"length": 4.52}), "field 'vehicle' is"),
+        (lambda d: d.__setitem__("vehicle", {"length": "4.52", "width": 1.86}), "expected numbers"),
+    ],
+)
+def test_unknown_fields_and_a_file_for_another_car_are_refused(tmp_path, mutate, message):
+    from drip_lite.scenes import load_scenes
+
+    with pytest.raises(ValueError, match=message):
+        load_scenes(_write(tmp_path, mutate))
+
+
+def test_a_field_named_twice_in_one_object_is_refused_not_read_as_the_last(tmp_path):
+    from drip_lite.scenes import load_scenes
+
+    path = _write(tmp_path, lambda d: None)
+    text = path.read_text()
+    assert '"kind": "bay"' in text
+    path.write_text(text.replace('"kind": "bay"', '"kind": "bay", "kind": "parallel"', 1))
+    with pytest.raises(ValueError, match="field 'kind' appears twice in one object"):
+        load_scenes(path)
+
+
+def test_a_file_without_a_vehicle_block_or_for_the_paper_car_loads(tmp_path):
+    from drip_lite.scenes import load_scenes
+
+    assert len(load_scenes(_write(tmp_path, lambda d: d.pop("vehicle")))) == 5
+    assert len(load_scenes(_write(tmp_path, lambda d: None))) == 5
+    for name in ("train", "val", "test"):  # the shipped files name the paper's SUV
+        load_scenes(Path(__file__).resolve().parent.parent / "data" / "scenes" / f"{name}.json")
