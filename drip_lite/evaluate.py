@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drip_lite.files import REPO_ROOT, file_sha256, repo_relative, write_json
+from drip_lite.files import REPO_ROOT, file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.policy import BasePolicy, ExpansionOnlyPolicy, Policy, RandomPolicy
 from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, EnvConfig, ParkingCore, chunk_counts
 from drip_lite.scenes import LEVEL_NAMES, Scene
@@ -442,7 +442,7 @@ def load_or_evaluate(
     ck = Path(policy)
     sha = file_sha256(ck) if ck.is_file() else None
     if path.exists():
-        doc = json.loads(path.read_text())
+        doc = read_result_json(path)
         same = (
             doc.get("version"),
             doc.get("policy"),

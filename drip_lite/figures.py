@@ -16,20 +16,19 @@ from matplotlib.figure import Figure
 
 from drip_lite.env import ParkingCore
 from drip_lite.evaluate import Policy, action_feasibility, run_episodes
+from drip_lite.files import atomic_write
 from drip_lite.plots import FAILURE_COLOUR, draw_scene
 from drip_lite.scenes import Scene
 from drip_lite.vehicle import PAPER_SUV
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> str:
-    """Write ``fig`` to ``path`` (format from the suffix) via a temporary name, then rename; returns the
-    path. The folder is created when missing."""
+    """Write ``fig`` to ``path`` (format from the suffix) via a uniquely named temporary file, then rename
+    (:func:`drip_lite.files.atomic_write`: two writers never share a temporary name); returns the path.
+    The folder is created when missing."""
     path = os.fspath(path)
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    root, ext = os.path.splitext(path)
-    tmp = f"{root}.tmp{ext}"
-    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-    os.replace(tmp, path)
+    ext = os.path.splitext(path)[1]
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, bbox_inches="tight"), suffix=f".tmp{ext}")
     return path
 
 

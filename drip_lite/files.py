@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable, Mapping
@@ -52,9 +53,65 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
+def finite_or_null(doc):
+    """``doc`` with every non-finite float (NaN: a level without scenes, a mean over no success; +-inf)
+    replaced by None, recursively through dicts, lists and tuples: JSON has no NaN (Python writes a bare
+    ``NaN`` that strict parsers refuse), so the files hold ``null`` there."""
+    if isinstance(doc, float):
+        return doc if math.isfinite(doc) else None
+    if isinstance(doc, dict):
+        return {k: finite_or_null(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [finite_or_null(v) for v in doc]
+    return doc
+
+
 def write_json(doc: dict, path: str | os.PathLike) -> None:
-    """Write ``doc`` as indented JSON, whole or not at all (temporary name, then rename)."""
-    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+    """Write ``doc`` as indented strict JSON (non-finite floats as ``null``: :func:`finite_or_null`), whole
+    or not at all (temporary name, then rename)."""
+    atomic_write_text(path, json.dumps(finite_or_null(doc), indent=1, allow_nan=False) + "\n")
+
+
+RESULT_METRIC_FIELDS = (
+    "success_rate",
+    "ci95",
+    "path_length",
+    "steps",
+    "gear_shifts",
+    "ms_per_step",
+    "terminations",
+    "by_kind",
+    "by_level",
+)
+"""the fields of a result document (``evaluate.summarize``) that hold numbers only"""
+
+
+_NAN = getattr(json.decoder, "NaN", float("nan"))
+"""the NaN object ``json.loads`` gives for a bare ``NaN`` (one object: documents compare equal with
+``==`` as they did when the files held ``NaN``)"""
+
+
+def _nan_for_null(x):
+    if x is None:
+        return _NAN
+    if isinstance(x, dict):
+        return {k: _nan_for_null(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_nan_for_null(v) for v in x]
+    return x
+
+
+def read_result_json(path: str | os.PathLike):
+    """A result document as the evaluation made it: the ``null`` that :func:`write_json` writes for a
+    non-finite metric is read back as NaN under :data:`RESULT_METRIC_FIELDS` (what a fresh evaluation's
+    document holds, and what files written before the change hold as a bare ``NaN``), while a ``null``
+    among the metadata (a built-in policy's ``policy_sha256``, a config's ``k_ratio``) stays None."""
+    doc = json.loads(Path(path).read_text())
+    if isinstance(doc, dict):
+        for k in RESULT_METRIC_FIELDS:
+            if k in doc:
+                doc[k] = _nan_for_null(doc[k])
+    return doc
 
 
 def repo_relative(spec: str | os.PathLike) -> str:

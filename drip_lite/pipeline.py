@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from drip_lite import diffusion as D
-from drip_lite.files import file_sha256, repo_relative, write_json
+from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES_DIR = ROOT / "data" / "scenes"
@@ -447,7 +447,7 @@ def stage_evaluate(
     spec = current_spec(ev, profile, data_fp, scene_files)
     out = paths.results / f"{ev.name}.json"
     if out.exists():
-        doc = json.loads(out.read_text())
+        doc = read_result_json(out)
         if doc.get("spec") == spec:
             return doc
     if data is None:

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import matplotlib
 import numpy as np
 
+from drip_lite.files import atomic_write
 from drip_lite.scenes import Scene
 from drip_lite.vehicle import PAPER_SUV, Vehicle
 
@@ -179,7 +180,5 @@ def save_episode_gif(
 
     anim = FuncAnimation(fig, update, frames=len(poses), blit=False)
     path = os.fspath(path)
-    tmp = path + ".tmp.gif"
-    anim.save(tmp, writer=PillowWriter(fps=fps))
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)), suffix=".tmp.gif")
     return path

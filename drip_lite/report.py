@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from drip_lite.files import atomic_write_text
+from drip_lite.files import atomic_write, atomic_write_text
 
 LEVELS = ("normal", "medium", "hard")
 ALL_LEVELS = (*LEVELS, "overall")
@@ -375,11 +375,11 @@ def reference_rows(refs: Mapping[str, Mapping]) -> dict[str, list]:
 
 def load_results(results_dir: str | Path) -> tuple[dict[str, dict], dict[str, dict]]:
     """(pipeline documents by name, reference documents by name) of a results folder."""
-    import json
+    from drip_lite.files import read_result_json
 
     docs, refs = {}, {}
     for f in sorted(Path(results_dir).glob("*.json")):
-        d = json.loads(f.read_text())
+        d = read_result_json(f)
         if not isinstance(d, dict):
             continue
         (docs if "group" in d and "spec" in d else refs)[f.stem] = d
@@ -392,13 +392,14 @@ def write_report(
     """``tables.md`` and the results figures (``figures/success_vs_time.png``, ``budget_sweep.png``)."""
     import matplotlib.pyplot as plt
 
-
     results_dir = Path(results_dir)
     figdir = results_dir / "figures"
     figdir.mkdir(parents=True, exist_ok=True)
     rep = build_report(docs, refs, budget)
-    for stem, fig in rep.figures.items():
-        fig.savefig(figdir / f"{stem}.png", dpi=110)
+    for stem, fig in rep.figures.items():  # each whole or not at all, as tables.md
+        atomic_write(
+            figdir / f"{stem}.png", lambda tmp, fig=fig: fig.savefig(tmp, dpi=110), suffix=".tmp.png"
+        )
         plt.close(fig)
     out = results_dir / "tables.md"
     atomic_write_text(out, rep.markdown() + "\n")

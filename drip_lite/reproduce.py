@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from drip_lite.config import PROFILE_ENV_VAR, check_profile
+from drip_lite.files import atomic_write
 
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 
@@ -54,10 +55,7 @@ def execute_notebook(path: Path, profile: str, out: Path | None = None, cell_tim
         else:
             os.environ[PROFILE_ENV_VAR] = old
     out = path if out is None else Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".ipynb.tmp")
-    nbformat.write(nb, tmp)
-    os.replace(tmp, out)
+    atomic_write(out, lambda tmp: nbformat.write(nb, tmp), suffix=".ipynb.tmp")  # a unique temporary name
     return time.perf_counter() - t0
 
 

@@ -212,7 +212,7 @@ def load_rollouts(
     try:
         with np.load(path, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-    except ValueError as e:  # numpy's words suggest allow_pickle, which would run code from the file
+    except ValueError:  # numpy's words suggest allow_pickle, which would run code from the file
         raise ValueError(
             f"rollout file {str(path)!r} is not an .npz archive of plain numeric arrays (it would need "
             "unpickling, which can run code); build it with `python -m drip_lite collect`"

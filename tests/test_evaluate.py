@@ -19,6 +19,7 @@ from drip_lite.evaluate import (
     summarize,
     trajectory_metrics,
 )
+from drip_lite.files import finite_or_null, read_result_json
 from drip_lite.scenes import generate_scenes, save_scenes
 
 
@@ -145,7 +146,7 @@ def test_evaluate_json_follows_the_documented_schema(scenes, tmp_path):
     out = tmp_path / "random.json"
     doc = evaluate_policy("random", str(path), trials=2, seed=3, json_out=str(out), progress=False)
     on_disk = json.loads(out.read_text())
-    assert on_disk == json.loads(json.dumps(doc))
+    assert on_disk == json.loads(json.dumps(finite_or_null(doc)))  # NaN (no success) written as null
     for key in ("method", "scenes", "trials", "seed", "success_rate", "ci95", "path_length", "steps"):
         assert key in doc
     assert set(doc["success_rate"]) == {"normal", "medium", "hard", "overall"}
@@ -275,4 +276,4 @@ def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp
     masked = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
     again = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
-    assert again == json.loads(out.read_text())
+    assert again == read_result_json(out)  # the file as readers see it (a non-finite metric is NaN)

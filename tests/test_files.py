@@ -3,6 +3,7 @@
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drip_lite.__main__ import main
@@ -86,3 +87,113 @@ def test_train_sac_and_ppo_out_aimed_at_the_scene_file_they_read_is_refused(comm
     victim = REPO_ROOT / "data/scenes/val.json"
     err = _unchanged_after([command, "--profile", "ci", "--out", str(victim)], victim, capsys)
     assert "is the same file as val_scenes" in err
+
+
+def test_write_json_writes_null_for_non_finite_numbers_so_strict_parsers_accept_it(tmp_path):
+    import json
+    import math
+
+    from drip_lite.files import read_result_json, write_json
+
+    nan = float("nan")
+    doc = {
+        "success_rate": {"normal": 0.5, "hard": nan},
+        "ci95": {"hard": (nan, nan)},
+        "by_level": {"hard": {"steps": {"avg": nan, "avg_best": float("inf")}}},
+        "policy_sha256": None,
+        "spec": {"k_ratio": None, "x": [1, 2.5]},
+    }
+    write_json(doc, tmp_path / "r.json")
+    text = (tmp_path / "r.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+
+    def refuse(name):
+        raise ValueError(f"bare {name} in the file")
+
+    strict = json.loads(text, parse_constant=refuse)
+    assert strict["success_rate"]["hard"] is None and strict["ci95"]["hard"] == [None, None]
+    back = read_result_json(tmp_path / "r.json")  # a reader sees what the evaluation made
+    assert math.isnan(back["success_rate"]["hard"]) and back["success_rate"]["normal"] == 0.5
+    assert all(math.isnan(v) for v in back["ci95"]["hard"])
+    assert math.isnan(back["by_level"]["hard"]["steps"]["avg"])
+    assert back["policy_sha256"] is None and back["spec"] == {"k_ratio": None, "x": [1, 2.5]}  # metadata
+
+
+def test_every_shipped_result_file_reads_as_before():
+    import json
+    import math
+
+    from drip_lite.files import read_result_json
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        if isinstance(a, list):
+            return isinstance(b, list) and len(a) == len(b) and all(map(same, a, b))
+        if isinstance(a, float) and math.isnan(a):
+            return isinstance(b, float) and math.isnan(b)
+        return a == b and type(a) is type(b)
+
+    files = sorted((REPO_ROOT / "data" / "results").rglob("*.json"))
+    assert len(files) > 100
+    for f in files:
+        assert same(read_result_json(f), json.loads(f.read_text())), f
+
+
+def test_a_reused_result_holds_nan_where_the_fresh_evaluation_did(tmp_path):
+    import math
+
+    from drip_lite.evaluate import load_or_evaluate
+
+    normal = [s for s in generate_scenes(12, seed=4, split="test") if s.level == "normal"][:2]
+    save_scenes(normal, tmp_path / "s.json")  # no medium or hard scene: NaN success for those levels
+    fresh = load_or_evaluate(
+        tmp_path / "r.json", "random", str(tmp_path / "s.json"), trials=1, progress=False
+    )
+    assert math.isnan(fresh["success_rate"]["hard"])
+    assert "NaN" not in (tmp_path / "r.json").read_text()
+    reused = load_or_evaluate(
+        tmp_path / "r.json", "random", str(tmp_path / "s.json"), trials=1, progress=False
+    )
+    assert (
+        math.isnan(reused["success_rate"]["hard"])
+        and reused["success_rate"].keys() == fresh["success_rate"].keys()
+    )
+    assert all(math.isnan(v) for v in reused["ci95"]["hard"])
+
+
+def test_two_writers_of_a_figure_or_gif_never_share_a_temporary_name(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from drip_lite.figures import save_figure
+
+    names = []
+    fig = Figure()
+    real = fig.savefig
+    monkeypatch.setattr(fig, "savefig", lambda tmp, **kw: (names.append(tmp), real(tmp, **kw)))
+    save_figure(fig, tmp_path / "f.png")
+    save_figure(fig, tmp_path / "f.png")
+    assert len(set(names)) == 2 and all(
+        n.endswith(".png") and n != str(tmp_path / "f.tmp.png") for n in names
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.png"]
+
+
+def test_two_writers_of_an_episode_gif_never_share_a_temporary_name(tmp_path, monkeypatch):
+    from matplotlib.animation import FuncAnimation
+
+    from drip_lite.plots import save_episode_gif
+
+    names = []
+    real = FuncAnimation.save
+    monkeypatch.setattr(
+        FuncAnimation, "save", lambda self, tmp, **kw: (names.append(tmp), real(self, tmp, **kw))
+    )
+    scene = generate_scenes(1, seed=3, split="test")[0]
+    poses = np.stack([scene.start, scene.start + [0.5, 0.0, 0.0]])
+    for _ in range(2):
+        save_episode_gif(scene, poses, tmp_path / "e.gif", success=True)
+    assert len(set(names)) == 2 and all(
+        n.endswith(".gif") and n != str(tmp_path / "e.gif.tmp.gif") for n in names
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e.gif"]
