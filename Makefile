@@ -38,8 +38,9 @@ nbval: $(STAMP)
 reproduce: $(STAMP)
 	$(PY) -m drip_lite reproduce --profile $(PROFILE)
 
+# as root (a container, a CI box) JupyterLab refuses to start without --allow-root
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks
+	$(VENV)/bin/jupyter lab notebooks $(if $(filter 0,$(shell id -u)),--allow-root,)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
