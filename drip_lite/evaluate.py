@@ -38,6 +38,15 @@ EPISODE_KEYS = (
 )
 
 
+MAX_EPISODES = 20_000_000
+"""episodes one :func:`run_episodes` call may run (scenes x trials): its per-episode results and queues
+take ~``EPISODE_BYTES`` each, so this bounds them near 1.5 GB (the paper's protocol is 2,100: 210 scenes x
+10 trials; 20 M episodes are days of CPU at ~10 ms each)"""
+EPISODE_BYTES = 75
+"""[bytes] per episode: 5 int64 / float64 result arrays, the scene and trial queues, success and the
+expansion flag, and summarize's per-episode copies"""
+
+
 def run_episodes(
     policy: Policy,
     scenes: Sequence[Scene],
@@ -60,8 +69,14 @@ def run_episodes(
         raise ValueError(f"trials is {trials!r}; expected a positive integer")
     if not scenes:
         raise ValueError("scenes is empty; expected at least one Scene")
-    rng = np.random.default_rng(seed)
     n_ep = len(scenes) * trials
+    if n_ep > MAX_EPISODES:
+        raise ValueError(
+            f"{trials} trials on {len(scenes)} scenes are {n_ep:,} episodes; at most {MAX_EPISODES:,} per "
+            f"evaluation (each keeps its results in memory, ~{EPISODE_BYTES} bytes): at most "
+            f"{MAX_EPISODES // len(scenes):,} trials here; run more with other seeds and pool them"
+        )
+    rng = np.random.default_rng(seed)
     queue_scene = np.repeat(np.arange(len(scenes)), trials)
     queue_trial = np.tile(np.arange(trials), len(scenes))
     n = min(wave, n_ep)
@@ -69,7 +84,7 @@ def run_episodes(
     out = {k: np.zeros(n_ep, dtype=np.int64) for k in ("steps", "gear_shifts", "termination")}
     out["path_length"] = np.zeros(n_ep)
     out["used_expansion"] = np.zeros(n_ep, dtype=bool)
-    trajectories: list = [None] * n_ep
+    trajectories: list = [None] * n_ep if keep_trajectories else []
     episode = np.arange(n)  # episode index each row runs (-1 = idle)
     core.reset(np.arange(n), queue_scene[:n])
     policy.begin(np.arange(n), scenes, queue_scene[:n])

@@ -277,3 +277,22 @@ def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp
     assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
     again = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert again == read_result_json(out)  # the file as readers see it (a non-finite metric is NaN)
+
+
+def test_trials_far_beyond_memory_are_refused_before_anything_is_allocated(scenes, monkeypatch):
+    import tracemalloc
+
+    from drip_lite import evaluate as E
+
+    tracemalloc.start()
+    with pytest.raises(
+        ValueError, match=r"1000000000 trials on \d+ scenes are .* episodes; at most 20,000,000"
+    ):
+        run_episodes(RandomPolicy(), scenes, trials=1_000_000_000)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 50e6  # refused up front (the old harness allocated 8 bytes x episodes per array first)
+    monkeypatch.setattr(E, "MAX_EPISODES", 2 * len(scenes))  # the cap itself: its bound still runs
+    assert len(run_episodes(RandomPolicy(), scenes, trials=2)["success"]) == 2 * len(scenes)
+    with pytest.raises(ValueError, match="at most 2 trials here"):
+        run_episodes(RandomPolicy(), scenes, trials=3)
