@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from drip_lite.config import PROFILES
+from drip_lite.files import refuse_output_over_inputs
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -45,6 +46,13 @@ def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     except ValueError:
         print(f"drip-lite pipeline-worker: --shard {args.shard!r}; expected i/n, e.g. 0/2", file=sys.stderr)
         return 2
+    if not 0 <= i < n:
+        print(
+            f"drip-lite pipeline-worker: --shard {args.shard!r}; expected i/n with n >= 1 shards and "
+            "0 <= i < n, e.g. 0/2 and 1/2",
+            file=sys.stderr,
+        )
+        return 2
     run_pipeline(args.profile, device=args.device, shard=(i, n))
     return 0
 
@@ -60,6 +68,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.k_ratio is not None:
         cfg.k_ratio = args.k_ratio
     try:
+        refuse_output_over_inputs(args.out, {"--data": args.data, "--scenes": args.scenes, "--sac": args.sac})
         arr = load_rollouts(args.data, load_scenes(args.scenes))
         data = D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
         needs_sac = args.method not in ("dp", "dql")
@@ -129,15 +138,54 @@ _near_length = _finite_float(lambda v: v >= 0, "0 (off) or a finite length > 0 [
 
 
 def _scene_file(text: str) -> str:
-    """argparse type: a path a scene file can be written to (not a directory, parent not a file)."""
+    """argparse type: a path an output file (scenes, checkpoint, rollouts, result JSON) can be written to:
+    not a directory, no file among its parents, and a file can be created in the nearest existing folder
+    (the writes make a temporary file there and rename it), so that the command fails before its work,
+    not after it. A full disk is only found at the write; the commands report it as a message."""
     path = Path(text)
     if not text:
-        raise argparse.ArgumentTypeError("is empty; expected the path of a JSON file")
+        raise argparse.ArgumentTypeError("is empty; expected the path of a file")
     if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a directory; expected the path of a JSON file")
-    parent = next((p for p in path.parents if p.exists()), None)
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; expected the path of a file")
+    parent = next((p for p in path.absolute().parents if p.exists()), None)
     if parent is not None and not parent.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r}: {parent} is a file, not a directory")
+    if parent is not None:
+        import tempfile
+
+        try:
+            with tempfile.TemporaryFile(dir=parent, prefix=".drip-lite-probe-"):
+                pass
+        except OSError as e:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: no file can be written in {parent} ({e.strerror or e})"
+            ) from None
+    return text
+
+
+def _device(text: str) -> str:
+    """argparse type: a torch device this machine has (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    if text == "cpu":
+        return text  # no torch import for the default
+    import torch
+
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device; expected cpu, cuda[:i] or mps"
+        ) from None
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0 or (device.index or 0) >= count:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this machine has {count} CUDA device(s); use --device cpu"
+            )
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available here; use --device cpu")
+    elif device.type != "cpu":
+        raise argparse.ArgumentTypeError(f"{text!r}: drip_lite runs on cpu, cuda or mps")
     return text
 
 
@@ -168,6 +216,14 @@ def _existing_file(text: str) -> str:
     return text
 
 
+def _training_inputs(cfg) -> dict[str, Path | None]:
+    """The files a SAC / PPO config reads (relative to the repository root, as the trainers read them)."""
+    from drip_lite.files import REPO_ROOT
+
+    names = ("train_scenes", "val_scenes", "demo_file")
+    return {n: REPO_ROOT / getattr(cfg, n) for n in names if getattr(cfg, n, None)}
+
+
 def _cmd_train_sac(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -190,7 +246,16 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
-    payload = train(cfg, args.out)
+    try:
+        refuse_output_over_inputs(args.out, _training_inputs(cfg))
+    except ValueError as e:
+        print(f"drip-lite train-sac: {e}", file=sys.stderr)
+        return 2
+    try:
+        payload = train(cfg, args.out)
+    except ValueError as e:  # a resume file of another config, scene files that do not load
+        print(f"drip-lite train-sac: {e}", file=sys.stderr)
+        return 2
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
@@ -207,7 +272,16 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
-    payload = train(cfg, args.out)
+    try:
+        refuse_output_over_inputs(args.out, _training_inputs(cfg))
+    except ValueError as e:
+        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
+        return 2
+    try:
+        payload = train(cfg, args.out)
+    except ValueError as e:
+        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
+        return 2
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates "
@@ -220,10 +294,21 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from drip_lite.results import evaluate_policy
 
+    if args.grid is not None and args.scenes is not None:
+        print(
+            "drip-lite evaluate: --grid and --scenes given; --grid evaluates on the one scene of the grid "
+            "file and would ignore --scenes: give one of them",
+            file=sys.stderr,
+        )
+        return 2
+    scenes = args.scenes if args.scenes is not None else "data/scenes/test.json"
     try:
+        inputs = {"--policy": args.policy, "--scenes": scenes, "--grid": args.grid}
+        if args.json is not None:
+            refuse_output_over_inputs(args.json, inputs, out_name="--json")
         doc = evaluate_policy(
             args.policy,
-            args.scenes,
+            scenes,
             trials=args.trials,
             seed=args.seed,
             k_ratio=args.k_ratio,
@@ -234,6 +319,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite evaluate: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # checked before the work; a full disk shows only here (the old file stays)
+        print(f"drip-lite evaluate: could not write --json {args.json}: {e}", file=sys.stderr)
+        return 1
     sr, ci = doc["success_rate"], doc["ci95"]
     for lvl in ("normal", "medium", "hard", "overall"):
         if sr[lvl] != sr[lvl]:  # nan: no scene of this level in the set
@@ -254,6 +342,11 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     from drip_lite.sac import SACPolicy
     from drip_lite.scenes import load_scenes
 
+    try:
+        refuse_output_over_inputs(args.out, {"--scenes": args.scenes, "--policy": args.policy})
+    except ValueError as e:
+        print(f"drip-lite collect: {e}", file=sys.stderr)
+        return 2
     try:  # the prior N(mu_RL, sigma_RL^2) is SAC's (Sec. IV-A): a file of another kind is refused by name
         ck = load_checkpoint(args.policy, kinds=("sac",))
         policy = SACPolicy.from_checkpoint(ck, mode="prior")
@@ -290,7 +383,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="full",
         help="paper = Table I's budgets (a GPU's work; with --no-notebooks)",
     )
-    p.add_argument("--device", default="cpu", help="torch device of the training runs (cuda where available)")
+    p.add_argument(
+        "--device",
+        type=_device,
+        default="cpu",
+        help="torch device of the training runs (cuda where available)",
+    )
     p.add_argument("--no-notebooks", action="store_true", help="run the pipeline stages only")
     p.set_defaults(func=_cmd_reproduce)
 
@@ -307,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="i/n: a fixed share of the runs instead of the shared queue (the same split however many are "
         "already done)",
     )
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=_device, default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)
 
     from drip_lite.diffusion import METHOD_NAMES
@@ -321,7 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sac", default="data/checkpoints/sac.pt", help="the SAC prior (encoder init, k*, prior)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K (default: Eq. (17) on the dataset)")
-    p.add_argument("--device", default="cpu", help="torch device (cuda where available)")
+    p.add_argument("--device", type=_device, default="cpu", help="torch device (cuda where available)")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("scenes", help="generate a scene set (environment.md, 'Scenes')")
@@ -344,7 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's; full: 1)")
-    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.add_argument(
+        "--device", type=_device, default="cpu", help="torch device of the networks (cuda where available)"
+    )
     p.add_argument(
         "--action-mask",
         action="store_true",
@@ -419,7 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=PROFILES, default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")
-    p.add_argument("--device", default="cpu", help="torch device of the networks (cuda where available)")
+    p.add_argument(
+        "--device", type=_device, default="cpu", help="torch device of the networks (cuda where available)"
+    )
     p.set_defaults(func=_cmd_train_ppo)
 
     p = sub.add_parser("evaluate", help="success by level, CIs and Table III metrics of a policy")
@@ -429,10 +531,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="checkpoint file or built-in name (random, expansion_only, search, hybrid_astar = Hybrid A* at "
         "the paper-like budget, hybrid_astar_generous = at the generous one)",
     )
-    p.add_argument("--scenes", type=_existing_file, default="data/scenes/test.json")
+    p.add_argument(
+        "--scenes", type=_existing_file, default=None, help="scene file (default data/scenes/test.json)"
+    )
     p.add_argument("--trials", type=_trials, default=10, help="episodes per scene (paper: 10)")
     p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--json", default=None, help="write the result document here")
+    p.add_argument("--json", type=_scene_file, default=None, help="write the result document here")
     p.add_argument("--k-ratio", type=float, default=None, help="k*/K for the diffusion methods")
     p.add_argument(
         "--grid",

@@ -47,6 +47,7 @@ from gymnasium import spaces
 from numba import njit
 
 from drip_lite import geometry, reeds_shepp
+from drip_lite.files import generator_from_state
 from drip_lite.scenes import Scene, generate_scenes, load_scenes, scene_arrays
 from drip_lite.vehicle import (
     PAPER_SUV,
@@ -865,6 +866,48 @@ class ParkingCore:
             for i, p in enumerate(poses[: int(n_chunks[row])]):
                 self.history[e, min(base + 1 + i, T)] = (p[0], p[1], wrap_angle(p[2]))
 
+    # -------------------------------------------------------------------------------- save / restore
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays that change while episodes run (pose, counters, history, and the per-row obstacle
+        caches), not those fixed by the scenes and the config (``scene_*``, ``body_samples``, ``_rows``)."""
+        fixed = ("body_samples", "_rows", "_extra_steps")  # _extra_steps: a scratch value inside step()
+        return {
+            k: v
+            for k, v in vars(self).items()
+            if isinstance(v, np.ndarray) and not k.startswith("scene_") and k not in fixed
+        }
+
+    def state_dict(self) -> dict:
+        """The state of every row as plain arrays and numbers (no Python objects: a resume file stores it
+        and reads it back with ``torch.load(weights_only=True)``); :meth:`load_state_dict` restores it on a
+        core built from the same scenes and config, which then steps exactly as this one would."""
+        return {
+            "arrays": {k: v.copy() for k, v in self._state_arrays().items()},
+            "expansion_poses": {int(k): v.copy() for k, v in self.expansion_poses.items()},
+            "expansion_paths": {int(k): [a.copy() for a in v] for k, v in self.expansion_paths.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; refuse one of another number of rows, another set of arrays (another
+        config or version) or other dtypes, naming the first difference."""
+        own, arrays = self._state_arrays(), state["arrays"]
+        if set(arrays) != set(own):
+            raise ValueError(
+                f"env state holds arrays {sorted(arrays)}; expected {sorted(own)} (another env config?)"
+            )
+        for k, v in arrays.items():
+            if not isinstance(v, np.ndarray) or v.dtype != own[k].dtype or v.shape[:1] != own[k].shape[:1]:
+                got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+                raise ValueError(
+                    f"env state array {k!r} is {got}; expected {own[k].dtype} with {own[k].shape[0]} rows"
+                )
+        for k, v in arrays.items():
+            setattr(self, k, v.copy())
+        self.expansion_poses = {int(k): np.asarray(v) for k, v in state["expansion_poses"].items()}
+        self.expansion_paths = {
+            int(k): tuple(np.asarray(a) for a in v) for k, v in state["expansion_paths"].items()
+        }
+
     def info(self, env: int) -> dict:
         """Episode summary of env ``env`` (ARCHITECTURE.md: success, termination, path_length [m], steps,
         gear_shifts, used_expansion)."""
@@ -990,6 +1033,7 @@ class ParkingEnv(gymnasium.Env):
         self.config, self.vehicle = config, vehicle
         self.observation_space = observation_space(config)
         self.action_space = ACTION_SPACE
+        self._running = False  # an episode is under way: reset() called and it has not ended since
 
     @property
     def scenes(self) -> list[Scene]:
@@ -1000,17 +1044,25 @@ class ParkingEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        options = _checked_options(options, ("scene_index",))
         if "scene_index" in options:
-            i = int(options["scene_index"])
-            if not 0 <= i < len(self.scenes):
-                raise ValueError(f"options['scene_index'] is {i}; expected 0 <= i < {len(self.scenes)}")
+            i = options["scene_index"]
+            n = len(self.scenes)
+            if isinstance(i, bool) or not isinstance(i, int | np.integer) or not 0 <= i < n:
+                raise ValueError(f"options['scene_index'] is {i!r}; expected an integer 0 <= i < {n}")
+            i = int(i)
         else:
             i = int(self.np_random.integers(len(self.scenes)))
         self.core.reset(np.array([0]), np.array([i]))
+        self._running = True
         return self._obs(), {"scene_index": i}
 
     def step(self, action):
+        if not self._running:
+            raise RuntimeError(
+                "step() called without an episode under way (before reset(), or after the episode "
+                "terminated or was truncated); call reset() first"
+            )
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(
@@ -1018,6 +1070,7 @@ class ParkingEnv(gymnasium.Env):
             )
         reward, terminated, truncated = self.core.step(a[None])
         info = self.core.info(0) if (terminated[0] or truncated[0]) else {}
+        self._running = not (terminated[0] or truncated[0])
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def trajectory(self) -> np.ndarray:
@@ -1063,6 +1116,8 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         seed: int | None = None,
     ):
         config = _with_max_steps(config, max_steps)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs is {num_envs!r}; expected an integer >= 1")
         self.num_envs = int(num_envs)
         self.core = ParkingCore(resolve_scenes(scenes), self.num_envs, vehicle, config, analytic_expansion)
         self.config = config
@@ -1074,11 +1129,12 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self._rng = np.random.default_rng(seed)
         self.render_mode = None
+        self._started = False  # reset() called (afterwards every env autoresets: always running)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        options = options or {}
+        options = _checked_options(options, ("scene_indices",))
         if "scene_indices" in options:
             picks = np.asarray(options["scene_indices"])
             n_scenes = len(self.core.scenes)
@@ -1095,9 +1151,19 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         else:
             picks = self._rng.integers(len(self.core.scenes), size=self.num_envs)
         self.core.reset(np.arange(self.num_envs), picks)
+        self._started = True
         return self.core.observe(), {"scene_index": picks.copy()}
 
     def step(self, actions):
+        if not self._started:
+            raise RuntimeError("step() called before reset(); call reset() first")
+        n = self.num_envs
+        shape = np.shape(actions)
+        if shape not in ((n, 2), (2 * n,)):  # a (2, N) array would hand each env another's numbers
+            raise ValueError(
+                f"actions have shape {shape}; expected ({n}, 2) = one (step length, steering) row per env, "
+                f"or those rows flattened, ({2 * n},)"
+            )
         reward, terminated, truncated = self.core.step(actions)
         done = terminated | truncated
         infos: dict = {}
@@ -1115,6 +1181,28 @@ class ParkingVectorEnv(gymnasium.vector.VectorEnv):
         else:
             obs = self.core.observe()
         return obs, reward.astype(np.float64), terminated, truncated, infos
+
+    def state_dict(self) -> dict:
+        """The envs' state (:meth:`ParkingCore.state_dict`) and the autoreset generator's, as plain data."""
+        return {"core": self.core.state_dict(), "rng": self._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` on envs built with the same scenes, config and ``num_envs``."""
+        self.core.load_state_dict(state["core"])
+        self._rng = generator_from_state(state["rng"])
+
+
+def _checked_options(options: dict | None, known: tuple[str, ...]) -> dict:
+    """``reset``'s options, refusing keys the env does not read (they would be ignored silently)."""
+    options = {} if options is None else options
+    if not isinstance(options, dict):
+        raise TypeError(
+            f"options is a {type(options).__name__}; expected a dict with keys from {list(known)}"
+        )
+    unknown = sorted(set(options) - set(known), key=str)
+    if unknown:
+        raise ValueError(f"options has unknown keys {unknown}; expected keys from {list(known)}")
+    return options
 
 
 def _episode_infos(core: ParkingCore, ended: np.ndarray, n: int) -> dict:

@@ -34,7 +34,7 @@ from drip_lite import diffusion as D
 from drip_lite import report
 from drip_lite.checkpoints import load_checkpoint
 from drip_lite.config import BUDGET_SWEEP_METHODS
-from drip_lite.files import file_sha256, repo_relative, write_json
+from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy, load_or_evaluate
 from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
 from drip_lite.sac import load_or_train, sac_config
@@ -442,7 +442,7 @@ def stage_evaluate(
     spec = current_spec(ev, profile, data_fp, scene_files)
     out = paths.results / f"{ev.name}.json"
     if out.exists():
-        doc = json.loads(out.read_text())
+        doc = read_result_json(out)
         if doc.get("spec") == spec:
             return doc
     if data is None:

@@ -34,7 +34,6 @@ tuning knob; the cost of the second encoder is small next to the env step. The c
 
 from __future__ import annotations
 
-import pickle
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -43,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.checkpoints import generator_from_state, load_checkpoint, save_checkpoint
 from drip_lite.env import make_vector_env
 from drip_lite.episodes import run_episodes, success_rates
 from drip_lite.nets import (
@@ -58,8 +57,12 @@ from drip_lite.nets import (
 from drip_lite.sac import (  # the same config dict and resume place
     SACPolicy,
     _config_dict,
+    finished_training,
+    read_resume,
+    restore_resume_state,
     resume_path,
     sac_config,
+    start_or_resume,
 )
 from drip_lite.scenes import load_scenes
 
@@ -357,7 +360,8 @@ class PPOTrainer:
         }
 
     def save_resume(self, path: Path) -> None:
-        """Everything needed to continue bit-exactly: networks, optimiser, env, RNGs, counters."""
+        """Everything needed to continue bit-exactly: networks, optimiser, env, RNGs, counters (tensors,
+        numpy arrays and plain data: no code runs when it is read back)."""
         state = {
             "agent": self.agent.state_dict(),
             "opt": self.opt.state_dict(),
@@ -365,23 +369,29 @@ class PPOTrainer:
             "counters": (self.env_steps, self.updates, self.gradient_steps, self.episodes, self.wall),
             "recent": self.recent,
             "log": self.log,
-            "pickled": pickle.dumps((self.rng, self.envs, self.obs)),
+            "rng": self.rng.bit_generator.state,
+            "envs": self.envs.state_dict(),
+            "obs": self.obs,
         }
         save_checkpoint(path, "ppo_resume", {"config": _config_dict(self.cfg), "state": state})
 
     def load_resume(self, path: Path) -> None:
-        ck = load_checkpoint(path, kinds=("ppo_resume",))
+        ck = read_resume(path, "ppo_resume")
         if ck["config"] != _config_dict(self.cfg):
             raise ValueError(
                 f"resume file {str(path)!r} was written with another PPOConfig; delete it to start over"
             )
-        s = ck["state"]
+        restore_resume_state(path, lambda: self._restore(ck["state"]))
+
+    def _restore(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
         self.opt.load_state_dict(s["opt"])
         torch.set_rng_state(s["torch_rng"])
         self.env_steps, self.updates, self.gradient_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
-        self.rng, self.envs, self.obs = pickle.loads(s["pickled"])
+        self.rng = generator_from_state(s["rng"])
+        self.envs.load_state_dict(s["envs"])
+        self.obs = {k: np.asarray(s["obs"][k]) for k in self.obs}
 
 
 def train(
@@ -395,7 +405,8 @@ def train(
     resume file (``resume``, default ``resume_path(out)``) if a run with the same config was killed. An
     update is one rollout of ``num_envs x num_steps`` env steps and its ``update_epochs`` passes (CleanRL's
     iteration); the resume file is rewritten between updates every ``checkpoint_every_s`` and deleted at
-    the end. ``stop_after_updates`` saves it after that many updates and returns early (tests of
+    the end; ``out`` is written once, when the run has finished (``complete: True``).
+    ``stop_after_updates`` saves the resume file after that many updates and returns early (tests of
     resumption). Returns the checkpoint payload."""
     from tqdm import tqdm
 
@@ -407,9 +418,7 @@ def train(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     rpath = Path(resume) if resume is not None else resume_path(out)
-    tr = PPOTrainer(cfg)
-    if rpath.exists():
-        tr.load_resume(rpath)
+    tr = start_or_resume(lambda: PPOTrainer(cfg), rpath)
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall
@@ -433,17 +442,16 @@ def train(
         if tr.wall - last_eval >= cfg.eval_every_s:
             last_eval = tr.wall
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {tr.log_validation()}")
-        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
+        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:  # the resume file only: ``out`` stays as it was
             last_ckpt = tr.wall
             tr.save_resume(rpath)
-            save_checkpoint(out, "ppo", tr.policy_payload())
         if stop_after_updates is not None and tr.updates >= stop_after_updates:
             tr.save_resume(rpath)
             bar.close()
             return tr.policy_payload()
     bar.close()
     tr.log_validation()
-    payload = tr.policy_payload()
+    payload = {**tr.policy_payload(), "complete": True}
     save_checkpoint(out, "ppo", payload)
     rpath.unlink(missing_ok=True)
     return payload
@@ -462,12 +470,13 @@ class PPOPolicy(SACPolicy):
 
 
 def load_or_train(path: str | Path, cfg: PPOConfig, retrain: bool = False, progress: bool = True) -> dict:
-    """The PPO checkpoint at ``path`` when it exists and was trained with ``cfg`` (and ``retrain`` is
-    False); otherwise train it (resuming a killed run of the same config) and return the new one."""
+    """The PPO checkpoint at ``path`` when it exists, was trained with ``cfg`` and finished
+    (:func:`drip_lite.sac.finished_training`) (and ``retrain`` is False); otherwise train it (resuming a
+    killed run of the same config) and return the new one."""
     path = Path(path)
     if path.exists() and not retrain:
         ck = load_checkpoint(path, kinds=("ppo",))
-        if ck["config"] == _config_dict(cfg):
+        if ck["config"] == _config_dict(cfg) and finished_training(ck, cfg):
             return ck
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("ppo",))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from drip_lite.action_mask import LidarMaskedPolicy
 from drip_lite.evaluate import RESULT_VERSION, evaluation_document, grid_rows
-from drip_lite.files import file_sha256, repo_relative, write_json
+from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.grids import load_grid
 from drip_lite.policies import BUILTIN_POLICIES, load_policy
 from drip_lite.scenes import load_scenes
@@ -80,7 +80,7 @@ def load_or_evaluate(
     ck = Path(policy)
     sha = file_sha256(ck) if ck.is_file() else None
     if path.exists():
-        doc = json.loads(path.read_text())
+        doc = read_result_json(path)
         same = (
             doc.get("version"),
             doc.get("policy"),

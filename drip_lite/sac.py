@@ -24,7 +24,6 @@ of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
 from __future__ import annotations
 
 import json
-import pickle
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -34,7 +33,13 @@ import torch
 from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
-from drip_lite.checkpoints import load_checkpoint, load_state_checked, require_entries, save_checkpoint
+from drip_lite.checkpoints import (
+    generator_from_state,
+    load_checkpoint,
+    load_state_checked,
+    require_entries,
+    save_checkpoint,
+)
 from drip_lite.env import RUNNING, SUCCESS, EnvConfig, ParkingCore, _with_max_steps, make_vector_env
 from drip_lite.episodes import run_episodes, success_rates
 from drip_lite.nets import (
@@ -224,6 +229,31 @@ class ReplayBuffer:
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, size=n)
         return {k: v[idx] for k, v in self.data.items()}
+
+    def state_dict(self) -> dict:
+        """The filled rows only (``size``; until the buffer wraps they are the first ones), with the write
+        position: a resume file early in a run stays small (the whole preallocated 400k-row buffer of the
+        full profile is 977 MB)."""
+        return {"size": self.size, "ptr": self.ptr, "data": {k: v[: self.size] for k, v in self.data.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` into a buffer of the same capacity and observation shapes."""
+        size, ptr, data = int(state["size"]), int(state["ptr"]), state["data"]
+        if not 0 <= size <= self.capacity or not 0 <= ptr < self.capacity or set(data) != set(self.data):
+            raise ValueError(
+                f"replay buffer state holds {size} rows at {ptr} of {sorted(data)}; expected at most "
+                f"{self.capacity} rows of {sorted(self.data)}"
+            )
+        for k, v in data.items():
+            own = self.data[k]
+            if not isinstance(v, np.ndarray) or v.dtype != own.dtype or v.shape != (size, *own.shape[1:]):
+                got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+                raise ValueError(
+                    f"replay buffer column {k!r} is {got}; expected {own.dtype} {(size, *own.shape[1:])}"
+                )
+        for k, v in data.items():
+            self.data[k][:size] = v
+        self.size, self.ptr = size, ptr
 
 
 def discounted_returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
@@ -589,7 +619,8 @@ class SACTrainer:
         return payload
 
     def save_resume(self, path: Path) -> None:
-        """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs."""
+        """Everything needed to continue bit-exactly: networks, optimisers, alpha, buffer, env, RNGs, as
+        tensors, numpy arrays and plain data (read back with ``weights_only``: no code runs from the file)."""
         state = {
             "agent": self.agent.state_dict(),
             "opt": [o.state_dict() for o in (self.opt_actor, self.opt_critic, self.opt_alpha)],
@@ -599,17 +630,23 @@ class SACTrainer:
             "recent": self.recent,
             "log": self.log,
             "best": self.best,
-            "pickled": pickle.dumps((self.rng, self.envs, self.obs, self.buffer, self.episode_rows)),
+            "rng": self.rng.bit_generator.state,
+            "envs": self.envs.state_dict(),
+            "obs": self.obs,
+            "buffer": self.buffer.state_dict(),
+            "episode_rows": self.episode_rows,
         }
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
 
     def load_resume(self, path: Path) -> None:
-        ck = load_checkpoint(path, kinds=("sac_resume",))
+        ck = read_resume(path, "sac_resume")
         if not same_config(ck["config"], self.cfg):
             raise ValueError(
                 f"resume file {str(path)!r} was written with another SACConfig; delete it to start over"
             )
-        s = ck["state"]
+        restore_resume_state(path, lambda: self._restore(ck["state"]))
+
+    def _restore(self, s: dict) -> None:
         self.agent.load_state_dict(s["agent"])
         for o, st in zip((self.opt_actor, self.opt_critic, self.opt_alpha), s["opt"], strict=True):
             o.load_state_dict(st)
@@ -619,7 +656,63 @@ class SACTrainer:
         self.env_steps, self.updates, self.bc_steps, self.episodes, self.wall = s["counters"]
         self.recent, self.log = s["recent"], s["log"]
         self.best = s.get("best")  # resume files written before keep_best_val have none
-        self.rng, self.envs, self.obs, self.buffer, self.episode_rows = pickle.loads(s["pickled"])
+        self.rng = generator_from_state(s["rng"])
+        self.envs.load_state_dict(s["envs"])
+        self.buffer.load_state_dict(s["buffer"])
+        self.obs = {k: np.asarray(s["obs"][k]) for k in self.obs}
+        self.episode_rows = [[int(i) for i in rows] for rows in s["episode_rows"]]
+        if len(self.episode_rows) != self.cfg.num_envs:
+            raise ValueError(
+                f"{len(self.episode_rows)} rows of episode indices; expected {self.cfg.num_envs}"
+            )
+
+
+class UnreadableResume(ValueError):
+    """A resume file that cannot be read or restored: damaged, of an older version, hand-edited, or
+    holding Python objects (refused unread: :func:`drip_lite.checkpoints.load_checkpoint`)."""
+
+
+def read_resume(path: Path, kind: str) -> dict:
+    """The resume checkpoint ``path`` of ``kind`` (``sac_resume``, ``ppo_resume``), or UnreadableResume."""
+    try:
+        ck = load_checkpoint(path, kinds=(kind,))
+    except ValueError as e:
+        raise UnreadableResume(f"resume file {str(path)!r} cannot be used: {e}") from None
+    if not isinstance(ck.get("config"), dict) or not isinstance(ck.get("state"), dict):
+        raise UnreadableResume(f"resume file {str(path)!r} lacks its 'config' or 'state' entry")
+    return ck
+
+
+def restore_resume_state(path: Path, restore) -> None:
+    """Call ``restore()`` (a trainer reading a resume file's state); a state that does not fit (a file of
+    an older version, hand-edited or damaged) raises UnreadableResume naming the file."""
+    try:
+        restore()
+    except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
+        raise UnreadableResume(
+            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e})"
+        ) from None
+
+
+def start_or_resume(make_trainer, path: Path):
+    """``make_trainer()``, resumed from the resume file ``path`` when there is one. A file that cannot be
+    used (:class:`UnreadableResume`) is set aside as ``<name>.unreadable`` (kept, not deleted) with a
+    warning naming both files, and the run starts over; one written with another config is refused
+    (ValueError: it belongs to another run)."""
+    import os
+    import warnings
+
+    tr = make_trainer()
+    if not path.exists():
+        return tr
+    try:
+        tr.load_resume(path)
+    except UnreadableResume as e:
+        aside = path.with_name(path.name + ".unreadable")
+        os.replace(path, aside)
+        warnings.warn(f"{e}; moved it to {str(aside)!r} and started the run over", stacklevel=3)
+        return make_trainer()  # the refused file may have restored part of the first one
+    return tr
 
 
 def _config_dict(cfg: SACConfig) -> dict:
@@ -655,16 +748,16 @@ def train(
 ) -> dict:
     """Train SAC with ``cfg`` and write the policy checkpoint ``out``; resumes from the resume file
     (``resume``, default ``resume_path(out)``) if a run with the same config was killed. The resume file
-    is rewritten every ``checkpoint_every_s`` and deleted at the end. ``stop_after_updates`` saves it and
-    returns early (tests of resumption). Returns the checkpoint payload."""
+    is rewritten every ``checkpoint_every_s`` and deleted at the end; ``out`` is written once, when the
+    run has finished (with ``complete: True``), so a killed run leaves the file that was there before.
+    ``stop_after_updates`` saves the resume file and returns early (tests of resumption). Returns the
+    checkpoint payload."""
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     rpath = Path(resume) if resume is not None else resume_path(out)
-    tr = SACTrainer(cfg)
-    if rpath.exists():
-        tr.load_resume(rpath)
+    tr = start_or_resume(lambda: SACTrainer(cfg), rpath)
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall
@@ -707,17 +800,16 @@ def train(
             val = tr.validate()
             tr.record_validation(val)
             tqdm.write(f"[{tr.wall / 60:.1f} min, {tr.env_steps} steps] val success {val}")
-        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:
+        if tr.wall - last_ckpt >= cfg.checkpoint_every_s:  # the resume file only: ``out`` stays as it was
             last_ckpt = tr.wall
             tr.save_resume(rpath)
-            save_checkpoint(out, "sac", tr.policy_payload())
         if stop_after_updates is not None and tr.updates >= stop_after_updates:
             tr.save_resume(rpath)
             bar.close()
             return tr.policy_payload()
     bar.close()
     tr.record_validation(tr.validate())
-    payload = tr.selected_payload()
+    payload = {**tr.selected_payload(), "complete": True}
     save_checkpoint(out, "sac", payload)
     rpath.unlink(missing_ok=True)
     return payload
@@ -775,13 +867,27 @@ class SACPolicy(BasePolicy):
         return np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
 
 
+def finished_training(ck: dict, cfg) -> bool:
+    """Whether checkpoint ``ck`` holds the end of a training run with ``cfg`` (a :class:`SACConfig` or
+    :class:`~drip_lite.ppo.PPOConfig`), not a snapshot of a killed one. Checkpoints written since issue 26
+    say so (``complete``); older ones, which wrote snapshots to the same path, count as finished when
+    their step count reached the budget (``total_env_steps``, or ``max_wall_s`` of training time)."""
+    if "complete" in ck:
+        return ck["complete"] is True
+    if int(ck.get("env_steps", 0)) >= cfg.total_env_steps:
+        return True
+    max_wall = getattr(cfg, "max_wall_s", None)
+    return max_wall is not None and float(ck.get("wall_s", 0.0)) >= max_wall
+
+
 def load_or_train(path: str | Path, cfg: SACConfig, retrain: bool = False, progress: bool = True) -> dict:
-    """The SAC checkpoint at ``path`` when it exists and was trained with ``cfg`` (and ``retrain`` is
-    False); otherwise train it (resuming a killed run of the same config) and return the new one."""
+    """The SAC checkpoint at ``path`` when it exists, was trained with ``cfg`` and finished
+    (:func:`finished_training`) (and ``retrain`` is False); otherwise train it (resuming a killed run of
+    the same config from its resume file) and return the new one."""
     path = Path(path)
     if path.exists() and not retrain:
         ck = load_checkpoint(path, kinds=("sac",))
-        if same_config(ck["config"], cfg):
+        if same_config(ck["config"], cfg) and finished_training(ck, cfg):
             return ck
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("sac",))

@@ -14,6 +14,7 @@ from drip_lite.evaluate import (
     summarize,
     trajectory_metrics,
 )
+from drip_lite.files import finite_or_null, read_result_json
 from drip_lite.policies import load_policy
 from drip_lite.policy import BasePolicy, ExpansionOnlyPolicy, RandomPolicy
 from drip_lite.results import evaluate_policy
@@ -143,7 +144,7 @@ def test_evaluate_json_follows_the_documented_schema(scenes, tmp_path):
     out = tmp_path / "random.json"
     doc = evaluate_policy("random", str(path), trials=2, seed=3, json_out=str(out), progress=False)
     on_disk = json.loads(out.read_text())
-    assert on_disk == json.loads(json.dumps(doc))
+    assert on_disk == json.loads(json.dumps(finite_or_null(doc)))  # NaN (no success) written as null
     for key in ("method", "scenes", "trials", "seed", "success_rate", "ci95", "path_length", "steps"):
         assert key in doc
     assert set(doc["success_rate"]) == {"normal", "medium", "hard", "overall"}
@@ -274,4 +275,23 @@ def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp
     masked = results.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
     again = results.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
-    assert again == json.loads(out.read_text())
+    assert again == read_result_json(out)  # the file as readers see it (a non-finite metric is NaN)
+
+
+def test_trials_far_beyond_memory_are_refused_before_anything_is_allocated(scenes, monkeypatch):
+    import tracemalloc
+
+    from drip_lite import episodes as E
+
+    tracemalloc.start()
+    with pytest.raises(
+        ValueError, match=r"1000000000 trials on \d+ scenes are .* episodes; at most 20,000,000"
+    ):
+        run_episodes(RandomPolicy(), scenes, trials=1_000_000_000)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 50e6  # refused up front (the old harness allocated 8 bytes x episodes per array first)
+    monkeypatch.setattr(E, "MAX_EPISODES", 2 * len(scenes))  # the cap itself: its bound still runs
+    assert len(run_episodes(RandomPolicy(), scenes, trials=2)["success"]) == 2 * len(scenes)
+    with pytest.raises(ValueError, match="at most 2 trials here"):
+        run_episodes(RandomPolicy(), scenes, trials=3)
