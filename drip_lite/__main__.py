@@ -80,7 +80,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite train: {e}", file=sys.stderr)
         return 2
-    result.save(args.out)
+    try:
+        result.save(args.out)
+    except OSError as e:  # checked before training; a full disk shows only at the write
+        print(f"drip-lite train: could not write --out {args.out}: {e}", file=sys.stderr)
+        return 1
     final = float(np.nanmean(result.history["loss_dp"][-200:]))
     print(
         f"wrote {args.out}: {args.method}, {result.info['steps']} steps on {result.info['n_pairs']} pairs, "
@@ -253,6 +257,13 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     except ValueError as e:  # a resume file of another config, scene files that do not load
         print(f"drip-lite train-sac: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # checked before training; a full disk shows only at the write
+        print(
+            f"drip-lite train-sac: could not write --out {args.out}: {e} (the resume file keeps the run "
+            "from its last save; rerun the same command to continue)",
+            file=sys.stderr,
+        )
+        return 1
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
@@ -279,6 +290,13 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"drip-lite train-ppo: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # checked before training; a full disk shows only at the write
+        print(
+            f"drip-lite train-ppo: could not write --out {args.out}: {e} (the resume file keeps the run "
+            "from its last save; rerun the same command to continue)",
+            file=sys.stderr,
+        )
+        return 1
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates "
@@ -350,14 +368,21 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite collect: --policy: {e}", file=sys.stderr)
         return 2
-    summary = collect_rollouts(
-        policy,
-        load_scenes(args.scenes),
-        args.out,
-        rollouts_per_scene=args.rollouts,
-        seed=args.seed,
-        meta={"policy": repo_relative(args.policy), "scenes_file": repo_relative(args.scenes)},
-    )
+    try:
+        summary = collect_rollouts(
+            policy,
+            load_scenes(args.scenes),
+            args.out,
+            rollouts_per_scene=args.rollouts,
+            seed=args.seed,
+            meta={"policy": repo_relative(args.policy), "scenes_file": repo_relative(args.scenes)},
+        )
+    except ValueError as e:  # a scene file that does not load
+        print(f"drip-lite collect: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # checked before the work; a full disk shows only at the write
+        print(f"drip-lite collect: could not write --out {args.out}: {e}", file=sys.stderr)
+        return 1
     print(
         f"wrote {args.out}: {summary['pairs']} pairs from {summary['episodes']} successful episodes; "
         f"scenes with a success {summary['scenes_with_success']} of {summary['scenes']}"

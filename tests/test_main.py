@@ -94,3 +94,16 @@ def test_grid_together_with_scenes_is_refused_instead_of_ignoring_scenes(tmp_pat
     argv = ["evaluate", "--policy", "random", "--grid", str(grid), "--scenes", str(tmp_path / "s.json")]
     assert main([*argv, "--trials", "1"]) == 2
     assert "--grid and --scenes given" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("command", "module"), [("train-sac", "sac"), ("train-ppo", "ppo")])
+def test_a_full_disk_at_the_end_of_training_is_a_message(command, module, tmp_path, monkeypatch, capsys):
+    import importlib
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(importlib.import_module(f"drip_lite.{module}"), "train", full)
+    assert main([command, "--profile", "ci", "--out", str(tmp_path / "x.pt")]) == 1
+    err = capsys.readouterr().err
+    assert "could not write --out" in err and "No space left on device" in err
