@@ -43,6 +43,7 @@ def rejects(check, *fns, case: str | None = None) -> str:
         (C.check_csc_words, (R.lsl, R.lsr, R.csc_length)),
         (C.check_trajectory_metrics, (R.trajectory_metrics,)),
         (C.check_prior_aligned_training_step, (R.training_pair, R.drip_loss)),
+        (C.check_squashed_moments, (R.squashed_moments,)),
     ],
 )
 def test_every_checker_accepts_the_reference_and_says_what_it_verified(check, fns, capsys):
@@ -58,7 +59,38 @@ def test_a_blank_is_reported_as_a_blank_not_as_a_library_traceback(capsys):
     with pytest.raises(C.ExerciseFailed, match="still a blank") as info:
         C.check_mean_weights(mean_weights)
     assert info.value.__cause__ is None and info.value.__suppress_context__
-    assert "Eq. (25)" in capsys.readouterr().out
+    assert "Eq. (25)" in str(info.value) and capsys.readouterr().out == ""
+
+
+# ---------------------------------------------------------------- how a failure is reported
+def test_a_failure_is_shown_once_by_the_exception_and_not_printed_as_well(capsys):
+    """A notebook shows stdout and then the traceback: the message must appear in one of them only."""
+    with pytest.raises(C.ExerciseFailed) as info:
+        C.check_mean_weights(_w_no_sqrt)
+    out = capsys.readouterr().out
+    assert out == "" and str(info.value).count("✗") == 1 and str(info.value).count("hint:") == 1
+
+
+def test_the_hint_names_the_mistake_detected_not_a_list_of_candidates():
+    msg = rejects(C.check_k_star_and_grid, _k_variance, case="sigma between two grid points")
+    assert "matches variances" in msg and "position" not in msg and "candidates you are given" not in msg
+    msg = rejects(C.check_k_star_and_grid, _k_index, case="sigma equal to the noise std at k = 20")
+    assert "position of k*" in msg and "variances" not in msg
+    msg = rejects(C.check_mean_weights, _w_no_sqrt, case="every k, w1")
+    assert "square root is missing" in msg and "upside down" not in msg
+    # above k* swapped weights and the standard table give the same pair; the checker tells them apart
+    msg = rejects(C.check_prior_aligned_training_step, _pair_weights_swapped, case="k above k*: a^(k)")
+    assert "swapped" in msg and "standard" not in msg and " -- or: " not in msg, msg
+    msg = rejects(C.check_prior_aligned_training_step, _pair_standard_table, case="k above k*: a^(k)")
+    assert "standard" in msg and "swapped" not in msg, msg
+
+
+def test_integer_arrays_are_shown_as_integers():
+    msg = rejects(C.check_k_star_and_grid, R.select_k_star, lambda K, n, ks: np.arange(ks, -1, -1))
+    assert "expected: [20 16 12  8  4  0] (shape (6,))" in msg, msg
+    assert "got:      [20 19 18 ...  2  1  0] (shape (21,))" in msg, msg
+    assert C._show(np.array([3, 4])) == "[3 4] (shape (2,))" and C._show(np.int64(7)) == "7"
+    assert C._show(np.array([0.5, 2.0])) == "[0.5 2. ] (shape (2,))"
 
 
 def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
@@ -462,6 +494,62 @@ def test_drip_loss_checker_rejects_plausible_wrong_answers_and_names_the_mistake
     assert says in msg, msg
 
 
+# ---------------------------------------------------------------- ex10
+def _moments_tanh_of_mean(m, log_s):
+    return np.tanh(m), R.squashed_moments(m, log_s)[1]
+
+
+def _moments_sigma_is_s(m, log_s):
+    return R.squashed_moments(m, log_s)[0], np.exp(log_s)
+
+
+def _moments_delta_method(m, log_s):
+    return R.squashed_moments(m, log_s)[0], np.exp(log_s) * (1 - np.tanh(m) ** 2)
+
+
+def _moments_physicists_nodes(m, log_s):  # hermgauss used as if it were for N(0, 1)
+    x, w = np.polynomial.hermite.hermgauss(32)
+    t = np.tanh(np.asarray(m)[..., None] + np.exp(log_s)[..., None] * x)
+    mu = (t * w).sum(-1) / w.sum()
+    return mu, np.sqrt(((t - mu[..., None]) ** 2 * w).sum(-1) / w.sum())
+
+
+def _moments_variance(m, log_s):
+    mu, sigma = R.squashed_moments(m, log_s)
+    return mu, sigma**2
+
+
+def _moments_eight_nodes(m, log_s):
+    return R.squashed_moments(m, log_s, n_nodes=8)
+
+
+def _moments_sampled(m, log_s):
+    z = np.random.default_rng(0).standard_normal(20_000)
+    t = np.tanh(np.asarray(m)[..., None] + np.exp(log_s)[..., None] * z)
+    return t.mean(-1), t.std(-1)
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_moments_tanh_of_mean, "unit width, off centre: mu_RL", "not tanh of the mean"),
+        (_moments_sigma_is_s, "unit width, at the centre: sigma_RL", "not s"),
+        (_moments_delta_method, "unit width, at the centre: sigma_RL", "delta method"),
+        (_moments_physicists_nodes, "narrow, at the centre: sigma_RL", "hermgauss"),
+        (_moments_variance, "narrow, at the centre: sigma_RL", "variance"),
+        (_moments_eight_nodes, "unit width, at the centre: sigma_RL", "too few quadrature nodes"),
+        (_moments_sampled, "narrow, at the centre: mu_RL", "Monte Carlo"),
+    ],
+)
+def test_squashed_moments_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_squashed_moments, wrong, case=case)
+    assert says in msg, msg
+
+
+def test_squashed_moments_checker_accepts_a_finer_quadrature_than_the_librarys():
+    assert C.check_squashed_moments(lambda m, log_s: R.squashed_moments(m, log_s, n_nodes=150))
+
+
 # ------------------------------------------------ the reference solutions agree with the library
 def test_reference_weights_mean_and_target_equal_the_library():
     rng = np.random.default_rng(0)
@@ -572,3 +660,19 @@ def test_fill_blank_refuses_a_function_without_a_reference(monkeypatch):
 
     with pytest.raises(ValueError, match="my_helper"):
         E.fill_blank(my_helper)
+
+
+def test_reference_squashed_moments_equal_the_library_and_an_independent_integration():
+    from drip_lite.nets import squashed_moments
+
+    rng = np.random.default_rng(3)
+    m, log_s = rng.uniform(-4, 4, (200, 2)), rng.uniform(-5, 1, (200, 2))
+    for got, want in zip(R.squashed_moments(m, log_s), squashed_moments(m, log_s), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-6)  # the library's floor: sigma >= 1e-6
+    got_t = squashed_moments(torch.as_tensor(m), torch.as_tensor(log_s))
+    np.testing.assert_allclose(got_t[0].numpy(), R.squashed_moments(m, log_s)[0], atol=1e-12)
+    for mm, ls in ((0.3, -1.0), (1.0, 0.0), (2.0, -3.0)):  # where 32 nodes are exact (log_s <= 0)
+        want = C._tanh_moments_on_a_grid(mm, math.exp(ls))
+        np.testing.assert_allclose(
+            np.ravel(R.squashed_moments(np.array([mm]), np.array([ls]))), want, atol=2e-5
+        )

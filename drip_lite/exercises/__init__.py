@@ -22,6 +22,7 @@ from drip_lite.exercises.checkers import (
     check_k_star_and_grid,
     check_mean_weights,
     check_prior_aligned_training_step,
+    check_squashed_moments,
     check_trajectory_metrics,
     check_truncated_ddim,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "check_k_star_and_grid",
     "check_mean_weights",
     "check_prior_aligned_training_step",
+    "check_squashed_moments",
     "check_trajectory_metrics",
     "check_truncated_ddim",
     "fill_blank",

@@ -2,9 +2,11 @@
 
 Each checker calls the student's functions on the cases that matter (endpoints, k above k*,
 broadcasting, skipped grids, reverse gear, ...), in an order where the simplest failure shows first.
-On the first failing case it prints the case's name, its input, the expected and the obtained value
-and a one-line hint, then raises :class:`ExerciseFailed`; the solution code itself is never shown.
-On success it prints what it verified and returns True. Expected values come from
+On the first failing case it raises :class:`ExerciseFailed` whose message (shown once, by the traceback,
+never also printed) names the case, its input, the expected and the obtained value and one hint: the
+hint of the mistake it recognised when the answer equals a known wrong answer (``known=`` of
+:meth:`_Checker.expect`), else the case's own. Integer arrays are shown as integers. The solution code
+itself is never shown. On success it prints what it verified and returns True. Expected values come from
 :mod:`drip_lite.exercises.solutions`, which tests/test_exercises.py checks against the library.
 """
 
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -28,17 +30,27 @@ class ExerciseFailed(AssertionError):
 
 
 def _show(x: Any) -> str:
-    """A short printable form of a value (arrays summarised, floats to 6 significant digits)."""
+    """A short printable form of a value (arrays summarised, floats to 6 significant digits, integer and
+    boolean arrays as integers and booleans)."""
     if isinstance(x, np.ndarray) or (isinstance(x, (list, tuple)) and x and not isinstance(x[0], str)):
         try:
-            arr = np.asarray(x, dtype=np.float64)
+            arr = np.asarray(x)
+            if arr.dtype.kind not in "biu":
+                arr = np.asarray(x, dtype=np.float64)
         except (TypeError, ValueError):
             return repr(x)
         body = np.array2string(arr, precision=6, threshold=12, edgeitems=3, max_line_width=100)
         return f"{body} (shape {arr.shape})" if arr.ndim else body
-    if isinstance(x, float):
-        return f"{x:.6g}"
+    if isinstance(x, (float, np.floating)):
+        return f"{float(x):.6g}"
+    if isinstance(x, np.integer):
+        return str(int(x))
     return repr(x)
+
+
+def _entry(x: Any) -> str:
+    """One array entry as text: an integer as an integer, anything else to 6 significant digits."""
+    return str(int(x)) if isinstance(x, (int, np.integer)) else f"{float(x):.6g}"
 
 
 def _mismatch(got: Any, expected: Any, atol: float = 1e-9, rtol: float = 1e-7) -> str | None:
@@ -55,10 +67,13 @@ def _mismatch(got: Any, expected: Any, atol: float = 1e-9, rtol: float = 1e-7) -
     if not bad.any():
         return None
     if g.ndim == 0:
-        return f"{_show(float(g))}, expected {_show(float(e))}"
+        return f"{_show(got if np.ndim(got) == 0 else float(g))}, expected {_show(expected)}"
     idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    g_raw, e_raw = np.asarray(got), np.asarray(expected)
+    g_i = g_raw[idx] if g_raw.dtype.kind in "iu" else g[idx]
+    e_i = e_raw[idx] if e_raw.dtype.kind in "iu" else e[idx]
     return (
-        f"{int(bad.sum())} of {bad.size} entries differ; first at index {idx}: {g[idx]:.6g} vs {e[idx]:.6g}"
+        f"{int(bad.sum())} of {bad.size} entries differ; first at index {idx}: {_entry(g_i)} vs {_entry(e_i)}"
     )
 
 
@@ -77,8 +92,7 @@ class _Checker:
             f"    got:      {got if isinstance(got, str) else _show(got)}\n"
             f"    hint:     {hint}"
         )
-        print(msg)
-        raise ExerciseFailed(msg) from cause
+        raise ExerciseFailed(msg) from cause  # shown once, by the traceback (not printed as well)
 
     def call(self, fn: Callable, case: str, inputs: str, *args, **kwargs):
         """``fn(*args, **kwargs)``; a blank or an exception becomes a failure that names the case."""
@@ -88,7 +102,6 @@ class _Checker:
         except NotImplementedError as err:
             if str(err).startswith("exercise:"):
                 msg = f"✗ {self.exercise}: {name} is still a blank ({err}); fill it in and run the cell again"
-                print(msg)
                 raise ExerciseFailed(msg) from None
             self.fail(case, inputs, "a result", f"NotImplementedError: {err}", "finish the function", err)
         except ExerciseFailed:
@@ -103,9 +116,22 @@ class _Checker:
                 err,
             )
 
-    def expect(self, case: str, inputs: str, got: Any, expected: Any, hint: str, atol=1e-9, rtol=1e-7):
+    def expect(
+        self,
+        case: str,
+        inputs: str,
+        got: Any,
+        expected: Any,
+        hint: str,
+        atol=1e-9,
+        rtol=1e-7,
+        known: Sequence[tuple[Any, str]] = (),
+    ):
+        """Fail unless ``got`` matches ``expected``. ``known``: (wrong value, hint) pairs of recognised
+        mistakes, most specific first; the hint of the first one that ``got`` equals replaces ``hint``."""
         problem = _mismatch(got, expected, atol=atol, rtol=rtol)
         if problem is not None:
+            hint = _recognised(got, known, atol, rtol) or hint
             self.fail(case, inputs, expected, f"{_show(got)}  ({problem})", hint)
 
     def ok(self, what: str):
@@ -115,6 +141,15 @@ class _Checker:
         lines = "\n".join(f"    - {v}" for v in self.verified)
         print(f"✓ {self.exercise}: all {len(self.verified)} checks passed. Verified:\n{lines}")
         return True
+
+
+def _recognised(got: Any, known: Sequence[tuple[Any, str]], atol: float, rtol: float) -> str | None:
+    """The hint of the first known wrong value that ``got`` equals, or None: one hint, never a list."""
+    for value, hint in known:
+        with np.errstate(all="ignore"):
+            if _mismatch(got, value, atol=atol, rtol=rtol) is None:
+                return hint
+    return None
 
 
 def _pair(result: Any, checker: _Checker, case: str, inputs: str, what: str) -> tuple[Any, Any]:
@@ -187,12 +222,37 @@ def check_mean_weights(
         inputs = f"k = [0, 1, ..., 100], k_star = {ks}, alpha_bars = {sched}"
         w1, w2 = _pair(c.call(mean_weights, "every k", inputs, k, ks, ab), c, "every k", inputs, "(w1, w2)")
         e1, e2 = ref.mean_weights(k, ks, ab)
-        hint = (
-            "w1 = sqrt((1 - abar_k) / (1 - abar_k*)) for k <= k*: check the square root, which abar is on "
-            "top, and that w2 = 1 - w1"
+        with np.errstate(divide="ignore", invalid="ignore"):
+            known_w1 = [
+                (
+                    np.where(k <= ks, (1 - ab[k]) / (1 - ab[ks]), 1.0),
+                    "the square root is missing: w1 = sqrt((1 - abar_k) / (1 - abar_k*))",
+                ),
+                (
+                    np.where(k <= ks, np.sqrt((1 - ab[ks]) / (1 - ab[k])), 1.0),
+                    "the ratio is upside down: 1 - abar_k on top, 1 - abar_k* below",
+                ),
+                (
+                    np.where(k <= ks, np.sqrt(ab[k] / ab[ks]), 1.0),
+                    "abar where 1 - abar belongs: w1 = sqrt((1 - abar_k) / (1 - abar_k*))",
+                ),
+            ]
+        c.expect(
+            "every k, w1",
+            inputs,
+            w1,
+            e1,
+            "w1 = sqrt((1 - abar_k) / (1 - abar_k*)) for k <= k*",
+            known=known_w1,
         )
-        c.expect("every k, w1", inputs, w1, e1, hint)
-        c.expect("every k, w2", inputs, w2, e2, hint)
+        c.expect(
+            "every k, w2",
+            inputs,
+            w2,
+            e2,
+            "w2 = 1 - w1 for k <= k* and 0 beyond",
+            known=[(np.where(k <= ks, e1, 0.0), "w2 is w1 here: w2 = 1 - w1")],
+        )
     c.ok("w1(k), w2(k) of Eq. (25) (coeff schedule) at every k = 0..100, cosine and linear schedules")
 
     k = np.array([[0, 4, 8, 12], [16, 20, 24, 100], [1, 2, 3, 5]])
@@ -369,13 +429,28 @@ def check_k_star_and_grid(select_k_star: Callable, truncated_grid: Callable | No
         inputs = f"sigma_rl = {sigma:.6g}, alpha_bars = {sched} K = 100, candidates = {cand_txt}"
         got = c.call(select_k_star, case, inputs, sigma, ab, cand)
         expected = ref.select_k_star(sigma, ab, cand)
-        hint = (
-            "return the step k itself (not its position in candidates), the argmin over the candidates "
-            "only, of |sigma - sqrt(1 - abar_k)| (a std, not a variance)"
-        )
+        ks_all = np.arange(1, ab.size) if cand is None else np.sort(np.asarray(cand))
+        position = int(np.argmin(np.abs(sigma - np.sqrt(1.0 - ab[ks_all]))))
+        known = [
+            (position, "this is the position of k* in candidates: return the step k itself, candidates[i]"),
+            (
+                int(ks_all[np.argmin(np.abs(sigma**2 - (1.0 - ab[ks_all])))]),
+                "this matches variances: Eq. (17) matches the std sigma_RL with sqrt(1 - abar_k)",
+            ),
+            (ref.select_k_star(sigma, ab, None), "search only the candidates you are given (the DDIM grid)"),
+            (expected - 1, "off by one: k* is the step k itself, abar[k] (abar[0] is k = 0)"),
+            (expected + 1, "off by one: k* is the step k itself, abar[k] (abar[0] is k = 0)"),
+        ]
         if not isinstance(got, (int, np.integer)) or isinstance(got, bool):
             c.fail(case, inputs, f"the integer {expected}", _show(got), "return an int (e.g. int(...))")
-        c.expect(case, inputs, got, expected, hint)
+        c.expect(
+            case,
+            inputs,
+            got,
+            expected,
+            "k* = argmin over the candidates of |sigma - sqrt(1 - abar_k)|",
+            known=known,
+        )
     c.ok("k* of Eq. (17) (k selection): on and off the grid, cosine and linear, std (not variance) matched")
 
     if truncated_grid is not None:
@@ -719,6 +794,26 @@ def _close(got: Any, expected: Any, atol: float, rtol: float) -> bool:
     return _mismatch(got, expected, atol=atol, rtol=rtol) is None
 
 
+def _disambiguated(training_pair: Callable, known: list[str], a0, mu, eps, k_t, k_star: int, ab, atol, rtol):
+    """Of several recognised mistakes that give the same pair at ``k_t``, those that still match the
+    student's pair at k = k*/2 (below k*, where the weights matter); ``known`` if the probe says nothing."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    import torch
+
+    k_probe = torch.full_like(k_t, max(1, k_star // 2))
+    try:
+        pa, pe = (_as_float64(x) for x in training_pair(a0, mu, k_probe, eps, k_star, ab))
+    except Exception:  # noqa: BLE001 - the probe only refines the hint
+        return known
+    x = [_as_float64(v) for v in (a0, mu, eps)]
+    still = [
+        h
+        for wa, we, h in _wrong_pairs(x[0], x[1], k_probe.numpy(), x[2], k_star, ab)
+        if h in known and _close(pa, wa, atol, rtol) and _close(pe, we, atol, rtol)
+    ]
+    return still or known
+
+
 def _stand_in_eps(k_star: int, batch: int, seed: int):
     """The library's DRIP model (diffusion.DiffusionModel, method drip_il, a small EpsHead) at ``k_star``
     on a fixed latent h (batch, 16), and eps_theta(a_k, k) recording its k: (model, h, eps_theta, calls)."""
@@ -853,7 +948,9 @@ def check_prior_aligned_training_step(training_pair: Callable, drip_loss: Callab
             for wa, we, h in _wrong_pairs(a0_, mu_, k_, eps_, ks, ab)
             if _close(got_a, wa, atol, rtol) and _close(got_e, we, atol, rtol)
         ]
-        hint = " -- or: ".join(known) if known else hint
+        if len(known) > 1:  # mistakes that agree at this k (swapped weights = standard pair above k*)
+            known = _disambiguated(training_pair, known, a0, mu, eps, k_t, ks, ab, atol, rtol)
+        hint = known[0] if known else hint
         if not _close(got_a, exp_a, atol, rtol):
             c.expect(f"{case}: a^(k)", inputs, got_a, exp_a, hint, atol=atol, rtol=rtol)
         c.expect(f"{case}: eps'", inputs, got_e, exp_e, hint, atol=atol, rtol=rtol)
@@ -928,16 +1025,15 @@ def check_prior_aligned_training_step(training_pair: Callable, drip_loss: Callab
                     (B * 2 * expected, "L_DP is a mean, not a sum"),
                     (expected.sqrt(), "no square root: L_DP is a mean of squares"),
                 ]
-            hints = [hint for v, hint in known if _close(_as_float64(got), float(v.detach()), 1e-6, 1e-5)]
             c.expect(
                 case,
                 inputs,
                 _as_float64(got),
                 expected_value,
-                "; ".join(hints)
-                or "L_DP = mean over batch and action dims of (eps' - eps_theta(a^(k), k))^2",
+                "L_DP = mean over batch and action dims of (eps' - eps_theta(a^(k), k))^2",
                 atol=1e-6,
                 rtol=1e-5,
+                known=[(float(v.detach()), hint) for v, hint in known],
             )
         params = list(model.head.parameters())
         grads_got = torch.autograd.grad(got, params, allow_unused=True)
@@ -960,5 +1056,191 @@ def check_prior_aligned_training_step(training_pair: Callable, drip_loss: Callab
     )
     c.ok(
         "its gradient with respect to eps_theta's weights is the library's (loss.backward() trains the head)"
+    )
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex10: the moments of the squashed SAC policy, the Gaussian prior of Eq. (15) (RL distribution)
+# ----------------------------------------------------------------------------------------------
+def _tanh_moments_on_a_grid(m: float, s: float) -> tuple[float, float]:
+    """Mean and std of tanh(m + s z), z ~ N(0, 1), by the trapezoid rule on z in [-12, 12] (400,001
+    points): slow, independent of Gauss-Hermite, accurate to ~1e-10 over the policy's range."""
+    z = np.linspace(-12.0, 12.0, 400_001)
+    p = np.exp(-0.5 * z * z) * (z[1] - z[0]) / math.sqrt(2.0 * math.pi)
+    t = np.tanh(m + s * z)
+    mean = float((t * p).sum())
+    return mean, math.sqrt(max(float((t * t * p).sum()) - mean**2, 0.0))
+
+
+def _squashed_wrong_answers(m, log_s) -> tuple[list[tuple[Any, str]], list[tuple[Any, str]]]:
+    """Recognised wrong (mu_RL, sigma_RL) on one case's inputs: (known means, known stds), with hints."""
+    m, log_s = np.asarray(m, dtype=np.float64), np.asarray(log_s, dtype=np.float64)
+    s = np.exp(log_s)
+    mu, sigma = ref.squashed_moments(m, log_s)
+    x, w = np.polynomial.hermite.hermgauss(32)  # physicists' nodes: weight exp(-x^2), not N(0, 1)
+    t = np.tanh(m[..., None] + s[..., None] * x)
+    mu_h = (t * w).sum(-1) / w.sum()
+    sig_h = np.sqrt(((t - mu_h[..., None]) ** 2 * w).sum(-1) / w.sum())
+    herm = (
+        "hermgauss integrates against exp(-x^2), whose std is 1/sqrt(2): use u = m + sqrt(2) s x with "
+        "weights w / sqrt(pi), or hermegauss (probabilists' nodes, weight exp(-x^2 / 2))"
+    )
+    no_exp = "log_s is the log of the std: s = exp(log_s)"
+    mu_no_exp, sig_no_exp = ref.squashed_moments(m, np.log(np.abs(log_s) + 1e-300))
+    few = [ref.squashed_moments(m, log_s, n) for n in range(2, 16)]
+    few_hint = (
+        "too few quadrature nodes: n-point Gauss-Hermite is exact for polynomials of degree < 2n, and "
+        "tanh at unit width needs about 32 nodes"
+    )
+    known_mu = [
+        (np.tanh(m), "mu_RL is the mean of tanh(u), not tanh of the mean: tanh is not linear (Jensen)"),
+        (mu_h, herm),
+        (mu_no_exp if np.all(log_s < 0) else mu, no_exp),
+    ] + [(f[0], few_hint) for f in few]
+    known_sigma = [
+        (
+            s,
+            "sigma_RL is the std of tanh(u), not s (nor s tanh'(m), the delta method, which equals s at m = 0 "
+            "and holds for a narrow policy only)"
+            if np.all(m == 0)
+            else "sigma_RL is the std of tanh(u), not of u: the squashing shrinks it (by tanh'(m) when narrow)",
+        ),
+        (
+            s * (1.0 - np.tanh(m) ** 2),
+            "this is the delta method, s tanh'(m): first order in s, right for a narrow policy only",
+        ),
+        (sigma**2, "this is the variance: sigma_RL is its square root"),
+        (sig_h, herm),
+        (sig_no_exp if np.all(log_s < 0) else sigma, no_exp),
+    ] + [(f[1], few_hint) for f in few]
+    return known_mu, known_sigma
+
+
+@_exercise
+def check_squashed_moments(squashed_moments: Callable) -> bool:
+    """Exercise 10. ``squashed_moments(m, log_s) -> (mu_rl, sigma_rl)``: the mean and std of tanh(u),
+    u ~ N(m, exp(log_s)^2), per entry (numpy arrays of one shape), the moment-matched Gaussian prior of
+    Eq. (15) (RL distribution). Expected values: the library's nets.squashed_moments where its 32-point
+    quadrature is exact (log_s <= 0), an independent trapezoid rule at the widest policies, Monte Carlo."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    from drip_lite.nets import LOG_STD_MAX, LOG_STD_MIN
+    from drip_lite.nets import squashed_moments as library
+
+    c = _Checker("check_squashed_moments (ex10)")
+    close_hint = (
+        "close, but not equal: if you sampled u, Monte Carlo errors shrink like 1/sqrt(n); use the "
+        "quadrature (hermegauss) for exact moments"
+    )
+
+    def run(case: str, m, log_s, exp_mu, exp_sigma, atol: float, hint_mu: str, hint_sigma: str):
+        m, log_s = np.asarray(m, dtype=np.float64), np.asarray(log_s, dtype=np.float64)
+        inputs = (
+            f"m = {_show(m if m.ndim else float(m))}, log_s = {_show(log_s if log_s.ndim else float(log_s))}"
+        )
+        got = c.call(squashed_moments, case, inputs, m.copy(), log_s.copy())
+        mu, sigma = _pair(got, c, case, inputs, "(mu_rl, sigma_rl)")
+        known_mu, known_sigma = _squashed_wrong_answers(m, log_s)
+        for name, g, e, known, hint in (
+            ("mu_RL", mu, exp_mu, known_mu, hint_mu),
+            ("sigma_RL", sigma, exp_sigma, known_sigma, hint_sigma),
+        ):
+            if _mismatch(g, e, atol=atol, rtol=0) is not None and _close(g, e, 2e-2, 0):
+                known = [*known, (g, close_hint)]  # no recognised slip: say that it is close
+            c.expect(f"{case}: {name}", inputs, g, e, hint, atol=atol, rtol=0, known=known)
+
+    lib_cases = [  # (case, m, log_s, hint for mu, hint for sigma): the library is exact to 2e-6 here
+        ("narrow, at the centre", 0.0, LOG_STD_MIN, "tanh is odd: at m = 0 the mean is 0", "s = exp(log_s)"),
+        (
+            "unit width, at the centre",
+            0.0,
+            0.0,
+            "tanh is odd: at m = 0 the mean is 0",
+            "sigma_RL^2 = E[tanh(u)^2] - mu_RL^2 over u ~ N(m, s^2)",
+        ),
+        (
+            "unit width, off centre",
+            1.0,
+            0.0,
+            "mu_RL = E[tanh(u)], u = m + s z, z ~ N(0, 1)",
+            "sigma_RL^2 = E[(tanh(u) - mu_RL)^2]",
+        ),
+        ("saturated", 4.0, -1.0, "near saturation the mean is just below 1", "and the std is tiny"),
+        (
+            "narrow, off centre",
+            -1.5,
+            -4.0,
+            "mu_RL ~ tanh(m) when narrow",
+            "sigma_RL ~ s tanh'(m) when narrow",
+        ),
+    ]
+    for case, m, log_s, h_mu, h_sigma in lib_cases:
+        e_mu, e_sigma = library(np.array([m]), np.array([log_s]))
+        run(case, m, log_s, float(e_mu[0]), float(e_sigma[0]), 1e-5, h_mu, h_sigma)
+    c.ok(
+        "mu_RL and sigma_RL equal the library's nets.squashed_moments (to 1e-5) at the centre and off it, "
+        f"narrow (log_s = {LOG_STD_MIN:g}), unit width and saturated (m = 4)"
+    )
+
+    rng = np.random.default_rng(10)
+    m = rng.uniform(-3, 3, (64, 2))
+    log_s = rng.uniform(LOG_STD_MIN, 0.0, (64, 2))
+    e_mu, e_sigma = library(m, log_s)
+    run(
+        "a batch of (64, 2) policy outputs",
+        m,
+        log_s,
+        e_mu,
+        e_sigma,
+        1e-5,
+        "one mean per entry: give m and s a trailing axis for the nodes, m[..., None]",
+        "one std per entry, of the shape of m",
+    )
+    inputs = "m of shape (64, 2) and -m, the same log_s"
+    flipped = c.call(squashed_moments, "symmetry", inputs, -m, log_s.copy())
+    f_mu, f_sigma = _pair(flipped, c, "symmetry", inputs, "(mu_rl, sigma_rl)")
+    c.expect("symmetry: mu_RL(-m) = -mu_RL(m)", inputs, f_mu, -e_mu, "tanh is odd", atol=1e-5, rtol=0)
+    c.expect(
+        "symmetry: sigma_RL(-m) = sigma_RL(m)", inputs, f_sigma, e_sigma, "tanh is odd", atol=1e-5, rtol=0
+    )
+    c.ok("a (64, 2) batch of SAC outputs (log_s in [-5, 0]) entry by entry; mu_RL odd and sigma_RL even in m")
+
+    for m_w in (0.0, 0.5, 1.0):
+        t_mu, t_sigma = _tanh_moments_on_a_grid(m_w, math.exp(LOG_STD_MAX))
+        run(
+            f"the widest policy, m = {m_w:g}",
+            m_w,
+            LOG_STD_MAX,
+            t_mu,
+            t_sigma,
+            1e-2,
+            "at s = e the distribution of tanh(u) piles up near -1 and 1",
+            "sigma_RL approaches 1 as the policy widens",
+        )
+    c.ok(
+        f"at the widest policy the network allows (log_s = {LOG_STD_MAX:g}) within 1e-2 of an independent "
+        "trapezoid rule (32 Gauss-Hermite nodes are off by up to 7e-3 there)"
+    )
+
+    n = 400_000
+    for m_mc, ls_mc in ((1.0, 0.0), (0.5, 0.5), (-2.0, -1.0)):
+        u = m_mc + math.exp(ls_mc) * rng.standard_normal(n)
+        t = np.tanh(u)
+        inputs = f"m = {m_mc:g}, log_s = {ls_mc:g}; {n:,} samples of tanh(u)"
+        got = c.call(squashed_moments, "Monte Carlo", inputs, np.array([m_mc]), np.array([ls_mc]))
+        mu, sigma = (float(np.ravel(v)[0]) for v in _pair(got, c, "Monte Carlo", inputs, "(mu, sigma)"))
+        se_mu = t.std() / math.sqrt(n)
+        se_sigma = np.sqrt(max(np.mean((t - t.mean()) ** 4) - t.var() ** 2, 0.0) / n) / (2 * t.std())
+        for name, g, e, se in (("mean", mu, t.mean(), se_mu), ("std", sigma, t.std(), se_sigma)):
+            if abs(g - e) > 5 * se + 5e-4:
+                c.fail(
+                    f"Monte Carlo: {name} of tanh(u)",
+                    inputs,
+                    f"{e:.6g} +- {5 * se:.2g} (5 standard errors)",
+                    g,
+                    "your function must agree with sampling u ~ N(m, exp(log_s)^2) and averaging tanh(u)",
+                )
+    c.ok(
+        "the moments agree with Monte Carlo (400,000 samples of tanh(u), 5 standard errors) at three policies"
     )
     return c.done()

@@ -185,3 +185,17 @@ def drip_loss(eps_theta: Callable, a0, mu_rl, k, eps, k_star: int, alpha_bars):
     action dimensions of (eps' - eps_theta(a^(k), k))^2, a 0-d tensor that keeps the graph."""
     a_k, eps_target = training_pair(a0, mu_rl, k, eps, k_star, alpha_bars)
     return ((eps_target - eps_theta(a_k, k)) ** 2).mean()
+
+
+# ---------------------------------------------------------------- ex10: the squashed-Gaussian moments
+def squashed_moments(m, log_s, n_nodes: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """(mu_RL, sigma_RL): the mean and std of tanh(u), u ~ N(m, exp(log_s)^2), entry by entry, by
+    ``n_nodes``-point Gauss-Hermite quadrature (probabilists' nodes: E f(z), z ~ N(0, 1), is
+    sum_i w_i f(x_i) / sum_i w_i). The Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (15) (RL distribution)."""
+    x, w = np.polynomial.hermite_e.hermegauss(n_nodes)
+    w = w / w.sum()
+    m, s = np.asarray(m, dtype=np.float64), np.exp(np.asarray(log_s, dtype=np.float64))
+    t = np.tanh(m[..., None] + s[..., None] * x)  # tanh(u) at the nodes, (..., n_nodes)
+    mu = (t * w).sum(-1)
+    var = ((t - mu[..., None]) ** 2 * w).sum(-1)
+    return mu, np.sqrt(var)
