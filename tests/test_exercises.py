@@ -43,6 +43,7 @@ def rejects(check, *fns, case: str | None = None) -> str:
         (C.check_csc_words, (R.lsl, R.lsr, R.csc_length)),
         (C.check_trajectory_metrics, (R.trajectory_metrics,)),
         (C.check_prior_aligned_training_step, (R.training_pair, R.drip_loss)),
+        (C.check_dql_value_term, (R.td_target, R.value_term)),
         (C.check_squashed_moments, (R.squashed_moments,)),
     ],
 )
@@ -494,6 +495,95 @@ def test_drip_loss_checker_rejects_plausible_wrong_answers_and_names_the_mistake
     assert says in msg, msg
 
 
+# ---------------------------------------------------------------- ex08
+def _y_no_done(r, d, q1, q2, gamma):
+    return r + gamma * torch.min(q1, q2)
+
+
+def _y_done_not_inverted(r, d, q1, q2, gamma):
+    return r + gamma * d * torch.min(q1, q2)
+
+
+def _y_no_discount(r, d, q1, q2, gamma):
+    return r + (1 - d) * torch.min(q1, q2)
+
+
+def _y_max(r, d, q1, q2, gamma):
+    return r + gamma * (1 - d) * torch.max(q1, q2)
+
+
+def _y_mean(r, d, q1, q2, gamma):
+    return r + gamma * (1 - d) * (q1 + q2) / 2
+
+
+def _y_with_graph(r, d, q1, q2, gamma):  # right values, but the target keeps the target critics' graph
+    return r + gamma * (1 - d) * torch.min(q1, q2)
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_y_no_done, "a terminal transition", "(1 - done)"),
+        (_y_done_not_inverted, "a non-terminal transition", "the mask is (1 - done)"),
+        (_y_no_discount, "a non-terminal transition", "discount the next value"),
+        (_y_max, "the twin critics disagree", "take their min"),
+        (_y_mean, "the twin critics disagree", "not their mean"),
+        (_y_with_graph, "the target is a constant", "torch.no_grad()"),
+    ],
+)
+def test_td_target_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_dql_value_term, wrong, case=case)
+    assert says in msg, msg
+
+
+def _v_unnormalised(q1, q2, lam):
+    return -lam * torch.min(q1, q2).mean()
+
+
+def _v_sign(q1, q2, lam):
+    return -R.value_term(q1, q2, lam)
+
+
+def _v_not_detached(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().clamp_min(1e-8)
+
+
+def _v_not_clamped(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().detach()
+
+
+def _v_abs_of_mean(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.mean().abs().detach()
+
+
+def _v_mean_of_twins(q1, q2, lam):
+    return R.value_term((q1 + q2) / 2, (q1 + q2) / 2, lam)
+
+
+def _v_item(q1, q2, lam):
+    return torch.tensor(R.value_term(q1, q2, lam).item())
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_v_unnormalised, "one transition", "mean |Q-tilde|"),
+        (_v_sign, "one transition", "not +lambda Q"),
+        (_v_not_detached, "one transition: the gradient with respect to the action", ".detach() it"),
+        (_v_not_clamped, "every Q is zero", "clamp the normaliser"),
+        (_v_abs_of_mean, "the twin critics disagree", "not by |mean Q|"),
+        (_v_mean_of_twins, "one transition: the gradient with respect to the action", "not their mean"),
+        (_v_item, "one transition: the term keeps the graph", "no .item()"),
+    ],
+)
+def test_value_term_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_dql_value_term, R.td_target, wrong, case=case)
+    assert says in msg, msg
+
+
 # ---------------------------------------------------------------- ex10
 def _moments_tanh_of_mean(m, log_s):
     return np.tanh(m), R.squashed_moments(m, log_s)[1]
@@ -676,3 +766,27 @@ def test_reference_squashed_moments_equal_the_library_and_an_independent_integra
         np.testing.assert_allclose(
             np.ravel(R.squashed_moments(np.array([mm]), np.array([ls]))), want, atol=2e-5
         )
+
+
+def test_reference_value_term_equals_the_librarys_on_its_networks_and_chain():
+    from drip_lite import diffusion as D
+    from drip_lite.nets import EncoderConfig
+
+    torch.manual_seed(0)
+    enc = EncoderConfig(use_bev=False, latent_dim=16)
+    config = D.DiffusionConfig(hidden=32, head_layers=2, time_embedding_dim=8)
+    model = D.DiffusionModel("drip_rl", config, enc, 20)
+    critic = D.Critic(enc, hidden=32)
+    h, h_critic, a_start = torch.randn(64, 16), torch.randn(64, 16), torch.randn(64, 2)
+    steps = D.chain_steps(S.ddim_timesteps(100, 25, start=20), model.alpha_bars)
+    term, a0_hat = D.q_value_term(model, critic, h_critic, h, a_start, steps, lam=2.5)
+    assert R.value_term(*critic.q(h_critic, a0_hat), 2.5).item() == pytest.approx(term.item(), rel=1e-6)
+
+
+def test_reference_td_target_is_the_target_of_the_librarys_critic_step():
+    gen = torch.Generator().manual_seed(1)
+    r, q1, q2 = (torch.randn(128, generator=gen) for _ in range(3))
+    d = (torch.rand(128, generator=gen) < 0.2).float()
+    y = R.td_target(r, d, q1, q2, 0.98)
+    np.testing.assert_allclose(y.numpy(), C._library_td_target(r, d, q1, q2, 0.98).numpy(), atol=1e-5)
+    np.testing.assert_allclose(y[d == 1].numpy(), r[d == 1].numpy())

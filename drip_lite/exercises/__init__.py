@@ -18,6 +18,7 @@ from drip_lite.exercises import solutions
 from drip_lite.exercises.checkers import (
     ExerciseFailed,
     check_csc_words,
+    check_dql_value_term,
     check_eps_target_and_ddim_step,
     check_k_star_and_grid,
     check_mean_weights,
@@ -55,6 +56,7 @@ def fill_blank(fn: F) -> F:
 __all__ = [
     "ExerciseFailed",
     "check_csc_words",
+    "check_dql_value_term",
     "check_eps_target_and_ddim_step",
     "check_k_star_and_grid",
     "check_mean_weights",

@@ -1101,10 +1101,11 @@ def _squashed_wrong_answers(m, log_s) -> tuple[list[tuple[Any, str]], list[tuple
     known_sigma = [
         (
             s,
-            "sigma_RL is the std of tanh(u), not s (nor s tanh'(m), the delta method, which equals s at m = 0 "
-            "and holds for a narrow policy only)"
+            "sigma_RL is the std of tanh(u), not s (nor s tanh'(m), the delta method, which equals s at "
+            "m = 0 and holds for a narrow policy only)"
             if np.all(m == 0)
-            else "sigma_RL is the std of tanh(u), not of u: the squashing shrinks it (by tanh'(m) when narrow)",
+            else "sigma_RL is the std of tanh(u), not of u: the squashing shrinks it (by tanh'(m) when "
+            "narrow)",
         ),
         (
             s * (1.0 - np.tanh(m) ** 2),
@@ -1243,4 +1244,355 @@ def check_squashed_moments(squashed_moments: Callable) -> bool:
     c.ok(
         "the moments agree with Monte Carlo (400,000 samples of tanh(u), 5 standard errors) at three policies"
     )
+    return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex08: the TD target of the twin critics and the value term of Eq. (27) (dql)
+# ----------------------------------------------------------------------------------------------
+def _library_td_target(reward, done, q1_next, q2_next, gamma: float):
+    """The target y that the library's critic step (diffusion.training._critic_step) regresses Q_1 and Q_2
+    on, read off exactly: the critics are two parameter vectors at 0 (one Q per transition), the target
+    critics return ``q1_next``, ``q2_next``, and one SGD step of rate B / 2 on mse(Q_1, y) + mse(Q_2, y)
+    moves Q_1 from 0 to y. The chain that draws a' runs but the stand-in target critics ignore it."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    from types import SimpleNamespace
+
+    import torch
+
+    from drip_lite.diffusion import DiffusionConfig, chain_steps
+    from drip_lite.diffusion.training import _critic_step
+
+    B = reward.shape[0]
+
+    class TableCritic(torch.nn.Module):
+        def __init__(self, fixed=None):
+            super().__init__()
+            self.q1 = torch.nn.Parameter(torch.zeros(B, dtype=reward.dtype))
+            self.q2 = torch.nn.Parameter(torch.zeros(B, dtype=reward.dtype))
+            self.fixed = fixed
+
+        def forward(self, obs, action):
+            return self.fixed if self.fixed is not None else (self.q1, self.q2)
+
+    critic, target = TableCritic(), TableCritic((q1_next.detach(), q2_next.detach()))
+    model = SimpleNamespace(
+        spec=SimpleNamespace(prior_start=False),
+        encoder=lambda obs: torch.zeros(B, 1),
+        eps=lambda a, k, h: torch.zeros_like(a),
+        alpha_bars=COSINE,
+    )
+    batch = {"obs": None, "action": None, "next_obs": None, "reward": reward, "done": done}
+    opt = torch.optim.SGD(critic.parameters(), lr=B / 2)
+    config = DiffusionConfig(gamma=gamma, max_grad_norm=None)
+    _critic_step(
+        model, critic, target, opt, None, batch, chain_steps([100, 0], COSINE), torch.Generator(), config
+    )
+    return critic.q1.detach().clone()
+
+
+class _GivenTwinQ:
+    """Twin critics whose values are given: Q_i(h, a) = h[:, i] + a . h[:, 2 + 2 i : 4 + 2 i] (so
+    Q_i = h[:, i] at a = 0, and dQ_i/da = h[:, 2 + 2 i : 4 + 2 i]); a stand-in for diffusion.Critic.q."""
+
+    def __call__(self, h, a):
+        return h[:, 0] + (a * h[:, 2:4]).sum(-1), h[:, 1] + (a * h[:, 4:6]).sum(-1)
+
+    def requires_grad_(self, flag: bool):  # no weights
+        return self
+
+
+def _library_value_term(h, a, lam: float):
+    """(term, d term / d a) of the library's diffusion.q_value_term with the given twin critics, the action
+    ``a`` as a_hat0 (an empty DDIM chain: no denoising step)."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    from types import SimpleNamespace
+
+    import torch
+
+    from drip_lite.diffusion import q_value_term
+
+    a = a.detach().clone().requires_grad_(True)
+    model = SimpleNamespace(eps=None, config=SimpleNamespace(clip_sample=False))
+    term, _ = q_value_term(model, SimpleNamespace(q=_GivenTwinQ()), h, None, a, [], lam)
+    (grad,) = torch.autograd.grad(term, a)
+    return term.detach(), grad
+
+
+def _wrong_td_targets(r, d, q1, q2, gamma):
+    """Recognised wrong TD targets on one case's inputs (numpy), most specific first, with their hints."""
+    lo, hi = np.minimum(q1, q2), np.maximum(q1, q2)
+    return [
+        (r + gamma * lo, "a terminal transition has no next state: multiply the bootstrap by (1 - done)"),
+        (r + gamma * d * lo, "the mask is (1 - done): done = 1 ends the return there"),
+        (r + (1 - d) * lo, "discount the next value: y = r + gamma (1 - done) min Q'"),
+        (gamma * (r + (1 - d) * lo), "the reward is not discounted: y = r + gamma (1 - done) min Q'"),
+        (
+            r + gamma * (1 - d) * hi,
+            "the max of the twin critics overestimates: take their min (clipped double Q)",
+        ),
+        (r + gamma * (1 - d) * (q1 + q2) / 2, "take the min of the twin critics, not their mean"),
+        (r + gamma * (1 - d) * q1, "use both target critics: min(Q'_1, Q'_2), not Q'_1 alone"),
+        (r + gamma * (1 - d) * q2, "use both target critics: min(Q'_1, Q'_2), not Q'_2 alone"),
+    ]
+
+
+def _wrong_value_terms(q1, q2, lam):
+    """Recognised wrong value terms (floats) on one case's Q values (numpy), with their hints."""
+    q = np.minimum(q1, q2)
+    scale = max(float(np.abs(q).mean()), 1e-8)
+    with np.errstate(all="ignore"):
+        return [
+            (float(-lam * q.mean()), "divide by the batch's mean |Q-tilde| (detached): Diffusion-QL's scale"),
+            (
+                float(lam * q.mean() / scale),
+                "the loss is minimised: the value term is -lambda Q, not +lambda Q",
+            ),
+            (float(-lam * q.mean() / abs(q.mean())), "normalise by the mean of |Q|, not by |mean Q|"),
+            (
+                float(-lam * np.mean(q / np.abs(q))),
+                "normalise by the batch's mean |Q|, not each Q by its own |Q|",
+            ),
+            (
+                float(-lam * np.maximum(q1, q2).mean() / np.abs(np.maximum(q1, q2)).mean()),
+                "Q-tilde is the min of the twin critics, not the max",
+            ),
+            (
+                float(-lam * ((q1 + q2) / 2).mean() / np.abs((q1 + q2) / 2).mean()),
+                "Q-tilde is the min of the twin critics, not their mean",
+            ),
+            (float(-lam * q1.mean() / np.abs(q1).mean()), "Q-tilde = min(Q_1, Q_2), not Q_1 alone"),
+            (float(-q.mean() / scale), "multiply by the lambda you are given"),
+            (float(-q.mean() / (lam * scale)), "lambda multiplies the term; it does not divide it"),
+        ]
+
+
+def _wrong_value_gradients(h, a, lam: float) -> list[tuple[np.ndarray, str]]:
+    """Gradients (with respect to the action) of recognised wrong value terms, with their hints: the
+    normaliser left in the graph, and the twin critics combined otherwise than by their min."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    import torch
+
+    def grad_of(combine, detach: bool = True):
+        x = a.detach().clone().requires_grad_(True)
+        q = combine(*_GivenTwinQ()(h, x))
+        scale = q.abs().mean().clamp_min(1e-8)
+        (g,) = torch.autograd.grad(-lam * q.mean() / (scale.detach() if detach else scale), x)
+        return _as_float64(g)
+
+    return [
+        (
+            grad_of(torch.min, detach=False),
+            "the normaliser mean |Q-tilde| is a constant: .detach() it (with Q of one sign, its gradient "
+            "cancels the term's)",
+        ),
+        (grad_of(lambda q1, q2: (q1 + q2) / 2), "Q-tilde is the min of the twin critics, not their mean"),
+        (grad_of(torch.max), "Q-tilde is the min of the twin critics, not the max"),
+        (grad_of(lambda q1, q2: q1), "Q-tilde = min(Q_1, Q_2), not Q_1 alone"),
+    ]
+
+
+@_exercise
+def check_dql_value_term(td_target: Callable, value_term: Callable | None = None) -> bool:
+    """Exercise 08. ``td_target(reward, done, q1_next, q2_next, gamma) -> y`` (B,), the target of the twin
+    critics' TD step, and ``value_term(q1, q2, lam)`` -> the 0-d value term of Eq. (27) (dql), on torch
+    tensors. Expected values: the library's critic step (diffusion.training._critic_step, its y read off
+    exactly) and diffusion.q_value_term (value and gradient with respect to the action)."""
+    # start-up time: torch (and the modules built on it) only for the checkers that need it
+    import torch
+
+    c = _Checker("check_dql_value_term (ex08)")
+    f32 = torch.float32
+
+    def t(x):
+        return torch.as_tensor(np.asarray(x, dtype=np.float32))
+
+    td_cases = [  # (case, reward, done, Q'_1, Q'_2, gamma, hint)
+        (
+            "a non-terminal transition",
+            [1.0, -0.5, 0.0, 2.0],
+            [0.0, 0.0, 0.0, 0.0],
+            [10.0, 20.0, -5.0, 3.0],
+            [10.0, 20.0, -5.0, 3.0],
+            0.98,
+            "y = r + gamma Q'(o', a') when the episode goes on",
+        ),
+        (
+            "a terminal transition",
+            [1.0, -0.5, 0.0, 2.0],
+            [1.0, 1.0, 1.0, 1.0],
+            [10.0, 20.0, -5.0, 3.0],
+            [10.0, 20.0, -5.0, 3.0],
+            0.98,
+            "at done = 1 the return ends: y = r",
+        ),
+        (
+            "the twin critics disagree",
+            [0.5, 0.5, -1.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+            [4.0, -2.0, 7.0, -6.0],
+            [3.0, -1.0, 9.0, -8.0],
+            0.98,
+            "bootstrap from min(Q'_1, Q'_2), entry by entry (torch.min of two tensors)",
+        ),
+        (
+            "another discount",
+            [0.5, 1.0, -1.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [4.0, -2.0, 7.0, -6.0],
+            [3.0, -1.0, 9.0, -8.0],
+            0.5,
+            "use the gamma you are given",
+        ),
+    ]
+    rng = np.random.default_rng(8)
+    B = 256
+    td_cases.append(
+        (
+            "a batch of 256 transitions",
+            rng.normal(-0.1, 0.5, B),
+            (rng.random(B) < 0.1).astype(float),
+            rng.normal(-20, 8, B),
+            rng.normal(-20, 8, B),
+            0.98,
+            "y = r + gamma (1 - done) min(Q'_1, Q'_2), entry by entry",
+        )
+    )
+    for case, r, d, q1n, q2n, gamma, hint in td_cases:
+        r_t, d_t, q1_t, q2_t = t(r), t(d), t(q1n), t(q2n)
+        inputs = (
+            f"reward = {_show(r_t.numpy())}, done = {_show(d_t.numpy())}, q1_next = {_show(q1_t.numpy())}, "
+            f"q2_next = {_show(q2_t.numpy())}, gamma = {gamma} (float32 tensors)"
+        )
+        got = c.call(td_target, case, inputs, r_t, d_t, q1_t, q2_t, gamma)
+        if not torch.is_tensor(got):
+            c.fail(case, inputs, "a torch tensor of shape (B,)", type(got).__name__, "stay in torch")
+        expected = _library_td_target(r_t, d_t, q1_t, q2_t, gamma).numpy()
+        c.expect(
+            case,
+            inputs,
+            _as_float64(got),
+            expected,
+            hint,
+            atol=1e-5,
+            rtol=1e-5,
+            known=_wrong_td_targets(
+                *(np.asarray(x, dtype=np.float32).astype(np.float64) for x in (r, d, q1n, q2n)), gamma
+            ),
+        )
+    c.ok(
+        "y = r + gamma (1 - done) min(Q'_1, Q'_2) equals the target of the library's critic step "
+        "(diffusion.training._critic_step): terminal and non-terminal transitions, twin critics that "
+        "disagree, gamma = 0.98 and 0.5, a batch of 256 with 10 % terminal"
+    )
+    q1n = torch.tensor([3.0, -1.0, 2.0], requires_grad=True)
+    q2n = torch.tensor([2.0, -4.0, 5.0], requires_grad=True)
+    inputs = "reward = [0, 1, 0], done = [0, 0, 1], q1_next, q2_next that require grad (a network's output)"
+    got = c.call(
+        td_target,
+        "the target is a constant",
+        inputs,
+        torch.zeros(3),
+        torch.tensor([0.0, 0.0, 1.0]),
+        q1n,
+        q2n,
+        0.98,
+    )
+    if torch.is_tensor(got) and got.requires_grad:
+        c.fail(
+            "the target is a constant",
+            inputs,
+            "a tensor without a graph",
+            "a tensor that requires grad",
+            "TD regresses Q on a fixed y: compute it under torch.no_grad() (or .detach() it), as the "
+            "library does",
+        )
+    c.ok("the target carries no graph (semi-gradient TD: no gradient flows into the target critics)")
+
+    if value_term is None:
+        return c.done()
+    lam1 = 1.0
+    v_cases = [  # (case, Q_1, Q_2, lambda, hint)
+        ("one transition", [5.0], [7.0], lam1, "-lambda min(Q_1, Q_2) / mean |min(Q_1, Q_2)|: here -lambda"),
+        (
+            "the twin critics disagree",
+            [1.0, 4.0, -2.0, 3.0],
+            [2.0, 3.0, -1.0, 5.0],
+            lam1,
+            "Q-tilde = min(Q_1, Q_2)",
+        ),
+        (
+            "Q of both signs",
+            [-3.0, 1.0, 4.0, -1.0],
+            [-3.0, 1.0, 4.0, -1.0],
+            lam1,
+            "the normaliser is mean |Q-tilde|",
+        ),
+        ("lambda = 2.5", [1.0, 4.0, -2.0, 3.0], [2.0, 3.0, -1.0, 5.0], 2.5, "the term scales with lambda"),
+        ("every Q is zero", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], lam1, "clamp the normaliser: mean |Q| >= 1e-8"),
+        (
+            "a batch of 256, Q ~ -30",
+            rng.normal(-30, 10, B),
+            rng.normal(-30, 10, B),
+            lam1,
+            "min, mean, normalise",
+        ),
+        (
+            "Q of both signs, batch of 256",
+            rng.normal(2, 10, B),
+            rng.normal(2, 10, B),
+            1.5,
+            "min, mean, normalise",
+        ),
+    ]
+    for case, q1, q2, lam, hint in v_cases:
+        q1, q2 = np.asarray(q1, dtype=np.float32), np.asarray(q2, dtype=np.float32)
+        n = q1.size
+        slopes = rng.normal(size=(n, 4)).astype(np.float32)  # dQ_i / da of the stand-in critics
+        h = torch.as_tensor(np.column_stack([q1, q2, slopes]))
+        a = torch.zeros(n, 2, dtype=f32, requires_grad=True)
+        qq1, qq2 = _GivenTwinQ()(h, a)
+        shown = (
+            f"q1 = {_show(q1)}, q2 = {_show(q2)}" if n <= 8 else f"q1, q2: {n} values around {q1.mean():.3g}"
+        )
+        inputs = f"{shown} (float32 tensors that depend on the action a), lam = {lam}"
+        got = c.call(value_term, case, inputs, qq1, qq2, lam)
+        if not torch.is_tensor(got) or got.ndim != 0:
+            what = f"a tensor of shape {tuple(got.shape)}" if torch.is_tensor(got) else type(got).__name__
+            c.fail(
+                case,
+                inputs,
+                "a 0-d torch tensor",
+                what,
+                "the value term is one number: a mean over the batch",
+            )
+        expected, grad_expected = _library_value_term(h, a, lam)
+        known = _wrong_value_terms(q1.astype(np.float64), q2.astype(np.float64), lam)
+        c.expect(case, inputs, _as_float64(got), float(expected), hint, atol=1e-6, rtol=1e-5, known=known)
+        if not got.requires_grad:
+            c.fail(
+                f"{case}: the term keeps the graph",
+                inputs,
+                "a tensor with requires_grad (the actor learns from dQ/da)",
+                "a tensor without a graph",
+                "stay in torch from Q to the term: no .item(), .numpy() or torch.no_grad()",
+            )
+        (grad,) = torch.autograd.grad(got, a, allow_unused=True)
+        grad = torch.zeros_like(a) if grad is None else grad
+        c.expect(
+            f"{case}: the gradient with respect to the action",
+            inputs,
+            _as_float64(grad),
+            _as_float64(grad_expected),
+            "the term must depend on the actions through Q-tilde = min(Q_1, Q_2) only",
+            atol=1e-6,
+            rtol=1e-4,
+            known=_wrong_value_gradients(h, a, lam),
+        )
+    c.ok(
+        "the value term -lambda mean(min(Q_1, Q_2)) / mean |min(Q_1, Q_2)| equals the library's "
+        "diffusion.q_value_term: one transition, disagreeing critics, Q of both signs, lambda = 2.5, every "
+        "Q zero (the 1e-8 clamp), batches of 256 around -30 and of both signs"
+    )
+    c.ok("its gradient with respect to the action is the library's (the normaliser detached)")
     return c.done()

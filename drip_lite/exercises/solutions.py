@@ -199,3 +199,22 @@ def squashed_moments(m, log_s, n_nodes: int = 32) -> tuple[np.ndarray, np.ndarra
     mu = (t * w).sum(-1)
     var = ((t - mu[..., None]) ** 2 * w).sum(-1)
     return mu, np.sqrt(var)
+
+
+# ---------------------------------------------------------------- ex08: the DQL value term and TD target
+def td_target(reward, done, q1_next, q2_next, gamma: float):
+    """y = r + gamma (1 - done) min(Q'_1, Q'_2)(o', a'): the TD target of the twin critics (Diffusion-QL),
+    a constant for their regression (no graph). Tensors of shape (B,); done is 1.0 where the episode ended."""
+    import torch
+
+    with torch.no_grad():
+        return reward + gamma * (1.0 - done) * torch.min(q1_next, q2_next)
+
+
+def value_term(q1, q2, lam: float):
+    """The value term of Eq. (27) (dql), -lambda Q-tilde(o, a_hat0), with Q-tilde = min(Q_1, Q_2) and
+    Diffusion-QL's scale: divided by the batch's mean |Q-tilde| (detached, at least 1e-8). A 0-d tensor."""
+    import torch
+
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().detach().clamp_min(1e-8)
