@@ -44,6 +44,7 @@ def rejects(check, *fns, case: str | None = None) -> str:
         (C.check_trajectory_metrics, (R.trajectory_metrics,)),
         (C.check_prior_aligned_training_step, (R.training_pair, R.drip_loss)),
         (C.check_dql_value_term, (R.td_target, R.value_term)),
+        (C.check_paired_difference, (R.paired_difference,)),
         (C.check_squashed_moments, (R.squashed_moments,)),
     ],
 )
@@ -105,7 +106,19 @@ def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
 
 @pytest.mark.parametrize(
     "name",
-    ["mean_weights", "eps_target", "truncated_ddim", "csc_length", "lsr", "training_pair", "drip_loss"],
+    [
+        "mean_weights",
+        "eps_target",
+        "truncated_ddim",
+        "csc_length",
+        "lsr",
+        "training_pair",
+        "drip_loss",
+        "td_target",
+        "value_term",
+        "paired_difference",
+        "squashed_moments",
+    ],
 )
 def test_feedback_never_prints_the_solution_code(name, capsys):
     def wrong(*args, **kwargs):
@@ -120,10 +133,14 @@ def test_feedback_never_prints_the_solution_code(name, capsys):
         "lsr": lambda f: C.check_csc_words(R.lsl, f),
         "training_pair": C.check_prior_aligned_training_step,
         "drip_loss": lambda f: C.check_prior_aligned_training_step(R.training_pair, f),
+        "td_target": C.check_dql_value_term,
+        "value_term": lambda f: C.check_dql_value_term(R.td_target, f),
+        "paired_difference": C.check_paired_difference,
+        "squashed_moments": C.check_squashed_moments,
     }[name]
-    with pytest.raises(C.ExerciseFailed):
+    with pytest.raises(C.ExerciseFailed) as info:
         check(wrong)
-    out = capsys.readouterr().out
+    out = capsys.readouterr().out + str(info.value)  # what a notebook shows: stdout, then the message
     body = [ln.strip() for ln in inspect.getsource(getattr(R, name)).splitlines()[1:]]
     code_lines = [ln for ln in body if len(ln) > 25 and not ln.startswith(('"', "#"))]
     assert code_lines and not any(ln in out for ln in code_lines)
@@ -584,6 +601,77 @@ def test_value_term_checker_rejects_plausible_wrong_answers_and_names_the_mistak
     assert says in msg, msg
 
 
+# ---------------------------------------------------------------- ex09
+def _bootstrap(success_a, success_b, n_boot=2000, seed=0, *, unit="scene", paired=True, seeds=True, q=None):
+    """A paired-difference bootstrap with one choice made wrongly (the library's order of draws otherwise)."""
+    a, b = np.asarray(success_a, float), np.asarray(success_b, float)
+    if unit == "scene":
+        a, b = a.mean(-1), b.mean(-1)
+    else:  # episodes: scenes and trials flattened
+        a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+    rng = np.random.default_rng(seed)
+    n = a.shape[1]
+    out = np.empty(n_boot)
+    for i in range(n_boot):
+        ca = rng.integers(0, n, n)
+        cb = ca if paired else rng.integers(0, n, n)
+        sa = rng.integers(0, len(a), len(a)) if seeds else np.arange(len(a))
+        sb = rng.integers(0, len(b), len(b)) if seeds else np.arange(len(b))
+        out[i] = a[sa][:, ca].mean() - b[sb][:, cb].mean()
+    lo, hi = np.quantile(out, [0.025, 0.975] if q is None else q)
+    return float(a.mean() - b.mean()), float(lo), float(hi)
+
+
+def _bootstrap_vectorised(success_a, success_b, n_boot=2000, seed=0):  # right, but the draws in another order
+    a, b = np.asarray(success_a, float).mean(-1), np.asarray(success_b, float).mean(-1)
+    rng = np.random.default_rng(seed)
+    c = rng.integers(0, a.shape[1], (n_boot, a.shape[1]))
+    sa, sb = rng.integers(0, len(a), (n_boot, len(a))), rng.integers(0, len(b), (n_boot, len(b)))
+    out = [a[i][:, j].mean() - b[k][:, j].mean() for i, j, k in zip(sa, c, sb, strict=True)]
+    return float(a.mean() - b.mean()), *(float(x) for x in np.quantile(out, [0.025, 0.975]))
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, paired=False),
+            "one method against itself",
+            "paired",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, unit="episode"),
+            "a constant gap on every scene",
+            "resamples episodes",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, seeds=False),
+            "seeds that disagree, scenes alike",
+            "seeds are not resampled",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, q=[0.05, 0.95]),
+            "seeds that disagree, scenes alike",
+            "90 % interval",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, q=[0.00025, 0.00975]),
+            "seeds that disagree, scenes alike",
+            "np.percentile takes percents",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: R.paired_difference(a, b),
+            "another seed and n_boot",
+            "you are given",
+        ),
+        (_bootstrap_vectorised, "3 seeds against 3, 60 scenes", "up to Monte-Carlo error"),
+    ],
+)
+def test_paired_difference_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_paired_difference, wrong, case=case)
+    assert says in msg, msg
+
+
 # ---------------------------------------------------------------- ex10
 def _moments_tanh_of_mean(m, log_s):
     return np.tanh(m), R.squashed_moments(m, log_s)[1]
@@ -790,3 +878,19 @@ def test_reference_td_target_is_the_target_of_the_librarys_critic_step():
     y = R.td_target(r, d, q1, q2, 0.98)
     np.testing.assert_allclose(y.numpy(), C._library_td_target(r, d, q1, q2, 0.98).numpy(), atol=1e-5)
     np.testing.assert_allclose(y[d == 1].numpy(), r[d == 1].numpy())
+
+
+def test_reference_paired_difference_equals_the_library_on_the_shipped_results():
+    from drip_lite import report
+    from drip_lite.files import REPO_ROOT
+
+    docs, refs = report.load_results(REPO_ROOT / "data" / "results")
+    drip_il, sac = report.by_run(docs, "headline", "drip_il"), report.reference_rows(refs)["SAC"]
+    assert len(drip_il) == 3
+
+    def outcomes(ds):
+        frac = np.array([d["per_scene"] for d in ds])
+        return C._outcomes(frac, ds[0]["trials"])
+
+    got = R.paired_difference(outcomes(drip_il), outcomes(sac), n_boot=500, seed=4)
+    assert got == report.paired_difference(drip_il, sac, "overall", n_boot=500, seed=4)

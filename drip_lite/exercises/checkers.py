@@ -1596,3 +1596,222 @@ def check_dql_value_term(td_target: Callable, value_term: Callable | None = None
     )
     c.ok("its gradient with respect to the action is the library's (the normaliser detached)")
     return c.done()
+
+
+# ----------------------------------------------------------------------------------------------
+# ex09: the paired scene bootstrap of the paper's claims (report.paired_difference)
+# ----------------------------------------------------------------------------------------------
+def _outcomes(fractions: np.ndarray, trials: int) -> np.ndarray:
+    """Episode outcomes (seeds, scenes, trials) with the given success fraction of each scene (seeds,
+    scenes): the first round(fraction * trials) trials succeed."""
+    counts = np.rint(np.asarray(fractions) * trials).astype(int)
+    return (np.arange(trials) < counts[..., None]).astype(np.float64)
+
+
+def _library_paired_difference(success_a, success_b, n_boot: int, seed: int) -> tuple[float, float, float]:
+    """report.paired_difference on result documents holding these outcomes' per-scene fractions."""
+    from drip_lite import report
+
+    def docs(success):
+        frac = np.asarray(success, dtype=np.float64).mean(-1)
+        return [{"per_scene": list(f), "levels": ["normal"] * frac.shape[1]} for f in frac]
+
+    return report.paired_difference(docs(success_a), docs(success_b), "overall", n_boot=n_boot, seed=seed)
+
+
+def _bootstrap_variants(success_a, success_b, n_boot: int, seed: int) -> dict[str, np.ndarray]:
+    """Bootstrap replicates of A - B (n_boot,) under the right scheme and under recognised wrong ones, all
+    with the library's order of draws where they share it."""
+    a, b = (np.asarray(x, dtype=np.float64) for x in (success_a, success_b))
+    fa, fb = a.mean(-1), b.mean(-1)
+    S_a, n = fa.shape
+    S_b = fb.shape[0]
+    out = {k: np.empty(n_boot) for k in ("right", "unpaired", "no seeds", "episodes", "episodes unpaired")}
+    rng = np.random.default_rng(seed)
+    for i in range(n_boot):
+        c = rng.integers(0, n, n)
+        sa, sb = rng.integers(0, S_a, S_a), rng.integers(0, S_b, S_b)
+        out["right"][i] = fa[sa][:, c].mean() - fb[sb][:, c].mean()
+    rng = np.random.default_rng(seed)
+    for i in range(n_boot):
+        ca, cb = rng.integers(0, n, n), rng.integers(0, n, n)
+        sa, sb = rng.integers(0, S_a, S_a), rng.integers(0, S_b, S_b)
+        out["unpaired"][i] = fa[sa][:, ca].mean() - fb[sb][:, cb].mean()
+    rng = np.random.default_rng(seed)
+    for i in range(n_boot):
+        c = rng.integers(0, n, n)
+        out["no seeds"][i] = fa[:, c].mean() - fb[:, c].mean()
+    ea, eb = a.reshape(S_a, -1), b.reshape(S_b, -1)  # episodes, scenes and trials flattened
+    m = ea.shape[1]
+    rng = np.random.default_rng(seed)
+    for i in range(n_boot):
+        e = rng.integers(0, m, m)
+        sa, sb = rng.integers(0, S_a, S_a), rng.integers(0, S_b, S_b)
+        out["episodes"][i] = ea[sa][:, e].mean() - eb[sb][:, e].mean()
+    rng = np.random.default_rng(seed)
+    for i in range(n_boot):
+        e_a, e_b = rng.integers(0, m, m), rng.integers(0, m, m)
+        sa, sb = rng.integers(0, S_a, S_a), rng.integers(0, S_b, S_b)
+        out["episodes unpaired"][i] = ea[sa][:, e_a].mean() - eb[sb][:, e_b].mean()
+    return out
+
+
+_PAIRED_HINTS = {
+    "unpaired": "the scenes are resampled separately for A and B: draw one set of scene indices per "
+    "replicate and use it for both methods (paired), so that scene difficulty cancels in the difference",
+    "no seeds": "the seeds are not resampled: draw each method's seeds with replacement too "
+    "(independently), or the interval hides how much training seeds disagree",
+    "episodes": "this resamples episodes: the trials of one scene are not independent, so the scene is the "
+    "unit; average each scene's trials first, then resample scenes",
+    "episodes unpaired": "this resamples episodes (and not in pairs): average each scene's trials "
+    "first, then resample scenes, one draw for both methods",
+    "90 %": "this is a 90 % interval: the 95 % CI runs from the 2.5 % to the 97.5 % quantile",
+    "percent as fraction": "np.percentile takes percents (2.5, 97.5); np.quantile takes fractions "
+    "(0.025, 0.975)",
+    "normal": "a percentile bootstrap: the quantiles of the replicates, not the mean +- 1.96 standard "
+    "deviations",
+    "replicate mean": "the first value is the observed difference, mean(A) - mean(B), not the mean of the "
+    "bootstrap replicates",
+    "percent": "return fractions (0.05), not percent (5.0)",
+}
+
+
+def _paired_known(success_a, success_b, n_boot: int, seed: int, expected) -> list[tuple[Any, str]]:
+    """Recognised wrong (mean, lo, hi) on one case, exact for the library's order of draws."""
+    reps = _bootstrap_variants(success_a, success_b, n_boot, seed)
+    mean = expected[0]
+    right = reps["right"]
+    known = [
+        ((mean, *np.quantile(right, [0.05, 0.95])), _PAIRED_HINTS["90 %"]),
+        ((mean, *np.quantile(right, [0.00025, 0.00975])), _PAIRED_HINTS["percent as fraction"]),
+        ((mean, mean - 1.96 * right.std(), mean + 1.96 * right.std()), _PAIRED_HINTS["normal"]),
+        ((float(right.mean()), *expected[1:]), _PAIRED_HINTS["replicate mean"]),
+        (tuple(100 * np.asarray(expected)), _PAIRED_HINTS["percent"]),
+    ]
+    for name in ("unpaired", "no seeds", "episodes", "episodes unpaired"):
+        known.append(((mean, *np.quantile(reps[name], [0.025, 0.975])), _PAIRED_HINTS[name]))
+    return known
+
+
+def _paired_resembles(got, expected, known) -> str | None:
+    """For an answer drawn in another order than the library's: the hint of the known interval that it is
+    closest to, within Monte-Carlo error (8 % of that interval's width), or the draw-order hint when that
+    is the right interval; None when it resembles nothing known."""
+    g = np.asarray(got, dtype=np.float64)
+
+    def distance(value) -> float:  # in units of that interval's width; inf if the means differ
+        v = np.asarray(value, dtype=np.float64)
+        return float(np.max(np.abs(g - v)) / max(v[2] - v[1], 1e-12)) if abs(g[0] - v[0]) < 1e-9 else math.inf
+
+    best, best_d = None, 0.08
+    if distance(expected) < best_d:  # the right interval first: a normal interval is within MC error of it
+        best = "draw order"
+    else:
+        for value, hint in known:
+            if distance(value) < best_d:
+                best, best_d = hint, distance(value)
+    if best == "draw order":
+        return (
+            "your interval is the right one up to Monte-Carlo error, but not the library's for the same "
+            "seed: one generator, np.random.default_rng(seed), and per replicate in turn the scenes, then "
+            "A's seeds, then B's seeds, each as rng.integers(0, size, size)"
+        )
+    return best
+
+
+@_exercise
+def check_paired_difference(paired_difference: Callable) -> bool:
+    """Exercise 09. ``paired_difference(success_a, success_b, n_boot=2000, seed=0) -> (mean, lo, hi)``:
+    success(A) - success(B) with its 95 % percentile-bootstrap CI, scenes resampled in pairs and each
+    method's seeds independently, on episode outcomes of shape (seeds, scenes, trials). Expected values:
+    the library's report.paired_difference for the same seed."""
+    c = _Checker("check_paired_difference (ex09)")
+    rng = np.random.default_rng(9)
+    T = 10
+    base = rng.integers(0, 10, 40) / 10  # 40 scenes of very different difficulty
+    cases = [  # (case, A's per-scene fractions (seeds, scenes), B's, n_boot, seed, hint)
+        (
+            "one method against itself (one seed)",
+            base[None],
+            base[None],
+            2000,
+            0,
+            "the same scenes for A and B: every replicate's difference is 0",
+        ),
+        (
+            "a constant gap on every scene",
+            np.repeat((base + 0.1)[None], 3, 0).clip(0, 1),
+            np.repeat(base[None], 2, 0),
+            2000,
+            0,
+            "A succeeds on one more trial than B on every scene: the paired difference is the same in "
+            "every replicate",
+        ),
+        (
+            "seeds that disagree, scenes alike",
+            np.array([[0.3] * 30, [0.5] * 30, [0.7] * 30]),
+            np.array([[0.4] * 30]),
+            2000,
+            0,
+            "all the uncertainty here is in A's three seeds: resample them",
+        ),
+    ]
+    skill = rng.uniform(-2.5, 2.5, 60)  # a scene's difficulty, shared by both methods
+    frac_a = 1 / (1 + np.exp(-(skill[None] + rng.normal(0.3, 0.4, (3, 60)))))
+    frac_b = 1 / (1 + np.exp(-(skill[None] + rng.normal(0.0, 0.4, (3, 60)))))
+    cases += [
+        (
+            "3 seeds against 3, 60 scenes",
+            np.rint(frac_a * T) / T,
+            np.rint(frac_b * T) / T,
+            2000,
+            0,
+            "pool the seeds, resample scenes in pairs and each method's seeds, 2.5 % and 97.5 % quantiles",
+        ),
+        (
+            "another seed and n_boot",
+            np.rint(frac_a * T) / T,
+            np.rint(frac_b * T) / T,
+            500,
+            7,
+            "use the n_boot and seed you are given",
+        ),
+        (
+            "3 seeds against 1",
+            np.rint(frac_a * T) / T,
+            np.rint(frac_b[:1] * T) / T,
+            1000,
+            3,
+            "each method resamples its own seeds: A three, B one",
+        ),
+    ]
+    for case, fa, fb, n_boot, seed, hint in cases:
+        sa, sb = _outcomes(fa, T), _outcomes(fb, T)
+        inputs = (
+            f"success_a of shape {sa.shape}, success_b of shape {sb.shape} (seeds, scenes, trials; 1 = "
+            f"parked), n_boot = {n_boot}, seed = {seed}"
+        )
+        got = c.call(paired_difference, case, inputs, sa.copy(), sb.copy(), n_boot, seed)
+        try:
+            got_v = np.asarray(got, dtype=np.float64)
+        except (TypeError, ValueError):
+            got_v = np.asarray([np.nan])
+        if got_v.shape != (3,):
+            c.fail(case, inputs, "a tuple (mean, lo, hi)", _show(got), "return three numbers: (mean, lo, hi)")
+        expected = _library_paired_difference(sa, sb, n_boot, seed)
+        if _mismatch(got_v, expected, atol=1e-12, rtol=1e-9) is None:
+            continue
+        known = _paired_known(sa, sb, n_boot, seed, expected)
+        if n_boot != 2000 or seed != 0:
+            known.append(
+                (_library_paired_difference(sa, sb, 2000, 0), "use the n_boot and seed you are given")
+            )
+        hint = _recognised(got_v, known, 1e-12, 1e-9) or _paired_resembles(got_v, expected, known) or hint
+        c.expect(case, inputs, got_v, expected, hint, atol=1e-12, rtol=1e-9)
+    c.ok("a method against itself gives (0, 0, 0); a constant gap on every scene gives a zero-width interval")
+    c.ok("seeds that disagree widen the interval (each method's seeds resampled)")
+    c.ok(
+        "(mean, lo, hi) equal the library's report.paired_difference for the same seed: 3 seeds against 3 "
+        "and against 1, 60 scenes of shared difficulty, n_boot = 2000, 1000 and 500, seeds 0, 3 and 7"
+    )
+    return c.done()

@@ -218,3 +218,25 @@ def value_term(q1, q2, lam: float):
 
     q = torch.min(q1, q2)
     return -lam * q.mean() / q.abs().mean().detach().clamp_min(1e-8)
+
+
+# ---------------------------------------------------------------- ex09: the paired scene bootstrap
+def paired_difference(success_a, success_b, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, lo, hi) of success(A) - success(B) with its 95 % percentile-bootstrap CI, paired by scene.
+
+    ``success_a``: episode outcomes (1 = parked) of shape (seeds of A, scenes, trials); ``success_b`` the
+    same scenes for B. A method's success is the mean over its seeds of the mean over scenes of each
+    scene's success fraction. Each replicate draws, in this order with one generator, the scenes (the same
+    draw for A and B: paired), A's seeds and B's seeds (independently), all with replacement."""
+    a = np.asarray(success_a, dtype=np.float64).mean(-1)  # (seeds, scenes): each scene's success fraction
+    b = np.asarray(success_b, dtype=np.float64).mean(-1)
+    rng = np.random.default_rng(seed)
+    n = a.shape[1]
+    out = np.empty(n_boot)
+    for i in range(n_boot):
+        scenes = rng.integers(0, n, n)  # the units: scenes, one draw for both methods
+        seeds_a = rng.integers(0, a.shape[0], a.shape[0])
+        seeds_b = rng.integers(0, b.shape[0], b.shape[0])
+        out[i] = a[seeds_a][:, scenes].mean() - b[seeds_b][:, scenes].mean()
+    lo, hi = np.quantile(out, [0.025, 0.975])
+    return float(a.mean() - b.mean()), float(lo), float(hi)
