@@ -894,3 +894,60 @@ def test_reference_paired_difference_equals_the_library_on_the_shipped_results()
 
     got = R.paired_difference(outcomes(drip_il), outcomes(sac), n_boot=500, seed=4)
     assert got == report.paired_difference(drip_il, sac, "overall", n_boot=500, seed=4)
+
+
+# ---------------------------------------------------------------- one hint, for the mistake made
+@pytest.mark.parametrize(
+    "check, fns, case, says",
+    [
+        (C.check_eps_target_and_ddim_step, (_eps_no_sqrt,), "k above k*", "the square root is missing"),
+        (C.check_eps_target_and_ddim_step, (_eps_sign,), "k above k*", "the sign is flipped"),
+        (C.check_eps_target_and_ddim_step, (_eps_mu_rl,), "k = 1", "not mu_RL"),
+        (
+            C.check_eps_target_and_ddim_step,
+            (R.eps_target, _ddim_off_by_one),
+            "one grid step",
+            "steps to k - 1",
+        ),
+        (C.check_eps_target_and_ddim_step, (R.eps_target, _ddim_no_sqrt), "one grid step", "square roots"),
+        (
+            C.check_truncated_ddim,
+            (
+                lambda m, a, ks, ab, n=25, clip=None: _loop(
+                    m, a, ks, ab, n, clip, grid=S.ddim_timesteps(100, n)
+                ),
+            ),
+            "model calls",
+            "not at K",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, use_prev=True),),
+            "model calls",
+            "not at k_prev",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, 25, clip),),
+            "50-step grid: model calls",
+            "do not hard-code 4",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, None),),
+            "k* = K with the clip",
+            "the clip is missing",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, clip_output=True),),
+            "k* = K with the clip",
+            "this clips a^(k_prev)",
+        ),
+        (C.check_csc_words, (R.lsl, R.lsr, _csc_forward_only), "pose pair", "try the timeflip too"),
+        (C.check_csc_words, (R.lsl, R.lsr, _csc_unscaled), "pose pair", "multiply the length by R"),
+    ],
+)
+def test_the_hint_names_the_slip_of_ex02_ex04_and_ex05(check, fns, case, says):
+    msg = rejects(check, *fns, case=case)
+    assert says in msg, msg

@@ -349,7 +349,21 @@ def check_eps_target_and_ddim_step(eps_target: Callable, ddim_step: Callable | N
             f"a0, eps of shape (5, 2), mu_rl = {mu.tolist()}, k = {k} for every sample, k_star = 20, cosine"
         )
         got = c.call(eps_target, case, inputs, a0, mu, eps, kk, 20, COSINE)
-        c.expect(case, inputs, got, ref.eps_target(a0, mu, eps, kk, 20, COSINE), hint)
+        mu_k = ref.prior_aligned_mean(a0, mu, kk, 20, COSINE)
+        ratio = (COSINE[kk] / (1 - COSINE[kk]))[:, None]
+        known = [
+            (
+                eps + ratio * (mu_k - a0),
+                "the square root is missing: the factor is sqrt(abar_k / (1 - abar_k))",
+            ),
+            (eps + np.sqrt(ratio) * (a0 - mu_k), "the sign is flipped: the shift is + factor (mu(k) - a0)"),
+            (
+                eps + np.sqrt(ratio) * (mu - a0),
+                "use mu(k) of Eq. (26), not mu_RL: mu(k) - a0 = w1(k) (mu_RL - a0)",
+            ),
+            (eps, "eps' is not eps: add the shift sqrt(abar_k / (1 - abar_k)) (mu(k) - a0)"),
+        ]
+        c.expect(case, inputs, got, ref.eps_target(a0, mu, eps, kk, 20, COSINE), hint, known=known)
     c.ok("eps' of Eq. (22) (new loss) at k = 1, 7, k* = 20 and above k*")
 
     n = 400
@@ -384,7 +398,15 @@ def check_eps_target_and_ddim_step(eps_target: Callable, ddim_step: Callable | N
         ):
             inputs = f"a_k, eps_pred of shape (4, 2), k = {k}, k_prev = {kp}, cosine"
             got = c.call(ddim_step, case, inputs, a, e, k, kp, COSINE)
-            c.expect(case, inputs, got, ref.ddim_step(a, e, k, kp, COSINE), hint, rtol=1e-9)
+            ab = COSINE
+            known = [
+                (ref.ddim_step(a, e, k, k - 1, ab), "this steps to k - 1: step to the k_prev you are given"),
+                (
+                    ab[kp] * (a - (1 - ab[k]) * e) / ab[k] + (1 - ab[kp]) * e,
+                    "the square roots are missing: Eqs. (12), (13) use sqrt(abar) and sqrt(1 - abar)",
+                ),
+            ]
+            c.expect(case, inputs, got, ref.ddim_step(a, e, k, kp, COSINE), hint, rtol=1e-9, known=known)
         c.ok("the DDIM step of Eqs. (12) (ddim 1), (13) (ddim 2), also on a skipped grid and at k_prev = 0")
 
         for k in (20, 8, 1):
@@ -513,6 +535,15 @@ def _toy_eps_model(model=None, seed: int = 0):
     return eps_model, calls
 
 
+def _ddim_clipping_the_output(eps_model, a, grid, clip) -> np.ndarray:
+    """The DDIM chain with the clip applied to a^(k_prev) instead of a0_hat: a recognised wrong answer."""
+    for k, kp in zip(grid[:-1], grid[1:], strict=True):
+        e = eps_model(a, int(k))
+        a0 = (a - math.sqrt(1 - COSINE[k]) * e) / math.sqrt(COSINE[k])
+        a = np.clip(math.sqrt(COSINE[kp]) * a0 + math.sqrt(1 - COSINE[kp]) * e, *clip)
+    return a
+
+
 @_exercise
 def check_truncated_ddim(truncated_ddim: Callable, model=None) -> bool:
     """Exercise 04. ``truncated_ddim(eps_model, a_start, k_star, alpha_bars, n_steps=25, clip=None)``
@@ -538,14 +569,39 @@ def check_truncated_ddim(truncated_ddim: Callable, model=None) -> bool:
         )
         want_calls = [int(k) for k in S.ddim_timesteps(100, n, start=ks)[:-1]]
         if student_calls != want_calls:
+            call_patterns = [
+                ([int(k) for k in S.ddim_timesteps(100, n)[:-1]], "start the loop at k*, not at K"),
+                (want_calls[1:] + [0], "call eps_model at the k you step from, not at k_prev"),
+                (want_calls[1:] + want_calls[-1:], "call eps_model at the k you step from, not at k_prev"),
+                (
+                    [int(k) for k in S.ddim_timesteps(100, 25, start=ks)[:-1]],
+                    "the grid's stride is K / n_steps: do not hard-code 4 (n_steps = 25)",
+                ),
+            ]
+            call_hint = next((h for p, h in call_patterns if student_calls == p), None)
             c.fail(
                 f"{case}: model calls",
                 inputs,
                 f"eps_model called at k = {want_calls}",
                 f"called at k = {student_calls}",
-                "call eps_model(a, k) once per grid step, with the k you step from (not k_prev)",
+                call_hint or "call eps_model(a, k) once per grid step, with the k you step from (not k_prev)",
             )
-        c.expect(case, inputs, got, expected, hint, atol=1e-6, rtol=1e-6)
+        known = []
+        if clip is not None:
+            grid = S.ddim_timesteps(100, n, start=ks)
+            known = [
+                (
+                    S.ddim_sample(eps_model, a_start.copy(), grid, COSINE, clip=None),
+                    "the clip is missing: clip a0_hat of Eq. (12) to [low, high] before Eq. (13)",
+                ),
+                (
+                    _ddim_clipping_the_output(eps_model, a_start.copy(), grid, clip),
+                    "this clips a^(k_prev): "
+                    "clip a0_hat of Eq. (12) instead (a^(k_prev) is noisy and may leave the box)",
+                ),
+            ]
+            calls.clear()
+        c.expect(case, inputs, got, expected, hint, atol=1e-6, rtol=1e-6, known=known)
     c.ok("the loop calls eps_theta once per grid step, at k*, k* - stride, ..., stride (k*/stride calls)")
     c.ok(
         "its samples equal the library's schedules.ddim_sample (k* = 8, 20, 100; two grids; clip on and off)"
@@ -562,6 +618,22 @@ def _lands(word: str, arcs, goal) -> bool:
     end = RS.Path(segs, 1.0).end(np.zeros(3))
     d_th = (end[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi
     return bool(np.hypot(end[0] - goal[0], end[1] - goal[1]) < 1e-7 and abs(d_th) < 1e-7)
+
+
+def _csc_without_timeflip(start, goal, radius: float) -> float:
+    """The shortest CSC length with the reflect symmetry only (forward gear): a recognised wrong answer."""
+    x0, y0, th0 = (float(v) for v in start)
+    dx, dy = float(goal[0]) - x0, float(goal[1]) - y0
+    x = (math.cos(th0) * dx + math.sin(th0) * dy) / radius
+    y = (-math.sin(th0) * dx + math.cos(th0) * dy) / radius
+    phi = ref._wrap(float(goal[2]) - th0)
+    best = math.inf
+    for word in (ref.lsl, ref.lsr):
+        for mirror in (False, True):
+            arcs = word(x, -y if mirror else y, -phi if mirror else phi)
+            if arcs is not None:
+                best = min(best, sum(abs(v) for v in arcs))
+    return best * radius
 
 
 @_exercise
@@ -633,6 +705,15 @@ def check_csc_words(lsl: Callable, lsr: Callable | None = None, csc_length: Call
             inputs = f"start = {_show(st)}, goal = {_show(gl)}, radius = {radius}"
             got = c.call(csc_length, f"pose pair {i}", inputs, st, gl, radius)
             expected = ref.csc_length(st, gl, radius)
+            known = [
+                (ref.csc_length(st, gl, 1.0), "divide the goal by R and multiply the length by R"),
+                (ref.csc_length(st, gl, 1.0) * radius, "divide the goal's position by R before the formulas"),
+                (
+                    _csc_without_timeflip(st, gl, radius),
+                    "try the timeflip too: (x, y, phi) -> (-x, y, -phi) "
+                    "gives the words driven in reverse gear",
+                ),
+            ]
             c.expect(
                 f"pose pair {i}",
                 inputs,
@@ -641,6 +722,7 @@ def check_csc_words(lsl: Callable, lsr: Callable | None = None, csc_length: Call
                 "express the goal in the start frame divided by R, try LSL and LSR under timeflip "
                 "(x, y, phi) -> (-x, y, -phi) and reflect (x, -y, -phi), multiply the best by R",
                 atol=1e-7,
+                known=known,
             )
             if float(got) < library_shortest[i] - 1e-7:
                 c.fail(
