@@ -270,17 +270,26 @@ def test_k_star_checker_rejects_plausible_wrong_answers(wrong, case):
 
 
 @pytest.mark.parametrize(
-    "wrong, case",
+    "wrong, case, says",
     [
-        (lambda K, n, ks: np.arange(K, -1, -(K // n)), "the paper's k* = 20"),  # not truncated
-        (lambda K, n, ks: np.arange(ks, -1, -1), "the paper's k* = 20"),  # every k
-        (lambda K, n, ks: np.arange(ks, 0, -(K // n)), "the paper's k* = 20"),  # no final 0
-        (lambda K, n, ks: np.arange(ks - K // n, -1, -(K // n)), "the paper's k* = 20"),  # one step short
-        (lambda K, n, ks: np.arange(ks, -1, -(K // n)), "k* off the grid"),  # no ValueError
+        (lambda K, n, ks: np.arange(K, -1, -(K // n)), "the paper's k* = 20", "full grid"),  # not truncated
+        (lambda K, n, ks: np.arange(ks, -1, -1), "the paper's k* = 20", "every k"),
+        (lambda K, n, ks: np.arange(ks, 0, -(K // n)), "the paper's k* = 20", "ends at 0"),  # no final 0
+        (
+            lambda K, n, ks: np.arange(ks - K // n, -1, -(K // n)),
+            "the paper's k* = 20",
+            "starts at k* itself",
+        ),
+        (
+            lambda K, n, ks: np.arange(ks, -1, -(K // n)),
+            "k* off the grid",
+            "raise ValueError",
+        ),  # no ValueError
     ],
 )
-def test_truncated_grid_checker_rejects_plausible_wrong_answers(wrong, case):
-    rejects(C.check_k_star_and_grid, R.select_k_star, wrong, case=case)
+def test_truncated_grid_checker_rejects_plausible_wrong_answers(wrong, case, says):
+    msg = rejects(C.check_k_star_and_grid, R.select_k_star, wrong, case=case)
+    assert says in msg, msg
 
 
 # ---------------------------------------------------------------- ex04

@@ -486,7 +486,24 @@ def check_k_star_and_grid(select_k_star: Callable, truncated_grid: Callable | No
             inputs = f"K = {K}, n_steps = {n}, k_star = {ks}"
             got = c.call(truncated_grid, case, inputs, K, n, ks)
             expected = ref.truncated_grid(K, n, ks)
-            c.expect(case, inputs, got, expected, hint)
+            stride = K // n
+            known = [
+                (np.arange(K, -1, -stride), "this is the full grid: start at k*, not at K"),
+                (np.arange(ks, -1, -1), "this visits every k: step down by the stride K / n_steps"),
+                (np.arange(ks, 0, -stride), "the grid ends at 0 (the last step goes to k = 0)"),
+                (
+                    np.arange(ks - stride, -1, -stride),
+                    "the grid starts at k* itself (the first model call is at k*)",
+                ),
+            ]
+            c.expect(
+                case,
+                inputs,
+                got,
+                expected,
+                hint,
+                known=[(v, h) for v, h in known if v.shape != expected.shape or (v != expected).any()],
+            )
             if np.asarray(got).dtype.kind not in "iu":
                 c.fail(case, inputs, "an integer array", f"dtype {np.asarray(got).dtype}", "k are integers")
         c.ok("the truncated grid: k*, k* - K/n, ..., 0 (k*/stride model calls), for several K and n_steps")
