@@ -3,9 +3,10 @@
 A notebook defines the student's function with a blank body that raises
 ``NotImplementedError("exercise: ...")``, passes it through :func:`fill_blank` (which swaps in the
 reference of :mod:`drip_lite.exercises.solutions` when ``DRIP_SOLUTIONS=1``, the mode ``make test``
-runs them in), then hands it to its checker in :mod:`drip_lite.exercises.checkers`. A checker prints
-which case failed (input, expected, got) and a one-line hint, and raises :class:`ExerciseFailed`; on
-success it prints what it verified. notebooks/exercises/README.md is the instructor's page.
+runs them in), then hands it to its checker in :mod:`drip_lite.exercises.checkers`. A checker raises
+:class:`ExerciseFailed` with one message, shown once by the traceback: which case failed (input,
+expected, got) and one hint, the one for the slip it recognised when it recognises one; on success it
+prints what it verified. notebooks/exercises/README.md is the instructor's page.
 """
 
 from __future__ import annotations
