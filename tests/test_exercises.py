@@ -43,6 +43,9 @@ def rejects(check, *fns, case: str | None = None) -> str:
         (C.check_csc_words, (R.lsl, R.lsr, R.csc_length)),
         (C.check_trajectory_metrics, (R.trajectory_metrics,)),
         (C.check_prior_aligned_training_step, (R.training_pair, R.drip_loss)),
+        (C.check_dql_value_term, (R.td_target, R.value_term)),
+        (C.check_paired_difference, (R.paired_difference,)),
+        (C.check_squashed_moments, (R.squashed_moments,)),
     ],
 )
 def test_every_checker_accepts_the_reference_and_says_what_it_verified(check, fns, capsys):
@@ -58,7 +61,38 @@ def test_a_blank_is_reported_as_a_blank_not_as_a_library_traceback(capsys):
     with pytest.raises(C.ExerciseFailed, match="still a blank") as info:
         C.check_mean_weights(mean_weights)
     assert info.value.__cause__ is None and info.value.__suppress_context__
-    assert "Eq. (25)" in capsys.readouterr().out
+    assert "Eq. (25)" in str(info.value) and capsys.readouterr().out == ""
+
+
+# ---------------------------------------------------------------- how a failure is reported
+def test_a_failure_is_shown_once_by_the_exception_and_not_printed_as_well(capsys):
+    """A notebook shows stdout and then the traceback: the message must appear in one of them only."""
+    with pytest.raises(C.ExerciseFailed) as info:
+        C.check_mean_weights(_w_no_sqrt)
+    out = capsys.readouterr().out
+    assert out == "" and str(info.value).count("✗") == 1 and str(info.value).count("hint:") == 1
+
+
+def test_the_hint_names_the_mistake_detected_not_a_list_of_candidates():
+    msg = rejects(C.check_k_star_and_grid, _k_variance, case="sigma between two grid points")
+    assert "matches variances" in msg and "position" not in msg and "candidates you are given" not in msg
+    msg = rejects(C.check_k_star_and_grid, _k_index, case="sigma equal to the noise std at k = 20")
+    assert "position of k*" in msg and "variances" not in msg
+    msg = rejects(C.check_mean_weights, _w_no_sqrt, case="every k, w1")
+    assert "square root is missing" in msg and "upside down" not in msg
+    # above k* swapped weights and the standard table give the same pair; the checker tells them apart
+    msg = rejects(C.check_prior_aligned_training_step, _pair_weights_swapped, case="k above k*: a^(k)")
+    assert "swapped" in msg and "standard" not in msg and " -- or: " not in msg, msg
+    msg = rejects(C.check_prior_aligned_training_step, _pair_standard_table, case="k above k*: a^(k)")
+    assert "standard" in msg and "swapped" not in msg, msg
+
+
+def test_integer_arrays_are_shown_as_integers():
+    msg = rejects(C.check_k_star_and_grid, R.select_k_star, lambda K, n, ks: np.arange(ks, -1, -1))
+    assert "expected: [20 16 12  8  4  0] (shape (6,))" in msg, msg
+    assert "got:      [20 19 18 ...  2  1  0] (shape (21,))" in msg, msg
+    assert C._show(np.array([3, 4])) == "[3 4] (shape (2,))" and C._show(np.int64(7)) == "7"
+    assert C._show(np.array([0.5, 2.0])) == "[0.5 2. ] (shape (2,))"
 
 
 def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
@@ -72,7 +106,19 @@ def test_a_crash_in_the_students_code_names_the_case_and_keeps_the_cause():
 
 @pytest.mark.parametrize(
     "name",
-    ["mean_weights", "eps_target", "truncated_ddim", "csc_length", "lsr", "training_pair", "drip_loss"],
+    [
+        "mean_weights",
+        "eps_target",
+        "truncated_ddim",
+        "csc_length",
+        "lsr",
+        "training_pair",
+        "drip_loss",
+        "td_target",
+        "value_term",
+        "paired_difference",
+        "squashed_moments",
+    ],
 )
 def test_feedback_never_prints_the_solution_code(name, capsys):
     def wrong(*args, **kwargs):
@@ -87,10 +133,14 @@ def test_feedback_never_prints_the_solution_code(name, capsys):
         "lsr": lambda f: C.check_csc_words(R.lsl, f),
         "training_pair": C.check_prior_aligned_training_step,
         "drip_loss": lambda f: C.check_prior_aligned_training_step(R.training_pair, f),
+        "td_target": C.check_dql_value_term,
+        "value_term": lambda f: C.check_dql_value_term(R.td_target, f),
+        "paired_difference": C.check_paired_difference,
+        "squashed_moments": C.check_squashed_moments,
     }[name]
-    with pytest.raises(C.ExerciseFailed):
+    with pytest.raises(C.ExerciseFailed) as info:
         check(wrong)
-    out = capsys.readouterr().out
+    out = capsys.readouterr().out + str(info.value)  # what a notebook shows: stdout, then the message
     body = [ln.strip() for ln in inspect.getsource(getattr(R, name)).splitlines()[1:]]
     code_lines = [ln for ln in body if len(ln) > 25 and not ln.startswith(('"', "#"))]
     assert code_lines and not any(ln in out for ln in code_lines)
@@ -220,17 +270,26 @@ def test_k_star_checker_rejects_plausible_wrong_answers(wrong, case):
 
 
 @pytest.mark.parametrize(
-    "wrong, case",
+    "wrong, case, says",
     [
-        (lambda K, n, ks: np.arange(K, -1, -(K // n)), "the paper's k* = 20"),  # not truncated
-        (lambda K, n, ks: np.arange(ks, -1, -1), "the paper's k* = 20"),  # every k
-        (lambda K, n, ks: np.arange(ks, 0, -(K // n)), "the paper's k* = 20"),  # no final 0
-        (lambda K, n, ks: np.arange(ks - K // n, -1, -(K // n)), "the paper's k* = 20"),  # one step short
-        (lambda K, n, ks: np.arange(ks, -1, -(K // n)), "k* off the grid"),  # no ValueError
+        (lambda K, n, ks: np.arange(K, -1, -(K // n)), "the paper's k* = 20", "full grid"),  # not truncated
+        (lambda K, n, ks: np.arange(ks, -1, -1), "the paper's k* = 20", "every k"),
+        (lambda K, n, ks: np.arange(ks, 0, -(K // n)), "the paper's k* = 20", "ends at 0"),  # no final 0
+        (
+            lambda K, n, ks: np.arange(ks - K // n, -1, -(K // n)),
+            "the paper's k* = 20",
+            "starts at k* itself",
+        ),
+        (
+            lambda K, n, ks: np.arange(ks, -1, -(K // n)),
+            "k* off the grid",
+            "raise ValueError",
+        ),  # no ValueError
     ],
 )
-def test_truncated_grid_checker_rejects_plausible_wrong_answers(wrong, case):
-    rejects(C.check_k_star_and_grid, R.select_k_star, wrong, case=case)
+def test_truncated_grid_checker_rejects_plausible_wrong_answers(wrong, case, says):
+    msg = rejects(C.check_k_star_and_grid, R.select_k_star, wrong, case=case)
+    assert says in msg, msg
 
 
 # ---------------------------------------------------------------- ex04
@@ -462,6 +521,222 @@ def test_drip_loss_checker_rejects_plausible_wrong_answers_and_names_the_mistake
     assert says in msg, msg
 
 
+# ---------------------------------------------------------------- ex08
+def _y_no_done(r, d, q1, q2, gamma):
+    return r + gamma * torch.min(q1, q2)
+
+
+def _y_done_not_inverted(r, d, q1, q2, gamma):
+    return r + gamma * d * torch.min(q1, q2)
+
+
+def _y_no_discount(r, d, q1, q2, gamma):
+    return r + (1 - d) * torch.min(q1, q2)
+
+
+def _y_max(r, d, q1, q2, gamma):
+    return r + gamma * (1 - d) * torch.max(q1, q2)
+
+
+def _y_mean(r, d, q1, q2, gamma):
+    return r + gamma * (1 - d) * (q1 + q2) / 2
+
+
+def _y_with_graph(r, d, q1, q2, gamma):  # right values, but the target keeps the target critics' graph
+    return r + gamma * (1 - d) * torch.min(q1, q2)
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_y_no_done, "a terminal transition", "(1 - done)"),
+        (_y_done_not_inverted, "a non-terminal transition", "the mask is (1 - done)"),
+        (_y_no_discount, "a non-terminal transition", "discount the next value"),
+        (_y_max, "the twin critics disagree", "take their min"),
+        (_y_mean, "the twin critics disagree", "not their mean"),
+        (_y_with_graph, "the target is a constant", "torch.no_grad()"),
+    ],
+)
+def test_td_target_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_dql_value_term, wrong, case=case)
+    assert says in msg, msg
+
+
+def _v_unnormalised(q1, q2, lam):
+    return -lam * torch.min(q1, q2).mean()
+
+
+def _v_sign(q1, q2, lam):
+    return -R.value_term(q1, q2, lam)
+
+
+def _v_not_detached(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().clamp_min(1e-8)
+
+
+def _v_not_clamped(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().detach()
+
+
+def _v_abs_of_mean(q1, q2, lam):
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.mean().abs().detach()
+
+
+def _v_mean_of_twins(q1, q2, lam):
+    return R.value_term((q1 + q2) / 2, (q1 + q2) / 2, lam)
+
+
+def _v_item(q1, q2, lam):
+    return torch.tensor(R.value_term(q1, q2, lam).item())
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_v_unnormalised, "one transition", "mean |Q-tilde|"),
+        (_v_sign, "one transition", "not +lambda Q"),
+        (_v_not_detached, "one transition: the gradient with respect to the action", ".detach() it"),
+        (_v_not_clamped, "every Q is zero", "clamp the normaliser"),
+        (_v_abs_of_mean, "the twin critics disagree", "not by |mean Q|"),
+        (_v_mean_of_twins, "one transition: the gradient with respect to the action", "not their mean"),
+        (_v_item, "one transition: the term keeps the graph", "no .item()"),
+    ],
+)
+def test_value_term_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_dql_value_term, R.td_target, wrong, case=case)
+    assert says in msg, msg
+
+
+# ---------------------------------------------------------------- ex09
+def _bootstrap(success_a, success_b, n_boot=2000, seed=0, *, unit="scene", paired=True, seeds=True, q=None):
+    """A paired-difference bootstrap with one choice made wrongly (the library's order of draws otherwise)."""
+    a, b = np.asarray(success_a, float), np.asarray(success_b, float)
+    if unit == "scene":
+        a, b = a.mean(-1), b.mean(-1)
+    else:  # episodes: scenes and trials flattened
+        a, b = a.reshape(len(a), -1), b.reshape(len(b), -1)
+    rng = np.random.default_rng(seed)
+    n = a.shape[1]
+    out = np.empty(n_boot)
+    for i in range(n_boot):
+        ca = rng.integers(0, n, n)
+        cb = ca if paired else rng.integers(0, n, n)
+        sa = rng.integers(0, len(a), len(a)) if seeds else np.arange(len(a))
+        sb = rng.integers(0, len(b), len(b)) if seeds else np.arange(len(b))
+        out[i] = a[sa][:, ca].mean() - b[sb][:, cb].mean()
+    lo, hi = np.quantile(out, [0.025, 0.975] if q is None else q)
+    return float(a.mean() - b.mean()), float(lo), float(hi)
+
+
+def _bootstrap_vectorised(success_a, success_b, n_boot=2000, seed=0):  # right, but the draws in another order
+    a, b = np.asarray(success_a, float).mean(-1), np.asarray(success_b, float).mean(-1)
+    rng = np.random.default_rng(seed)
+    c = rng.integers(0, a.shape[1], (n_boot, a.shape[1]))
+    sa, sb = rng.integers(0, len(a), (n_boot, len(a))), rng.integers(0, len(b), (n_boot, len(b)))
+    out = [a[i][:, j].mean() - b[k][:, j].mean() for i, j, k in zip(sa, c, sb, strict=True)]
+    return float(a.mean() - b.mean()), *(float(x) for x in np.quantile(out, [0.025, 0.975]))
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, paired=False),
+            "one method against itself",
+            "paired",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, unit="episode"),
+            "a constant gap on every scene",
+            "resamples episodes",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, seeds=False),
+            "seeds that disagree, scenes alike",
+            "seeds are not resampled",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, q=[0.05, 0.95]),
+            "seeds that disagree, scenes alike",
+            "90 % interval",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: _bootstrap(a, b, n_boot, seed, q=[0.00025, 0.00975]),
+            "seeds that disagree, scenes alike",
+            "np.percentile takes percents",
+        ),
+        (
+            lambda a, b, n_boot=2000, seed=0: R.paired_difference(a, b),
+            "another seed and n_boot",
+            "you are given",
+        ),
+        (_bootstrap_vectorised, "3 seeds against 3, 60 scenes", "up to Monte-Carlo error"),
+    ],
+)
+def test_paired_difference_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_paired_difference, wrong, case=case)
+    assert says in msg, msg
+
+
+# ---------------------------------------------------------------- ex10
+def _moments_tanh_of_mean(m, log_s):
+    return np.tanh(m), R.squashed_moments(m, log_s)[1]
+
+
+def _moments_sigma_is_s(m, log_s):
+    return R.squashed_moments(m, log_s)[0], np.exp(log_s)
+
+
+def _moments_delta_method(m, log_s):
+    return R.squashed_moments(m, log_s)[0], np.exp(log_s) * (1 - np.tanh(m) ** 2)
+
+
+def _moments_physicists_nodes(m, log_s):  # hermgauss used as if it were for N(0, 1)
+    x, w = np.polynomial.hermite.hermgauss(32)
+    t = np.tanh(np.asarray(m)[..., None] + np.exp(log_s)[..., None] * x)
+    mu = (t * w).sum(-1) / w.sum()
+    return mu, np.sqrt(((t - mu[..., None]) ** 2 * w).sum(-1) / w.sum())
+
+
+def _moments_variance(m, log_s):
+    mu, sigma = R.squashed_moments(m, log_s)
+    return mu, sigma**2
+
+
+def _moments_eight_nodes(m, log_s):
+    return R.squashed_moments(m, log_s, n_nodes=8)
+
+
+def _moments_sampled(m, log_s):
+    z = np.random.default_rng(0).standard_normal(20_000)
+    t = np.tanh(np.asarray(m)[..., None] + np.exp(log_s)[..., None] * z)
+    return t.mean(-1), t.std(-1)
+
+
+@pytest.mark.parametrize(
+    "wrong, case, says",
+    [
+        (_moments_tanh_of_mean, "unit width, off centre: mu_RL", "not tanh of the mean"),
+        (_moments_sigma_is_s, "unit width, at the centre: sigma_RL", "not s"),
+        (_moments_delta_method, "unit width, at the centre: sigma_RL", "delta method"),
+        (_moments_physicists_nodes, "narrow, at the centre: sigma_RL", "hermgauss"),
+        (_moments_variance, "narrow, at the centre: sigma_RL", "variance"),
+        (_moments_eight_nodes, "unit width, at the centre: sigma_RL", "too few quadrature nodes"),
+        (_moments_sampled, "narrow, at the centre: mu_RL", "Monte Carlo"),
+    ],
+)
+def test_squashed_moments_checker_rejects_plausible_wrong_answers_and_names_the_mistake(wrong, case, says):
+    msg = rejects(C.check_squashed_moments, wrong, case=case)
+    assert says in msg, msg
+
+
+def test_squashed_moments_checker_accepts_a_finer_quadrature_than_the_librarys():
+    assert C.check_squashed_moments(lambda m, log_s: R.squashed_moments(m, log_s, n_nodes=150))
+
+
 # ------------------------------------------------ the reference solutions agree with the library
 def test_reference_weights_mean_and_target_equal_the_library():
     rng = np.random.default_rng(0)
@@ -572,3 +847,116 @@ def test_fill_blank_refuses_a_function_without_a_reference(monkeypatch):
 
     with pytest.raises(ValueError, match="my_helper"):
         E.fill_blank(my_helper)
+
+
+def test_reference_squashed_moments_equal_the_library_and_an_independent_integration():
+    from drip_lite.nets import squashed_moments
+
+    rng = np.random.default_rng(3)
+    m, log_s = rng.uniform(-4, 4, (200, 2)), rng.uniform(-5, 1, (200, 2))
+    for got, want in zip(R.squashed_moments(m, log_s), squashed_moments(m, log_s), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-6)  # the library's floor: sigma >= 1e-6
+    got_t = squashed_moments(torch.as_tensor(m), torch.as_tensor(log_s))
+    np.testing.assert_allclose(got_t[0].numpy(), R.squashed_moments(m, log_s)[0], atol=1e-12)
+    for mm, ls in ((0.3, -1.0), (1.0, 0.0), (2.0, -3.0)):  # where 32 nodes are exact (log_s <= 0)
+        want = C._tanh_moments_on_a_grid(mm, math.exp(ls))
+        np.testing.assert_allclose(
+            np.ravel(R.squashed_moments(np.array([mm]), np.array([ls]))), want, atol=2e-5
+        )
+
+
+def test_reference_value_term_equals_the_librarys_on_its_networks_and_chain():
+    from drip_lite import diffusion as D
+    from drip_lite.nets import EncoderConfig
+
+    torch.manual_seed(0)
+    enc = EncoderConfig(use_bev=False, latent_dim=16)
+    config = D.DiffusionConfig(hidden=32, head_layers=2, time_embedding_dim=8)
+    model = D.DiffusionModel("drip_rl", config, enc, 20)
+    critic = D.Critic(enc, hidden=32)
+    h, h_critic, a_start = torch.randn(64, 16), torch.randn(64, 16), torch.randn(64, 2)
+    steps = D.chain_steps(S.ddim_timesteps(100, 25, start=20), model.alpha_bars)
+    term, a0_hat = D.q_value_term(model, critic, h_critic, h, a_start, steps, lam=2.5)
+    assert R.value_term(*critic.q(h_critic, a0_hat), 2.5).item() == pytest.approx(term.item(), rel=1e-6)
+
+
+def test_reference_td_target_is_the_target_of_the_librarys_critic_step():
+    gen = torch.Generator().manual_seed(1)
+    r, q1, q2 = (torch.randn(128, generator=gen) for _ in range(3))
+    d = (torch.rand(128, generator=gen) < 0.2).float()
+    y = R.td_target(r, d, q1, q2, 0.98)
+    np.testing.assert_allclose(y.numpy(), C._library_td_target(r, d, q1, q2, 0.98).numpy(), atol=1e-5)
+    np.testing.assert_allclose(y[d == 1].numpy(), r[d == 1].numpy())
+
+
+def test_reference_paired_difference_equals_the_library_on_the_shipped_results():
+    from drip_lite import report
+    from drip_lite.files import REPO_ROOT
+
+    docs, refs = report.load_results(REPO_ROOT / "data" / "results")
+    drip_il, sac = report.by_run(docs, "headline", "drip_il"), report.reference_rows(refs)["SAC"]
+    assert len(drip_il) == 3
+
+    def outcomes(ds):
+        frac = np.array([d["per_scene"] for d in ds])
+        return C._outcomes(frac, ds[0]["trials"])
+
+    got = R.paired_difference(outcomes(drip_il), outcomes(sac), n_boot=500, seed=4)
+    assert got == report.paired_difference(drip_il, sac, "overall", n_boot=500, seed=4)
+
+
+# ---------------------------------------------------------------- one hint, for the mistake made
+@pytest.mark.parametrize(
+    "check, fns, case, says",
+    [
+        (C.check_eps_target_and_ddim_step, (_eps_no_sqrt,), "k above k*", "the square root is missing"),
+        (C.check_eps_target_and_ddim_step, (_eps_sign,), "k above k*", "the sign is flipped"),
+        (C.check_eps_target_and_ddim_step, (_eps_mu_rl,), "k = 1", "not mu_RL"),
+        (
+            C.check_eps_target_and_ddim_step,
+            (R.eps_target, _ddim_off_by_one),
+            "one grid step",
+            "steps to k - 1",
+        ),
+        (C.check_eps_target_and_ddim_step, (R.eps_target, _ddim_no_sqrt), "one grid step", "square roots"),
+        (
+            C.check_truncated_ddim,
+            (
+                lambda m, a, ks, ab, n=25, clip=None: _loop(
+                    m, a, ks, ab, n, clip, grid=S.ddim_timesteps(100, n)
+                ),
+            ),
+            "model calls",
+            "not at K",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, use_prev=True),),
+            "model calls",
+            "not at k_prev",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, 25, clip),),
+            "50-step grid: model calls",
+            "do not hard-code 4",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, None),),
+            "k* = K with the clip",
+            "the clip is missing",
+        ),
+        (
+            C.check_truncated_ddim,
+            (lambda m, a, ks, ab, n=25, clip=None: _loop(m, a, ks, ab, n, clip, clip_output=True),),
+            "k* = K with the clip",
+            "this clips a^(k_prev)",
+        ),
+        (C.check_csc_words, (R.lsl, R.lsr, _csc_forward_only), "pose pair", "try the timeflip too"),
+        (C.check_csc_words, (R.lsl, R.lsr, _csc_unscaled), "pose pair", "multiply the length by R"),
+    ],
+)
+def test_the_hint_names_the_slip_of_ex02_ex04_and_ex05(check, fns, case, says):
+    msg = rejects(check, *fns, case=case)
+    assert says in msg, msg

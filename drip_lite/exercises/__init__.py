@@ -3,9 +3,10 @@
 A notebook defines the student's function with a blank body that raises
 ``NotImplementedError("exercise: ...")``, passes it through :func:`fill_blank` (which swaps in the
 reference of :mod:`drip_lite.exercises.solutions` when ``DRIP_SOLUTIONS=1``, the mode ``make test``
-runs them in), then hands it to its checker in :mod:`drip_lite.exercises.checkers`. A checker prints
-which case failed (input, expected, got) and a one-line hint, and raises :class:`ExerciseFailed`; on
-success it prints what it verified. notebooks/exercises/README.md is the instructor's page.
+runs them in), then hands it to its checker in :mod:`drip_lite.exercises.checkers`. A checker raises
+:class:`ExerciseFailed` with one message, shown once by the traceback: which case failed (input,
+expected, got) and one hint, the one for the slip it recognised when it recognises one; on success it
+prints what it verified. notebooks/exercises/README.md is the instructor's page.
 """
 
 from __future__ import annotations
@@ -18,10 +19,13 @@ from drip_lite.exercises import solutions
 from drip_lite.exercises.checkers import (
     ExerciseFailed,
     check_csc_words,
+    check_dql_value_term,
     check_eps_target_and_ddim_step,
     check_k_star_and_grid,
     check_mean_weights,
+    check_paired_difference,
     check_prior_aligned_training_step,
+    check_squashed_moments,
     check_trajectory_metrics,
     check_truncated_ddim,
 )
@@ -54,10 +58,13 @@ def fill_blank(fn: F) -> F:
 __all__ = [
     "ExerciseFailed",
     "check_csc_words",
+    "check_dql_value_term",
     "check_eps_target_and_ddim_step",
     "check_k_star_and_grid",
     "check_mean_weights",
+    "check_paired_difference",
     "check_prior_aligned_training_step",
+    "check_squashed_moments",
     "check_trajectory_metrics",
     "check_truncated_ddim",
     "fill_blank",

@@ -185,3 +185,58 @@ def drip_loss(eps_theta: Callable, a0, mu_rl, k, eps, k_star: int, alpha_bars):
     action dimensions of (eps' - eps_theta(a^(k), k))^2, a 0-d tensor that keeps the graph."""
     a_k, eps_target = training_pair(a0, mu_rl, k, eps, k_star, alpha_bars)
     return ((eps_target - eps_theta(a_k, k)) ** 2).mean()
+
+
+# ---------------------------------------------------------------- ex10: the squashed-Gaussian moments
+def squashed_moments(m, log_s, n_nodes: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """(mu_RL, sigma_RL): the mean and std of tanh(u), u ~ N(m, exp(log_s)^2), entry by entry, by
+    ``n_nodes``-point Gauss-Hermite quadrature (probabilists' nodes: E f(z), z ~ N(0, 1), is
+    sum_i w_i f(x_i) / sum_i w_i). The Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (15) (RL distribution)."""
+    x, w = np.polynomial.hermite_e.hermegauss(n_nodes)
+    w = w / w.sum()
+    m, s = np.asarray(m, dtype=np.float64), np.exp(np.asarray(log_s, dtype=np.float64))
+    t = np.tanh(m[..., None] + s[..., None] * x)  # tanh(u) at the nodes, (..., n_nodes)
+    mu = (t * w).sum(-1)
+    var = ((t - mu[..., None]) ** 2 * w).sum(-1)
+    return mu, np.sqrt(var)
+
+
+# ---------------------------------------------------------------- ex08: the DQL value term and TD target
+def td_target(reward, done, q1_next, q2_next, gamma: float):
+    """y = r + gamma (1 - done) min(Q'_1, Q'_2)(o', a'): the TD target of the twin critics (Diffusion-QL),
+    a constant for their regression (no graph). Tensors of shape (B,); done is 1.0 where the episode ended."""
+    import torch
+
+    with torch.no_grad():
+        return reward + gamma * (1.0 - done) * torch.min(q1_next, q2_next)
+
+
+def value_term(q1, q2, lam: float):
+    """The value term of Eq. (27) (dql), -lambda Q-tilde(o, a_hat0), with Q-tilde = min(Q_1, Q_2) and
+    Diffusion-QL's scale: divided by the batch's mean |Q-tilde| (detached, at least 1e-8). A 0-d tensor."""
+    import torch
+
+    q = torch.min(q1, q2)
+    return -lam * q.mean() / q.abs().mean().detach().clamp_min(1e-8)
+
+
+# ---------------------------------------------------------------- ex09: the paired scene bootstrap
+def paired_difference(success_a, success_b, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, lo, hi) of success(A) - success(B) with its 95 % percentile-bootstrap CI, paired by scene.
+
+    ``success_a``: episode outcomes (1 = parked) of shape (seeds of A, scenes, trials); ``success_b`` the
+    same scenes for B. A method's success is the mean over its seeds of the mean over scenes of each
+    scene's success fraction. Each replicate draws, in this order with one generator, the scenes (the same
+    draw for A and B: paired), A's seeds and B's seeds (independently), all with replacement."""
+    a = np.asarray(success_a, dtype=np.float64).mean(-1)  # (seeds, scenes): each scene's success fraction
+    b = np.asarray(success_b, dtype=np.float64).mean(-1)
+    rng = np.random.default_rng(seed)
+    n = a.shape[1]
+    out = np.empty(n_boot)
+    for i in range(n_boot):
+        scenes = rng.integers(0, n, n)  # the units: scenes, one draw for both methods
+        seeds_a = rng.integers(0, a.shape[0], a.shape[0])
+        seeds_b = rng.integers(0, b.shape[0], b.shape[0])
+        out[i] = a[seeds_a][:, scenes].mean() - b[seeds_b][:, scenes].mean()
+    lo, hi = np.quantile(out, [0.025, 0.975])
+    return float(a.mean() - b.mean()), float(lo), float(hi)
