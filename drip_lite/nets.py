@@ -178,8 +178,11 @@ _GH_W = _GH_W / _GH_W.sum()
 
 def squashed_moments(m: torch.Tensor | np.ndarray, log_s: torch.Tensor | np.ndarray):
     """(mu_RL, sigma_RL) = mean and std of tanh(u), u ~ N(m, exp(log_s)^2), per dimension, by 32-point
-    Gauss-Hermite quadrature (exact to ~1e-7 for the clamped log_s). This is the transform that turns the
-    squashed SAC policy into the Gaussian prior N(mu_RL, sigma_RL^2) of Eq. (15) (RL distribution)."""
+    Gauss-Hermite quadrature. Against a fine trapezoid rule over m in [-3, 3] its largest error is ~1e-15
+    for log_s <= -1 (s <= 0.37), 2e-6 at log_s = 0, 4e-4 at 0.5 and 7e-3 at the clamp's top, log_s = 1
+    (exercise ex10 shows it); the quadrature is kept as is, since the shipped rollouts' mu_RL, sigma_RL and
+    k* were computed with it. This is the transform that turns the squashed SAC policy into the Gaussian
+    prior N(mu_RL, sigma_RL^2) of Eq. (15) (RL distribution)."""
     if isinstance(m, np.ndarray):
         x = np.tanh(m[..., None] + np.exp(log_s)[..., None] * _GH_X)
         mu = (x * _GH_W).sum(-1)

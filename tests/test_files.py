@@ -143,7 +143,7 @@ def test_every_shipped_result_file_reads_as_before():
 def test_a_reused_result_holds_nan_where_the_fresh_evaluation_did(tmp_path):
     import math
 
-    from drip_lite.evaluate import load_or_evaluate
+    from drip_lite.results import load_or_evaluate
 
     normal = [s for s in generate_scenes(12, seed=4, split="test") if s.level == "normal"][:2]
     save_scenes(normal, tmp_path / "s.json")  # no medium or hard scene: NaN success for those levels
