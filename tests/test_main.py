@@ -52,12 +52,12 @@ def test_an_output_in_a_folder_that_takes_no_file_is_refused_before_training(
 
 
 def test_a_full_disk_at_the_json_write_is_a_message_and_keeps_the_old_file(tmp_path, monkeypatch, capsys):
-    import drip_lite.evaluate
+    import drip_lite.results
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(drip_lite.evaluate, "write_json", full)
+    monkeypatch.setattr(drip_lite.results, "write_json", full)
     save_scenes(generate_scenes(1, seed=3, split="test"), tmp_path / "s.json")
     (tmp_path / "r.json").write_text("old")
     argv = ["evaluate", "--policy", "random", "--scenes", str(tmp_path / "s.json"), "--trials", "1"]
