@@ -566,3 +566,165 @@ def _budget_docs(docs: Mapping[str, Mapping[str, Any]], method: str, steps: int)
         and _split_name(name)[0].split("_steps")[0] == method
         and int(d["train_info"]["steps"]) == steps
     ]
+
+
+# --------------------------------------------------------------------------------------------
+# Reading aids for the notebooks: the pipeline's document order and figures that replace tables
+# --------------------------------------------------------------------------------------------
+def in_order(docs: Mapping[str, Mapping[str, Any]], names: Sequence[str]) -> dict[str, Mapping[str, Any]]:
+    """``docs`` reordered as ``names`` (documents not named follow in their own order).
+
+    The bootstrap draws training seeds by position, so a pooled CI depends on the order of a method's
+    documents. ``tables.md`` is written from the pipeline's plan order; a report rebuilt from
+    :func:`load_results` (file-name order) with the documents put back in that order
+    (``in_order(docs, [ev.name for ev in experiment_plan(profile)])``) has the same intervals, digit
+    for digit.
+    """
+    out = {n: docs[n] for n in names if n in docs}
+    out.update({n: d for n, d in docs.items() if n not in out})
+    return out
+
+
+def _spread_labels(ys: Sequence[float], min_gap: float) -> np.ndarray:
+    """Label heights near ``ys`` with at least ``min_gap`` between neighbours (order kept, mean kept)."""
+    ys = np.asarray(ys, dtype=np.float64)
+    order = np.argsort(ys)
+    placed = ys[order].copy()
+    for i in range(1, placed.size):
+        placed[i] = max(placed[i], placed[i - 1] + min_gap)
+    placed += (ys[order] - placed).mean()  # centre the stack on the points it labels
+    out = np.empty_like(placed)
+    out[order] = placed
+    return out
+
+
+def success_vs_calls_figure(
+    points: Mapping[str, tuple[Sequence[Mapping[str, Any]], str]], min_gap: float = 4.0
+):
+    """Success (overall, pooled, 95% CI) against the network calls per planning step (ε_θ evaluations;
+    the SAC prior's one actor pass is drawn at 1): ``points`` = label -> (documents, colour). Labels of
+    points that share an x are stacked at least ``min_gap`` points of success apart, with a leader line."""
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for label, (docs, colour) in points.items():
+        if not docs:
+            continue
+        m, lo, hi = pooled_success(docs)
+        calls = docs[0].get("network_evals") or 1
+        rows.append((label, colour, int(calls), 100 * m, 100 * lo, 100 * hi))
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for x in sorted({r[2] for r in rows}):
+        here = [r for r in rows if r[2] == x]
+        label_y = _spread_labels([r[3] for r in here], min_gap)
+        for (label, colour, _, m, lo, hi), ly in zip(here, label_y, strict=True):
+            ax.errorbar(x, m, yerr=[[m - lo], [hi - m]], fmt="o", color=colour, capsize=3)
+            ax.annotate(
+                f"{label} ({m:.1f} %)",
+                (x, m),
+                xytext=(x * 1.25, ly),
+                textcoords="data",
+                fontsize=8,
+                va="center",
+                color=colour,
+                arrowprops=dict(arrowstyle="-", color=colour, lw=0.6, alpha=0.7),
+            )
+    xs = sorted({r[2] for r in rows})
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(xs, [str(x) for x in xs])
+    ax.minorticks_off()
+    ax.set_xlim(min(xs) / 1.5, max(xs) * 6)
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("network calls per planning step (ε_θ evaluations; SAC: its actor, 1; log scale)")
+    ax.set_ylabel("success, all test scenes [%]")
+    ax.grid(alpha=0.3)
+    ax.set_title("Success against inference cost")
+    fig.tight_layout()
+    return fig
+
+
+def claims_forest_figure(checks: Sequence[tuple[str, Sequence[Mapping], Sequence[Mapping], str]]):
+    """A forest plot of paired claims: one row per (claim, docs A, docs B, level), the difference A − B in
+    points with its paired 95% CI (:func:`paired_difference`), coloured by :func:`verdict`."""
+    import matplotlib.pyplot as plt
+
+    rows = [(text, lvl, paired_difference(a, b, lvl)) for text, a, b, lvl in checks if a and b]
+    colour = {">": "tab:green", "<": "tab:red", "no difference": "tab:grey"}
+    fig, ax = plt.subplots(figsize=(8, 0.38 * len(rows) + 1.2))
+    for i, (_, _, d) in enumerate(rows):
+        y = len(rows) - 1 - i
+        c = colour[verdict(d)]
+        ax.plot([100 * d[1], 100 * d[2]], [y, y], color=c, lw=2)
+        ax.plot(100 * d[0], y, "o", color=c)
+    ax.axvline(0, color="black", lw=0.8)
+    ax.set_yticks(range(len(rows)), [f"{t} ({lvl})" for t, lvl, _ in rows][::-1], fontsize=8)
+    ax.set_xlabel(
+        "A − B [points of success], paired 95% CI (green: holds, grey: no difference, red: reversed)"
+    )
+    ax.grid(axis="x", alpha=0.3)
+    ax.set_title("The paper's claims, measured")
+    fig.tight_layout()
+    return fig
+
+
+def per_scene_scatter_figure(pairs: Mapping[str, tuple[Sequence[Mapping], Sequence[Mapping]]]):
+    """Per test scene, a method's success (mean over its seeds) against its prior's: ``pairs`` = title ->
+    (method documents, prior documents), one panel each. Points are coloured by level and sized by how
+    many scenes share the position; the diagonal is "no change"."""
+    import matplotlib.pyplot as plt
+
+    level_colour = {"normal": "#1b9e77", "medium": "#d95f02", "hard": "#7570b3"}
+    fig, axes = plt.subplots(1, len(pairs), figsize=(5.2 * len(pairs), 5), squeeze=False)
+    for ax, (title, (docs, prior)) in zip(axes[0], pairs.items(), strict=True):
+        a, b = _matrix(docs, "overall").mean(0), _matrix(prior, "overall").mean(0)
+        levels = np.asarray(docs[0]["levels"])
+        for lvl, c in level_colour.items():
+            sel = levels == lvl
+            xy, n = np.unique(np.round(np.stack([b[sel], a[sel]], 1), 3), axis=0, return_counts=True)
+            ax.scatter(xy[:, 0], xy[:, 1], s=12 + 14 * n, color=c, alpha=0.6, label=lvl, edgecolors="none")
+        ax.plot([0, 1], [0, 1], color="black", lw=0.8)
+        above, below = int(np.sum(a > b + 1e-9)), int(np.sum(a < b - 1e-9))
+        ax.set_title(f"{title}\nabove the diagonal {above}, below {below}, on it {a.size - above - below}")
+        ax.set_xlabel("prior's success on the scene")
+        ax.set_ylabel("method's success (mean of its seeds)")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def table3_figure(rl: Sequence[Mapping[str, Any]], drip: Mapping[str, Sequence[Mapping[str, Any]]]):
+    """Table III as bars: per metric (path length, steps, gear shifts) and level, DRIP − RL of the Avg-Best
+    entry for each DRIP variant, next to the paper's DRIP − RL (black ticks); below 0 = DRIP's runs are
+    shorter."""
+    import matplotlib.pyplot as plt
+
+    metrics = {"path_length": "path length [m]", "steps": "interaction steps", "gear_shifts": "gear shifts"}
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=False)
+    x = np.arange(len(ALL_LEVELS))
+    width = 0.8 / (len(drip) + 1)
+    for ax, (m, name) in zip(axes, metrics.items(), strict=True):
+        for j, (label, docs) in enumerate(drip.items()):
+            d = [
+                pooled_metric(docs, lvl, m, "avg_best") - pooled_metric(rl, lvl, m, "avg_best")
+                for lvl in ALL_LEVELS
+            ]
+            ax.bar(x + j * width, d, width, label=f"{label} − RL (ours)")
+        paper = [PAPER_TABLE3[lvl][m][3] - PAPER_TABLE3[lvl][m][1] for lvl in ALL_LEVELS]
+        ax.bar(
+            x + len(drip) * width,
+            paper,
+            width,
+            color="lightgrey",
+            edgecolor="black",
+            label="DRIP − RL (paper)",
+        )
+        ax.axhline(0, color="black", lw=0.8)
+        ax.set_xticks(x + width * len(drip) / 2, ALL_LEVELS)
+        ax.set_title(f"{name}, Avg-Best")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("DRIP − RL prior (negative: DRIP shorter)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
