@@ -599,7 +599,7 @@ def _spread_labels(ys: Sequence[float], min_gap: float) -> np.ndarray:
 
 
 def success_vs_calls_figure(
-    points: Mapping[str, tuple[Sequence[Mapping[str, Any]], str]], min_gap: float = 4.0
+    points: Mapping[str, tuple[Sequence[Mapping[str, Any]], str]], min_gap: float = 5.0
 ):
     """Success (overall, pooled, 95% CI) against the network calls per planning step (ε_θ evaluations;
     the SAC prior's one actor pass is drawn at 1): ``points`` = label -> (documents, colour). Labels of
@@ -614,26 +614,28 @@ def success_vs_calls_figure(
         calls = docs[0].get("network_evals") or 1
         rows.append((label, colour, int(calls), 100 * m, 100 * lo, 100 * hi))
     fig, ax = plt.subplots(figsize=(8, 5))
-    for x in sorted({r[2] for r in rows}):
+    xs = sorted({r[2] for r in rows})
+    for x in xs:
         here = [r for r in rows if r[2] == x]
         label_y = _spread_labels([r[3] for r in here], min_gap)
+        left = x == xs[0] and len(xs) > 2  # the leftmost column's labels go left, clear of its neighbour's
         for (label, colour, _, m, lo, hi), ly in zip(here, label_y, strict=True):
             ax.errorbar(x, m, yerr=[[m - lo], [hi - m]], fmt="o", color=colour, capsize=3)
             ax.annotate(
                 f"{label} ({m:.1f} %)",
                 (x, m),
-                xytext=(x * 1.25, ly),
+                xytext=(x / 1.3 if left else x * 1.3, ly),
                 textcoords="data",
                 fontsize=8,
                 va="center",
+                ha="right" if left else "left",
                 color=colour,
                 arrowprops=dict(arrowstyle="-", color=colour, lw=0.6, alpha=0.7),
             )
-    xs = sorted({r[2] for r in rows})
     ax.set_xscale("log", base=2)
     ax.set_xticks(xs, [str(x) for x in xs])
     ax.minorticks_off()
-    ax.set_xlim(min(xs) / 1.5, max(xs) * 6)
+    ax.set_xlim(min(xs) / (6 if len(xs) > 2 else 1.5), max(xs) * 6)
     ax.set_ylim(0, 100)
     ax.set_xlabel("network calls per planning step (ε_θ evaluations; SAC: its actor, 1; log scale)")
     ax.set_ylabel("success, all test scenes [%]")
