@@ -5,7 +5,7 @@ side by side in one run (issue 7's goal).
 
 Rows: the shipped configuration (``sac_config("full")``: lidar + target with the near-field channel, no BEV,
 1 torch thread), the same with 2 torch threads, and the same with the BEV branch on (the CNN that the lever
-rows of notebook 03 dropped). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
+rows of notebook 10 dropped). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
 32 / 8 = 4 gradient updates):
 
 * env physics: ``VectorEnv.step`` (kinematics, collision checks, lidar, BEV, reward, resets);

@@ -11,7 +11,7 @@ under another root whose ``checkpoints/sac.pt`` is ``--prior``, for ``--methods`
 only and DRIP (IL), under a minute each, and DRIP (RL), ~3 min; DQL's ~9 min runs are left out), three
 training seeds each, every test scene x 10 trials. The result documents (each carrying its spec, with the
 content hashes of that prior and its rollouts) are copied to ``--out``; notebook 07 compares them with the
-prior's own test row (``data/results/sac_levers/seed{0,1}_near_test.json``, notebook 03).
+prior's own test row (``data/results/sac_levers/seed{0,1}_near_test.json``, notebook 10).
 
 Two second priors are shipped: ``prior_seed1_near`` (``--prior .../sac_seed1_near.pt --root
 build/prior_seed1_near --out data/results/prior_seed1_near``: seed 1's last networks) from this script, and

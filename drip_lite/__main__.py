@@ -499,7 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_near_length,
         default=None,
         help="[m] the encoder's near-field lidar channel exp(-clearance / this) (EncoderConfig; the full "
-        "profile's is 0.5; 0 = off, the base configuration of notebook 03's lever rows)",
+        "profile's is 0.5; 0 = off, the base configuration of notebook 10's lever rows)",
     )
     p.add_argument(
         "--keep-best-val",

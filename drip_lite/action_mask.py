@@ -19,7 +19,7 @@ What the mask knows is only the observation (36 lidar distances; the surface bet
 filled in, with box corners between rays recovered, where HOPE interpolates its rays), so it can miss
 what falls between rays: the env's own collision check still ends such an episode. It changes neither
 the policy's distribution nor what the diffusion methods start from (mu_RL, sigma_RL are read from the
-unmasked actor), only which of its samples is executed. Measured (notebook 03): it trades collisions
+unmasked actor), only which of its samples is executed. Measured (notebook 10): it trades collisions
 for timeouts, and does not help the prior at 36 rays.
 """
 

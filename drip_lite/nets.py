@@ -2,11 +2,11 @@
 critics. The diffusion heads (drip_lite.diffusion) reuse the encoder, so it is its own module with its own
 state dict and a config that a checkpoint carries (a mismatch is refused with both shapes named).
 
-Size (notebook 03, "The encoder"): the paper uses HOPE's pretrained 512-D transformer on a GPU. On a
+Size (notebook 10, "The encoder"): the paper uses HOPE's pretrained 512-D transformer on a GPU. On a
 2-core CPU the whole SAC update must run at tens of updates per second, so f_phi is a small CNN over
 the 32 x 32 BEV (a patch conv and a 3 x 3 conv, 4.9k weights) plus MLPs over lidar and target, fused
 into a ``latent_dim`` = 128 vector h. ``use_bev=False`` drops the CNN, and ``lidar_near_m`` adds a
-near-field channel to the lidar branch: the shipped SAC prior runs with both (no BEV, 0.5 m; notebook 03,
+near-field channel to the lidar branch: the shipped SAC prior runs with both (no BEV, 0.5 m; notebook 10,
 levers).
 
 The prior (Eq. (15) (RL distribution)): the actor is a tanh-squashed Gaussian, u ~ N(m(o), s(o)^2),
@@ -78,7 +78,7 @@ class ObservationEncoder(nn.Module):
         if c.use_bev:
             c1, c2 = c.channels
             # patchify first: on a CPU a stride-4 4x4 conv + one 3x3 conv back-propagates 4.4x faster
-            # than three stride-2 3x3 convs (5.6 vs 24.9 ms at batch 256, 1 thread; notebook 03)
+            # than three stride-2 3x3 convs (5.6 vs 24.9 ms at batch 256, 1 thread; notebook 10)
             self.bev = nn.Sequential(
                 nn.Conv2d(1, c1, 4, stride=4),
                 nn.ReLU(),

@@ -15,7 +15,7 @@ What the prior sees (issue 7, lever (a)): besides its own experience, an optiona
 search-planner episodes (``SACConfig.demo_file``): a share ``demo_ratio`` of every batch comes from it
 (as RLPD / SACfD do), and the actor may be pre-trained on it by behaviour cloning (``bc_pretrain_steps``)
 and keep a decaying BC term (``bc_weight``). The prior is then "RL-pretrained with demonstrations";
-notebook 03's ablation shows what each part does.
+notebook 10's ablation shows what each part does.
 
 The prior for the diffusion methods is :meth:`SACAgent.prior`: mu_RL, sigma_RL = the exact mean and std
 of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
@@ -79,7 +79,7 @@ class SACConfig:
     timeout_reward: float = 0.0
     """terminal reward of a training episode that runs out of interaction steps (``RewardConfig.timeout``).
     The issue's hypothesis: with a timeout at 0 and a crash at -5, hovering is a safe local optimum; a
-    negative value makes it cost (-5 traded timeouts for collisions, no gain: notebook 03). Training only"""
+    negative value makes it cost (-5 traded timeouts for collisions, no gain: notebook 10). Training only"""
     tau: float = 0.005
     """Polyak factor of the target encoder + critics"""
     batch_size: int = 256
@@ -93,7 +93,7 @@ class SACConfig:
     env_steps_per_update: int = 8
     """one gradient step per this many env steps (update-to-data ratio 1/8; 93 % of wall time is updates)"""
     target_entropy: float = -2.0
-    """H_target = -|A| (SAC's heuristic); -1 (wider sampling) parked less on both seeds tried (notebook 03)"""
+    """H_target = -|A| (SAC's heuristic); -1 (wider sampling) parked less on both seeds tried (notebook 10)"""
     init_alpha: float = 0.1
     """initial entropy coefficient"""
     min_log_alpha: float = -7.0
@@ -128,7 +128,7 @@ class SACConfig:
     """[m] the footprint's growth in the mask's check"""
     max_wall_s: float | None = None
     """stop after this much training wall time [s] even if ``total_env_steps`` is not reached (the
-    equal-wall-time ablations of notebook 03)"""
+    equal-wall-time ablations of notebook 10)"""
     eval_every_s: float = 300.0
     """wall seconds between success checks on the validation scenes"""
     eval_every_steps: int | None = None
@@ -141,7 +141,7 @@ class SACConfig:
     keep_best_val: bool = False
     """write the networks of the validation check with the highest overall success (the periodic checks
     and the final one) instead of the last ones. SAC's validation success swings by several points from
-    one check to the next (notebook 03's curves), so the last snapshot is one draw from that swing. The
+    one check to the next (notebook 10's curves), so the last snapshot is one draw from that swing. The
     choice is made on ``val_scenes``, never on test; the checkpoint's ``selected`` says which check won.
     Checks timed by ``eval_every_s`` fall on other steps on a slower machine; ``eval_every_steps`` fixes
     them"""
@@ -166,7 +166,7 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         bc_weight=1.0,
         demo_start_prob=0.3,
         total_env_steps=500_000,
-        # lidar + target only: at equal wall time the BEV branch cost more than it brought (notebook 03,
+        # lidar + target only: at equal wall time the BEV branch cost more than it brought (notebook 10,
         # "Which levers mattered": 75 / 53 / 12.5 % vs 72.5 / 28 / 0 % on val after 15 minutes); the
         # near-field channel exp(-clearance / 0.5 m) lifted val from 56.6 / 55.6 to 70.1 / 67.5 % on
         # seeds 0 / 1 at the same budget ("The last levers")
@@ -178,7 +178,7 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         ),
         "quick": dict(total_env_steps=60_000, bc_pretrain_steps=500, eval_every_s=60.0, eval_scenes=40),
         # the networks of the best validation check (140 x 3 every 64k steps), and of the seed whose written
-        # networks validation picks (72.1 against seed 0's 68.0 %; notebook 03, "keep_best_val")
+        # networks validation picks (72.1 against seed 0's 68.0 %; notebook 10, "keep_best_val")
         "full": dict(seed=1, keep_best_val=True, eval_trials=3, eval_every_steps=64_000),
         "paper": dict(total_env_steps=100_000 * 30, buffer_size=1_000_000),
     }
