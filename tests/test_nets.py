@@ -55,7 +55,7 @@ def test_squashed_log_prob_is_the_gaussian_density_minus_the_log_jacobian_by_han
 
 
 def test_squashed_log_prob_stays_finite_and_exact_where_tanh_saturates():
-    """At |u| = 12 tanh(u) rounds to 1 in float32, but log(1 - tanh^2) = log(4) - 2|u| - 2 log(1 + e^-2|u|)."""
+    """At |u| = 12 tanh(u) rounds to 1 in float32; log(1 - tanh^2) = log 4 - 2|u| - 2 log(1 + e^-2|u|)."""
     u = torch.tensor([[12.0, -12.0]])
     m, log_s = torch.zeros(1, 2), torch.zeros(1, 2)
     _, logp = squash_with_log_prob(u, m, log_s)
