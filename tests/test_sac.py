@@ -421,3 +421,270 @@ def test_eval_every_steps_checks_at_the_same_env_steps_whatever_the_wall_clock(t
     assert [row["env_steps"] for row in rest["log"] if "val" in row] == checks
     same = ("env_steps", "updates", "val")  # wall_s is the clock's
     assert {k: rest["selected"][k] for k in same} == {k: payload["selected"][k] for k in same}
+
+
+# ---------------------------------------------------------------- one update against a hand computation
+def _bare_trainer(**overrides):
+    """A SACTrainer with SACTrainer.__init__'s networks and optimisers but no env or scenes (update() reads
+    neither): a small lidar + target encoder, batches handed in by ``_sample``."""
+    from drip_lite.sac import SACAgent, SACConfig, SACTrainer
+
+    cfg = SACConfig(encoder=EncoderConfig(use_bev=False, latent_dim=16), **overrides)
+    tr = SACTrainer.__new__(SACTrainer)
+    tr.cfg, tr.device, tr.rng = cfg, torch.device("cpu"), np.random.default_rng(0)
+    torch.manual_seed(0)
+    tr.agent = SACAgent(cfg.encoder)
+    tr.opt_actor = torch.optim.Adam(tr.agent.actor.parameters(), lr=cfg.lr)
+    tr.opt_critic = torch.optim.Adam(
+        [*tr.agent.critic.parameters(), *tr.agent.encoder.parameters()], lr=cfg.lr
+    )
+    tr.log_alpha = torch.tensor(np.log(cfg.init_alpha), dtype=torch.float32, requires_grad=True)
+    tr.opt_alpha = torch.optim.Adam([tr.log_alpha], lr=cfg.lr)
+    tr.demos, tr.updates = None, 0
+    return tr
+
+
+def _hand_batch(n: int = 6, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+
+    def obs():
+        return {
+            "bev": np.zeros((n, 32, 32), np.uint8),
+            "lidar": rng.uniform(0.5, 10.0, (n, 36)).astype(np.float32),
+            "target": rng.normal(size=(n, 6)).astype(np.float32),
+        }
+
+    o, o2 = obs(), obs()
+    return {
+        **o,
+        **{"next_" + k: v for k, v in o2.items()},
+        "action": rng.uniform(-0.9, 0.9, (n, 2)).astype(np.float32),
+        "reward": np.array([1.0, -0.5, 10.0, 0.2, -5.0, 0.0][:n], np.float32),
+        "done": np.array([0, 0, 1, 0, 1, 0][:n], np.float32),
+        "mc": np.array([-np.inf, 50.0, -np.inf, -np.inf, -np.inf, -100.0][:n], np.float32),
+    }
+
+
+def _squashed_logp(u, m, log_s):
+    from torch.distributions import Normal, TanhTransform, TransformedDistribution
+
+    dist = TransformedDistribution(Normal(m.double(), log_s.double().exp()), [TanhTransform()])
+    return dist.log_prob(torch.tanh(u.double())).sum(-1).float()
+
+
+@pytest.mark.parametrize("mc_lower_bound", [False, True])
+def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_hand(mc_lower_bound):
+    """y = r + gamma (1 - d) (min Q'(h'_targ, a') - alpha log pi(a' | o')), bounded below by the observed
+    return with mc_lower_bound; L_Q = mean (Q_1 - y)^2 + mean (Q_2 - y)^2; L_pi = mean(alpha log pi - min Q)
+    with the critic after its step; log alpha moves by lr against the sign of its gradient (Adam's first
+    step); targets <- (1 - tau) targets + tau online. All from copies of the networks taken before."""
+    import copy
+
+    tr = _bare_trainer(mc_lower_bound=mc_lower_bound, gamma=0.9, tau=0.1, target_entropy=-2.0)
+    batch = _hand_batch()
+    tr._sample = lambda n: batch
+    tr.cfg.batch_size = len(batch["action"])
+    before = copy.deepcopy(tr.agent)
+    alpha = float(tr.log_alpha.detach().exp())
+    t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    obs = {k: t[k].float() for k in ("bev", "lidar", "target")}
+    nxt = {k: t["next_" + k].float() for k in ("bev", "lidar", "target")}
+    torch.manual_seed(7)
+    noise_next, noise_pi = torch.randn(6, 2), torch.randn(6, 2)  # the two draws update() makes, in order
+    torch.manual_seed(7)
+    out = tr.update()
+
+    with torch.no_grad():
+        m2, log_s2 = before.actor(before.encoder(nxt))
+        u2 = m2 + log_s2.exp() * noise_next
+        logp2 = _squashed_logp(u2, m2, log_s2)
+        q1t, q2t = before.target_critic(before.target_encoder(nxt), torch.tanh(u2))
+        y = t["reward"] + 0.9 * (1 - t["done"]) * (torch.minimum(q1t, q2t) - alpha * logp2)
+        if mc_lower_bound:
+            y = torch.where(t["mc"] > y, t["mc"], y)
+        h = before.encoder(obs)
+        q1, q2 = before.critic(h, t["action"])
+        critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
+    assert out["critic"] == pytest.approx(float(critic_loss), rel=1e-5)
+    if mc_lower_bound:  # the bound binds on row 1 (return 50 observed), never below the TD target
+        assert float(y[1]) == 50.0 and float(y[5]) > -100.0
+    assert out["alpha"] == pytest.approx(alpha, rel=1e-6)
+
+    with torch.no_grad():
+        m, log_s = before.actor(h)
+        u = m + log_s.exp() * noise_pi
+        logp = _squashed_logp(u, m, log_s)
+        q_pi = torch.minimum(*tr.agent.critic(h, torch.tanh(u)))  # the critic after its step
+        actor_loss = (alpha * logp - q_pi).mean()
+    assert out["actor"] == pytest.approx(float(actor_loss), rel=1e-4, abs=1e-5)
+    step = tr.cfg.lr * np.sign(float(logp.mean()) + tr.cfg.target_entropy)
+    assert float(tr.log_alpha) == pytest.approx(np.log(tr.cfg.init_alpha) + step, abs=1e-7)
+    with torch.no_grad():
+        for online, old_target, new_target in (
+            (tr.agent.critic, before.target_critic, tr.agent.target_critic),
+            (tr.agent.encoder, before.target_encoder, tr.agent.target_encoder),
+        ):
+            params = zip(online.parameters(), old_target.parameters(), new_target.parameters(), strict=True)
+            for p, pt0, pt in params:
+                torch.testing.assert_close(pt, 0.9 * pt0 + 0.1 * p, rtol=1e-6, atol=1e-7)
+    assert tr.updates == 1
+
+
+def test_a_terminal_transition_targets_its_reward_alone():
+    """(1 - done): with done = 1 everywhere y = r, whatever the critics say; the critic loss is then
+    mean (Q_1 - r)^2 + mean (Q_2 - r)^2."""
+    import copy
+
+    tr = _bare_trainer()
+    batch = _hand_batch()
+    batch["done"][:] = 1.0
+    tr._sample = lambda n: batch
+    tr.cfg.batch_size = 6
+    before = copy.deepcopy(tr.agent)
+    out = tr.update()
+    with torch.no_grad():
+        obs = {k: torch.as_tensor(batch[k]).float() for k in ("bev", "lidar", "target")}
+        q1, q2 = before.critic(before.encoder(obs), torch.as_tensor(batch["action"]))
+        r = torch.as_tensor(batch["reward"])
+        expect = ((q1 - r) ** 2).mean() + ((q2 - r) ** 2).mean()
+    assert out["critic"] == pytest.approx(float(expect), rel=1e-5)
+
+
+def test_log_alpha_is_floored_at_min_log_alpha():
+    # H_target = -50: log pi + H_target < 0, so the alpha step lowers log alpha by lr = 0.1, past the floor
+    tr = _bare_trainer(init_alpha=float(np.exp(-6.95)), min_log_alpha=-7.0, lr=0.1, target_entropy=-50.0)
+    batch = _hand_batch()
+    tr._sample = lambda n: batch
+    tr.cfg.batch_size = 6
+    tr.update()
+    assert float(tr.log_alpha) == pytest.approx(-7.0, abs=1e-6)
+
+
+def test_discounted_returns_restart_at_every_episode_end():
+    r = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    done = np.array([0.0, 1.0, 0.0, 0.0, 1.0])
+    from drip_lite.sac import discounted_returns
+
+    g = discounted_returns(r, done, 0.5)
+    # episode 1: G_1 = 2, G_0 = 1 + 0.5 * 2; episode 2: G_4 = 5, G_3 = 4 + 2.5, G_2 = 3 + 0.5 * 6.5
+    np.testing.assert_allclose(g, [2.0, 2.0, 6.25, 6.5, 5.0], rtol=0, atol=1e-12)
+    # a trailing episode that has not ended is summed to the end of the array
+    np.testing.assert_allclose(discounted_returns(np.ones(3), np.zeros(3), 0.9), [2.71, 1.9, 1.0])
+
+
+def test_replay_buffer_wraps_around_and_samples_only_stored_rows():
+    from drip_lite.sac import ReplayBuffer
+
+    buf = ReplayBuffer(5, lidar_rays=2, target_dim=1, bev_shape=(1, 1))
+
+    def rows(start, n):
+        v = np.arange(start, start + n, dtype=np.float32)
+        o = {"bev": np.zeros((n, 1, 1)), "lidar": np.stack([v, v], 1), "target": v[:, None]}
+        nx = {"bev": np.ones((n, 1, 1)), "lidar": np.stack([v, v], 1) + 0.5, "target": v[:, None] + 0.5}
+        return o, np.stack([v, -v], 1) / 100, v, nx, (v % 2 == 0).astype(np.float32)
+
+    idx = buf.add(*rows(0, 3))
+    np.testing.assert_array_equal(idx, [0, 1, 2])
+    assert (buf.size, buf.ptr) == (3, 3)
+    sample = buf.sample(200, np.random.default_rng(0))
+    assert set(sample["reward"].tolist()) == {0.0, 1.0, 2.0}  # never an empty row
+    idx = buf.add(*rows(3, 4))  # rows 3, 4 fill the end, 5, 6 overwrite 0, 1
+    np.testing.assert_array_equal(idx, [3, 4, 0, 1])
+    assert (buf.size, buf.ptr) == (5, 2)
+    np.testing.assert_array_equal(buf.data["reward"], [5.0, 6.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(buf.data["next_target"][:, 0], [5.5, 6.5, 2.5, 3.5, 4.5])
+    np.testing.assert_array_equal(buf.data["done"], [0.0, 1.0, 1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(buf.data["action"][:, 1], -buf.data["reward"] / 100)
+    assert np.isneginf(buf.data["mc"]).all()  # a fresh row's return is unknown
+    s = buf.sample(300, np.random.default_rng(1))
+    assert set(s["reward"].tolist()) == {2.0, 3.0, 4.0, 5.0, 6.0}
+    np.testing.assert_array_equal(s["next_lidar"][:, 0], s["reward"] + 0.5)  # rows stay whole
+
+
+@pytest.fixture(scope="module")
+def plain_root(tmp_path_factory):
+    """Scene files only (no demonstrations): a trainer that builds in well under a second."""
+    root = tmp_path_factory.mktemp("sac_plain")
+    (root / "data" / "scenes").mkdir(parents=True)
+    save_scenes(generate_scenes(8, seed=21, split="test"), root / "data" / "scenes" / "train.json")
+    save_scenes(generate_scenes(2, seed=22, split="test"), root / "data" / "scenes" / "val.json")
+    return root
+
+
+@pytest.mark.parametrize("mc_lower_bound", [False, True])
+def test_env_step_stores_the_terminal_observation_done_only_for_real_ends_and_exact_returns(
+    plain_root, mc_lower_bound
+):
+    """An episode's last transition stores infos['final_obs'] as its next observation (not the next
+    episode's first, which the vector env returns); done = terminated (a timeout is not an end of the MDP);
+    with mc_lower_bound an episode that ended by itself gets its discounted return-to-go, a timed-out one
+    keeps -inf."""
+    from drip_lite.sac import SACTrainer, discounted_returns
+
+    cfg = sac_config(
+        "ci",
+        train_scenes=str(plain_root / "data/scenes/train.json"),
+        val_scenes=str(plain_root / "data/scenes/val.json"),
+        demo_file=None,
+        num_envs=16,
+        train_max_steps=4,
+        learning_starts=10_000,  # uniform random actions: crashes and timeouts both happen
+        buffer_size=1000,
+        mc_lower_bound=mc_lower_bound,
+        gamma=0.9,
+    )
+    tr = SACTrainer(cfg)
+    seen = []
+    real_step = tr.envs.step
+
+    def step(a):
+        out = real_step(a)
+        seen.append(out)
+        return out
+
+    tr.envs.step = step
+    obs0 = []
+    for _ in range(8):
+        obs0.append({k: v.copy() for k, v in tr.obs.items()})
+        tr.env_step()
+    n = cfg.num_envs
+    terms = truncs = 0
+    for t, (nxt, r, term, trunc, infos) in enumerate(seen):
+        rows = slice(t * n, (t + 1) * n)
+        ended = term | trunc
+        expect_next = {
+            k: np.where(ended.reshape(-1, *[1] * (v.ndim - 1)), infos["final_obs"][k], v)
+            if ended.any()
+            else v
+            for k, v in nxt.items()
+        }
+        for k in ("lidar", "target"):
+            np.testing.assert_array_equal(tr.buffer.data["next_" + k][rows], expect_next[k])
+            np.testing.assert_array_equal(tr.buffer.data[k][rows], obs0[t][k])
+        if ended.any():  # the returned observation of an ended row is another episode's
+            assert not np.array_equal(nxt["target"][ended], infos["final_obs"]["target"][ended])
+        np.testing.assert_array_equal(tr.buffer.data["done"][rows], term.astype(np.float32))
+        np.testing.assert_array_equal(tr.buffer.data["reward"][rows], r.astype(np.float32))
+        terms, truncs = terms + term.sum(), truncs + trunc.sum()
+    assert terms > 0 and truncs > 0, "the check needs both kinds of ends"
+    assert tr.episodes == terms + truncs and tr.env_steps == 8 * n
+    # per env: the buffer rows of each finished episode, and the mc entries they got
+    mc = tr.buffer.data["mc"]
+    for i in range(n):
+        start = 0
+        for t, (_, _, term, trunc, _) in enumerate(seen):
+            if not (term[i] or trunc[i]):
+                continue
+            idx = np.arange(start, t + 1) * n + i
+            if mc_lower_bound and term[i]:
+                rew = np.array([seen[s][1][i] for s in range(start, t + 1)])
+                expect = [sum(0.9**j * rew[s + j] for j in range(len(rew) - s)) for s in range(len(rew))]
+                np.testing.assert_allclose(mc[idx], expect, rtol=1e-5)
+                np.testing.assert_allclose(
+                    mc[idx], discounted_returns(rew, np.r_[np.zeros(len(rew) - 1), 1.0], 0.9), rtol=1e-5
+                )
+            else:
+                assert np.isneginf(mc[idx]).all()
+            start = t + 1
+        running = np.arange(start, len(seen)) * n + i  # the episode still running keeps -inf
+        assert np.isneginf(mc[running]).all()
