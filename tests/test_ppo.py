@@ -166,3 +166,167 @@ def test_train_ppo_cli_keeps_the_profiles_seed_unless_one_is_given(monkeypatch, 
     assert seen["cfg"] == ppo_config("full")
     assert main(["train-ppo", "--profile", "full", "--seed", "3", "--out", out]) == 0
     assert seen["cfg"] == replace(ppo_config("full"), seed=3)
+
+
+# ---------------------------------------------------------------- one update against a hand computation
+def _bare_ppo(**overrides):
+    """A PPOTrainer with PPOTrainer.__init__'s agent and optimiser but no env (update() reads neither)."""
+    from drip_lite.ppo import PPOAgent, PPOConfig, PPOTrainer
+
+    cfg = PPOConfig(encoder=EncoderConfig(use_bev=False, latent_dim=16), **overrides)
+    tr = PPOTrainer.__new__(PPOTrainer)
+    tr.cfg, tr.device, tr.rng = cfg, torch.device("cpu"), np.random.default_rng(0)
+    torch.manual_seed(0)
+    tr.agent = PPOAgent(cfg.encoder)
+    tr.opt = torch.optim.Adam(tr.agent.parameters(), lr=cfg.lr, eps=1e-5)
+    tr.updates = tr.gradient_steps = 0
+    return tr
+
+
+def test_one_ppo_update_matches_the_clipped_surrogate_and_clipped_value_loss_by_hand():
+    """One minibatch, one epoch: the returned losses are those of the networks before the step.
+    Ratios r = pi / pi_old are planted on both sides of [1 - eps, 1 + eps] with advantages of both signs;
+    by cases, the clipped objective takes min(r, 1 + eps) A for A >= 0 and max(r, 1 - eps) A for A < 0.
+    Values are planted inside and outside V_old +- eps: the loss is the larger of the two squared errors."""
+    from torch.distributions import Normal, TanhTransform, TransformedDistribution
+
+    n, eps = 8, 0.2
+    tr = _bare_ppo(
+        num_envs=n,
+        num_steps=1,
+        num_minibatches=1,
+        update_epochs=1,
+        clip_coef=eps,
+        ent_coef=0.01,
+        vf_coef=0.5,
+        anneal_lr=False,
+    )
+    rng = np.random.default_rng(3)
+    obs = {
+        "bev": np.zeros((n, 32, 32), np.float32),
+        "lidar": rng.uniform(0.5, 10.0, (n, 36)).astype(np.float32),
+        "target": rng.normal(size=(n, 6)).astype(np.float32),
+    }
+    u = rng.normal(size=(n, 2)).astype(np.float32)
+    t_obs = {k: torch.as_tensor(v) for k, v in obs.items()}
+    with torch.no_grad():
+        m, log_s = tr.agent.actor(tr.agent.encoder(t_obs))
+        dist = TransformedDistribution(Normal(m.double(), log_s.double().exp()), [TanhTransform()])
+        logp_new = dist.log_prob(torch.tanh(torch.as_tensor(u)).double()).sum(-1).numpy()
+        v_new = tr.agent.value(t_obs).numpy().astype(np.float64)
+    ratio = np.array([0.5, 0.9, 1.1, 1.5, 0.5, 0.9, 1.1, 1.5])
+    adv = np.array([1.0, 2.0, 0.5, 1.5, -1.0, -2.0, -0.5, -1.5])
+    dv = np.array([-0.5, -0.1, 0.1, 0.5, -0.5, -0.1, 0.1, 0.5])  # V - V_old: half beyond eps
+    ret = v_new + np.array([1.0, -1.0, 1.0, 0.0, 0.0, 1.0, -1.0, 1.0])
+    batch = {
+        **obs,
+        "u": u,
+        "logp": (logp_new - np.log(ratio)).astype(np.float32),
+        "value": (v_new - dv).astype(np.float32),
+        "adv": adv.astype(np.float32),
+        "ret": ret.astype(np.float32),
+    }
+    out = tr.update(batch)
+
+    a = (adv - adv.mean()) / adv.std(ddof=1)  # normalised per minibatch (torch's std is unbiased)
+    objective = [
+        min(r, 1 + eps) * x if x >= 0 else max(r, 1 - eps) * x for r, x in zip(ratio, a, strict=True)
+    ]
+    assert out["pg_loss"] == pytest.approx(-np.mean(objective), rel=1e-4)
+    v_old = v_new - dv
+    v_clip = v_old + np.clip(dv, -eps, eps)
+    expect_v = 0.5 * np.mean(np.maximum((v_new - ret) ** 2, (v_clip - ret) ** 2))
+    assert out["v_loss"] == pytest.approx(expect_v, rel=1e-4)
+    # rows 3 and 4 moved 0.5 > eps onto R: the clipped value, 0.3 short of R, sets their error
+    assert ((v_clip - ret)[[3, 4]] ** 2 > (v_new - ret)[[3, 4]] ** 2 + 0.08).all()
+    entropy = Normal(m.double(), log_s.double().exp()).entropy().sum(-1).mean()
+    assert out["entropy"] == pytest.approx(float(entropy), rel=1e-5)
+    assert out["clip_frac"] == pytest.approx(0.5)  # |r - 1| > eps in 4 of the 8 rows
+    assert out["approx_kl"] == pytest.approx(np.mean((ratio - 1) - np.log(ratio)), rel=1e-4)
+    assert tr.updates == 1 and tr.gradient_steps == 1
+
+
+def test_without_value_clipping_the_value_loss_is_half_the_mean_squared_error():
+    n = 4
+    tr = _bare_ppo(
+        num_envs=n,
+        num_steps=1,
+        num_minibatches=1,
+        update_epochs=1,
+        clip_vloss=False,
+        norm_adv=False,
+        anneal_lr=False,
+    )
+    rng = np.random.default_rng(0)
+    obs = {
+        "bev": np.zeros((n, 32, 32), np.float32),
+        "lidar": rng.uniform(0.5, 10.0, (n, 36)).astype(np.float32),
+        "target": rng.normal(size=(n, 6)).astype(np.float32),
+    }
+    with torch.no_grad():
+        v = tr.agent.value({k: torch.as_tensor(x) for k, x in obs.items()}).numpy()
+    ret = v + np.array([2.0, -2.0, 0.5, 0.0], np.float32)
+    batch = {
+        **obs,
+        "u": np.zeros((n, 2), np.float32),
+        "logp": np.zeros(n, np.float32),
+        "value": v - 1.0,
+        "adv": np.array([1.0, -1.0, 2.0, 0.0], np.float32),
+        "ret": ret,
+    }
+    out = tr.update(batch)
+    assert out["v_loss"] == pytest.approx(0.5 * np.mean([4.0, 4.0, 0.25, 0.0]), rel=1e-4)
+
+
+def test_anneal_lr_decays_linearly_to_zero_over_the_budget():
+    tr = _bare_ppo(num_envs=2, num_steps=2, num_minibatches=1, update_epochs=1, total_env_steps=16, lr=1e-3)
+    rng = np.random.default_rng(0)
+    batch = {
+        "bev": np.zeros((4, 32, 32), np.float32),
+        "lidar": rng.uniform(0.5, 10.0, (4, 36)).astype(np.float32),
+        "target": rng.normal(size=(4, 6)).astype(np.float32),
+        "u": np.zeros((4, 2), np.float32),
+        "logp": np.zeros(4, np.float32),
+        "value": np.zeros(4, np.float32),
+        "adv": np.array([1.0, -1.0, 0.5, 0.0], np.float32),
+        "ret": np.ones(4, np.float32),
+    }
+    lrs = []
+    for _ in range(4):
+        tr.update(batch)
+        lrs.append(tr.opt.param_groups[0]["lr"])
+    np.testing.assert_allclose(lrs, [1e-3, 0.75e-3, 0.5e-3, 0.25e-3], rtol=1e-12)
+
+
+def test_rollout_bootstraps_a_timeout_from_its_last_observation_and_not_a_crash(tiny):
+    """r_t += gamma V(o_final) for a truncation (the observation carries no clock), nothing for a
+    termination; done = terminated or truncated (GAE flows nothing back across either)."""
+    from drip_lite.ppo import PPOTrainer
+
+    cfg = _cfg(tiny, num_envs=16, num_steps=6, train_max_steps=3, gamma=0.9)
+    tr = PPOTrainer(cfg)
+    seen = []
+    real_step = tr.envs.step
+
+    def step(a):
+        out = real_step(a)
+        seen.append(out)
+        return out
+
+    tr.envs.step = step
+    batch = tr.rollout()
+    n = cfg.num_envs
+    boots = 0
+    from drip_lite.nets import obs_to_tensor
+
+    for t, (_, r, term, trunc, infos) in enumerate(seen):
+        expect = r.astype(np.float64).copy()
+        cut = trunc & ~term
+        if cut.any():
+            with torch.no_grad():
+                final = {k: v[cut] for k, v in infos["final_obs"].items()}
+                expect[cut] += 0.9 * tr.agent.value(obs_to_tensor(final)).numpy()
+            boots += cut.sum()
+        np.testing.assert_allclose(batch["reward"][t * n : (t + 1) * n], expect, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(batch["done"][t * n : (t + 1) * n], (term | trunc).astype(np.float32))
+    assert boots > 0 and any(s[2].any() for s in seen), "the check needs timeouts and real ends"
