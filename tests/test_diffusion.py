@@ -448,3 +448,91 @@ def test_config_survives_the_checkpoint_dict():
     assert D.DiffusionConfig.from_dict(dataclasses.asdict(cfg)) == cfg
     with pytest.raises(ValueError, match="unknown fields \\['foo'\\]"):
         D.DiffusionConfig.from_dict({**dataclasses.asdict(cfg), "foo": 1})
+
+
+# ---------------------------------------------------------------- the DQL critic step and value term by hand
+TINY_ENC = EncoderConfig(use_bev=False, latent_dim=16)
+
+
+def _ddim_by_hand(model, h, a, grid):
+    """Deterministic DDIM over ``grid`` (decreasing, ending in 0) with the coefficients read from
+    model.alpha_bars here: a_hat0 = clip((a - sqrt(1 - abar_k) eps) / sqrt(abar_k)), then
+    a <- sqrt(abar_prev) a_hat0 + sqrt(1 - abar_prev) eps (Eqs. (12), (13))."""
+    ab = model.alpha_bars
+    for k, kp in zip(grid[:-1], grid[1:], strict=True):
+        eps = model.eps(a, int(k), h)
+        a0 = ((a - np.sqrt(1 - ab[k]) * eps) / np.sqrt(ab[k])).clamp(-1.0, 1.0)
+        a = np.sqrt(ab[kp]) * a0 + np.sqrt(1 - ab[kp]) * eps
+    return a
+
+
+@pytest.mark.parametrize("method", ["dql", "drip_rl"])
+def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages(method):
+    """y = r + gamma (1 - done) min(Q'_1, Q'_2)(o', a'), a' = the DDIM chain at o' (from N(0, I) at K for DQL,
+    from N(mu_RL(o'), sigma_RL(o')^2) at k* for DRIP-RL); loss = MSE(Q_1, y) + MSE(Q_2, y) with the critics
+    before the step; then Q' <- Q' + tau (Q - Q')."""
+    import copy
+
+    config = dataclasses.replace(SMALL, gamma=0.8, tau=0.25, encoder=TINY_ENC)
+    model, _ = D.untrained(method, None, config, k_star=20)
+    critic = D.Critic(TINY_ENC, 32)
+    target = copy.deepcopy(critic).requires_grad_(False)
+    with torch.no_grad():  # a target that differs from the online critics, so Polyak has work to do
+        for p in target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    opt = torch.optim.AdamW(critic.parameters(), lr=1e-2)
+    data = synthetic_data(8, seed=4)
+    b = data.batch(np.arange(8))
+    b["done"] = torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    b["next_mu_rl"] = torch.full((8, 2), 0.3)
+    b["next_sigma_rl"] = torch.full((8, 2), 0.1)
+    steps = model.train_steps()
+    grid = [st.k for st in steps] + [0]
+    assert grid[0] == (20 if method == "drip_rl" else model.K)
+    critic0, target0 = copy.deepcopy(critic), copy.deepcopy(target)
+    with torch.no_grad():
+        z = torch.randn(8, 2, generator=torch.Generator().manual_seed(5))
+        start = b["next_mu_rl"] + b["next_sigma_rl"] * z if method == "drip_rl" else z
+        h2 = model.encoder(b["next_obs"])
+        a2 = _ddim_by_hand(model, h2, start, grid)
+        q1t, q2t = target0(b["next_obs"], a2)
+        y = b["reward"] + 0.8 * (1 - b["done"]) * torch.minimum(q1t, q2t)
+        q1, q2 = critic0(b["obs"], b["action"])
+        expect_loss = float(((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean())
+    loss, q_mean = D._critic_step(
+        model, critic, target, opt, None, b, steps, torch.Generator().manual_seed(5), config
+    )
+    assert loss == pytest.approx(expect_loss, rel=1e-5)
+    assert q_mean == pytest.approx(float(0.5 * (q1 + q2).mean()), rel=1e-5, abs=1e-7)
+    moved = False
+    params = zip(
+        critic.parameters(), target.parameters(), target0.parameters(), critic0.parameters(), strict=True
+    )
+    for p, pt, pt0, p0 in params:
+        torch.testing.assert_close(pt, pt0 + 0.25 * (p - pt0), rtol=1e-5, atol=1e-6)
+        moved |= not torch.equal(p, p0)
+    assert moved, "the online critics took their optimiser step"
+
+
+def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end():
+    config = dataclasses.replace(SMALL, encoder=TINY_ENC)
+    model, _ = D.untrained("dql", None, config, k_star=20)
+    critic = D.Critic(TINY_ENC, 32)
+    torch.manual_seed(1)
+    data = synthetic_data(6, seed=2)
+    b = data.batch(np.arange(6))
+    h = model.encoder(b["obs"])
+    steps = model.train_steps()
+    start = torch.randn(6, 2)
+    with torch.no_grad():
+        h_critic = critic.encoder(b["obs"])
+        a_ref = _ddim_by_hand(model, h, start, [st.k for st in steps] + [0])
+        shift = torch.minimum(*critic.q(h_critic, a_ref)).median()
+        for q in (critic.q.q1, critic.q.q2):  # Q of both signs across the rows: mean Q and mean |Q| differ
+            q[-1].bias.sub_(shift)
+        q = torch.minimum(*critic.q(h_critic, a_ref))
+    term, a0_hat = D.q_value_term(model, critic, h_critic, h, start, steps, lam=2.5)
+    torch.testing.assert_close(a0_hat.detach(), a_ref, rtol=1e-5, atol=1e-6)
+    assert (q > 0).any() and (q < 0).any()
+    assert float(term.detach()) == pytest.approx(float(-2.5 * q.mean() / q.abs().mean()), rel=1e-5)
+    assert all(p.requires_grad for p in critic.q.parameters()), "the critics learn again after the term"
