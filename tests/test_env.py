@@ -652,3 +652,129 @@ def test_an_episode_does_not_depend_on_the_other_episodes_in_its_batch(scenes):
         pair.reset(np.array([1]), np.array([7])) if pair.status[1] != RUNNING else None
     np.testing.assert_array_equal(pair.pose[0], alone.pose[0])
     assert pair.path_length[0] == alone.path_length[0] and pair.status[0] == alone.status[0]
+
+
+# ---------------------------------------------------------------- the success rule and the reward by hand
+def _open_scene(obstacle: np.ndarray | None = None):
+    """A parallel slot 14 m x 6 m (far wider than the car) around the goal (0, 3, 0), one obstacle, a 60 m
+    map: the footprint-in-slot condition holds for every pose the tolerance tests try, so only the pose rule
+    decides."""
+    from drip_lite.scenes import Scene, aabb
+
+    obs = aabb(25.0, 25.0, 26.0, 26.0) if obstacle is None else obstacle
+    return Scene(
+        "parallel",
+        "normal",
+        np.array([-8.0, 12.0, 0.0]),
+        np.array([0.0, 3.0, 0.0]),
+        aabb(-7.0, 0.0, 7.0, 6.0),
+        obs[None],
+        np.array([-30.0, -30.0, 30.0, 30.0]),
+    )
+
+
+def _status_at(offset, config=None):
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, config or EnvConfig(), analytic_expansion=False)
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = np.array([0.0, 3.0, 0.0]) + np.asarray(offset, dtype=np.float64)
+    core.step(np.zeros((1, 2)))  # a zero-length step: the pose stays where it was put
+    return TERMINATIONS[core.status[0]]
+
+
+def test_success_rule_holds_at_each_tolerance_and_fails_just_past_it():
+    c = EnvConfig()
+    p, h = c.success_position_tol, c.success_heading_tol
+    assert (p, h) == (0.25, 0.1)  # environment.md's numbers
+    assert _status_at([0.0, 0.0, 0.0]) == "success"
+    assert _status_at([p, 0.0, 0.0]) == "success"  # exactly at: <=
+    assert _status_at([0.0, -p, 0.0]) == "success"
+    assert _status_at([p * 0.6, p * 0.8 * (1 - 1e-9), 0.0]) == "success"  # a diagonal inside
+    assert _status_at([p + 1e-4, 0.0, 0.0]) == "running"
+    assert _status_at([p * 0.6, p * 0.8 + 1e-4, 0.0]) == "running"  # the distance, not each axis
+    assert _status_at([0.0, 0.0, h - 1e-9]) == "success"
+    assert _status_at([0.0, 0.0, -(h - 1e-9)]) == "success"
+    assert _status_at([0.0, 0.0, h + 1e-3]) == "running"
+    assert _status_at([0.0, 0.0, -(h + 1e-3)]) == "running"
+    assert _status_at([0.0, 0.0, 2 * np.pi + 0.05]) == "success"  # headings wrap
+    assert _status_at([p * 0.99, 0.0, h * 0.99]) == "success"  # both near their edges at once
+    assert _status_at([p * 0.99, 0.0, h * 1.01]) == "running"
+    # the tolerances are read from the config
+    assert _status_at([0.4, 0.0, 0.0], EnvConfig(success_position_tol=0.5)) == "success"
+    assert _status_at([0.0, 0.0, 0.3], EnvConfig(success_heading_tol=0.35)) == "success"
+
+
+def _body_overlap_by_shapely(pose, goal):
+    """Share of the car's 7 x 3 body sample grid (interior points of a 9 x 5 lattice over the body) inside
+    the goal footprint, by shapely."""
+    v = PAPER_SUV
+    gx = np.linspace(-v.rear_overhang, v.length - v.rear_overhang, 9)[1:-1]
+    gy = np.linspace(-v.width / 2, v.width / 2, 5)[1:-1]
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    goal_poly = Polygon(v.footprint(goal[None])[0]).buffer(1e-9)
+    pts = [(pose[0] + c * x - s * y, pose[1] + s * x + c * y) for x in gx for y in gy]
+    return np.mean([goal_poly.contains(shapely.Point(q)) for q in pts])
+
+
+def _distance_by_hand(pose, goal, w):
+    d = np.arctan2(np.sin(pose[2] - goal[2]), np.cos(pose[2] - goal[2]))
+    return float(np.hypot(pose[0] - goal[0], pose[1] - goal[1]) + w * abs(d))
+
+
+def test_reward_is_time_penalty_plus_normalised_progress_plus_new_best_overlap_plus_the_terminal_bonus():
+    from dataclasses import replace
+
+    from drip_lite.env import RewardConfig
+
+    rc = RewardConfig(
+        time_penalty=0.07, progress=1.5, heading_weight=0.8, overlap=3.0, success=7.0, timeout=-1.5
+    )
+    cfg = replace(EnvConfig(), reward=rc, max_steps=4)
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, cfg, analytic_expansion=False)
+    core.reset(np.array([0]), np.array([0]))
+    goal = np.array([0.0, 3.0, 0.0])
+    start = np.array([-3.0, 3.4, 0.3])  # behind the goal, partly over its footprint
+    core.pose[0] = start
+    d_start = _distance_by_hand(start, goal, 0.8)
+    core.prev_dist[0], core.d0[0] = d_start, max(d_start, 1.0)
+    core.best_overlap[0] = best = _body_overlap_by_shapely(start, goal)
+    prev, d0 = d_start, max(d_start, 1.0)
+    for action, outcome in (([0.8, -0.3], "running"), ([-0.6, 0.5], "running"), ([0.4, 0.0], "running")):
+        r, term, trunc = core.step(np.array([action]))
+        pose = core.pose[0]
+        d, ov = _distance_by_hand(pose, goal, 0.8), _body_overlap_by_shapely(pose, goal)
+        expect = -0.07 + 1.5 * (prev - d) / d0 + 3.0 * max(ov - best, 0.0)
+        assert TERMINATIONS[core.status[0]] == outcome
+        assert r[0] == pytest.approx(expect, abs=1e-9)
+        prev, best = d, max(best, ov)
+    # the fourth step is the last: a timeout adds its terminal reward
+    r, term, trunc = core.step(np.array([[0.0, 0.0]]))
+    d, ov = _distance_by_hand(core.pose[0], goal, 0.8), _body_overlap_by_shapely(core.pose[0], goal)
+    assert TERMINATIONS[core.status[0]] == "timeout" and trunc[0] and not term[0]
+    assert r[0] == pytest.approx(-0.07 + 1.5 * (prev - d) / d0 + 3.0 * max(ov - best, 0.0) - 1.5, abs=1e-9)
+    # parking by the pose rule pays the success bonus on top of the terms
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = goal + np.array([0.1, 0.0, 0.05])
+    core.prev_dist[0] = prev = 2.0
+    core.best_overlap[0] = best = 0.5
+    r, term, trunc = core.step(np.zeros((1, 2)))
+    d, ov = _distance_by_hand(core.pose[0], goal, 0.8), _body_overlap_by_shapely(core.pose[0], goal)
+    assert TERMINATIONS[core.status[0]] == "success" and term[0] and not trunc[0]
+    assert r[0] == pytest.approx(-0.07 + 1.5 * (prev - d) / core.d0[0] + 3.0 * (ov - best) + 7.0, abs=1e-9)
+
+
+def test_a_collision_and_an_exit_from_the_map_pay_their_own_terminal_rewards():
+    from dataclasses import replace
+
+    from drip_lite.env import RewardConfig
+    from drip_lite.scenes import aabb
+
+    rc = RewardConfig(collision=-3.0, out_of_bounds=-4.0, time_penalty=0.0, progress=0.0, overlap=0.0)
+    cfg = replace(EnvConfig(), reward=rc)
+    post = aabb(-3.5, 11.0, -3.0, 13.0)  # across the lane 1.5 m ahead of the start's front bumper
+    core = ParkingCore([_open_scene(post)], 2, PAPER_SUV, cfg, analytic_expansion=False)
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    core.pose[1] = np.array([27.0, 12.0, 0.0])  # 3 m from the map's right edge, heading out
+    reward, term, _ = core.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert [TERMINATIONS[s] for s in core.status] == ["collision", "out_of_bounds"]
+    np.testing.assert_allclose(reward, [-3.0, -4.0], atol=1e-12)
+    assert term.all()
