@@ -276,3 +276,122 @@ def test_load_or_evaluate_tells_a_masked_result_from_an_unmasked_one(scenes, tmp
     assert plain["method"] == "sac" and masked["method"] == "sac+mask" and masked["mask"] is True
     again = E.load_or_evaluate(out, sac, str(path), trials=1, progress=False, mask=True)
     assert again == json.loads(out.read_text())
+
+
+# ---------------------------------------------------------------- summarize against brute force
+def _hand_results():
+    """6 scenes x 3 trials, made by hand: scene kinds and levels, per-episode outcomes and metrics."""
+    from types import SimpleNamespace
+
+    from drip_lite.env import TERMINATIONS
+
+    scenes = [
+        SimpleNamespace(kind=k, level=lvl)
+        for k, lvl in [
+            ("bay", "normal"),
+            ("bay", "normal"),
+            ("parallel", "normal"),
+            ("bay", "medium"),
+            ("parallel", "hard"),
+            ("parallel", "hard"),
+        ]
+    ]
+    term = {name: i for i, name in enumerate(TERMINATIONS)}
+    outcome = [  # three trials per scene
+        ["success", "success", "success"],
+        ["success", "collision", "timeout"],
+        ["collision", "collision", "out_of_bounds"],
+        ["success", "success", "timeout"],
+        ["success", "collision", "collision"],
+        ["timeout", "timeout", "timeout"],
+    ]
+    termination = np.array([term[o] for row in outcome for o in row])
+    rng = np.random.default_rng(0)
+    res = {
+        "scene": np.repeat(np.arange(6), 3),
+        "trial": np.tile(np.arange(3), 6),
+        "termination": termination,
+        "success": termination == term["success"],
+        "steps": rng.integers(3, 50, 18),
+        "path_length": rng.uniform(5.0, 30.0, 18),
+        "gear_shifts": rng.integers(0, 9, 18),
+        "used_expansion": rng.random(18) < 0.5,
+    }
+    return res, scenes
+
+
+def _scene_fraction(res, scene):
+    ep = [i for i in range(len(res["scene"])) if res["scene"][i] == scene]
+    return sum(bool(res["success"][i]) for i in ep) / len(ep)
+
+
+def test_summarize_ci_is_a_percentile_bootstrap_over_scenes_by_brute_force():
+    """Each bootstrap draw takes S scenes with replacement (numpy's default_rng(seed), one draw of S
+    indices per replicate, as bootstrap_ci does) and averages each drawn scene's own success fraction over
+    its trials, computed here from the episode rows."""
+    res, scenes = _hand_results()
+    doc = summarize(res, scenes, "hand", trials=3, seed=4)
+    for level in ("normal", "medium", "hard", "overall"):
+        members = [i for i, s in enumerate(scenes) if level == "overall" or s.level == level]
+        rng = np.random.default_rng(4)
+        means = []
+        for _ in range(2000):
+            draw = rng.integers(0, len(members), size=len(members))
+            means.append(sum(_scene_fraction(res, members[j]) for j in draw) / len(members))
+        expect = [np.quantile(means, 0.025), np.quantile(means, 0.975)]
+        np.testing.assert_allclose(doc["ci95"][level], expect, rtol=0, atol=1e-12, err_msg=level)
+        rate = sum(_scene_fraction(res, i) for i in members) / len(members)
+        assert doc["success_rate"][level] == pytest.approx(rate, abs=1e-12)
+    assert doc["per_scene"] == pytest.approx([1.0, 1 / 3, 0.0, 2 / 3, 1 / 3, 0.0])
+    assert doc["levels"] == ["normal", "normal", "normal", "medium", "hard", "hard"]
+
+
+def test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_other():
+    """Scenes that either always or never park: the scene bootstrap's CI is about sqrt(trials) wider than
+    one over episodes (which would count the 10 correlated trials as 10 independent draws)."""
+    from types import SimpleNamespace
+
+    n_scenes, trials = 400, 10
+    parks = np.random.default_rng(1).random(n_scenes) < 0.5
+    res = {
+        "scene": np.repeat(np.arange(n_scenes), trials),
+        "success": np.repeat(parks, trials),
+        "termination": np.where(np.repeat(parks, trials), SUCCESS, 2),
+        **{k: np.ones(n_scenes * trials) for k in ("steps", "path_length", "gear_shifts")},
+    }
+    scenes = [SimpleNamespace(kind="bay", level="normal")] * n_scenes
+    lo, hi = summarize(res, scenes, "clustered", trials, 0)["ci95"]["overall"]
+    p = parks.mean()
+    half = 1.96 * np.sqrt(p * (1 - p) / n_scenes)  # the normal approximation over scenes
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
+    assert (hi - lo) / 2 > 2.5 * 1.96 * np.sqrt(p * (1 - p) / (n_scenes * trials))
+
+
+def test_summarize_terminations_by_kind_and_by_level_on_hand_made_results():
+    res, scenes = _hand_results()
+    doc = summarize(res, scenes, "hand", trials=3, seed=0)
+    assert doc["terminations"] == pytest.approx(
+        {"success": 7 / 18, "collision": 5 / 18, "out_of_bounds": 1 / 18, "timeout": 5 / 18}
+    )
+    assert "running" not in doc["terminations"]
+    # by kind and level: the mean of the member scenes' fractions; combinations without a scene are left out
+    assert doc["by_kind"] == pytest.approx(
+        {"bay/normal": (1 + 1 / 3) / 2, "bay/medium": 2 / 3, "parallel/normal": 0.0, "parallel/hard": 1 / 6}
+    )
+    for level, rows in (("normal", range(0, 9)), ("medium", range(9, 12)), ("hard", range(12, 18))):
+        rows = np.array(rows)
+        ok = rows[res["success"][rows]]
+        for key in ("path_length", "steps", "gear_shifts"):
+            got = doc["by_level"][level][key]
+            if not ok.size:
+                assert np.isnan(got["avg"]) and np.isnan(got["avg_best"])
+                continue
+            best = [
+                min(res[key][i] for i in ok if res["scene"][i] == s) for s in sorted(set(res["scene"][ok]))
+            ]
+            assert got["avg"] == pytest.approx(np.mean(res[key][ok]), abs=1e-12), (level, key)
+            assert got["avg_best"] == pytest.approx(np.mean(best), abs=1e-12), (level, key)
+    # the overall metrics are those of every successful episode
+    ok = np.flatnonzero(res["success"])
+    assert doc["path_length"]["avg"] == pytest.approx(res["path_length"][ok].mean())
+    assert (doc["scenes"], doc["trials"], doc["seed"], doc["method"]) == (6, 3, 0, "hand")
