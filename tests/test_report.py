@@ -99,3 +99,132 @@ def test_report_writes_the_tables_and_figures_and_marks_missing_rows_pending(tmp
     assert "| HA* | – | pending" in text and "| PPO | – | pending" in text
     assert "DRIP (IL) > DP" in text
     assert (tmp_path / "figures" / "success_vs_time.png").stat().st_size > 1000
+
+
+# ---------------------------------------------------------------- the two-level bootstrap by brute force
+def _seeded_docs(n_seeds, n_scenes, seed):
+    rng = np.random.default_rng(seed)
+    levels = ["normal", "medium", "hard"] * (n_scenes // 3)
+    return [_doc(rng.integers(0, 11, n_scenes) / 10, levels) for _ in range(n_seeds)]
+
+
+def _brute_pooled(docs, level, n_boot, seed):
+    """Seeds with replacement, then scenes with replacement (the same scene draw for every drawn seed): the
+    draws in pooled_success's order (all seed draws, then all scene draws, from default_rng(seed))."""
+    members = [i for i, lvl in enumerate(docs[0]["levels"]) if level == "overall" or lvl == level]
+    rng = np.random.default_rng(seed)
+    seed_draws = rng.integers(0, len(docs), size=(n_boot, len(docs)))
+    scene_draws = rng.integers(0, len(members), size=(n_boot, len(members)))
+    boots = []
+    for s_draw, c_draw in zip(seed_draws, scene_draws, strict=True):
+        total = sum(docs[s]["per_scene"][members[c]] for s in s_draw for c in c_draw)
+        boots.append(total / (len(s_draw) * len(c_draw)))
+    mean = sum(docs[s]["per_scene"][i] for s in range(len(docs)) for i in members) / (
+        len(docs) * len(members)
+    )
+    return mean, np.quantile(boots, 0.025), np.quantile(boots, 0.975)
+
+
+@pytest.mark.parametrize("level", ["overall", "hard"])
+def test_pooled_success_matches_a_brute_force_two_level_bootstrap(level):
+    docs = _seeded_docs(3, 12, seed=2)
+    got = R.pooled_success(docs, level, n_boot=300, seed=5)
+    np.testing.assert_allclose(got, _brute_pooled(docs, level, 300, 5), rtol=0, atol=1e-12)
+
+
+def test_paired_difference_matches_a_brute_force_paired_bootstrap():
+    """Per replicate: one scene draw shared by both methods (paired), then A's seeds, then B's, each from
+    default_rng(seed) in paired_difference's order; the interval is the 2.5 / 97.5 % quantiles of
+    mean(A) - mean(B)."""
+    a, b = _seeded_docs(3, 9, seed=3), _seeded_docs(2, 9, seed=4)
+    for level in ("overall", "medium"):
+        members = [i for i, lvl in enumerate(a[0]["levels"]) if level == "overall" or lvl == level]
+        rng = np.random.default_rng(7)
+        diffs = []
+        for _ in range(250):
+            c = rng.integers(0, len(members), len(members))
+            sa = rng.integers(0, len(a), len(a))
+            sb = rng.integers(0, len(b), len(b))
+
+            def mean(docs, seeds, c=c, members=members):
+                return np.mean([[docs[s]["per_scene"][members[j]] for j in c] for s in seeds])
+
+            diffs.append(mean(a, sa) - mean(b, sb))
+        full = np.mean([[d["per_scene"][i] for i in members] for d in a]) - np.mean(
+            [[d["per_scene"][i] for i in members] for d in b]
+        )
+        expect = (full, np.quantile(diffs, 0.025), np.quantile(diffs, 0.975))
+        np.testing.assert_allclose(R.paired_difference(a, b, level, n_boot=250, seed=7), expect, atol=1e-12)
+
+
+def test_paired_difference_of_a_constant_gain_is_that_gain_with_a_zero_width_interval():
+    """B = A - 0.1 on every scene and seed: every replicate's difference is 0.1 when scenes are paired (an
+    unpaired bootstrap would spread it by the scenes' spread)."""
+    base = np.linspace(0.2, 0.9, 15)
+    a = [_doc(base) for _ in range(3)]
+    b = [_doc(base - 0.1) for _ in range(3)]
+    np.testing.assert_allclose(R.paired_difference(a, b), (0.1, 0.1, 0.1), atol=1e-12)
+    assert R.verdict((0.1, 0.1, 0.1)) == ">" and R.verdict((-0.1, -0.2, -0.05)) == "<"
+    assert R.verdict((0.0, 0.0, 0.0)) == "no difference" and R.verdict((0.05, -0.01, 0.1)) == "no difference"
+
+
+def test_pooled_success_of_an_empty_level_is_nan():
+    docs = [_doc([0.5, 1.0, 0.0], ["normal", "normal", "medium"])]
+    assert all(np.isnan(R.pooled_success(docs, "hard")))
+    assert R.pooled_success(docs, "normal")[0] == pytest.approx(0.75)
+
+
+# ---------------------------------------------------------------- Table III on hand-made documents
+def _t3_doc(overall, by_level):
+    """A result document with Table III metrics (``overall``, ``by_level``: metric -> (avg, avg_best))."""
+
+    def entry(m):
+        return {k: {"avg": v[0], "avg_best": v[1]} for k, v in m.items()}
+
+    return {**entry(overall), "by_level": {lvl: entry(m) for lvl, m in by_level.items()}}
+
+
+def test_pooled_metric_averages_seeds_and_skips_runs_with_nothing_parked():
+    nan = float("nan")
+    docs = [
+        _t3_doc({"steps": (20.0, 15.0)}, {"hard": {"steps": (40.0, 30.0)}}),
+        _t3_doc({"steps": (24.0, 17.0)}, {"hard": {"steps": (nan, nan)}}),
+        _t3_doc({"steps": (22.0, 16.0)}, {}),  # no hard scene parked: the level is absent
+    ]
+    assert R.pooled_metric(docs, "overall", "steps", "avg") == pytest.approx(22.0)
+    assert R.pooled_metric(docs, "overall", "steps", "avg_best") == pytest.approx(16.0)
+    assert R.pooled_metric(docs, "hard", "steps", "avg") == pytest.approx(40.0)
+    assert np.isnan(R.pooled_metric(docs, "normal", "steps", "avg"))
+    assert np.isnan(R.pooled_metric(docs, "overall", "path_length", "avg"))
+
+
+def test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior():
+    import re
+
+    metrics = ("path_length", "steps", "gear_shifts")
+
+    def doc(scale):
+        m = {k: (scale * (i + 1) * 10.0, scale * (i + 1) * 8.0) for i, k in enumerate(metrics)}
+        return _t3_doc(
+            m, {lvl: {k: (v[0] + j, v[1] + j) for k, v in m.items()} for j, lvl in enumerate(R.LEVELS)}
+        )
+
+    rl = [doc(1.0), doc(1.2)]  # pooled: 1.1 x
+    drip = {"DRIP (RL)": [doc(0.9)]}
+    lines = R.table3(rl, drip).splitlines()
+    assert len(lines) == 2 + 2 * 4  # header, separator, (RL + DRIP) per level
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in lines[2:]}
+    for j, lvl in enumerate((*R.LEVELS, "overall")):
+        add = 0.0 if lvl == "overall" else j
+        rl_cells = [float(x) for x in rows[(lvl, "RL (SAC)")].strip("|").split("|")[2:]]
+        expect_rl = [1.1 * (i + 1) * f + add for i in range(3) for f in (10.0, 8.0)]
+        np.testing.assert_allclose(rl_cells, expect_rl, atol=0.006)
+        cells = rows[(lvl, "DRIP (RL)")].strip("|").split("|")[2:]
+        for c, base, (i, f, kind) in zip(
+            cells, expect_rl, [(i, f, k) for i in range(3) for f, k in ((10.0, 0), (8.0, 1))], strict=True
+        ):
+            value, delta, paper = map(float, re.match(r"\s*(\S+) \((\S+); paper (\S+)\)", c).groups())
+            assert value == pytest.approx(0.9 * (i + 1) * f + add, abs=0.006)
+            assert delta == pytest.approx(value - base, abs=0.011)
+            p = R.PAPER_TABLE3[lvl][metrics[i]]
+            assert paper == pytest.approx(p[2 + kind] - p[kind], abs=0.006)
