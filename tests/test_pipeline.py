@@ -182,3 +182,152 @@ def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_pat
     assert (
         doc["spec"]["train"]["method"] == "drip_il" and len(doc["per_scene"]) == P.BUDGETS["ci"].test_scenes
     )
+
+
+# ---------------------------------------------------------------- reuse by content hash
+def _flip_a_byte(path, at=-1):
+    b = bytearray(path.read_bytes())
+    b[at] ^= 0x01
+    path.write_bytes(bytes(b))
+
+
+def _current_results_folder(tmp_path):
+    """A ci results folder in tmp_path whose every document carries the spec the code would write now,
+    with stand-in prior and rollout files (only their bytes matter to the fingerprint)."""
+    paths = P.Paths(tmp_path)
+    paths.sac.parent.mkdir(parents=True)
+    paths.sac.write_bytes(b"prior weights " * 50)
+    paths.rollouts.parent.mkdir(parents=True)
+    paths.rollouts.write_bytes(b"rollouts " * 50)
+    paths.results.mkdir(parents=True)
+    fp = P.data_fingerprint(paths)
+    scene_files = P.scene_paths("ci", paths)
+    for ev in P.experiment_plan("ci"):
+        spec = P.current_spec(ev, "ci", fp, scene_files)
+        (paths.results / f"{ev.name}.json").write_text(json.dumps({"spec": spec}))
+    return paths
+
+
+def test_a_changed_byte_of_the_prior_or_the_rollouts_makes_every_dependant_stale_and_only_then(tmp_path):
+    paths = _current_results_folder(tmp_path)
+    plan = [ev.name for ev in P.experiment_plan("ci")]
+    assert P.stale_results("ci", paths) == []
+    for f in (paths.sac, paths.rollouts):
+        original = f.read_bytes()
+        _flip_a_byte(f, at=len(original) // 2)
+        assert P.stale_results("ci", paths) == plan, f.name  # every run trains on both
+        f.write_bytes(original)
+        assert P.stale_results("ci", paths) == [], "restoring the bytes restores the currency"
+    # a result file that is missing, or was written with another trial count, is stale by itself
+    (paths.results / "dql.json").unlink()
+    doc = json.loads((paths.results / "dp.json").read_text())
+    doc["spec"]["trials"] += 1
+    (paths.results / "dp.json").write_text(json.dumps(doc))
+    assert P.stale_results("ci", paths) == ["dp", "dql"]
+
+
+def test_a_changed_config_makes_only_the_runs_of_that_config_stale(tmp_path, monkeypatch):
+    import dataclasses
+
+    paths = _current_results_folder(tmp_path)
+    real = P.TrainRun.config
+
+    def config(self, profile):
+        cfg = real(self, profile)
+        return dataclasses.replace(cfg, head_lr=cfg.head_lr * 2) if self.method == "drip_il" else cfg
+
+    monkeypatch.setattr(P.TrainRun, "config", config)
+    expect = [ev.name for ev in P.experiment_plan("ci") if ev.train.method == "drip_il"]
+    assert expect and P.stale_results("ci", paths) == expect
+
+
+def test_checkpoint_current_needs_the_same_method_config_seed_pairs_and_data_bytes(tmp_path):
+    import dataclasses
+
+    from drip_lite.nets import EncoderConfig
+
+    paths = _current_results_folder(tmp_path)
+    run = P.TrainRun("dp", seed=1)
+    cfg = dataclasses.replace(run.config("ci"), encoder=EncoderConfig(use_bev=False, latent_dim=8), hidden=8)
+    model, _ = D.untrained("dp", None, cfg, k_star=20)
+    fp = P.data_fingerprint(paths)
+    ck = paths.checkpoints / "dp_s1.pt"
+    D.save_diffusion_checkpoint(ck, model, info={"seed": 1, "n_pairs": 40, "data": fp})
+
+    class Run:  # the run as the pipeline sees it, with the config the checkpoint was written with
+        method, seed = "dp", 1
+
+        @staticmethod
+        def config(profile):
+            return cfg
+
+    assert P.checkpoint_current(ck, Run, "ci", fp, 40)
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 41), "another dataset size"
+    _flip_a_byte(paths.sac)
+    assert not P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40), "another prior"
+    _flip_a_byte(paths.sac)
+    _flip_a_byte(paths.rollouts, at=0)
+    assert not P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40), "other rollouts"
+    _flip_a_byte(paths.rollouts, at=0)
+    assert P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40)
+    Run.seed = 2
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another seed"
+    Run.seed, Run.method = 1, "dp_rlinit"
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another method"
+    Run.method = "dp"
+    Run.config = staticmethod(lambda profile: dataclasses.replace(cfg, epochs=2.0))
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another config"
+    assert not P.checkpoint_current(paths.checkpoints / "missing.pt", Run, "ci", fp, 40)
+
+
+def test_load_or_collect_reuses_the_rollouts_until_the_priors_bytes_or_the_scenes_change(
+    tmp_path, monkeypatch
+):
+    import torch
+
+    from drip_lite import rollouts
+    from drip_lite.checkpoints import save_checkpoint
+    from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
+    from drip_lite.scenes import generate_scenes, save_scenes
+
+    def write_prior(seed):
+        torch.manual_seed(seed)
+        enc_cfg = EncoderConfig(use_bev=False, latent_dim=8)
+        entries = {
+            "config": {},
+            "encoder_config": encoder_config_dict(enc_cfg),
+            "encoder": ObservationEncoder(enc_cfg).state_dict(),
+            "actor": GaussianActorHead(8).state_dict(),
+        }
+        save_checkpoint(tmp_path / "sac.pt", "sac", entries)
+
+    write_prior(0)
+    scenes_file = tmp_path / "train.json"
+    save_scenes(generate_scenes(3, seed=8, split="test"), scenes_file)
+    out = tmp_path / "rollouts.npz"
+    calls = []
+    real = rollouts.collect_rollouts
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs["meta"]["policy_sha256"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rollouts, "collect_rollouts", spy)
+
+    def collect(n_scenes=None):
+        kw = dict(rollouts_per_scene=1, seed=0, progress=False, n_scenes=n_scenes)
+        return rollouts.load_or_collect(out, tmp_path / "sac.pt", scenes_file, **kw)
+
+    first = collect()
+    assert len(calls) == 1 and first["policy_sha256"] == calls[0]
+    assert collect() == first and len(calls) == 1, "same prior, same scenes: reused"
+    write_prior(1)  # another prior: new bytes
+    second = collect()
+    assert len(calls) == 2 and second["policy_sha256"] != first["policy_sha256"]
+    assert collect(n_scenes=2) and len(calls) == 3, "another scene count: collected again"
+    assert (
+        rollouts.load_or_collect(
+            out, tmp_path / "sac.pt", scenes_file, rollouts_per_scene=2, seed=0, progress=False, n_scenes=2
+        )
+        and len(calls) == 4
+    ), "another number of rollouts per scene: collected again"
