@@ -48,8 +48,20 @@ def test_generated_scenes_are_valid_and_as_narrow_as_their_level(kind, level):
         base = PAPER_SUV.width if kind == "bay" else PAPER_SUV.length
         lo, hi = spec.slot_extra
         assert base + lo - 2e-3 <= across <= base + hi + 2e-3
-        # the aisle in front of the slot has the level's width (up to the far side's first obstacle)
-        assert ys.max() == pytest.approx(scene.slot[:, 1].max())
+        # the aisle in front of the slot has the level's width: measured from the slot's mouth to the far
+        # side (parallel: the wall across the street; bay: the far row of bays, as deep as ours, before its
+        # wall), and no parked car or wall reaches into it
+        mouth = ys.max()
+        edges = np.linalg.norm(np.roll(scene.obstacles, -1, axis=1) - scene.obstacles, axis=-1)  # (M, 4) [m]
+        long_side = edges.max(axis=1)
+        far_wall = scene.obstacles[long_side > 20.0][:, :, 1].min(axis=1).max()  # the wall beyond the aisle
+        aisle = far_wall - mouth if kind == "parallel" else far_wall - 2 * mouth
+        assert aisle == pytest.approx(spec.aisle, abs=2e-3)
+        big = scene.obstacles[long_side > 1.5 + 1e-3]  # parked cars and walls
+        low = big[:, :, 1].min(axis=1)
+        assert (low[low > mouth - 1e-6] >= mouth + spec.aisle - 0.05).all()
+        # the level's number of extra obstacles: the only pieces at most 1.5 m x 1.0 m
+        assert int((long_side <= 1.5 + 1e-3).sum()) == spec.n_extra
         # start and goal poses are collision-free with shapely as an independent check
         for pose in (scene.start, scene.goal):
             fp = Polygon(PAPER_SUV.footprint(pose))
@@ -336,10 +348,12 @@ def test_goal_heading_other_than_the_kinds_convention_is_refused(kind, heading):
 
 
 def test_shipped_sets_load_with_full_validation():
+    """The shipped files are part of the repository: a missing one fails here instead of passing unseen."""
     for name in ("train", "val", "test"):
         path = DATA / f"{name}.json"
-        if path.exists():
-            assert all(not p for p in scene_problems(load_scenes(path)))
+        assert path.is_file(), f"{path} is missing"
+        scenes = load_scenes(path)
+        assert scenes and all(not p for p in scene_problems(scenes))
 
 
 # --------------------------------------------------------------------------- writing files
