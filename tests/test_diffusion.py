@@ -89,7 +89,10 @@ def test_every_method_trains_a_few_steps_and_plans_a_batch(method, data, sac):
     changed = [not torch.equal(before[k], p) for k, p in res.model.head.named_parameters()]
     assert all(changed), "every eps_theta tensor moves in three AdamW steps"
     actions = res.policy().act(first_obs(data, 5), np.random.default_rng(0))
-    assert actions.shape == (5, 2) and np.isfinite(actions).all() and np.abs(actions).max() <= 1.0
+    assert actions.shape == (5, 2) and np.isfinite(actions).all()
+    # the chain's start is drawn from the rng: the same seed plans the same batch, another seed another
+    np.testing.assert_array_equal(actions, res.policy().act(first_obs(data, 5), np.random.default_rng(0)))
+    assert not np.allclose(actions, res.policy().act(first_obs(data, 5), np.random.default_rng(1)))
 
 
 @pytest.mark.parametrize("method", ["dp", "drip_il"])
@@ -417,9 +420,15 @@ def test_dataset_from_flat_arrays_matches_and_bad_fields_are_refused(tmp_path, d
 
 def test_paper_profile_holds_table_one_and_trains_on_the_requested_device(data, sac, monkeypatch):
     cfg = D.diffusion_config("paper")
-    table_one = (60, 64, 1e-4, 1e-5, 1.0, 0.98)
-    assert (cfg.epochs, cfg.batch_size, cfg.head_lr, cfg.encoder_lr, cfg.lam, cfg.gamma) == table_one
-    assert (cfg.schedule.K, cfg.schedule.inference_steps, cfg.schedule.schedule) == (100, 25, "cosine")
+    # Table I's schedule as the chains see it: abar of the cosine schedule (Nichol & Dhariwal, s = 0.008)
+    # over K = 100 steps with betas capped at 0.999, and a 25-step DDIM grid from K down to 0
+    k = np.arange(101)
+    f = np.cos((k / 100 + 0.008) / 1.008 * np.pi / 2) ** 2
+    betas = np.minimum(1 - f[1:] / f[:-1], 0.999)
+    expect = np.concatenate([[1.0], np.cumprod(1 - betas)])
+    np.testing.assert_allclose(D.alpha_bars_of(cfg.schedule), expect, rtol=1e-6, atol=1e-12)
+    grid = D.inference_grid(100, cfg.schedule.inference_steps)
+    assert len(grid) == 26 and grid[0] == 100 and grid[-1] == 0
     assert cfg.clip_sample and cfg.prior_start == "paper" and cfg.k_ratio is None
     assert D.n_train_steps(cfg, 158_706) == 60 * 2480  # the paper's 158,706 pairs
     for p in ("ci", "quick", "full"):

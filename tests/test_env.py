@@ -84,6 +84,7 @@ def test_vector_env_same_seed_same_rollout(scenes):
         return np.array(rewards)
 
     np.testing.assert_array_equal(run(1), run(1))
+    assert not np.array_equal(run(1), run(2)), "the seed picks the scenes"
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
-from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.evaluate import load_policy
 from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
-from drip_lite.ppo import PPOPolicy, evenly_spaced, gae, load_or_train, ppo_config, train
+from drip_lite.ppo import PPOAgent, PPOPolicy, evenly_spaced, gae, load_or_train, ppo_config, train
 from drip_lite.scenes import generate_scenes, save_scenes
 
 
@@ -65,8 +65,26 @@ def test_ppo_trains_a_few_updates_and_writes_a_loadable_checkpoint(tiny, tmp_pat
     assert "val" in payload["log"][-1] and set(payload["log"][-1]["val"]) >= {"normal", "medium", "hard"}
     policy = load_policy(str(out))  # dispatch on the kind
     assert isinstance(policy, PPOPolicy) and policy.name == "ppo" and policy.mode == "sample"
-    res = run_episodes(policy, generate_scenes(2, seed=2), trials=1)
-    assert len(res["success"]) == 2
+    # the file holds the trained actor: its mean action is tanh(m) of the payload's networks, not fresh ones
+    mean_policy = PPOPolicy.from_checkpoint(load_checkpoint(out), mode="mean")
+    enc, actor = (
+        ObservationEncoder(policy.encoder.config),
+        GaussianActorHead(policy.encoder.config.latent_dim),
+    )
+    enc.load_state_dict(payload["encoder"])
+    actor.load_state_dict(payload["actor"])
+    rng = np.random.default_rng(0)
+    obs = {
+        "bev": np.zeros((3, 32, 32), np.float32),
+        "lidar": rng.uniform(0.5, 10.0, (3, 36)).astype(np.float32),
+        "target": rng.normal(size=(3, 6)).astype(np.float32),
+    }
+    with torch.no_grad():
+        m, _ = actor(enc({k: torch.as_tensor(v) for k, v in obs.items()}))
+    np.testing.assert_allclose(mean_policy.act(obs, rng), np.tanh(m.numpy()), atol=1e-6)
+    torch.manual_seed(0)
+    fresh = PPOAgent(_cfg(tiny).encoder).actor.state_dict()  # the weights training started from
+    assert any(not torch.equal(v, fresh[k]) for k, v in payload["actor"].items()), "trained, not fresh"
     mu, sigma = policy.prior(
         {"bev": np.zeros((2, 32, 32)), "lidar": np.full((2, 36), 5.0), "target": np.ones((2, 6))}
     )

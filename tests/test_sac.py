@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
-from drip_lite.evaluate import load_policy, run_episodes
+from drip_lite.evaluate import load_policy
 from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, squashed_moments
 from drip_lite.sac import SACPolicy, replay_plans, sac_config, train
 from drip_lite.scenes import generate_scenes, save_scenes
@@ -57,10 +57,31 @@ def test_sac_trains_a_few_updates_and_writes_a_loadable_checkpoint(tiny, tmp_pat
     payload = train(_cfg(root), out, progress=False, resume=tmp_path / "r.resume")
     assert payload["updates"] == 640 // 8 and payload["env_steps"] == 640
     ck = load_checkpoint(out, kinds=("sac",))
-    policy = SACPolicy.from_checkpoint(ck)
+    policy = SACPolicy.from_checkpoint(ck, mode="mean")
     assert not (tmp_path / "r.resume").exists()  # a finished run leaves no resume file
-    res = run_episodes(policy, generate_scenes(3, seed=2), trials=1)
-    assert len(res["success"]) == 3
+    _assert_acts_as_the_payloads_networks(policy, payload)
+
+
+def _assert_acts_as_the_payloads_networks(policy, payload):
+    """The loaded policy's mean action is tanh(m) of networks rebuilt here from the payload's state dicts
+    (written and read back: the file holds the trained weights, not fresh ones)."""
+    from drip_lite.nets import encoder_config_from_dict
+
+    cfg = encoder_config_from_dict(payload["encoder_config"])
+    enc, actor = ObservationEncoder(cfg), GaussianActorHead(cfg.latent_dim)
+    enc.load_state_dict(payload["encoder"])
+    actor.load_state_dict(payload["actor"])
+    rng = np.random.default_rng(0)
+    obs = {
+        "bev": (rng.random((5, 32, 32)) < 0.2).astype(np.float32),
+        "lidar": rng.uniform(0.5, 10.0, (5, 36)).astype(np.float32),
+        "target": rng.normal(size=(5, 6)).astype(np.float32),
+    }
+    with torch.no_grad():
+        m, _ = actor(enc({k: torch.as_tensor(v) for k, v in obs.items()}))
+    np.testing.assert_allclose(policy.act(obs, rng), np.tanh(m.numpy()), atol=1e-6)
+    fresh = GaussianActorHead(cfg.latent_dim)
+    assert any(not torch.equal(v, fresh.state_dict()[k]) for k, v in payload["actor"].items())
 
 
 def test_a_killed_run_resumes_bit_exactly(tiny, tmp_path):
@@ -157,8 +178,14 @@ def test_policy_modes_sample_mean_and_prior_behave_as_documented():
     m, log_s = SACPolicy(enc, actor).distribution(obs)
     rng = np.random.default_rng(0)
     np.testing.assert_allclose(SACPolicy(enc, actor, mode="mean").act(obs, rng), np.tanh(m), atol=1e-12)
-    a = SACPolicy(enc, actor, mode="prior").act(obs, rng)
-    assert np.all(np.abs(a) <= 1.0)
+    # prior: N(mu_RL, sigma_RL^2) per row, clipped to the box; its moments against numpy draws of the same
+    one = {k: np.repeat(v[:1], 4000, axis=0) for k, v in obs.items()}
+    mu, sigma = SACPolicy(enc, actor).prior(one)
+    a = SACPolicy(enc, actor, mode="prior").act(one, rng)
+    ref = np.clip(mu[0] + sigma[0] * np.random.default_rng(1).standard_normal((4000, 2)), -1.0, 1.0)
+    assert np.all(np.abs(a.mean(0) - ref.mean(0)) <= 4 * sigma[0] / np.sqrt(4000) + 1e-3)
+    np.testing.assert_allclose(a.std(0), ref.std(0), rtol=0.08)
+    assert len(np.unique(a[:, 0])) > 3000  # draws, not one repeated action
     with pytest.raises(ValueError, match="mode"):
         SACPolicy(enc, actor, mode="greedy")
 
@@ -336,10 +363,9 @@ def test_a_prior_trained_with_the_near_field_channel_saves_and_loads_with_it(tin
     cfg = _cfg(root)
     cfg = replace(cfg, total_env_steps=160, encoder=replace(cfg.encoder, lidar_near_m=0.5))
     train(cfg, tmp_path / "near.pt", progress=False, resume=tmp_path / "near.resume")
-    policy = load_policy(str(tmp_path / "near.pt"))
+    policy = load_policy(str(tmp_path / "near.pt"), mode="mean")
     assert policy.encoder.config.lidar_near_m == 0.5 and policy.encoder.lidar[0].in_features == 72
-    res = run_episodes(policy, generate_scenes(2, seed=4), trials=1)
-    assert len(res["success"]) == 2
+    _assert_acts_as_the_payloads_networks(policy, load_checkpoint(tmp_path / "near.pt"))
 
 
 def test_shipped_prior_is_the_full_profile_so_the_pipeline_reuses_it():

@@ -1,0 +1,240 @@
+"""Mutation testing of the code the tables rest on (issue 27, item 2), with mutmut 3.
+
+    python tools/mutation.py                 # every target, then docs/mutation.md
+    python tools/mutation.py nets sac_update # some targets
+    python tools/mutation.py --report-only   # rewrite docs/mutation.md from the stored runs
+
+Slow (minutes per target on 2 cores), so not part of ``make test``; run it under ``nice -n 10``. Needs the
+``mutation`` extra (``pip install -e ".[mutation]"``).
+
+Each target is (source file, the functions mutated, the tests that judge them). A target runs in its own
+scratch copy ``build/mutation/<target>/`` (the package, the tests and a pyproject.toml whose [tool.mutmut]
+names that target's file and tests), so mutmut's ``mutants/`` folder never lands in the checkout and each
+target's test selection stays small: mutmut maps every mutated function to the selected tests that call
+it, and runs only those per mutant. The score per module (killed / mutants, and killed / non-equivalent
+mutants after the equivalents listed in docs/mutation.md) is written to docs/mutation.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+WORK = ROOT / "build" / "mutation"
+REPORT = ROOT / "docs" / "mutation.md"
+
+
+@dataclass(frozen=True)
+class Target:
+    source: str
+    """file of drip_lite mutated"""
+    functions: tuple[str, ...]
+    """mutmut's mangled names of the functions mutated (fnmatch patterns): x_f for a function,
+    xǁClassǁmethod for a method"""
+    tests: tuple[str, ...]
+    """pytest node ids (or files) that judge the mutants"""
+
+
+T_NETS = (
+    "tests/test_nets.py",
+    "tests/test_sac.py::test_squashed_moments_match_monte_carlo_of_the_tanh_gaussian",
+    "tests/test_sac.py::test_lidar_near_field_channel_is_exp_of_the_body_clearance_and_off_by_default",
+)
+T_SAC = (
+    "tests/test_sac.py::test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_hand",
+    "tests/test_sac.py::test_a_terminal_transition_targets_its_reward_alone",
+    "tests/test_sac.py::test_log_alpha_is_floored_at_min_log_alpha",
+    "tests/test_sac.py::test_discounted_returns_restart_at_every_episode_end",
+    "tests/test_sac.py::test_replay_buffer_wraps_around_and_samples_only_stored_rows",
+    "tests/test_sac.py::test_env_step_stores_the_terminal_observation_done_only_for_real_ends_and_exact_returns",
+)
+T_PPO = (
+    "tests/test_ppo.py::test_one_ppo_update_matches_the_clipped_surrogate_and_clipped_value_loss_by_hand",
+    "tests/test_ppo.py::test_without_value_clipping_the_value_loss_is_half_the_mean_squared_error",
+    "tests/test_ppo.py::test_anneal_lr_decays_linearly_to_zero_over_the_budget",
+    "tests/test_ppo.py::test_gae_matches_a_case_worked_by_hand",
+    "tests/test_ppo.py::test_gae_with_lambda_one_is_the_bootstrapped_discounted_return",
+)
+T_DQL = (
+    "tests/test_diffusion.py::test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages",
+    "tests/test_diffusion.py::test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end",
+    "tests/test_diffusion.py::test_q_terms_gradient_reaches_eps_theta_through_every_step_of_the_chain",
+)
+T_ENV = (
+    "tests/test_env.py::test_success_rule_holds_at_each_tolerance_and_fails_just_past_it",
+    "tests/test_env.py::test_reward_is_time_penalty_plus_normalised_progress_plus_new_best_overlap_plus_the_terminal_bonus",
+    "tests/test_env.py::test_a_collision_and_an_exit_from_the_map_pay_their_own_terminal_rewards",
+    "tests/test_env.py::test_success_needs_the_whole_car_inside_the_slot",
+    "tests/test_env.py::test_standing_still_times_out_after_max_steps",
+    "tests/test_env.py::test_out_of_range_action_is_clipped",
+    "tests/test_env.py::test_non_finite_action_is_refused_with_a_message",
+    "tests/test_env.py::test_step_collision_is_checked_along_the_arc_not_only_at_its_end",
+    "tests/test_env.py::test_pose_based_checks_match_footprint_based_ones",
+)
+T_EVAL = (
+    "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
+    "tests/test_evaluate.py::test_bootstrap_ci_of_a_constant_is_that_constant_and_empty_is_nan",
+    "tests/test_evaluate.py::test_trajectory_metrics_avg_and_avg_best_on_hand_made_results",
+    "tests/test_evaluate.py::test_summarize_ci_is_a_percentile_bootstrap_over_scenes_by_brute_force",
+    "tests/test_evaluate.py::test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_other",
+    "tests/test_evaluate.py::test_summarize_terminations_by_kind_and_by_level_on_hand_made_results",
+)
+T_REPORT = tuple(
+    f"tests/test_report.py::{name}"
+    for name in (
+        "test_pooled_success_is_the_mean_over_seeds_and_scenes_with_a_ci_around_it",
+        "test_seed_disagreement_widens_the_interval",
+        "test_paired_difference_sees_a_consistent_gain_and_calls_noise_no_difference",
+        "test_documents_of_other_scene_sets_are_refused",
+        "test_pooled_success_matches_a_brute_force_two_level_bootstrap",
+        "test_paired_difference_matches_a_brute_force_paired_bootstrap",
+        "test_paired_difference_of_a_constant_gain_is_that_gain_with_a_zero_width_interval",
+        "test_pooled_success_of_an_empty_level_is_nan",
+        "test_pooled_metric_averages_seeds_and_skips_runs_with_nothing_parked",
+        "test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior",
+    )
+)
+
+TARGETS: dict[str, Target] = {
+    "nets": Target("drip_lite/nets.py", ("x_*", "xǁ*"), T_NETS),
+    "evaluate": Target(
+        "drip_lite/evaluate.py",
+        ("x_bootstrap_ci", "x_per_scene_success", "x_trajectory_metrics", "x_summarize"),
+        T_EVAL,
+    ),
+    "report": Target(
+        "drip_lite/report.py",
+        (
+            "x__matrix",
+            "x_pooled_success",
+            "x_paired_difference",
+            "x_verdict",
+            "x_pooled_metric",
+            "x__pct",
+            "x__cell",
+            "x_success_row",
+            "x_table2",
+            "x_table3",
+            "x_claims",
+        ),
+        T_REPORT,
+    ),
+    "sac_update": Target(
+        "drip_lite/sac.py",
+        ("xǁSACTrainerǁupdate", "x_discounted_returns", "xǁReplayBufferǁadd", "xǁReplayBufferǁsample"),
+        T_SAC,
+    ),
+    "ppo_update": Target("drip_lite/ppo.py", ("xǁPPOTrainerǁupdate", "x_gae"), T_PPO),
+    "dql_critic": Target("drip_lite/diffusion.py", ("x__critic_step", "x_q_value_term"), T_DQL),
+    "env_reward_success": Target(
+        "drip_lite/env.py", ("xǁParkingCoreǁstep", "xǁParkingCoreǁ_distance", "xǁParkingCoreǁ_overlap"), T_ENV
+    ),
+}
+
+
+def _toml_list(items) -> str:
+    return "[" + ", ".join(json.dumps(x) for x in items) + "]"
+
+
+def prepare(name: str, target: Target) -> Path:
+    """build/mutation/<name>/: drip_lite, tests and a pyproject.toml with this target's [tool.mutmut]."""
+    work = WORK / name
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    shutil.copytree(ROOT / "drip_lite", work / "drip_lite", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    base = (ROOT / "pyproject.toml").read_text()
+    base = base.split("[tool.pytest.ini_options]")[0]  # the suite's addopts (-ra) and testpaths stay out
+    cfg = (
+        "\n[tool.mutmut]\n"
+        'source_paths = ["drip_lite/"]\n'
+        f"only_mutate = {_toml_list([target.source])}\n"
+        f"pytest_add_cli_args_test_selection = {_toml_list(target.tests)}\n"
+        'pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-x"]\n'
+        "timeout_multiplier = 5.0\n"
+        "use_git_change_detection = false\n"
+    )
+    (work / "pyproject.toml").write_text(base + cfg)
+    return work
+
+
+def run_target(name: str, target: Target, max_children: int) -> None:
+    work = prepare(name, target)
+    module = target.source[:-3].replace("/", ".")
+    patterns = [f"{module}.{f}__mutmut_*" for f in target.functions]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win the import
+    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
+    cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children), *patterns]
+    print(f"[{name}] {' '.join(cmd)}  (in {work})", flush=True)
+    log = (WORK / f"{name}.log").open("w")
+    subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False)
+    statuses = collect(work, module, target.functions)
+    (WORK / f"{name}.json").write_text(json.dumps(statuses, indent=1, ensure_ascii=False))
+    counts = {s: list(statuses.values()).count(s) for s in sorted(set(statuses.values()))}
+    print(f"[{name}] {counts}", flush=True)
+
+
+def collect(work: Path, module: str, functions) -> dict[str, str]:
+    """mutant name -> status ("killed", "survived", "timeout", "no tests", ...) from mutmut's results."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run(
+        [sys.executable, "-m", "mutmut", "results", "--all", "true"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout
+    import fnmatch
+
+    statuses = {}
+    for line in out.splitlines():
+        m = re.match(r"\s*(\S+__mutmut_\d+): (.+)$", line)
+        if m and any(fnmatch.fnmatch(m.group(1), f"{module}.{f}__mutmut_*") for f in functions):
+            statuses[m.group(1)] = m.group(2).strip()
+    return statuses
+
+
+def diff_of(name: str, mutant: str) -> str:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run(
+        [sys.executable, "-m", "mutmut", "show", mutant],
+        cwd=WORK / name,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("targets", nargs="*", help=f"some of {', '.join(TARGETS)} (default: all)")
+    ap.add_argument("--max-children", type=int, default=2, help="parallel mutants (default 2: the 2 cores)")
+    ap.add_argument("--show-survivors", action="store_true", help="print the diff of every surviving mutant")
+    args = ap.parse_args(argv)
+    names = args.targets or list(TARGETS)
+    unknown = [n for n in names if n not in TARGETS]
+    if unknown:
+        ap.error(f"unknown targets {unknown}; expected some of {', '.join(TARGETS)}")
+    for name in names:
+        run_target(name, TARGETS[name], args.max_children)
+        if args.show_survivors:
+            statuses = json.loads((WORK / f"{name}.json").read_text())
+            for mutant, status in statuses.items():
+                if status != "killed":
+                    print(f"# {mutant}: {status}\n{diff_of(name, mutant)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
