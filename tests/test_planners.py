@@ -74,24 +74,29 @@ def test_search_plan_actions_replay_to_the_same_success_steps_and_final_pose(sce
         assert int(core.gear_shifts[0]) == plan["gear_shifts"]
 
 
-def test_search_plan_gives_the_same_results_as_before_the_move_to_planners(scenes):
-    """The expected list was computed on these scenes (generate_scenes(6, seed=91, split='test')) with
-    beam=16, seed=0, step_fractions=(1.0,) by running search_plan from git commit 9cab807's
-    drip_lite/planners.py (the code as moved out of env.py, before `actions` was added), and frozen
-    here as a literal: (success, steps, path length [m] rounded to 1e-6)."""
-    expected = [
-        (True, 43, 52.716725),
-        (False, 50, None),
-        (True, 13, 16.249536),
-        (True, 19, 22.389124),
-        (True, 12, 13.985764),
-        (True, 9, 9.535258),
-    ]
-    got = []
-    for scene in scenes:
+def test_search_plans_park_collision_free_by_shapely_and_failures_use_the_whole_budget(scenes):
+    """Properties instead of frozen numbers (beam 16, one step fraction): every plan that claims success
+    replays to a parked car whose every pose along the way, expansion path included, is clear of every
+    obstacle by shapely, and whose path length is what the env measured; a failed plan used all 50 steps.
+    The normal scenes (the last two) are parked (environment.md: the planner parks all normal test scenes)."""
+    from drip_lite.evaluate import episode_trajectory
+
+    for i, scene in enumerate(scenes):
         r = search_plan(scene, beam=16, seed=0, step_fractions=(1.0,))
-        got.append((r["success"], r["steps"], round(r["path_length"], 6) if r["success"] else None))
-    assert got == expected
+        if i >= 4:
+            assert r["success"], f"normal scene {i} not parked"
+        if not r["success"]:
+            assert r["steps"] == 50
+            continue
+        core = replay(scene, r["actions"])
+        assert core.status[0] == SUCCESS and int(core.steps[0]) == r["steps"] <= 50
+        assert core.path_length[0] == pytest.approx(r["path_length"], abs=1e-9)
+        obstacles = shapely.union_all([shapely.Polygon(q) for q in scene.obstacles])
+        poses = episode_trajectory(core, 0)  # policy steps, then the expansion path every 0.1 m
+        for pose in poses:
+            assert not shapely.Polygon(PAPER_SUV.footprint(pose[None])[0]).intersects(obstacles), (i, pose)
+        slot = shapely.Polygon(scene.slot).buffer(1e-6)
+        assert slot.contains(shapely.Polygon(PAPER_SUV.footprint(core.pose[:1])[0])), "parked in the slot"
 
 
 def test_search_policy_plays_its_plans_in_a_shared_core_and_reuses_them_per_scene(scenes):
@@ -195,12 +200,17 @@ def test_a_solvability_witness_is_a_verified_env_parking():
 
 def test_evaluate_names_choose_the_hybrid_astar_budget_and_the_result_lists_each_plan(scenes, tmp_path):
     from drip_lite.evaluate import evaluate_policy, load_policy
-    from drip_lite.planners import GENEROUS_BUDGET
     from drip_lite.scenes import save_scenes
 
     paper, generous = load_policy("hybrid_astar"), load_policy("hybrid_astar_generous")
-    assert (paper.budget, paper.name) == (PAPER_LIKE_BUDGET, "hybrid_astar")
-    assert (generous.budget, generous.name) == (GENEROUS_BUDGET, "hybrid_astar_generous")
+    assert (paper.name, generous.name) == ("hybrid_astar", "hybrid_astar_generous")
+    # the names pick budgets that behave differently: the paper-like one gives up on the walled-off slot
+    # within its 150 expansions; the generous one may search 5 000 (not run here: ~15 s)
+    walled = tmp_path / "walled.json"
+    save_scenes([WALLED], walled)
+    doc = evaluate_policy("hybrid_astar", str(walled), trials=1, progress=False)
+    assert doc["plans"]["found"] == [False] and 0 < doc["plans"]["expansions"][0] <= 150
+    assert generous.budget.max_expansions > 150 and generous.budget.max_seconds > paper.budget.max_seconds
     # a walled-off slot and an empty one: one plan fails, one parks, and the document says which
     path = tmp_path / "two.json"
     save_scenes([WALLED, EMPTY], path)

@@ -129,8 +129,19 @@ def test_compare_clip_denoises_the_same_snapshots_both_ways():
 
 
 def test_k_star_override_trains_and_starts_at_the_given_step():
-    cfg = toy.ToyConfig(budgets=(5,), seeds=(0,), n_eval=50, hidden=16)
-    assert toy.run_toy_experiment(cfg, progress=False, k_star=8)["k_star"] == 8
+    """The aligned start is the marginal N(sqrt(abar_k*) mu_RL, (1 - abar_k*) I) of the k* given, computed
+    here from the cosine schedule's closed form."""
+    cfg = toy.ToyConfig(budgets=(5,), seeds=(0,), n_eval=4000, hidden=16)
+    k = np.arange(cfg.K + 1)
+    f = np.cos((k / cfg.K + 0.008) / 1.008 * np.pi / 2) ** 2
+    abar = f / f[0]
+    for k_star in (8, 20):
+        out = toy.run_toy_experiment(cfg, progress=False, k_star=k_star)
+        start = out["samples"]["drip_aligned_start"][0]
+        np.testing.assert_allclose(start.std(0), np.sqrt(1 - abar[k_star]), rtol=0.05)
+        np.testing.assert_allclose(
+            start.mean(0), np.sqrt(abar[k_star]) * np.asarray(cfg.prior.mean), atol=4 / np.sqrt(4000)
+        )
     with pytest.raises(ValueError, match="not on the DDIM grid"):
         toy.run_toy_experiment(cfg, progress=False, k_star=10)
 

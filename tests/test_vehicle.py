@@ -49,14 +49,38 @@ def test_paper_suv_outer_front_wheel_traces_the_papers_6_27_m():
     assert outer_front_wheel == pytest.approx(6.27, abs=1e-9)
     assert radius == pytest.approx(PAPER_SUV_REAR_AXLE_RADIUS, abs=1e-9)
     assert 4.7 < radius < 4.9  # the 4.7-4.8 m the issue expects of this reading
-    assert (PAPER_SUV.length, PAPER_SUV.width) == (4.52, 1.86)
+    # the footprint the env checks is the paper's 4.52 m x 1.86 m body, the rear axle rear_overhang from its
+    # back (shapely measures the polygon at a turned pose)
+    poly = shapely.Polygon(PAPER_SUV.footprint(np.array([[1.0, -2.0, 0.7]]))[0])
+    assert poly.area == pytest.approx(4.52 * 1.86, rel=1e-12)
+    assert shapely.Point(1.0, -2.0).distance(poly.exterior) == pytest.approx(
+        min(PAPER_SUV.rear_overhang, 1.86 / 2), abs=1e-9
+    )
+
+
+def _full_lock_circle(vehicle):
+    """Rear-axle poses every 1/200 of a full-lock circle driven with step_poses, and the circle's radius
+    fitted through them (the distance from their centroid)."""
+    poses = np.zeros((201, 3))
+    for i in range(200):
+        poses[i + 1] = step_poses(
+            poses[i], 2 * np.pi * vehicle.min_turning_radius / 200, vehicle.max_steer, vehicle
+        )
+    centre = poses[:-1, :2].mean(axis=0)
+    return poses, np.hypot(*(poses[:, :2] - centre).T)
 
 
 def test_hope_vehicle_matches_its_published_numbers():
-    assert HOPE_VEHICLE.length == pytest.approx(4.69, abs=0.005)
-    assert HOPE_VEHICLE.width == pytest.approx(1.94, abs=0.005)
-    assert HOPE_VEHICLE.front_overhang == pytest.approx(0.96, abs=1e-9)
-    assert HOPE_VEHICLE.min_turning_radius == pytest.approx(2.8 / np.tan(0.75), abs=1e-12)
+    """HOPE's car (4.69 m x 1.94 m, 0.96 m front overhang, 2.8 m wheelbase, 0.75 rad lock): driven at full
+    lock its rear axle runs on a circle of radius 2.8 / tan(0.75) = 3.00 m and closes it after 2 pi R."""
+    poly = shapely.Polygon(HOPE_VEHICLE.footprint(np.zeros((1, 3)))[0])
+    minx, miny, maxx, maxy = poly.bounds
+    assert (maxx - minx, maxy - miny) == (pytest.approx(4.69, abs=0.005), pytest.approx(1.94, abs=0.005))
+    assert maxx - HOPE_VEHICLE.wheelbase == pytest.approx(0.96, abs=1e-9)  # front overhang ahead of the axle
+    for vehicle, radius in ((HOPE_VEHICLE, 2.8 / np.tan(0.75)), (PAPER_SUV, PAPER_SUV_REAR_AXLE_RADIUS)):
+        poses, r = _full_lock_circle(vehicle)
+        np.testing.assert_allclose(r, radius, rtol=1e-9)
+        np.testing.assert_allclose(poses[-1], poses[0], atol=1e-9)  # the circle closes after 2 pi R
 
 
 def test_curb_radius_formula_inverts():
