@@ -51,12 +51,40 @@ def test_wave_size_does_not_change_the_results_of_a_deterministic_policy(scenes)
         np.testing.assert_array_equal(a[k], b[k])
 
 
-def test_expansion_only_parks_exactly_where_the_start_has_a_free_shortcut(scenes):
-    res = run_episodes(ExpansionOnlyPolicy(), scenes, trials=1)
-    core = ParkingCore(scenes, len(scenes))
-    core.reset(np.arange(len(scenes)), np.arange(len(scenes)))
-    found = core.expand(np.arange(len(scenes)))
-    np.testing.assert_array_equal(res["success"], found >= 0)
+def test_expansion_only_parks_by_a_collision_free_path_or_stands_still_until_the_timeout(scenes):
+    """Judged without the env's own expansion: an open bay is parked and a slot walled in on all four sides
+    is not; every parked episode drove a path no shorter than the Reeds-Shepp shortest from the start, in
+    one step plus its chunks, clear of every obstacle by shapely, ending on the goal; every other episode
+    never moved and timed out at 50 steps."""
+    import shapely
+
+    from drip_lite import reeds_shepp
+    from drip_lite.env import TIMEOUT
+    from drip_lite.scenes import Scene, aabb, goal_in_slot
+    from drip_lite.vehicle import PAPER_SUV
+
+    goal = goal_in_slot((0.0, 2.65), np.pi / 2, PAPER_SUV)
+    bounds, start = np.array([-12.0, -0.3, 12.0, 16.0]), np.array([-6.0, 9.0, 0.0])
+    walls = np.stack([aabb(-1.6, -0.3, -1.3, 5.7), aabb(1.3, -0.3, 1.6, 5.7), aabb(-1.6, 5.4, 1.6, 5.7)])
+    far = aabb(10.0, 14.0, 11.0, 15.0)[None]  # one obstacle far from the path
+    open_bay = Scene("bay", "normal", start, goal, aabb(-1.3, 0, 1.3, 5.3), far, bounds)
+    closed = Scene("bay", "normal", start, goal, aabb(-1.3, 0, 1.3, 5.3), walls, bounds)
+    cases = [open_bay, closed, *scenes]
+    res = run_episodes(ExpansionOnlyPolicy(), cases, trials=1, keep_trajectories=True)
+    assert res["success"][0] and not res["success"][1]
+    radius = PAPER_SUV.min_turning_radius
+    for i, scene in enumerate(cases):
+        if not res["success"][i]:
+            assert res["termination"][i] == TIMEOUT and res["steps"][i] == 50 and res["path_length"][i] == 0
+            continue
+        assert res["used_expansion"][i] and res["steps"][i] >= 2
+        shortest = float(reeds_shepp.shortest_length(scene.start[None], scene.goal[None], radius)[0])
+        assert res["path_length"][i] >= shortest - 1e-6
+        obstacles = shapely.union_all([shapely.Polygon(q) for q in scene.obstacles])
+        traj = res["trajectories"][i]
+        np.testing.assert_allclose(traj[-1], scene.goal, atol=1e-6)
+        for pose in traj:
+            assert not shapely.Polygon(PAPER_SUV.footprint(pose[None])[0]).intersects(obstacles), (i, pose)
 
 
 def test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample():

@@ -9,7 +9,6 @@ import pytest
 
 from drip_lite import diffusion as D
 from drip_lite import pipeline as P
-from drip_lite.sac import sac_config
 
 
 def test_full_plan_has_three_seeds_of_every_method_and_unique_result_names():
@@ -133,11 +132,27 @@ def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_firs
     assert [ev.train for ev in done[len(first_pass) :]] == [busy] * sum(ev.train == busy for ev in plan)
 
 
-def test_paper_profile_holds_table_one_budgets():
-    b = P.BUDGETS["paper"]
-    assert b.scene_counts == (7_000, 700, 700)
-    assert P.TrainRun("drip_rl").config("paper").epochs == 60.0
-    assert sac_config("paper").total_env_steps == 100_000 * 30  # 100,000 episodes of up to 30 steps
+def test_paper_profile_holds_table_one_budgets(tmp_path, monkeypatch):
+    """The paper profile's scene stage generates 7,000 / 700 / 700 scenes with the shipped sets' seeds into
+    its own folder (never the shipped one), and its runs train Table I's 60 epochs (2,480 steps each of
+    the paper's 158,706 pairs at batch 64)."""
+    from drip_lite import scenes as scenes_module
+
+    made = []
+    monkeypatch.setattr(scenes_module, "generate_scenes", lambda n, seed, split, progress: [(n, seed, split)])
+    monkeypatch.setattr(
+        scenes_module, "save_scenes", lambda scenes, path, meta: made.append((*scenes[0], path))
+    )
+    files = P.stage_scenes("paper", P.Paths(tmp_path))
+    folder = tmp_path / "scenes"
+    assert made == [
+        (7_000, 1, "train", folder / "train.json"),
+        (700, 2, "val", folder / "val.json"),
+        (700, 3, "test", folder / "test.json"),
+    ]
+    assert files == {split: folder / f"{split}.json" for split in ("train", "val", "test")}
+    assert P.scene_paths("full")["train"].parent == P.SCENES_DIR
+    assert D.n_train_steps(P.TrainRun("drip_rl").config("paper"), 158_706) == 60 * 2480
     plan = P.experiment_plan("paper")
     assert {ev.train.method for ev in plan if ev.group == "headline"} == set(D.METHOD_NAMES)
     with pytest.raises(ValueError, match="expected one of"):
