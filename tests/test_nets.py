@@ -209,3 +209,78 @@ def test_squashed_moments_of_a_narrow_gaussian_are_tanh_of_the_mean_and_the_delt
     mu, sigma = nets.squashed_moments(m, log_s)
     np.testing.assert_allclose(mu, np.tanh(m), atol=1e-6)
     np.testing.assert_allclose(sigma, 1e-3 * (1 - np.tanh(m) ** 2), rtol=1e-3)
+
+
+def test_encoder_is_the_documented_architecture_computed_by_hand_with_its_own_weights():
+    """f_phi (Sec. IV-A): BEV -> 4 x 4 stride-4 conv, ReLU, 3 x 3 stride-2 conv (pad 1), ReLU, flatten;
+    lidar / range -> linear, ReLU; target (position / target_scale) -> linear, ReLU; the three
+    concatenated in that order -> linear, LayerNorm, ELU. Recomputed with torch.nn.functional."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(3)
+    cfg = EncoderConfig(latent_dim=24, channels=(6, 5), target_scale=4.0)
+    enc = ObservationEncoder(cfg)
+    conv1, conv2 = enc.bev[0], enc.bev[2]
+    assert conv1.weight.shape == (6, 1, 4, 4) and conv1.stride == (4, 4)
+    assert conv2.weight.shape == (5, 6, 3, 3) and conv2.stride == (2, 2) and conv2.padding == (1, 1)
+    g = torch.Generator().manual_seed(0)
+    obs = {
+        "bev": (torch.rand(3, 32, 32, generator=g) < 0.3).float(),
+        "lidar": torch.rand(3, 36, generator=g) * 10,
+        "target": torch.randn(3, 6, generator=g) * 5,
+    }
+    x = F.relu(F.conv2d(obs["bev"][:, None], conv1.weight, conv1.bias, stride=4))
+    x = F.relu(F.conv2d(x, conv2.weight, conv2.bias, stride=2, padding=1)).flatten(1)
+    lidar = F.relu(F.linear(obs["lidar"] / 10.0, enc.lidar[0].weight, enc.lidar[0].bias))
+    target = obs["target"].clone()
+    target[:, :2] /= 4.0
+    target = F.relu(F.linear(target, enc.target[0].weight, enc.target[0].bias))
+    fused = F.linear(torch.cat([x, lidar, target], dim=1), enc.fuse[0].weight, enc.fuse[0].bias)
+    ln = enc.fuse[1]
+    expect = F.elu(F.layer_norm(fused, (24,), ln.weight, ln.bias, ln.eps))
+    torch.testing.assert_close(enc(obs), expect, rtol=1e-5, atol=1e-6)
+
+
+def test_the_near_field_channel_runs_through_the_encoder_in_float32_for_any_ray_count():
+    from drip_lite.vehicle import PAPER_SUV, body_ray_lengths
+
+    enc = ObservationEncoder(EncoderConfig(use_bev=False, lidar_rays=18, lidar_near_m=0.5, latent_dim=8))
+    lidar = torch.full((2, 18), 3.0)
+    feats = enc.lidar_features(lidar)
+    assert feats.dtype == torch.float32 and feats.shape == (2, 36)
+    body = body_ray_lengths(PAPER_SUV, 18)
+    np.testing.assert_allclose(feats[0, 18:].numpy(), np.exp(-np.maximum(3.0 - body, 0) / 0.5), rtol=1e-6)
+    out = enc({"lidar": lidar, "target": torch.zeros(2, 6), "bev": torch.zeros(2, 32, 32)})
+    assert out.shape == (2, 8) and out.dtype == torch.float32
+    assert "body" not in enc.state_dict()  # rebuilt from the config, never stored
+
+
+def test_default_widths_are_two_hidden_layers_of_256_and_two_dimensional_actions():
+    """PPO's value MLP (mlp's defaults), the actor head and the twin critics are CleanRL's 2 x 256 networks
+    over the 2-D action (step length, steering)."""
+    widths = [(m.in_features, m.out_features) for m in mlp(5, 1) if isinstance(m, torch.nn.Linear)]
+    assert widths == [(5, 256), (256, 256), (256, 1)]
+    head, critic = GaussianActorHead(7), TwinCritic(7)
+    assert [m.out_features for m in head.net if isinstance(m, torch.nn.Linear)] == [256, 256, 4]
+    for q in (critic.q1, critic.q2):
+        assert [(m.in_features, m.out_features) for m in q if isinstance(m, torch.nn.Linear)] == [
+            (9, 256),
+            (256, 256),
+            (256, 1),
+        ]
+    q1, q2 = critic(torch.zeros(3, 7), torch.zeros(3, 2))
+    assert q1.shape == q2.shape == (3,)
+    small = GaussianActorHead(7, hidden=8)
+    assert small.net[0].out_features == 8
+    assert TwinCritic(7, hidden=8).q2[0].out_features == TwinCritic(7, hidden=8).q1[0].out_features == 8
+    # a 3-D action head splits its 6 outputs into mean and log-std halves
+    m, log_s = GaussianActorHead(7, action_dim=3, hidden=8)(torch.zeros(2, 7))
+    assert m.shape == log_s.shape == (2, 3)
+
+
+def test_squashed_moments_keep_the_dtype_of_torch_inputs():
+    m, log_s = torch.zeros(2, 2), torch.full((2, 2), -1.0)
+    mu, sigma = nets.squashed_moments(m, log_s)
+    assert mu.dtype == sigma.dtype == torch.float32
+    mu64, _ = nets.squashed_moments(m.double(), log_s.double())
+    assert mu64.dtype == torch.float64
