@@ -4,6 +4,7 @@ cross-check of shortest_length against an independent implementation from PyPI (
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -376,19 +377,28 @@ def test_bad_shapes_and_steps_are_refused():
 # --- cross-check against an independent implementation ------------------------------------
 
 
+def _rsplan_planner():
+    """rsplan's planner module (the `reference` extra). Missing, the oracle test skips on a laptop but fails
+    in CI (CI=true), where the Makefile installs the extra: a cross-check must not vanish quietly there."""
+    try:
+        import rsplan.planner as planner
+    except ImportError:
+        message = "rsplan not installed (`pip install -e .[reference]`): the Reeds-Shepp oracle cannot run"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(message + " and CI is set", pytrace=False)
+        pytest.skip(message)
+    return planner
+
+
 def reference_length(start, goal, r: float) -> float:
     """Shortest length [m] from rsplan (pure Python, metres and radians like ours)."""
-    planner = pytest.importorskip(
-        "rsplan.planner", reason="rsplan not installed: `pip install -e .[reference]`"
-    )
+    planner = _rsplan_planner()
     paths = planner._solve_path(tuple(map(float, start)), tuple(map(float, goal)), r, 1.0)
     return min(p.total_length for p in paths)
 
 
 def test_shortest_length_agrees_with_rsplan_on_random_and_degenerate_poses():
-    pytest.importorskip(
-        "rsplan", reason="rsplan not installed (`pip install -e .[reference]`): cross-check skipped"
-    )
+    _rsplan_planner()
     rng = np.random.default_rng(SEED)
     n, r = 10_000, 2.5
     start, goal = random_poses(rng, n), random_poses(rng, n)
