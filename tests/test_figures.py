@@ -10,7 +10,7 @@ import torch
 
 from drip_lite import diffusion as D
 from drip_lite import figures as FG
-from drip_lite.evaluate import ExpansionOnlyPolicy, RandomPolicy, action_feasibility
+from drip_lite.evaluate import ExpansionOnlyPolicy, RandomPolicy
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -65,14 +65,30 @@ def test_case_study_figure_has_the_scene_and_six_titled_action_panels(case):
     assert all(len(case.panels[k].actions) == N_ACTIONS for k in FG.CASE_STUDY_PANELS)
 
 
-def test_case_study_titles_print_the_infeasible_share_recomputed_by_action_feasibility(case):
+def test_case_study_titles_print_the_share_of_actions_without_a_free_path_judged_by_shapely(case):
+    """Checked without action_feasibility: an action whose arc hits an obstacle (shapely, on sub-poses every
+    2 cm) has no remaining length, a free one's remaining Reeds-Shepp length is at least the straight
+    distance to the goal; the title prints the share of actions without one."""
+    import shapely
+
+    from drip_lite.vehicle import PAPER_SUV, arc_poses
+
+    obstacles = shapely.union_all([shapely.Polygon(q) for q in case.scene.obstacles])
     fig = FG.draw_case_study(case)
     by_key = {t.split(")")[0][1:]: t for t in (ax.get_title() for ax in fig.axes) if "infeasible" in t}
     for key in FG.CASE_STUDY_PANELS:
         panel = case.panels[key]
-        remaining, _ = action_feasibility(case.scene, case.pose, panel.actions)
-        share = float(np.mean(~np.isfinite(remaining)))
-        assert panel.infeasible_share == pytest.approx(share)
+        a = np.clip(panel.actions, -1, 1)
+        step, steer = a[:, 0] * 1.25, a[:, 1] * PAPER_SUV.max_steer  # EnvConfig's s_max [m], full lock [rad]
+        sub = arc_poses(np.repeat(case.pose[None], len(a), 0), step, steer, PAPER_SUV, 64)
+        for i in range(len(a)):
+            hits = any(shapely.Polygon(PAPER_SUV.footprint(p[None])[0]).intersects(obstacles) for p in sub[i])
+            if hits:
+                assert not np.isfinite(panel.remaining[i]), (key, i)
+            elif np.isfinite(panel.remaining[i]):
+                straight = np.hypot(*(sub[i, -1, :2] - case.scene.goal[:2]))
+                assert panel.remaining[i] >= straight - 1e-6, (key, i)
+        share = np.mean([not np.isfinite(r) for r in panel.remaining])
         assert _percent(by_key[key]) == pytest.approx(round(share, 2), abs=0.006)
 
 

@@ -95,7 +95,20 @@ def test_report_writes_the_tables_and_figures_and_marks_missing_rows_pending(tmp
     refs = {"sac": _doc(rng.uniform(0, 1, 12))}
     out = R.write_report(tmp_path, docs, refs, BUDGETS["ci"])
     text = out.read_text()
-    assert "## Table II" in text and "| DRIP (IL) | 2 |" in text
+    assert "## Table II" in text
+    # the DRIP (IL) row pools its two seeds: each level's cell starts with the mean of the seeds' per-scene
+    # successes there, computed here from the documents
+    row = next(line for line in text.splitlines() if line.startswith("| DRIP (IL) | 2 |"))
+    cells = [c.strip() for c in row.strip("|").split("|")][2:6]
+    runs = [docs["drip_il"], docs["drip_il_s1"]]
+    for cell, level in zip(cells, R.ALL_LEVELS, strict=True):
+        values = [
+            x
+            for d in runs
+            for x, lvl in zip(d["per_scene"], d["levels"], strict=True)
+            if level in (lvl, "overall")
+        ]
+        assert float(cell.split()[0]) == pytest.approx(100 * np.mean(values), abs=0.051), level
     assert "| HA* | – | pending" in text and "| PPO | – | pending" in text
     assert "DRIP (IL) > DP" in text
     assert (tmp_path / "figures" / "success_vs_time.png").stat().st_size > 1000
