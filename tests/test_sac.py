@@ -17,7 +17,8 @@ from drip_lite.scenes import generate_scenes, save_scenes
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """A 12-scene training set, 6 validation scenes and planner demonstrations of them."""
+    """A 12-scene training set, 6 validation scenes and planner demonstrations of three of them (the plans
+    are the fixture's cost; three give every demonstration code path)."""
     from drip_lite.planners import search_plan
 
     root = tmp_path_factory.mktemp("sac")
@@ -27,7 +28,7 @@ def tiny(tmp_path_factory):
     save_scenes(generate_scenes(6, seed=12, split="test"), root / "data" / "scenes" / "val.json")
     plans = {}
     for i, s in enumerate(train_scenes):
-        if s.level == "normal":
+        if s.level == "normal" and len(plans) < 3:
             p = search_plan(s, seed=i)
             if p["success"]:
                 plans[str(i)] = p["actions"].tolist()
@@ -314,7 +315,7 @@ def test_timeout_reward_sets_the_training_envs_timeout_reward_and_nothing_else()
     assert not same_config(stored, sac_config("ci", timeout_reward=-5.0))
 
 
-def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_nothing_else():
+def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_nothing_else(plain_root):
     from drip_lite.env import EnvConfig
     from drip_lite.sac import SACTrainer, _config_dict, same_config, training_env_config
 
@@ -323,8 +324,20 @@ def test_collision_reward_sets_the_training_envs_crash_and_exit_rewards_and_noth
     assert crash.reward.collision == crash.reward.out_of_bounds == -10.0
     assert replace(crash, reward=EnvConfig().reward) == EnvConfig()
     assert replace(crash.reward, collision=-5.0, out_of_bounds=-5.0) == EnvConfig().reward
-    tr = SACTrainer(sac_config("ci", collision_reward=-10.0))
-    assert tr.envs.config.reward.collision == -10.0
+    # the trainer's env pays it (8 small scenes, no demonstrations: the shipped 1,400 and their replayed
+    # plans cost a minute here and change nothing about where the reward goes)
+    files = {k: str(plain_root / f"data/scenes/{k}.json") for k in ("train", "val")}
+    tr = SACTrainer(
+        sac_config(
+            "ci",
+            collision_reward=-10.0,
+            train_scenes=files["train"],
+            val_scenes=files["val"],
+            demo_file=None,
+            num_envs=2,
+        )
+    )
+    assert tr.envs.config.reward.collision == tr.envs.config.reward.out_of_bounds == -10.0
     # a checkpoint written before the field existed reads as trained with the old -5
     stored = _config_dict(sac_config("ci"))
     del stored["collision_reward"]

@@ -2,7 +2,7 @@
 
     python tools/mutation.py                 # every target, then docs/mutation.md
     python tools/mutation.py nets sac_update # some targets
-    python tools/mutation.py --report-only   # rewrite docs/mutation.md from the stored runs
+    python tools/mutation.py --table         # the score table of the stored runs (for docs/mutation.md)
 
 Slow (minutes per target on 2 cores), so not part of ``make test``; run it under ``nice -n 10``. Needs the
 ``mutation`` extra (``pip install -e ".[mutation]"``).
@@ -12,7 +12,8 @@ scratch copy ``build/mutation/<target>/`` (the package, the tests and a pyprojec
 names that target's file and tests), so mutmut's ``mutants/`` folder never lands in the checkout and each
 target's test selection stays small: mutmut maps every mutated function to the selected tests that call
 it, and runs only those per mutant. The score per module (killed / mutants, and killed / non-equivalent
-mutants after the equivalents listed in docs/mutation.md) is written to docs/mutation.md.
+mutants after the equivalents in EQUIVALENT) is printed by ``--table``; docs/mutation.md holds the runs'
+tables and explains every survivor.
 """
 
 from __future__ import annotations
@@ -216,16 +217,58 @@ def diff_of(name: str, mutant: str) -> str:
     ).stdout
 
 
+EQUIVALENT: dict[str, str] = {}
+"""mutant name -> why it cannot change behaviour (docs/mutation.md lists them); filled from the runs"""
+
+CATEGORY = {"killed": "killed", "timeout": "killed"}  # mutmut counts a timeout as caught
+
+
+def write_report(names) -> str:
+    """docs/mutation.md: per target the mutants, killed (timeouts included, as mutmut counts them), explained
+    equivalent ones, and the score killed / (mutants - equivalent); then every surviving mutant."""
+    rows, survivors = [], []
+    for name in names:
+        f = WORK / f"{name}.json"
+        if not f.exists():
+            rows.append(f"| {name} | {TARGETS[name].source} | not run | | | | |")
+            continue
+        statuses = json.loads(f.read_text())
+        total = len(statuses)
+        killed = sum(CATEGORY.get(v) == "killed" for v in statuses.values())
+        timeouts = sum(v == "timeout" for v in statuses.values())
+        equivalent = [k for k, v in statuses.items() if CATEGORY.get(v) != "killed" and k in EQUIVALENT]
+        alive = [k for k, v in statuses.items() if CATEGORY.get(v) != "killed" and k not in EQUIVALENT]
+        score = killed / max(total - len(equivalent), 1)
+        rows.append(
+            f"| {name} | {TARGETS[name].source} | {total} | {killed} ({timeouts} timeouts) "
+            f"| {len(equivalent)} | {len(alive)} | {100 * score:.1f} % |"
+        )
+        for k in alive:
+            survivors.append(f"- `{k}` ({statuses[k]})")
+    table = "\n".join(
+        [
+            "| target | file | mutants | killed | equivalent | surviving | score (killed / non-equivalent) |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+    return table + "\n\nSurviving non-equivalent mutants:\n\n" + ("\n".join(survivors) or "none") + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("targets", nargs="*", help=f"some of {', '.join(TARGETS)} (default: all)")
     ap.add_argument("--max-children", type=int, default=2, help="parallel mutants (default 2: the 2 cores)")
     ap.add_argument("--show-survivors", action="store_true", help="print the diff of every surviving mutant")
+    ap.add_argument("--table", action="store_true", help="print the score table of the stored runs and stop")
     args = ap.parse_args(argv)
     names = args.targets or list(TARGETS)
     unknown = [n for n in names if n not in TARGETS]
     if unknown:
         ap.error(f"unknown targets {unknown}; expected some of {', '.join(TARGETS)}")
+    if args.table:
+        print(write_report(names))
+        return 0
     for name in names:
         run_target(name, TARGETS[name], args.max_children)
         if args.show_survivors:
