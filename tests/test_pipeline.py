@@ -182,7 +182,39 @@ def test_an_evaluation_with_its_spec_on_disk_is_reused_without_training(tmp_path
         )
 
 
-def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_path):
+def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_path, monkeypatch):
+    """The ci profile made smaller still, so that the two runs take a third of the time: 4 test scenes and 8
+    collection scenes; a SAC prior of 640 env steps on 8 envs that replays 12 of the shipped demonstrations
+    (the prior was half of the first run); the tables' bootstraps at 200 draws (their statistics are
+    tests/test_report.py's). Every stage still runs, and the second run reuses them."""
+    import dataclasses
+    import functools
+
+    from drip_lite import report, sac
+
+    monkeypatch.setitem(
+        P.BUDGETS, "ci", dataclasses.replace(P.BUDGETS["ci"], test_scenes=4, collect_scenes=8)
+    )
+    shipped = json.loads((P.ROOT / "data" / "demos" / "search_train.json").read_text())
+    few = dict(shipped, plans=dict(list(shipped["plans"].items())[:12]))
+    (tmp_path / "demos.json").write_text(json.dumps(few))
+    real_config = sac.sac_config
+    small = dict(
+        demo_file=str(tmp_path / "demos.json"),
+        total_env_steps=640,
+        num_envs=8,
+        learning_starts=64,
+        batch_size=64,
+        bc_pretrain_steps=5,
+        eval_scenes=4,
+    )
+
+    def small_prior(profile, **overrides):
+        return real_config(profile, **{**small, **overrides})
+
+    monkeypatch.setattr(sac, "sac_config", small_prior)
+    for name in ("pooled_success", "paired_difference"):
+        monkeypatch.setattr(report, name, functools.partial(getattr(report, name), n_boot=200))
     paths = P.Paths(tmp_path)
     first = P.run_pipeline("ci", progress=False, paths=paths)
     assert (paths.results / "tables.md").exists() and (paths.results / "timings.json").exists()
