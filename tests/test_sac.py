@@ -727,3 +727,42 @@ def test_env_step_stores_the_terminal_observation_done_only_for_real_ends_and_ex
             start = t + 1
         running = np.arange(start, len(seen)) * n + i  # the episode still running keeps -inf
         assert np.isneginf(mc[running]).all()
+
+
+def test_the_decaying_bc_term_adds_minus_w_log_pi_of_the_demonstration_rows_to_the_actor_loss():
+    """With demonstrations, the actor loss gains -w_bc mean log pi(clip(a_demo, +-0.97) | o_demo) over the
+    batch's last round(B * demo_ratio) rows, w_bc = bc_weight (1 - updates / bc_decay_steps)."""
+    import copy
+
+    from torch.distributions import Normal, TanhTransform, TransformedDistribution
+
+    tr = _bare_trainer(bc_weight=0.5, bc_decay_steps=10, demo_ratio=0.5)
+    tr.demos, tr.updates = {"action": np.zeros((1, 2))}, 2  # demonstrations present, 2 updates done
+    batch = _hand_batch()
+    batch["action"][-1] = [1.0, -1.0]  # a demonstrated full-lock step: read at +-0.97
+    tr._sample = lambda n: batch
+    tr.cfg.batch_size = 6
+    before = copy.deepcopy(tr.agent)
+    alpha = float(tr.log_alpha.detach().exp())
+    torch.manual_seed(3)
+    _, noise_pi = torch.randn(6, 2), torch.randn(6, 2)
+    torch.manual_seed(3)
+    out = tr.update()
+    obs = {k: torch.as_tensor(batch[k]).float() for k in ("bev", "lidar", "target")}
+    with torch.no_grad():
+        h = before.encoder(obs)
+        m, log_s = before.actor(h)
+        u = m + log_s.exp() * noise_pi
+        logp = _squashed_logp(u, m, log_s)
+        q_pi = torch.minimum(*tr.agent.critic(h, torch.tanh(u)))
+        a_demo = torch.as_tensor(batch["action"][-3:]).clamp(-0.97, 0.97).double()
+        dist = TransformedDistribution(Normal(m[-3:].double(), log_s[-3:].double().exp()), [TanhTransform()])
+        bc = dist.log_prob(a_demo).sum(-1).mean()
+        w = 0.5 * (1 - 2 / 10)
+        expect = (alpha * logp - q_pi).mean() - w * bc
+    assert out["actor"] == pytest.approx(float(expect), rel=1e-4, abs=1e-5)
+    # without demonstrations the term is off whatever bc_weight says
+    plain = _bare_trainer(bc_weight=0.5, bc_decay_steps=10, demo_ratio=0.5)
+    plain._sample, plain.cfg.batch_size, plain.updates = (lambda n: batch), 6, 2
+    torch.manual_seed(3)
+    assert plain.update()["actor"] == pytest.approx(float((alpha * logp - q_pi).mean()), rel=1e-4, abs=1e-5)
