@@ -241,3 +241,41 @@ def test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior():
             assert delta == pytest.approx(value - base, abs=0.011)
             p = R.PAPER_TABLE3[lvl][metrics[i]]
             assert paper == pytest.approx(p[2 + kind] - p[kind], abs=0.006)
+
+
+def test_table2_rows_hold_the_pooled_cells_and_the_papers_numbers():
+    a = [_doc([1.0, 0.5, 0.0, 1.0, 0.5, 0.0]), _doc([0.0, 0.5, 1.0, 0.0, 0.5, 1.0])]
+    text = R.table2({"DRIP (IL)": a, "HA*": []}, pending=["PPO"])
+    lines = text.splitlines()
+    assert lines[:2] == R.SUCCESS_HEADER.splitlines()
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cells[:2] == ["DRIP (IL)", "2"]
+    for cell, level in zip(cells[2:6], R.ALL_LEVELS, strict=True):
+        m, lo, hi = R.pooled_success(a, level)
+        assert cell == f"{100 * m:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+    assert float(cells[2].split()[0]) == 50.0  # normal: (1 + 1 + 0 + 0) / 4
+    assert cells[6] == "96.2 / 88.9 / 59.1 / 82.4"  # the paper's DRIP (IL) row, Table II
+    assert lines[3] == "| HA* | – | pending | | | | – |" and lines[4] == "| PPO | – | pending | | | | – |"
+    assert R._pct(float("nan")) == "–" and R._pct(0.1234) == "12.3"
+    assert R.success_row("mine", a).endswith("| – |")  # no paper row of that name
+
+
+def test_claims_rows_hold_the_paired_difference_and_the_verdict():
+    base = np.linspace(0.2, 0.7, 12)
+    better, worse = [_doc(base + 0.2)], [_doc(base)]
+    text = R.claims(
+        [
+            ("B beats A", better, worse, "overall"),
+            ("A beats B", worse, better, "hard"),
+            ("same", worse, worse, "overall"),
+            ("none yet", [], worse, "medium"),
+        ]
+    )
+    rows = text.splitlines()[2:]
+    d = R.paired_difference(better, worse, "overall")
+    ci = f"[{100 * d[1]:+.1f}, {100 * d[2]:+.1f}]"
+    assert rows[0] == f"| B beats A | overall | {100 * d[0]:+.1f} | {ci} | holds (A > B) |"
+    assert rows[0].split("|")[3].strip() == "+20.0"
+    assert rows[1].endswith("| reversed (A < B) |") and "| hard |" in rows[1]
+    assert rows[2].endswith("| no difference |")
+    assert rows[3] == "| none yet | medium | – | – | pending |"

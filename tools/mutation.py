@@ -102,6 +102,8 @@ T_REPORT = tuple(
         "test_pooled_success_of_an_empty_level_is_nan",
         "test_pooled_metric_averages_seeds_and_skips_runs_with_nothing_parked",
         "test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior",
+        "test_table2_rows_hold_the_pooled_cells_and_the_papers_numbers",
+        "test_claims_rows_hold_the_paired_difference_and_the_verdict",
     )
 )
 
