@@ -521,7 +521,7 @@ def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_ha
 
     tr = _bare_trainer(mc_lower_bound=mc_lower_bound, gamma=0.9, tau=0.1, target_entropy=-2.0)
     batch = _hand_batch()
-    tr._sample = lambda n: batch
+    tr._sample = _serve(batch)
     tr.cfg.batch_size = len(batch["action"])
     before = copy.deepcopy(tr.agent)
     alpha = float(tr.log_alpha.detach().exp())
@@ -577,7 +577,7 @@ def test_a_terminal_transition_targets_its_reward_alone():
     tr = _bare_trainer()
     batch = _hand_batch()
     batch["done"][:] = 1.0
-    tr._sample = lambda n: batch
+    tr._sample = _serve(batch)
     tr.cfg.batch_size = 6
     before = copy.deepcopy(tr.agent)
     out = tr.update()
@@ -593,7 +593,7 @@ def test_log_alpha_is_floored_at_min_log_alpha():
     # H_target = -50: log pi + H_target < 0, so the alpha step lowers log alpha by lr = 0.1, past the floor
     tr = _bare_trainer(init_alpha=float(np.exp(-6.95)), min_log_alpha=-7.0, lr=0.1, target_entropy=-50.0)
     batch = _hand_batch()
-    tr._sample = lambda n: batch
+    tr._sample = _serve(batch)
     tr.cfg.batch_size = 6
     tr.update()
     assert float(tr.log_alpha) == pytest.approx(-7.0, abs=1e-6)
@@ -729,40 +729,77 @@ def test_env_step_stores_the_terminal_observation_done_only_for_real_ends_and_ex
         assert np.isneginf(mc[running]).all()
 
 
+def _serve(batch):
+    """A _sample that hands out ``batch`` and checks that update() asks for a whole batch."""
+
+    def sample(n):
+        assert n == len(batch["action"]), n
+        return batch
+
+    return sample
+
+
 def test_the_decaying_bc_term_adds_minus_w_log_pi_of_the_demonstration_rows_to_the_actor_loss():
     """With demonstrations, the actor loss gains -w_bc mean log pi(clip(a_demo, +-0.97) | o_demo) over the
-    batch's last round(B * demo_ratio) rows, w_bc = bc_weight (1 - updates / bc_decay_steps)."""
+    batch's last round(B * demo_ratio) rows, w_bc = bc_weight max(0, 1 - updates / bc_decay_steps)."""
     import copy
 
     from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-    tr = _bare_trainer(bc_weight=0.5, bc_decay_steps=10, demo_ratio=0.5)
-    tr.demos, tr.updates = {"action": np.zeros((1, 2))}, 2  # demonstrations present, 2 updates done
     batch = _hand_batch()
     batch["action"][-1] = [1.0, -1.0]  # a demonstrated full-lock step: read at +-0.97
-    tr._sample = lambda n: batch
-    tr.cfg.batch_size = 6
-    before = copy.deepcopy(tr.agent)
-    alpha = float(tr.log_alpha.detach().exp())
+
+    def run(updates, decay, demos=True):
+        tr = _bare_trainer(bc_weight=0.5, bc_decay_steps=decay, demo_ratio=1 / 3)  # 2 demonstration rows
+        tr.demos = {"action": np.zeros((1, 2))} if demos else None
+        tr.updates, tr._sample, tr.cfg.batch_size = updates, _serve(batch), 6
+        before = copy.deepcopy(tr.agent)
+        torch.manual_seed(3)
+        out = tr.update()
+        return tr, before, out
+
+    alpha = 0.1
+    obs = {k: torch.as_tensor(batch[k]).float() for k in ("bev", "lidar", "target")}
     torch.manual_seed(3)
     _, noise_pi = torch.randn(6, 2), torch.randn(6, 2)
-    torch.manual_seed(3)
-    out = tr.update()
+    for updates, decay, demos, w in (
+        (2, 10, True, 0.4),
+        (1, 1, True, 0.0),
+        (2, 10, False, 0.0),
+        (30, 10, True, 0.0),
+    ):
+        tr, before, out = run(updates, decay, demos)
+        with torch.no_grad():
+            h = before.encoder(obs)
+            m, log_s = before.actor(h)
+            u = m + log_s.exp() * noise_pi
+            logp = _squashed_logp(u, m, log_s)
+            q_pi = torch.minimum(*tr.agent.critic(h, torch.tanh(u)))
+            a_demo = torch.as_tensor(batch["action"][-2:]).clamp(-0.97, 0.97).double()
+            dist = TransformedDistribution(
+                Normal(m[-2:].double(), log_s[-2:].double().exp()), [TanhTransform()]
+            )
+            bc = dist.log_prob(a_demo).sum(-1).mean()
+            expect = (alpha * logp - q_pi).mean() - w * bc
+        assert out["actor"] == pytest.approx(float(expect), rel=1e-4, abs=1e-5), (updates, decay, demos)
+        assert tr.updates == updates + 1
+
+
+def test_the_alpha_loss_gradient_is_minus_the_mean_of_log_pi_plus_the_target_entropy():
+    """With plain SGD in place of Adam the step shows the gradient itself: d L_alpha / d log alpha =
+    -(mean log pi(a~ | o) + H_target)."""
+    tr = _bare_trainer(target_entropy=-2.0)
+    tr.opt_alpha = torch.optim.SGD([tr.log_alpha], lr=0.01)
+    batch = _hand_batch()
+    tr._sample, tr.cfg.batch_size = _serve(batch), 6
     obs = {k: torch.as_tensor(batch[k]).float() for k in ("bev", "lidar", "target")}
     with torch.no_grad():
-        h = before.encoder(obs)
-        m, log_s = before.actor(h)
-        u = m + log_s.exp() * noise_pi
-        logp = _squashed_logp(u, m, log_s)
-        q_pi = torch.minimum(*tr.agent.critic(h, torch.tanh(u)))
-        a_demo = torch.as_tensor(batch["action"][-3:]).clamp(-0.97, 0.97).double()
-        dist = TransformedDistribution(Normal(m[-3:].double(), log_s[-3:].double().exp()), [TanhTransform()])
-        bc = dist.log_prob(a_demo).sum(-1).mean()
-        w = 0.5 * (1 - 2 / 10)
-        expect = (alpha * logp - q_pi).mean() - w * bc
-    assert out["actor"] == pytest.approx(float(expect), rel=1e-4, abs=1e-5)
-    # without demonstrations the term is off whatever bc_weight says
-    plain = _bare_trainer(bc_weight=0.5, bc_decay_steps=10, demo_ratio=0.5)
-    plain._sample, plain.cfg.batch_size, plain.updates = (lambda n: batch), 6, 2
-    torch.manual_seed(3)
-    assert plain.update()["actor"] == pytest.approx(float((alpha * logp - q_pi).mean()), rel=1e-4, abs=1e-5)
+        m, log_s = tr.agent.actor(tr.agent.encoder(obs))
+    torch.manual_seed(4)
+    _, noise_pi = torch.randn(6, 2), torch.randn(6, 2)
+    log_alpha0 = float(tr.log_alpha.detach())
+    torch.manual_seed(4)
+    tr.update()
+    logp = _squashed_logp(m + log_s.exp() * noise_pi, m, log_s)
+    grad = -(float(logp.mean()) - 2.0)
+    assert float(tr.log_alpha.detach()) == pytest.approx(log_alpha0 - 0.01 * grad, abs=1e-6)

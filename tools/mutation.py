@@ -57,6 +57,7 @@ T_SAC = (
     "tests/test_sac.py::test_replay_buffer_wraps_around_and_samples_only_stored_rows",
     "tests/test_sac.py::test_env_step_stores_the_terminal_observation_done_only_for_real_ends_and_exact_returns",
     "tests/test_sac.py::test_the_decaying_bc_term_adds_minus_w_log_pi_of_the_demonstration_rows_to_the_actor_loss",
+    "tests/test_sac.py::test_the_alpha_loss_gradient_is_minus_the_mean_of_log_pi_plus_the_target_entropy",
 )
 T_PPO = (
     "tests/test_ppo.py::test_one_ppo_update_matches_the_clipped_surrogate_and_clipped_value_loss_by_hand",
