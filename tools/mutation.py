@@ -149,14 +149,18 @@ def _toml_list(items) -> str:
     return "[" + ", ".join(json.dumps(x) for x in items) + "]"
 
 
-def prepare(name: str, target: Target) -> Path:
-    """build/mutation/<name>/: drip_lite, tests and a pyproject.toml with this target's [tool.mutmut]."""
+def prepare(name: str, target: Target, reuse: bool = False) -> Path:
+    """build/mutation/<name>/: drip_lite, tests and a pyproject.toml with this target's [tool.mutmut]. With
+    ``reuse`` an earlier run's mutants are kept (mutmut regenerates only a changed source file) and the
+    tests are refreshed: a rerun after new tests costs the mutants' test runs only."""
     work = WORK / name
-    if work.exists():
+    if work.exists() and not reuse:
         shutil.rmtree(work)
-    work.mkdir(parents=True)
-    shutil.copytree(ROOT / "drip_lite", work / "drip_lite", ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    work.mkdir(parents=True, exist_ok=True)
+    for folder in ("drip_lite", "tests"):
+        if (work / folder).exists():
+            shutil.rmtree(work / folder)
+        shutil.copytree(ROOT / folder, work / folder, ignore=shutil.ignore_patterns("__pycache__"))
     base = (ROOT / "pyproject.toml").read_text()
     base = base.split("[tool.pytest.ini_options]")[0]  # the suite's addopts (-ra) and testpaths stay out
     cfg = (
@@ -172,15 +176,15 @@ def prepare(name: str, target: Target) -> Path:
     return work
 
 
-def run_target(name: str, target: Target, max_children: int) -> None:
-    work = prepare(name, target)
+def run_target(name: str, target: Target, max_children: int, reuse: bool = False) -> None:
+    work = prepare(name, target, reuse)
     module = target.source[:-3].replace("/", ".")
     patterns = [f"{module}.{f}__mutmut_*" for f in target.functions]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win the import
     env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children), *patterns]
     print(f"[{name}] {' '.join(cmd)}  (in {work})", flush=True)
-    log = (WORK / f"{name}.log").open("w")
+    log = (WORK / f"{name}.log").open("a" if reuse else "w")
     subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False)
     statuses = collect(work, module, target.functions)
     (WORK / f"{name}.json").write_text(json.dumps(statuses, indent=1, ensure_ascii=False))
@@ -265,6 +269,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-children", type=int, default=2, help="parallel mutants (default 2: the 2 cores)")
     ap.add_argument("--show-survivors", action="store_true", help="print the diff of every surviving mutant")
     ap.add_argument("--table", action="store_true", help="print the score table of the stored runs and stop")
+    ap.add_argument(
+        "--reuse", action="store_true", help="keep an earlier run's mutants; rerun with the new tests"
+    )
     args = ap.parse_args(argv)
     names = args.targets or list(TARGETS)
     unknown = [n for n in names if n not in TARGETS]
@@ -274,7 +281,7 @@ def main(argv=None) -> int:
         print(write_report(names))
         return 0
     for name in names:
-        run_target(name, TARGETS[name], args.max_children)
+        run_target(name, TARGETS[name], args.max_children, args.reuse)
         if args.show_survivors:
             statuses = json.loads((WORK / f"{name}.json").read_text())
             for mutant, status in statuses.items():
