@@ -233,7 +233,7 @@ def test_one_ppo_update_matches_the_clipped_surrogate_and_clipped_value_loss_by_
         logp_new = dist.log_prob(torch.tanh(torch.as_tensor(u)).double()).sum(-1).numpy()
         v_new = tr.agent.value(t_obs).numpy().astype(np.float64)
     ratio = np.array([0.5, 0.9, 1.1, 1.5, 0.5, 0.9, 1.1, 1.5])
-    adv = np.array([1.0, 2.0, 0.5, 1.5, -1.0, -2.0, -0.5, -1.5])
+    adv = np.array([1.0, 2.0, 0.5, 1.5, -1.0, -2.0, -0.5, -0.2])  # mean 0.1625: normalising moves them
     dv = np.array([-0.5, -0.1, 0.1, 0.5, -0.5, -0.1, 0.1, 0.5])  # V - V_old: half beyond eps
     ret = v_new + np.array([1.0, -1.0, 1.0, 0.0, 0.0, 1.0, -1.0, 1.0])
     batch = {
@@ -262,6 +262,8 @@ def test_one_ppo_update_matches_the_clipped_surrogate_and_clipped_value_loss_by_
     assert out["clip_frac"] == pytest.approx(0.5)  # |r - 1| > eps in 4 of the 8 rows
     assert out["approx_kl"] == pytest.approx(np.mean((ratio - 1) - np.log(ratio)), rel=1e-4)
     assert tr.updates == 1 and tr.gradient_steps == 1
+    explained = 1 - np.var(batch["ret"] - batch["value"]) / np.var(batch["ret"])
+    assert out["explained_var"] == pytest.approx(explained, rel=1e-5)
 
 
 def test_without_value_clipping_the_value_loss_is_half_the_mean_squared_error():
@@ -348,3 +350,107 @@ def test_rollout_bootstraps_a_timeout_from_its_last_observation_and_not_a_crash(
         np.testing.assert_allclose(batch["reward"][t * n : (t + 1) * n], expect, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(batch["done"][t * n : (t + 1) * n], (term | trunc).astype(np.float32))
     assert boots > 0 and any(s[2].any() for s in seen), "the check needs timeouts and real ends"
+
+
+def _ppo_batch(n, seed=0, bev_dtype=np.float32):
+    rng = np.random.default_rng(seed)
+    return {
+        "bev": (rng.random((n, 32, 32)) < 0.2).astype(bev_dtype),
+        "lidar": rng.uniform(0.5, 10.0, (n, 36)).astype(np.float32),
+        "target": rng.normal(size=(n, 6)).astype(np.float32),
+        "u": rng.normal(size=(n, 2)).astype(np.float32),
+        "logp": rng.normal(-2.0, 0.3, n).astype(np.float32),
+        "value": rng.normal(size=n).astype(np.float32),
+        "adv": rng.normal(0.3, 1.0, n).astype(np.float32),
+        "ret": rng.normal(size=n).astype(np.float32),
+    }
+
+
+def test_a_ppo_step_follows_the_gradient_of_clip_minus_entropy_plus_value_loss():
+    """Plain SGD in place of Adam, so the step is -lr * the gradient of L = L_clip - c_H H + c_V L_V; the
+    gradient comes from autograd on a copy of the networks with the loss written out here."""
+    import copy
+
+    n = 6
+    tr = _bare_ppo(
+        num_envs=n,
+        num_steps=1,
+        num_minibatches=1,
+        update_epochs=1,
+        anneal_lr=False,
+        ent_coef=0.3,
+        vf_coef=0.7,
+        max_grad_norm=1e9,
+    )
+    tr.opt = torch.optim.SGD(tr.agent.parameters(), lr=0.05)
+    batch = _ppo_batch(n, seed=1)
+    ref = copy.deepcopy(tr.agent)
+    t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    obs = {k: t[k] for k in ("bev", "lidar", "target")}
+    logp, entropy, v = ref.evaluate(obs, t["u"])
+    ratio = (logp - t["logp"]).exp()
+    a = (t["adv"] - t["adv"].mean()) / t["adv"].std()
+    pg = torch.maximum(-a * ratio, -a * ratio.clamp(0.8, 1.2)).mean()
+    v_clip = t["value"] + (v - t["value"]).clamp(-0.2, 0.2)
+    v_loss = 0.5 * torch.maximum((v - t["ret"]) ** 2, (v_clip - t["ret"]) ** 2).mean()
+    (pg - 0.3 * entropy.mean() + 0.7 * v_loss).backward()
+    tr.update(batch)
+    for p, p0 in zip(tr.agent.parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(p.detach(), (p0 - 0.05 * p0.grad).detach(), rtol=1e-4, atol=1e-6)
+
+
+def test_minibatches_split_a_shuffled_rollout_and_every_epoch_takes_each_one_step():
+    """Two minibatches, three epochs: six steps; with lr = 0 the networks stay put, so the losses returned
+    (the last minibatch's) are those of the last half of the last epoch's permutation, computed here."""
+    n = 8
+    tr = _bare_ppo(num_envs=n, num_steps=1, num_minibatches=2, update_epochs=3, anneal_lr=False, lr=0.0)
+    batch = _ppo_batch(n, seed=2)
+    rng = np.random.default_rng(0)  # the trainer's
+    orders = [rng.permutation(n) for _ in range(3)]
+    out = tr.update(batch)
+    assert tr.gradient_steps == 6
+    rows = torch.as_tensor(orders[-1][4:])
+    t = {k: torch.as_tensor(v)[rows] for k, v in batch.items()}
+    with torch.no_grad():
+        _, _, v = tr.agent.evaluate({k: t[k] for k in ("bev", "lidar", "target")}, t["u"])
+        v_clip = t["value"] + (v - t["value"]).clamp(-0.2, 0.2)
+        expect = 0.5 * torch.maximum((v - t["ret"]) ** 2, (v_clip - t["ret"]) ** 2).mean()
+    assert out["v_loss"] == pytest.approx(float(expect), rel=1e-5)
+
+
+def test_target_kl_stops_the_epochs_of_an_update_early():
+    n = 8
+    tr = _bare_ppo(
+        num_envs=n, num_steps=1, num_minibatches=2, update_epochs=5, anneal_lr=False, target_kl=1e-12
+    )
+    out = tr.update(_ppo_batch(n, seed=3))  # the stored logp are not the policy's: KL > 0 at once
+    assert tr.gradient_steps == 2 and out["approx_kl"] > 1e-12  # one epoch, then stop
+    free = _bare_ppo(num_envs=n, num_steps=1, num_minibatches=2, update_epochs=5, anneal_lr=False)
+    free.update(_ppo_batch(n, seed=3))
+    assert free.gradient_steps == 10
+
+
+def test_an_update_reads_a_uint8_bev_with_the_bev_encoder_and_a_constant_return_explains_nothing():
+    from drip_lite.ppo import PPOAgent
+
+    n = 4
+    tr = _bare_ppo(num_envs=n, num_steps=1, num_minibatches=1, update_epochs=1, anneal_lr=False)
+    tr.agent = PPOAgent(EncoderConfig(latent_dim=16))  # the BEV branch on
+    tr.opt = torch.optim.Adam(tr.agent.parameters(), lr=1e-4)
+    batch = _ppo_batch(n, seed=4, bev_dtype=np.uint8)  # as rollout() stores it
+    batch["ret"][:] = 1.5
+    out = tr.update(batch)
+    assert np.isfinite(out["pg_loss"]) and np.isnan(out["explained_var"])
+
+
+def test_gae_accumulates_in_float64_whatever_the_rollouts_dtype():
+    r = np.full((3, 2), 0.1, np.float32)
+    v = np.full((3, 2), 1e-3, np.float32)
+    adv, ret = gae(r, v, np.zeros((3, 2), np.float32), np.full(2, 1e-3, np.float32), gamma=0.99, lam=0.95)
+    assert adv.dtype == ret.dtype == np.float64
+    expect = [[0.1 + 0.99 * 1e-3 - 1e-3] * 2] * 3
+    delta = np.array(expect)
+    a2 = delta[2]
+    a1 = delta[1] + 0.99 * 0.95 * a2
+    a0 = delta[0] + 0.99 * 0.95 * a1
+    np.testing.assert_allclose(adv, np.stack([a0, a1, a2]), rtol=1e-6)

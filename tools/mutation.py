@@ -65,6 +65,11 @@ T_PPO = (
     "tests/test_ppo.py::test_anneal_lr_decays_linearly_to_zero_over_the_budget",
     "tests/test_ppo.py::test_gae_matches_a_case_worked_by_hand",
     "tests/test_ppo.py::test_gae_with_lambda_one_is_the_bootstrapped_discounted_return",
+    "tests/test_ppo.py::test_a_ppo_step_follows_the_gradient_of_clip_minus_entropy_plus_value_loss",
+    "tests/test_ppo.py::test_minibatches_split_a_shuffled_rollout_and_every_epoch_takes_each_one_step",
+    "tests/test_ppo.py::test_target_kl_stops_the_epochs_of_an_update_early",
+    "tests/test_ppo.py::test_an_update_reads_a_uint8_bev_with_the_bev_encoder_and_a_constant_return_explains_nothing",
+    "tests/test_ppo.py::test_gae_accumulates_in_float64_whatever_the_rollouts_dtype",
 )
 T_DQL = (
     "tests/test_diffusion.py::test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages",
