@@ -779,3 +779,30 @@ def test_a_collision_and_an_exit_from_the_map_pay_their_own_terminal_rewards():
     assert [TERMINATIONS[s] for s in core.status] == ["collision", "out_of_bounds"]
     np.testing.assert_allclose(reward, [-3.0, -4.0], atol=1e-12)
     assert term.all()
+
+
+def test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap_and_the_bonus():
+    """From 4 m behind the goal of the open slot the expansion drives straight in: the step's reward is
+    -time_penalty per interaction step used (the policy's and each chunk's), the progress of the whole
+    distance, the overlap gained up to 1 and the success bonus; pose, steps and path length are the path's."""
+    from dataclasses import replace
+
+    from drip_lite.env import RewardConfig
+
+    rc = RewardConfig(time_penalty=0.07, progress=1.5, heading_weight=0.8, overlap=3.0, success=7.0)
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, replace(EnvConfig(), reward=rc))
+    core.reset(np.array([0]), np.array([0]))
+    goal = np.array([0.0, 3.0, 0.0])
+    start = goal + np.array([-4.0, 0.0, 0.0])
+    core.pose[0] = start
+    core.prev_dist[0] = d = _distance_by_hand(start, goal, 0.8)
+    core.d0[0] = max(d, 1.0)
+    core.best_overlap[0] = best = _body_overlap_by_shapely(start, goal)
+    r, term, _ = core.step(np.zeros((1, 2)))  # stand still; the expansion does the rest
+    assert TERMINATIONS[core.status[0]] == "success" and term[0] and core.used_expansion[0]
+    np.testing.assert_allclose(core.pose[0], goal, atol=1e-9)
+    steps = int(core.steps[0])
+    assert steps == 1 + int(np.ceil(4.0 / EnvConfig().max_step_length))  # the still step, then 4 chunks
+    assert core.path_length[0] == pytest.approx(4.0, abs=1e-9)
+    expect = -0.07 * steps + 1.5 * d / max(d, 1.0) + 3.0 * (1.0 - best) + 7.0
+    assert r[0] == pytest.approx(expect, abs=1e-9)
