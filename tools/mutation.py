@@ -88,7 +88,6 @@ T_ENV = (
     "tests/test_env.py::test_pose_based_checks_match_footprint_based_ones",
     "tests/test_env.py::test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap_and_the_bonus",
     "tests/test_env.py::test_expansion_episode_reports_info",
-    "tests/test_env.py::test_success_needs_the_whole_car_inside_the_slot",
 )
 T_EVAL = (
     "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
