@@ -423,3 +423,14 @@ def test_summarize_terminations_by_kind_and_by_level_on_hand_made_results():
     ok = np.flatnonzero(res["success"])
     assert doc["path_length"]["avg"] == pytest.approx(res["path_length"][ok].mean())
     assert (doc["scenes"], doc["trials"], doc["seed"], doc["method"]) == (6, 3, 0, "hand")
+    from drip_lite.evaluate import RESULT_VERSION
+
+    assert doc["version"] == RESULT_VERSION and np.isnan(doc["ms_per_step"])
+    assert summarize(res, scenes, "hand", 3, 0, ms_per_step=2.5)["ms_per_step"] == 2.5
+    # a level without scenes: nan success and CI, and no by_level entry
+    only_normal = summarize({k: v[:9] for k, v in res.items()}, scenes[:3], "hand", 3, 0)
+    assert np.isnan(only_normal["success_rate"]["hard"]) and all(np.isnan(only_normal["ci95"]["hard"]))
+    assert set(only_normal["by_level"]) == {"normal"} and set(only_normal["by_kind"]) == {
+        "bay/normal",
+        "parallel/normal",
+    }
