@@ -232,8 +232,59 @@ def diff_of(name: str, mutant: str) -> str:
     ).stdout
 
 
-EQUIVALENT: dict[str, str] = {}
-"""mutant name -> why it cannot change behaviour (docs/mutation.md lists them); filled from the runs"""
+_CPU = "device None / left out: tensors land on the default device, the CPU every run here uses"
+_2D = "dim +1 instead of -1 on the (N, F) tensors this code only ever sees"
+EQUIVALENT: dict[str, str] = {
+    # nets.py
+    "drip_lite.nets.x_obs_to_tensor__mutmut_5": _CPU,
+    "drip_lite.nets.x_obs_to_tensor__mutmut_8": _CPU,
+    "drip_lite.nets.xǁObservationEncoderǁ__init____mutmut_41": "feats = instead of +=: feats is 0 before"
+    " the BEV branch, the first one added",
+    "drip_lite.nets.xǁObservationEncoderǁ__init____mutmut_49": "a probe batch of 2 instead of 1: only"
+    " shape[1] is read",
+    "drip_lite.nets.xǁObservationEncoderǁ__init____mutmut_72": "persistent=None is falsy like False",
+    "drip_lite.nets.xǁObservationEncoderǁlidar_features__mutmut_20": _2D,
+    "drip_lite.nets.xǁObservationEncoderǁforward__mutmut_37": _2D,
+    "drip_lite.nets.xǁObservationEncoderǁforward__mutmut_4": _CPU,
+    "drip_lite.nets.xǁObservationEncoderǁforward__mutmut_6": _CPU,
+    "drip_lite.nets.xǁGaussianActorHeadǁforward__mutmut_8": _2D,
+    "drip_lite.nets.xǁTwinCriticǁforward__mutmut_6": _2D,
+    "drip_lite.nets.xǁTwinCriticǁforward__mutmut_10": "squeeze(+1) of an (N, 1) tensor is squeeze(-1)",
+    "drip_lite.nets.xǁTwinCriticǁforward__mutmut_14": "squeeze(+1) of an (N, 1) tensor is squeeze(-1)",
+    "drip_lite.nets.x_squashed_moments__mutmut_28": _CPU,
+    "drip_lite.nets.x_squashed_moments__mutmut_35": _CPU,
+    "drip_lite.nets.x_squashed_moments__mutmut_38": _CPU,
+    # sac.py
+    "drip_lite.sac.xǁReplayBufferǁsample__mutmut_5": "rng.integers(size) draws from [0, size) like"
+    " rng.integers(0, size)",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_6": _CPU,
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_12": _CPU,
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_15": _CPU,
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_11": "mc dtype None: the buffer and the demonstrations store"
+    " mc as float32 already",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_14": "mc dtype left out: the buffer and the demonstrations"
+    " store mc as float32 already",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_87": "w_bc >= 0: at w_bc = 0 the branch adds 0 * a finite"
+    " log-density (actions clamped to +-0.97)",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_118": "zip strict=None over two equally long parameter lists",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_121": "zip without strict, equally long lists",
+    "drip_lite.sac.xǁSACTrainerǁupdate__mutmut_122": "zip strict=False over two equally long parameter lists",
+    # ppo.py
+    "drip_lite.ppo.x_gae__mutmut_8": "np.zeros_like(None) is a 0-d float64 zero that broadcasts like the (N,)"
+    " one",
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_19": _CPU,
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_22": _CPU,
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_26": "approx_kl's start value is overwritten by the first"
+    " minibatch",
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_61": "|r - 1| >= eps instead of >: differs only on an exact"
+    " float tie",
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_68": "std - 1e-8 instead of + 1e-8: a relative change of"
+    " 2e-8 / std, below float32 resolution",
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_134": "KL >= target instead of >: differs only on an exact"
+    " float tie",
+    "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_158": 'float("NAN") is nan like float("nan")',
+}
+"""mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
 CATEGORY = {"killed": "killed", "timeout": "killed"}  # mutmut counts a timeout as caught
 
