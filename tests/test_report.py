@@ -64,8 +64,14 @@ def test_paired_difference_sees_a_consistent_gain_and_calls_noise_no_difference(
 def test_documents_of_other_scene_sets_are_refused():
     a = [_doc(np.ones(6))]
     b = [_doc(np.ones(9))]
-    with pytest.raises(ValueError, match="other scenes|different scene sets"):
+    with pytest.raises(ValueError, match="^the two methods were evaluated on different scene sets$"):
         R.paired_difference(a, b)
+    x = _doc(np.ones(3), ["normal", "medium", "hard"], method="dp")
+    y = _doc(np.ones(3), ["hard", "medium", "normal"], method="drip_il")
+    with pytest.raises(ValueError, match="^result 'drip_il' was run on other scenes than 'dp'$"):
+        R.pooled_success([x, y])
+    with pytest.raises(ValueError, match="^no result documents to pool$"):
+        R.pooled_success([])
 
 
 @pytest.mark.parametrize(
@@ -183,8 +189,23 @@ def test_paired_difference_of_a_constant_gain_is_that_gain_with_a_zero_width_int
 
 def test_pooled_success_of_an_empty_level_is_nan():
     docs = [_doc([0.5, 1.0, 0.0], ["normal", "normal", "medium"])]
-    assert all(np.isnan(R.pooled_success(docs, "hard")))
+    empty = R.pooled_success(docs, "hard")
+    assert len(empty) == 3 and all(np.isnan(empty))
     assert R.pooled_success(docs, "normal")[0] == pytest.approx(0.75)
+    assert R.pooled_success(docs, "medium") == (0.0, 0.0, 0.0)  # one scene: a level all the same
+
+
+def test_the_tables_bootstraps_draw_2000_replicates_from_seed_0_by_default():
+    """The tables call pooled_success / paired_difference with their defaults: the brute force at 2000 draws
+    from seed 0 is what they print."""
+    rng = np.random.default_rng(9)
+    docs = [_doc(rng.uniform(0, 1, 9)) for _ in range(2)]  # continuous values: every quantile moves
+    np.testing.assert_allclose(R.pooled_success(docs), _brute_pooled(docs, "overall", 2000, 0), atol=1e-12)
+    a, b = [_doc(rng.uniform(0, 1, 9)) for _ in range(2)], [_doc(rng.uniform(0, 1, 9)) for _ in range(2)]
+    default = R.paired_difference(a, b)
+    assert default == R.paired_difference(a, b, "overall", 2000, 0)
+    assert default != R.paired_difference(a, b, "overall", 2000, 1)
+    assert default != R.paired_difference(a, b, "overall", 2001, 0)
 
 
 # ---------------------------------------------------------------- Table III on hand-made documents
@@ -209,6 +230,8 @@ def test_pooled_metric_averages_seeds_and_skips_runs_with_nothing_parked():
     assert R.pooled_metric(docs, "hard", "steps", "avg") == pytest.approx(40.0)
     assert np.isnan(R.pooled_metric(docs, "normal", "steps", "avg"))
     assert np.isnan(R.pooled_metric(docs, "overall", "path_length", "avg"))
+    no_levels = {k: v for k, v in docs[0].items() if k != "by_level"}  # a document of before by_level
+    assert R.pooled_metric([no_levels, docs[0]], "hard", "steps", "avg") == pytest.approx(40.0)
 
 
 def test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior():
@@ -226,6 +249,9 @@ def test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior():
     drip = {"DRIP (RL)": [doc(0.9)]}
     lines = R.table3(rl, drip).splitlines()
     assert len(lines) == 2 + 2 * 4  # header, separator, (RL + DRIP) per level
+    head = "| level | method | path length avg [m] | avg-best | steps avg | avg-best | gear shifts avg "
+    assert lines[0] == head + "| avg-best |"
+    assert lines[1] == "|---|---|---|---|---|---|---|---|"
     rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line for line in lines[2:]}
     for j, lvl in enumerate((*R.LEVELS, "overall")):
         add = 0.0 if lvl == "overall" else j

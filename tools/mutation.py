@@ -112,6 +112,7 @@ T_REPORT = tuple(
         "test_table3_rows_hold_the_pooled_metrics_and_the_delta_to_the_rl_prior",
         "test_table2_rows_hold_the_pooled_cells_and_the_papers_numbers",
         "test_claims_rows_hold_the_paired_difference_and_the_verdict",
+        "test_the_tables_bootstraps_draw_2000_replicates_from_seed_0_by_default",
     )
 )
 
@@ -283,6 +284,20 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_134": "KL >= target instead of >: differs only on an exact"
     " float tie",
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_158": 'float("NAN") is nan like float("nan")',
+    # report.py
+    "drip_lite.report.x__matrix__mutmut_36": "per_scene without dtype: the documents hold floats (ints would"
+    " give the same means)",
+    "drip_lite.report.x__matrix__mutmut_38": "per_scene without dtype: the documents hold floats (ints would"
+    " give the same means)",
+    "drip_lite.report.x_pooled_success__mutmut_16": 'float("NAN") is nan like float("nan")',
+    "drip_lite.report.x_pooled_success__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
+    " stream as rng.integers(0, S, ...)",
+    "drip_lite.report.x_pooled_success__mutmut_34": "rng.integers(S, ...) draws from [0, S) with the same"
+    " stream as rng.integers(0, S, ...)",
+    "drip_lite.report.x_pooled_success__mutmut_44": "zip strict=None over two n_boot-long arrays",
+    "drip_lite.report.x_pooled_success__mutmut_47": "zip without strict over two n_boot-long arrays",
+    "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
+    "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
 }
 """mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
