@@ -463,53 +463,81 @@ def test_config_survives_the_checkpoint_dict():
 TINY_ENC = EncoderConfig(use_bev=False, latent_dim=16)
 
 
-def _ddim_by_hand(model, h, a, grid):
+def _ddim_by_hand(model, h, a, grid, clip=True):
     """Deterministic DDIM over ``grid`` (decreasing, ending in 0) with the coefficients read from
-    model.alpha_bars here: a_hat0 = clip((a - sqrt(1 - abar_k) eps) / sqrt(abar_k)), then
-    a <- sqrt(abar_prev) a_hat0 + sqrt(1 - abar_prev) eps (Eqs. (12), (13))."""
+    model.alpha_bars here: a_hat0 = (a - sqrt(1 - abar_k) eps) / sqrt(abar_k), clipped to [-1, 1] when
+    ``clip``, then a <- sqrt(abar_prev) a_hat0 + sqrt(1 - abar_prev) eps (Eqs. (12), (13))."""
     ab = model.alpha_bars
     for k, kp in zip(grid[:-1], grid[1:], strict=True):
         eps = model.eps(a, int(k), h)
-        a0 = ((a - np.sqrt(1 - ab[k]) * eps) / np.sqrt(ab[k])).clamp(-1.0, 1.0)
+        a0 = (a - np.sqrt(1 - ab[k]) * eps) / np.sqrt(ab[k])
+        if clip:
+            a0 = a0.clamp(-1.0, 1.0)
         a = np.sqrt(ab[kp]) * a0 + np.sqrt(1 - ab[kp]) * eps
     return a
 
 
-@pytest.mark.parametrize("method", ["dql", "drip_rl"])
-def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages(method):
+@pytest.mark.parametrize(
+    ("method", "clip", "prior_start", "stored_moments"),
+    [
+        ("dql", True, "paper", False),
+        ("dql", False, "paper", False),
+        ("drip_rl", True, "paper", True),
+        ("drip_rl", True, "marginal", False),
+    ],
+)
+def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages(
+    method, clip, prior_start, stored_moments
+):
     """y = r + gamma (1 - done) min(Q'_1, Q'_2)(o', a'), a' = the DDIM chain at o' (from N(0, I) at K for DQL,
-    from N(mu_RL(o'), sigma_RL(o')^2) at k* for DRIP-RL); loss = MSE(Q_1, y) + MSE(Q_2, y) with the critics
-    before the step; then Q' <- Q' + tau (Q - Q')."""
+    from the prior at k* for DRIP-RL: N(mu_RL(o'), sigma_RL(o')^2), or the aligned marginal
+    N(sqrt(abar_k*) mu_RL, 1 - abar_k*) with prior_start="marginal"; the moments stored with the batch, or
+    the prior's at o'); loss = MSE(Q_1, y) + MSE(Q_2, y) with the critics before the step; then
+    Q' <- Q' + tau (Q - Q')."""
     import copy
 
-    config = dataclasses.replace(SMALL, gamma=0.8, tau=0.25, encoder=TINY_ENC)
+    config = dataclasses.replace(
+        SMALL, gamma=0.8, tau=0.25, encoder=TINY_ENC, clip_sample=clip, prior_start=prior_start
+    )
     model, _ = D.untrained(method, None, config, k_star=20)
+    torch.manual_seed(11)
+    prior = D.RLPrior(TINY_ENC)
     critic = D.Critic(TINY_ENC, 32)
     target = copy.deepcopy(critic).requires_grad_(False)
     with torch.no_grad():  # a target that differs from the online critics, so Polyak has work to do
         for p in target.parameters():
             p.add_(0.05 * torch.randn_like(p))
+        for p in model.head.parameters():  # a head large enough for the clip to bite
+            p.mul_(4.0)
     opt = torch.optim.AdamW(critic.parameters(), lr=1e-2)
     data = synthetic_data(8, seed=4)
     b = data.batch(np.arange(8))
     b["done"] = torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-    b["next_mu_rl"] = torch.full((8, 2), 0.3)
-    b["next_sigma_rl"] = torch.full((8, 2), 0.1)
+    if stored_moments:
+        b["next_mu_rl"] = torch.full((8, 2), 0.3)
+        b["next_sigma_rl"] = torch.full((8, 2), 0.1)
     steps = model.train_steps()
     grid = [st.k for st in steps] + [0]
     assert grid[0] == (20 if method == "drip_rl" else model.K)
     critic0, target0 = copy.deepcopy(critic), copy.deepcopy(target)
     with torch.no_grad():
         z = torch.randn(8, 2, generator=torch.Generator().manual_seed(5))
-        start = b["next_mu_rl"] + b["next_sigma_rl"] * z if method == "drip_rl" else z
+        if method == "dql":
+            start = z
+        else:
+            mu, sigma = (
+                (b["next_mu_rl"], b["next_sigma_rl"]) if stored_moments else prior.moments(b["next_obs"])
+            )
+            abar = float(model.alpha_bars[20])
+            start = mu + sigma * z if prior_start == "paper" else np.sqrt(abar) * mu + np.sqrt(1 - abar) * z
         h2 = model.encoder(b["next_obs"])
-        a2 = _ddim_by_hand(model, h2, start, grid)
+        a2 = _ddim_by_hand(model, h2, start, grid, clip)
         q1t, q2t = target0(b["next_obs"], a2)
         y = b["reward"] + 0.8 * (1 - b["done"]) * torch.minimum(q1t, q2t)
         q1, q2 = critic0(b["obs"], b["action"])
         expect_loss = float(((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean())
     loss, q_mean = D._critic_step(
-        model, critic, target, opt, None, b, steps, torch.Generator().manual_seed(5), config
+        model, critic, target, opt, prior, b, steps, torch.Generator().manual_seed(5), config
     )
     assert loss == pytest.approx(expect_loss, rel=1e-5)
     assert q_mean == pytest.approx(float(0.5 * (q1 + q2).mean()), rel=1e-5, abs=1e-7)
@@ -521,10 +549,13 @@ def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_
         torch.testing.assert_close(pt, pt0 + 0.25 * (p - pt0), rtol=1e-5, atol=1e-6)
         moved |= not torch.equal(p, p0)
     assert moved, "the online critics took their optimiser step"
+    if not clip:  # the unclipped chain leaves the box somewhere: the clip was not a no-op here
+        assert (_ddim_by_hand(model, h2, start, grid, True) != a2).any()
 
 
-def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end():
-    config = dataclasses.replace(SMALL, encoder=TINY_ENC)
+@pytest.mark.parametrize("clip", [True, False])
+def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end(clip):
+    config = dataclasses.replace(SMALL, encoder=TINY_ENC, clip_sample=clip)
     model, _ = D.untrained("dql", None, config, k_star=20)
     critic = D.Critic(TINY_ENC, 32)
     torch.manual_seed(1)
@@ -535,7 +566,9 @@ def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chain
     start = torch.randn(6, 2)
     with torch.no_grad():
         h_critic = critic.encoder(b["obs"])
-        a_ref = _ddim_by_hand(model, h, start, [st.k for st in steps] + [0])
+        for p in model.head.parameters():  # a head large enough for the clip to bite
+            p.mul_(4.0)
+        a_ref = _ddim_by_hand(model, h, start, [st.k for st in steps] + [0], clip)
         shift = torch.minimum(*critic.q(h_critic, a_ref)).median()
         for q in (critic.q.q1, critic.q.q2):  # Q of both signs across the rows: mean Q and mean |Q| differ
             q[-1].bias.sub_(shift)
