@@ -298,6 +298,18 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.report.x_pooled_success__mutmut_47": "zip without strict over two n_boot-long arrays",
     "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
     "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
+    # diffusion.py
+    "drip_lite.diffusion.x__critic_step__mutmut_7": 'mu2 = sigma2 = "": a noise-started chain never reads'
+    " them",
+    "drip_lite.diffusion.x__critic_step__mutmut_22": _CPU,
+    "drip_lite.diffusion.x__critic_step__mutmut_26": _CPU,
+    "drip_lite.diffusion.x__critic_step__mutmut_100": "the parameters are read only to clip the gradient"
+    " norm, which max_grad_norm = None (Table I: none) switches off",
+    "drip_lite.diffusion.x__critic_step__mutmut_101": "max_grad_norm None instead of the config's, which is"
+    " None (Table I: no clip)",
+    "drip_lite.diffusion.x__critic_step__mutmut_108": "zip strict=None over two equally long parameter lists",
+    "drip_lite.diffusion.x__critic_step__mutmut_111": "zip without strict, equally long lists",
+    "drip_lite.diffusion.x__critic_step__mutmut_112": "zip strict=False, equally long lists",
 }
 """mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
