@@ -14,6 +14,7 @@ from drip_lite.evaluate import (
     bootstrap_ci,
     evaluate_policy,
     load_policy,
+    per_scene_success,
     run_episodes,
     success_on_witnessed,
     summarize,
@@ -393,6 +394,14 @@ def test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_oth
     half = 1.96 * np.sqrt(p * (1 - p) / n_scenes)  # the normal approximation over scenes
     assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
     assert (hi - lo) / 2 > 2.5 * 1.96 * np.sqrt(p * (1 - p) / (n_scenes * trials))
+    # the document's seed is the bootstrap's: another seed, other draws
+    other = summarize(res, scenes, "clustered", trials, 3)["ci95"]["overall"]
+    assert other != [lo, hi] and other == list(bootstrap_ci(np.where(parks, 1.0, 0.0), seed=3))
+
+
+def test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes():
+    res = {"scene": np.array([0, 1, 1, 2, 2, 2]), "success": np.array([True, True, False, True, True, False])}
+    np.testing.assert_allclose(per_scene_success(res, 5), [1.0, 0.5, 2 / 3, 0.0, 0.0])
 
 
 def test_summarize_terminations_by_kind_and_by_level_on_hand_made_results():

@@ -96,6 +96,7 @@ T_EVAL = (
     "tests/test_evaluate.py::test_summarize_ci_is_a_percentile_bootstrap_over_scenes_by_brute_force",
     "tests/test_evaluate.py::test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_other",
     "tests/test_evaluate.py::test_summarize_terminations_by_kind_and_by_level_on_hand_made_results",
+    "tests/test_evaluate.py::test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes",
 )
 T_REPORT = tuple(
     f"tests/test_report.py::{name}"
@@ -298,6 +299,9 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.report.x_pooled_success__mutmut_47": "zip without strict over two n_boot-long arrays",
     "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
     "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
+    # evaluate.py
+    "drip_lite.evaluate.x_summarize__mutmut_24": "the mean of an empty level is nan too (with a warning)",
+    "drip_lite.evaluate.x_summarize__mutmut_28": 'float("NAN") is nan like float("nan")',
     # diffusion.py
     "drip_lite.diffusion.x__critic_step__mutmut_7": 'mu2 = sigma2 = "": a noise-started chain never reads'
     " them",
