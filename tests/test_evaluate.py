@@ -443,3 +443,16 @@ def test_summarize_terminations_by_kind_and_by_level_on_hand_made_results():
         "bay/normal",
         "parallel/normal",
     }
+
+
+def test_trajectory_metrics_of_runs_that_never_parked_are_nan():
+    res = {
+        "scene": np.array([0, 0, 1]),
+        "success": np.zeros(3, bool),
+        "path_length": np.array([3.0, 4.0, 5.0]),
+        "steps": np.array([50, 50, 50]),
+        "gear_shifts": np.array([1, 2, 3]),
+    }
+    table = trajectory_metrics(res)
+    assert set(table) == {"path_length", "steps", "gear_shifts"}
+    assert all(np.isnan(v["avg"]) and np.isnan(v["avg_best"]) for v in table.values())

@@ -97,6 +97,7 @@ T_EVAL = (
     "tests/test_evaluate.py::test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_other",
     "tests/test_evaluate.py::test_summarize_terminations_by_kind_and_by_level_on_hand_made_results",
     "tests/test_evaluate.py::test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes",
+    "tests/test_evaluate.py::test_trajectory_metrics_of_runs_that_never_parked_are_nan",
 )
 T_REPORT = tuple(
     f"tests/test_report.py::{name}"
@@ -300,6 +301,17 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
     "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
     # evaluate.py
+    "drip_lite.evaluate.x_bootstrap_ci__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
+    " stream as rng.integers(0, S, ...)",
+    "drip_lite.evaluate.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_13": "metrics without a dtype: the means and minima of"
+    " int or float arrays are the same floats",
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_15": "metrics without a dtype: the means and minima of"
+    " int or float arrays are the same floats",
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_18": "the mean of no successes is nan too (with a"
+    " warning)",
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_37": "np.mean([]) is nan too (with a warning)",
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_42": 'float("NAN") is nan like float("nan")',
     "drip_lite.evaluate.x_summarize__mutmut_24": "the mean of an empty level is nan too (with a warning)",
     "drip_lite.evaluate.x_summarize__mutmut_28": 'float("NAN") is nan like float("nan")',
     # diffusion.py
