@@ -255,6 +255,11 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.nets.xǁTwinCriticǁforward__mutmut_10": "squeeze(+1) of an (N, 1) tensor is squeeze(-1)",
     "drip_lite.nets.xǁTwinCriticǁforward__mutmut_14": "squeeze(+1) of an (N, 1) tensor is squeeze(-1)",
     "drip_lite.nets.x_squashed_moments__mutmut_28": _CPU,
+    "drip_lite.nets.x_squashed_moments__mutmut_31": _CPU,
+    "drip_lite.nets.x_squashed_moments__mutmut_3": "m - s x instead of m + s x: the 32 Gauss-Hermite nodes"
+    " are symmetric about 0 with symmetric weights, so the quadrature sums are the same",
+    "drip_lite.nets.x_squashed_moments__mutmut_41": "m - s x instead of m + s x: the 32 Gauss-Hermite nodes"
+    " are symmetric about 0 with symmetric weights, so the quadrature sums are the same",
     "drip_lite.nets.x_squashed_moments__mutmut_35": _CPU,
     "drip_lite.nets.x_squashed_moments__mutmut_38": _CPU,
     # sac.py
