@@ -507,8 +507,9 @@ def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_
     with torch.no_grad():  # a target that differs from the online critics, so Polyak has work to do
         for p in target.parameters():
             p.add_(0.05 * torch.randn_like(p))
-        for p in model.head.parameters():  # a head large enough for the clip to bite
-            p.mul_(4.0)
+        if method == "dql":  # a head large enough for the clip to bite (DRIP-RL's start must still matter)
+            for p in model.head.parameters():
+                p.mul_(4.0)
     opt = torch.optim.AdamW(critic.parameters(), lr=1e-2)
     data = synthetic_data(8, seed=4)
     b = data.batch(np.arange(8))
@@ -549,6 +550,9 @@ def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_
         torch.testing.assert_close(pt, pt0 + 0.25 * (p - pt0), rtol=1e-5, atol=1e-6)
         moved |= not torch.equal(p, p0)
     assert moved, "the online critics took their optimiser step"
+    if method == "drip_rl":  # the start reaches the end of the chain: a start one grid step off moves a'
+        with torch.no_grad():
+            assert not torch.allclose(_ddim_by_hand(model, h2, 0.9 * start, grid, clip), a2)
     if not clip:  # the unclipped chain leaves the box somewhere: the clip was not a no-op here
         assert (_ddim_by_hand(model, h2, start, grid, True) != a2).any()
 
