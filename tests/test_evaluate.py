@@ -456,3 +456,13 @@ def test_trajectory_metrics_of_runs_that_never_parked_are_nan():
     table = trajectory_metrics(res)
     assert set(table) == {"path_length", "steps", "gear_shifts"}
     assert all(np.isnan(v["avg"]) and np.isnan(v["avg_best"]) for v in table.values())
+
+
+def test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_percent():
+    x = np.random.default_rng(5).uniform(0, 1, 30)  # continuous: every quantile moves with the draws
+    rng = np.random.default_rng(0)
+    means = [x[rng.integers(0, 30, size=30)].mean() for _ in range(2000)]
+    expect = (np.quantile(means, 0.025), np.quantile(means, 0.975))
+    np.testing.assert_allclose(bootstrap_ci(x), expect, rtol=0, atol=1e-12)
+    lo90, hi90 = bootstrap_ci(x, level=0.9)
+    assert expect[0] < lo90 < hi90 < expect[1]

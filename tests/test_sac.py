@@ -557,7 +557,7 @@ def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_ha
         actor_loss = (alpha * logp - q_pi).mean()
     assert out["actor"] == pytest.approx(float(actor_loss), rel=1e-4, abs=1e-5)
     step = tr.cfg.lr * np.sign(float(logp.mean()) + tr.cfg.target_entropy)
-    assert float(tr.log_alpha) == pytest.approx(np.log(tr.cfg.init_alpha) + step, abs=1e-7)
+    assert float(tr.log_alpha.detach()) == pytest.approx(np.log(tr.cfg.init_alpha) + step, abs=1e-7)
     with torch.no_grad():
         for online, old_target, new_target in (
             (tr.agent.critic, before.target_critic, tr.agent.target_critic),
@@ -596,7 +596,7 @@ def test_log_alpha_is_floored_at_min_log_alpha():
     tr._sample = _serve(batch)
     tr.cfg.batch_size = 6
     tr.update()
-    assert float(tr.log_alpha) == pytest.approx(-7.0, abs=1e-6)
+    assert float(tr.log_alpha.detach()) == pytest.approx(-7.0, abs=1e-6)
 
 
 def test_discounted_returns_restart_at_every_episode_end():

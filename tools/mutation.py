@@ -98,6 +98,7 @@ T_EVAL = (
     "tests/test_evaluate.py::test_summarize_terminations_by_kind_and_by_level_on_hand_made_results",
     "tests/test_evaluate.py::test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes",
     "tests/test_evaluate.py::test_trajectory_metrics_of_runs_that_never_parked_are_nan",
+    "tests/test_evaluate.py::test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_percent",
 )
 T_REPORT = tuple(
     f"tests/test_report.py::{name}"
@@ -309,6 +310,11 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
     " stream as rng.integers(0, S, ...)",
     "drip_lite.evaluate.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
+    "drip_lite.evaluate.x_bootstrap_ci__mutmut_6": "no dtype: int or float means are equal",
+    "drip_lite.evaluate.x_bootstrap_ci__mutmut_8": "no dtype: int or float means are equal",
+    "drip_lite.evaluate.x_bootstrap_ci__mutmut_13": 'float("NAN") is nan like float("nan")',
+    "drip_lite.evaluate.x_bootstrap_ci__mutmut_16": 'float("NAN") is nan like float("nan")',
+    "drip_lite.evaluate.x_trajectory_metrics__mutmut_22": 'float("NAN") is nan like float("nan")',
     "drip_lite.evaluate.x_trajectory_metrics__mutmut_13": "metrics without a dtype: the means and minima of"
     " int or float arrays are the same floats",
     "drip_lite.evaluate.x_trajectory_metrics__mutmut_15": "metrics without a dtype: the means and minima of"
