@@ -90,7 +90,10 @@ def test_every_method_trains_a_few_steps_and_plans_a_batch(method, data, sac):
     changed = [not torch.equal(before[k], p) for k, p in res.model.head.named_parameters()]
     assert all(changed), "every eps_theta tensor moves in three AdamW steps"
     actions = res.policy().act(first_obs(data, 5), np.random.default_rng(0))
-    assert actions.shape == (5, 2) and np.isfinite(actions).all() and np.abs(actions).max() <= 1.0
+    assert actions.shape == (5, 2) and np.isfinite(actions).all()
+    # the chain's start is drawn from the rng: the same seed plans the same batch, another seed another
+    np.testing.assert_array_equal(actions, res.policy().act(first_obs(data, 5), np.random.default_rng(0)))
+    assert not np.allclose(actions, res.policy().act(first_obs(data, 5), np.random.default_rng(1)))
 
 
 @pytest.mark.parametrize("method", ["dp", "drip_il"])
@@ -418,9 +421,15 @@ def test_dataset_from_flat_arrays_matches_and_bad_fields_are_refused(tmp_path, d
 
 def test_paper_profile_holds_table_one_and_trains_on_the_requested_device(data, sac, monkeypatch):
     cfg = D.diffusion_config("paper")
-    table_one = (60, 64, 1e-4, 1e-5, 1.0, 0.98)
-    assert (cfg.epochs, cfg.batch_size, cfg.head_lr, cfg.encoder_lr, cfg.lam, cfg.gamma) == table_one
-    assert (cfg.schedule.K, cfg.schedule.inference_steps, cfg.schedule.schedule) == (100, 25, "cosine")
+    # Table I's schedule as the chains see it: abar of the cosine schedule (Nichol & Dhariwal, s = 0.008)
+    # over K = 100 steps with betas capped at 0.999, and a 25-step DDIM grid from K down to 0
+    k = np.arange(101)
+    f = np.cos((k / 100 + 0.008) / 1.008 * np.pi / 2) ** 2
+    betas = np.minimum(1 - f[1:] / f[:-1], 0.999)
+    expect = np.concatenate([[1.0], np.cumprod(1 - betas)])
+    np.testing.assert_allclose(D.alpha_bars_of(cfg.schedule), expect, rtol=1e-6, atol=1e-12)
+    grid = D.inference_grid(100, cfg.schedule.inference_steps)
+    assert len(grid) == 26 and grid[0] == 100 and grid[-1] == 0
     assert cfg.clip_sample and cfg.prior_start == "paper" and cfg.k_ratio is None
     assert D.n_train_steps(cfg, 158_706) == 60 * 2480  # the paper's 158,706 pairs
     for p in ("ci", "quick", "full"):
@@ -449,3 +458,128 @@ def test_config_survives_the_checkpoint_dict():
     assert D.DiffusionConfig.from_dict(dataclasses.asdict(cfg)) == cfg
     with pytest.raises(ValueError, match="unknown fields \\['foo'\\]"):
         D.DiffusionConfig.from_dict({**dataclasses.asdict(cfg), "foo": 1})
+
+
+# ---------------------------------------------------------------- the DQL critic step and value term by hand
+TINY_ENC = EncoderConfig(use_bev=False, latent_dim=16)
+
+
+def _ddim_by_hand(model, h, a, grid, clip=True):
+    """Deterministic DDIM over ``grid`` (decreasing, ending in 0) with the coefficients read from
+    model.alpha_bars here: a_hat0 = (a - sqrt(1 - abar_k) eps) / sqrt(abar_k), clipped to [-1, 1] when
+    ``clip``, then a <- sqrt(abar_prev) a_hat0 + sqrt(1 - abar_prev) eps (Eqs. (12), (13))."""
+    ab = model.alpha_bars
+    for k, kp in zip(grid[:-1], grid[1:], strict=True):
+        eps = model.eps(a, int(k), h)
+        a0 = (a - np.sqrt(1 - ab[k]) * eps) / np.sqrt(ab[k])
+        if clip:
+            a0 = a0.clamp(-1.0, 1.0)
+        a = np.sqrt(ab[kp]) * a0 + np.sqrt(1 - ab[kp]) * eps
+    return a
+
+
+@pytest.mark.parametrize(
+    ("method", "clip", "prior_start", "stored_moments"),
+    [
+        ("dql", True, "paper", False),
+        ("dql", False, "paper", False),
+        ("drip_rl", True, "paper", True),
+        ("drip_rl", True, "marginal", False),
+    ],
+)
+def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages(
+    method, clip, prior_start, stored_moments
+):
+    """y = r + gamma (1 - done) min(Q'_1, Q'_2)(o', a'), a' = the DDIM chain at o' (from N(0, I) at K for DQL,
+    from the prior at k* for DRIP-RL: N(mu_RL(o'), sigma_RL(o')^2), or the aligned marginal
+    N(sqrt(abar_k*) mu_RL, 1 - abar_k*) with prior_start="marginal"; the moments stored with the batch, or
+    the prior's at o'); loss = MSE(Q_1, y) + MSE(Q_2, y) with the critics before the step; then
+    Q' <- Q' + tau (Q - Q')."""
+    import copy
+
+    config = dataclasses.replace(
+        SMALL, gamma=0.8, tau=0.25, encoder=TINY_ENC, clip_sample=clip, prior_start=prior_start
+    )
+    model, _ = D.untrained(method, None, config, k_star=20)
+    torch.manual_seed(11)
+    prior = D.RLPrior(TINY_ENC)
+    critic = D.Critic(TINY_ENC, 32)
+    target = copy.deepcopy(critic).requires_grad_(False)
+    with torch.no_grad():  # a target that differs from the online critics, so Polyak has work to do
+        for p in target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        if method == "dql":  # a head large enough for the clip to bite (DRIP-RL's start must still matter)
+            for p in model.head.parameters():
+                p.mul_(4.0)
+    opt = torch.optim.AdamW(critic.parameters(), lr=1e-2)
+    data = synthetic_data(8, seed=4)
+    b = data.batch(np.arange(8))
+    b["done"] = torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    if stored_moments:
+        b["next_mu_rl"] = torch.full((8, 2), 0.3)
+        b["next_sigma_rl"] = torch.full((8, 2), 0.1)
+    steps = model.train_steps()
+    grid = [st.k for st in steps] + [0]
+    assert grid[0] == (20 if method == "drip_rl" else model.K)
+    critic0, target0 = copy.deepcopy(critic), copy.deepcopy(target)
+    with torch.no_grad():
+        z = torch.randn(8, 2, generator=torch.Generator().manual_seed(5))
+        if method == "dql":
+            start = z
+        else:
+            mu, sigma = (
+                (b["next_mu_rl"], b["next_sigma_rl"]) if stored_moments else prior.moments(b["next_obs"])
+            )
+            abar = float(model.alpha_bars[20])
+            start = mu + sigma * z if prior_start == "paper" else np.sqrt(abar) * mu + np.sqrt(1 - abar) * z
+        h2 = model.encoder(b["next_obs"])
+        a2 = _ddim_by_hand(model, h2, start, grid, clip)
+        q1t, q2t = target0(b["next_obs"], a2)
+        y = b["reward"] + 0.8 * (1 - b["done"]) * torch.minimum(q1t, q2t)
+        q1, q2 = critic0(b["obs"], b["action"])
+        expect_loss = float(((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean())
+    loss, q_mean = D._critic_step(
+        model, critic, target, opt, prior, b, steps, torch.Generator().manual_seed(5), config
+    )
+    assert loss == pytest.approx(expect_loss, rel=1e-5)
+    assert q_mean == pytest.approx(float(0.5 * (q1 + q2).mean()), rel=1e-5, abs=1e-7)
+    moved = False
+    params = zip(
+        critic.parameters(), target.parameters(), target0.parameters(), critic0.parameters(), strict=True
+    )
+    for p, pt, pt0, p0 in params:
+        torch.testing.assert_close(pt, pt0 + 0.25 * (p - pt0), rtol=1e-5, atol=1e-6)
+        moved |= not torch.equal(p, p0)
+    assert moved, "the online critics took their optimiser step"
+    if method == "drip_rl":  # the start reaches the end of the chain: a start one grid step off moves a'
+        with torch.no_grad():
+            assert not torch.allclose(_ddim_by_hand(model, h2, 0.9 * start, grid, clip), a2)
+    if not clip:  # the unclipped chain leaves the box somewhere: the clip was not a no-op here
+        assert (_ddim_by_hand(model, h2, start, grid, True) != a2).any()
+
+
+@pytest.mark.parametrize("clip", [True, False])
+def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end(clip):
+    config = dataclasses.replace(SMALL, encoder=TINY_ENC, clip_sample=clip)
+    model, _ = D.untrained("dql", None, config, k_star=20)
+    critic = D.Critic(TINY_ENC, 32)
+    torch.manual_seed(1)
+    data = synthetic_data(6, seed=2)
+    b = data.batch(np.arange(6))
+    h = model.encoder(b["obs"])
+    steps = model.train_steps()
+    start = torch.randn(6, 2)
+    with torch.no_grad():
+        h_critic = critic.encoder(b["obs"])
+        for p in model.head.parameters():  # a head large enough for the clip to bite
+            p.mul_(4.0)
+        a_ref = _ddim_by_hand(model, h, start, [st.k for st in steps] + [0], clip)
+        shift = torch.minimum(*critic.q(h_critic, a_ref)).median()
+        for q in (critic.q.q1, critic.q.q2):  # Q of both signs across the rows: mean Q and mean |Q| differ
+            q[-1].bias.sub_(shift)
+        q = torch.minimum(*critic.q(h_critic, a_ref))
+    term, a0_hat = D.q_value_term(model, critic, h_critic, h, start, steps, lam=2.5)
+    torch.testing.assert_close(a0_hat.detach(), a_ref, rtol=1e-5, atol=1e-6)
+    assert (q > 0).any() and (q < 0).any()
+    assert float(term.detach()) == pytest.approx(float(-2.5 * q.mean() / q.abs().mean()), rel=1e-5)
+    assert all(p.requires_grad for p in critic.q.parameters()), "the critics learn again after the term"

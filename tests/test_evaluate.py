@@ -9,6 +9,7 @@ import pytest
 from drip_lite.env import SUCCESS, ParkingCore
 from drip_lite.evaluate import (
     bootstrap_ci,
+    per_scene_success,
     run_episodes,
     success_on_witnessed,
     summarize,
@@ -50,12 +51,40 @@ def test_wave_size_does_not_change_the_results_of_a_deterministic_policy(scenes)
         np.testing.assert_array_equal(a[k], b[k])
 
 
-def test_expansion_only_parks_exactly_where_the_start_has_a_free_shortcut(scenes):
-    res = run_episodes(ExpansionOnlyPolicy(), scenes, trials=1)
-    core = ParkingCore(scenes, len(scenes))
-    core.reset(np.arange(len(scenes)), np.arange(len(scenes)))
-    found = core.expand(np.arange(len(scenes)))
-    np.testing.assert_array_equal(res["success"], found >= 0)
+def test_expansion_only_parks_by_a_collision_free_path_or_stands_still_until_the_timeout(scenes):
+    """Judged without the env's own expansion: an open bay is parked and a slot walled in on all four sides
+    is not; every parked episode drove a path no shorter than the Reeds-Shepp shortest from the start, in
+    one step plus its chunks, clear of every obstacle by shapely, ending on the goal; every other episode
+    never moved and timed out at 50 steps."""
+    import shapely
+
+    from drip_lite import reeds_shepp
+    from drip_lite.env import TIMEOUT
+    from drip_lite.scenes import Scene, aabb, goal_in_slot
+    from drip_lite.vehicle import PAPER_SUV
+
+    goal = goal_in_slot((0.0, 2.65), np.pi / 2, PAPER_SUV)
+    bounds, start = np.array([-12.0, -0.3, 12.0, 16.0]), np.array([-6.0, 9.0, 0.0])
+    walls = np.stack([aabb(-1.6, -0.3, -1.3, 5.7), aabb(1.3, -0.3, 1.6, 5.7), aabb(-1.6, 5.4, 1.6, 5.7)])
+    far = aabb(10.0, 14.0, 11.0, 15.0)[None]  # one obstacle far from the path
+    open_bay = Scene("bay", "normal", start, goal, aabb(-1.3, 0, 1.3, 5.3), far, bounds)
+    closed = Scene("bay", "normal", start, goal, aabb(-1.3, 0, 1.3, 5.3), walls, bounds)
+    cases = [open_bay, closed, *scenes]
+    res = run_episodes(ExpansionOnlyPolicy(), cases, trials=1, keep_trajectories=True)
+    assert res["success"][0] and not res["success"][1]
+    radius = PAPER_SUV.min_turning_radius
+    for i, scene in enumerate(cases):
+        if not res["success"][i]:
+            assert res["termination"][i] == TIMEOUT and res["steps"][i] == 50 and res["path_length"][i] == 0
+            continue
+        assert res["used_expansion"][i] and res["steps"][i] >= 2
+        shortest = float(reeds_shepp.shortest_length(scene.start[None], scene.goal[None], radius)[0])
+        assert res["path_length"][i] >= shortest - 1e-6
+        obstacles = shapely.union_all([shapely.Polygon(q) for q in scene.obstacles])
+        traj = res["trajectories"][i]
+        np.testing.assert_allclose(traj[-1], scene.goal, atol=1e-6)
+        for pose in traj:
+            assert not shapely.Polygon(PAPER_SUV.footprint(pose[None])[0]).intersects(obstacles), (i, pose)
 
 
 def test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample():
@@ -295,3 +324,164 @@ def test_trials_far_beyond_memory_are_refused_before_anything_is_allocated(scene
     assert len(run_episodes(RandomPolicy(), scenes, trials=2)["success"]) == 2 * len(scenes)
     with pytest.raises(ValueError, match="at most 2 trials here"):
         run_episodes(RandomPolicy(), scenes, trials=3)
+
+
+# ---------------------------------------------------------------- summarize against brute force
+def _hand_results():
+    """6 scenes x 3 trials, made by hand: scene kinds and levels, per-episode outcomes and metrics."""
+    from types import SimpleNamespace
+
+    from drip_lite.env import TERMINATIONS
+
+    scenes = [
+        SimpleNamespace(kind=k, level=lvl)
+        for k, lvl in [
+            ("bay", "normal"),
+            ("bay", "normal"),
+            ("parallel", "normal"),
+            ("bay", "medium"),
+            ("parallel", "hard"),
+            ("parallel", "hard"),
+        ]
+    ]
+    term = {name: i for i, name in enumerate(TERMINATIONS)}
+    outcome = [  # three trials per scene
+        ["success", "success", "success"],
+        ["success", "collision", "timeout"],
+        ["collision", "collision", "out_of_bounds"],
+        ["success", "success", "timeout"],
+        ["success", "collision", "collision"],
+        ["timeout", "timeout", "timeout"],
+    ]
+    termination = np.array([term[o] for row in outcome for o in row])
+    rng = np.random.default_rng(0)
+    res = {
+        "scene": np.repeat(np.arange(6), 3),
+        "trial": np.tile(np.arange(3), 6),
+        "termination": termination,
+        "success": termination == term["success"],
+        "steps": rng.integers(3, 50, 18),
+        "path_length": rng.uniform(5.0, 30.0, 18),
+        "gear_shifts": rng.integers(0, 9, 18),
+        "used_expansion": rng.random(18) < 0.5,
+    }
+    return res, scenes
+
+
+def _scene_fraction(res, scene):
+    ep = [i for i in range(len(res["scene"])) if res["scene"][i] == scene]
+    return sum(bool(res["success"][i]) for i in ep) / len(ep)
+
+
+def test_summarize_ci_is_a_percentile_bootstrap_over_scenes_by_brute_force():
+    """Each bootstrap draw takes S scenes with replacement (numpy's default_rng(seed), one draw of S
+    indices per replicate, as bootstrap_ci does) and averages each drawn scene's own success fraction over
+    its trials, computed here from the episode rows."""
+    res, scenes = _hand_results()
+    doc = summarize(res, scenes, "hand", trials=3, seed=4)
+    for level in ("normal", "medium", "hard", "overall"):
+        members = [i for i, s in enumerate(scenes) if level == "overall" or s.level == level]
+        rng = np.random.default_rng(4)
+        means = []
+        for _ in range(2000):
+            draw = rng.integers(0, len(members), size=len(members))
+            means.append(sum(_scene_fraction(res, members[j]) for j in draw) / len(members))
+        expect = [np.quantile(means, 0.025), np.quantile(means, 0.975)]
+        np.testing.assert_allclose(doc["ci95"][level], expect, rtol=0, atol=1e-12, err_msg=level)
+        rate = sum(_scene_fraction(res, i) for i in members) / len(members)
+        assert doc["success_rate"][level] == pytest.approx(rate, abs=1e-12)
+    assert doc["per_scene"] == pytest.approx([1.0, 1 / 3, 0.0, 2 / 3, 1 / 3, 0.0])
+    assert doc["levels"] == ["normal", "normal", "normal", "medium", "hard", "hard"]
+
+
+def test_summarize_ci_widens_with_the_trials_of_a_scene_that_agree_with_each_other():
+    """Scenes that either always or never park: the scene bootstrap's CI is about sqrt(trials) wider than
+    one over episodes (which would count the 10 correlated trials as 10 independent draws)."""
+    from types import SimpleNamespace
+
+    n_scenes, trials = 400, 10
+    parks = np.random.default_rng(1).random(n_scenes) < 0.5
+    res = {
+        "scene": np.repeat(np.arange(n_scenes), trials),
+        "success": np.repeat(parks, trials),
+        "termination": np.where(np.repeat(parks, trials), SUCCESS, 2),
+        **{k: np.ones(n_scenes * trials) for k in ("steps", "path_length", "gear_shifts")},
+    }
+    scenes = [SimpleNamespace(kind="bay", level="normal")] * n_scenes
+    lo, hi = summarize(res, scenes, "clustered", trials, 0)["ci95"]["overall"]
+    p = parks.mean()
+    half = 1.96 * np.sqrt(p * (1 - p) / n_scenes)  # the normal approximation over scenes
+    assert (hi - lo) / 2 == pytest.approx(half, rel=0.1)
+    assert (hi - lo) / 2 > 2.5 * 1.96 * np.sqrt(p * (1 - p) / (n_scenes * trials))
+    # the document's seed is the bootstrap's: another seed, other draws
+    other = summarize(res, scenes, "clustered", trials, 3)["ci95"]["overall"]
+    assert other != [lo, hi] and other == list(bootstrap_ci(np.where(parks, 1.0, 0.0), seed=3))
+
+
+def test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes():
+    res = {"scene": np.array([0, 1, 1, 2, 2, 2]), "success": np.array([True, True, False, True, True, False])}
+    np.testing.assert_allclose(per_scene_success(res, 5), [1.0, 0.5, 2 / 3, 0.0, 0.0])
+
+
+def test_summarize_terminations_by_kind_and_by_level_on_hand_made_results():
+    res, scenes = _hand_results()
+    doc = summarize(res, scenes, "hand", trials=3, seed=0)
+    assert doc["terminations"] == pytest.approx(
+        {"success": 7 / 18, "collision": 5 / 18, "out_of_bounds": 1 / 18, "timeout": 5 / 18}
+    )
+    assert "running" not in doc["terminations"]
+    # by kind and level: the mean of the member scenes' fractions; combinations without a scene are left out
+    assert doc["by_kind"] == pytest.approx(
+        {"bay/normal": (1 + 1 / 3) / 2, "bay/medium": 2 / 3, "parallel/normal": 0.0, "parallel/hard": 1 / 6}
+    )
+    for level, rows in (("normal", range(0, 9)), ("medium", range(9, 12)), ("hard", range(12, 18))):
+        rows = np.array(rows)
+        ok = rows[res["success"][rows]]
+        for key in ("path_length", "steps", "gear_shifts"):
+            got = doc["by_level"][level][key]
+            if not ok.size:
+                assert np.isnan(got["avg"]) and np.isnan(got["avg_best"])
+                continue
+            best = [
+                min(res[key][i] for i in ok if res["scene"][i] == s) for s in sorted(set(res["scene"][ok]))
+            ]
+            assert got["avg"] == pytest.approx(np.mean(res[key][ok]), abs=1e-12), (level, key)
+            assert got["avg_best"] == pytest.approx(np.mean(best), abs=1e-12), (level, key)
+    # the overall metrics are those of every successful episode
+    ok = np.flatnonzero(res["success"])
+    assert doc["path_length"]["avg"] == pytest.approx(res["path_length"][ok].mean())
+    assert (doc["scenes"], doc["trials"], doc["seed"], doc["method"]) == (6, 3, 0, "hand")
+    from drip_lite.evaluate import RESULT_VERSION
+
+    assert doc["version"] == RESULT_VERSION and np.isnan(doc["ms_per_step"])
+    assert summarize(res, scenes, "hand", 3, 0, ms_per_step=2.5)["ms_per_step"] == 2.5
+    # a level without scenes: nan success and CI, and no by_level entry
+    only_normal = summarize({k: v[:9] for k, v in res.items()}, scenes[:3], "hand", 3, 0)
+    assert np.isnan(only_normal["success_rate"]["hard"]) and all(np.isnan(only_normal["ci95"]["hard"]))
+    assert set(only_normal["by_level"]) == {"normal"} and set(only_normal["by_kind"]) == {
+        "bay/normal",
+        "parallel/normal",
+    }
+
+
+def test_trajectory_metrics_of_runs_that_never_parked_are_nan():
+    res = {
+        "scene": np.array([0, 0, 1]),
+        "success": np.zeros(3, bool),
+        "path_length": np.array([3.0, 4.0, 5.0]),
+        "steps": np.array([50, 50, 50]),
+        "gear_shifts": np.array([1, 2, 3]),
+    }
+    table = trajectory_metrics(res)
+    assert set(table) == {"path_length", "steps", "gear_shifts"}
+    assert all(np.isnan(v["avg"]) and np.isnan(v["avg_best"]) for v in table.values())
+
+
+def test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_percent():
+    x = np.random.default_rng(5).uniform(0, 1, 30)  # continuous: every quantile moves with the draws
+    rng = np.random.default_rng(0)
+    means = [x[rng.integers(0, 30, size=30)].mean() for _ in range(2000)]
+    expect = (np.quantile(means, 0.025), np.quantile(means, 0.975))
+    np.testing.assert_allclose(bootstrap_ci(x), expect, rtol=0, atol=1e-12)
+    lo90, hi90 = bootstrap_ci(x, level=0.9)
+    assert expect[0] < lo90 < hi90 < expect[1]

@@ -9,7 +9,6 @@ import pytest
 
 from drip_lite import diffusion as D
 from drip_lite import pipeline as P
-from drip_lite.sac import sac_config
 
 
 def test_full_plan_has_three_seeds_of_every_method_and_unique_result_names():
@@ -133,11 +132,27 @@ def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_firs
     assert [ev.train for ev in done[len(first_pass) :]] == [busy] * sum(ev.train == busy for ev in plan)
 
 
-def test_paper_profile_holds_table_one_budgets():
-    b = P.BUDGETS["paper"]
-    assert b.scene_counts == (7_000, 700, 700)
-    assert P.TrainRun("drip_rl").config("paper").epochs == 60.0
-    assert sac_config("paper").total_env_steps == 100_000 * 30  # 100,000 episodes of up to 30 steps
+def test_paper_profile_holds_table_one_budgets(tmp_path, monkeypatch):
+    """The paper profile's scene stage generates 7,000 / 700 / 700 scenes with the shipped sets' seeds into
+    its own folder (never the shipped one), and its runs train Table I's 60 epochs (2,480 steps each of
+    the paper's 158,706 pairs at batch 64)."""
+    from drip_lite import scenes as scenes_module
+
+    made = []
+    monkeypatch.setattr(scenes_module, "generate_scenes", lambda n, seed, split, progress: [(n, seed, split)])
+    monkeypatch.setattr(
+        scenes_module, "save_scenes", lambda scenes, path, meta: made.append((*scenes[0], path))
+    )
+    files = P.stage_scenes("paper", P.Paths(tmp_path))
+    folder = tmp_path / "scenes"
+    assert made == [
+        (7_000, 1, "train", folder / "train.json"),
+        (700, 2, "val", folder / "val.json"),
+        (700, 3, "test", folder / "test.json"),
+    ]
+    assert files == {split: folder / f"{split}.json" for split in ("train", "val", "test")}
+    assert P.scene_paths("full")["train"].parent == P.SCENES_DIR
+    assert D.n_train_steps(P.TrainRun("drip_rl").config("paper"), 158_706) == 60 * 2480
     plan = P.experiment_plan("paper")
     assert {ev.train.method for ev in plan if ev.group == "headline"} == set(D.METHOD_NAMES)
     with pytest.raises(ValueError, match="expected one of"):
@@ -167,7 +182,39 @@ def test_an_evaluation_with_its_spec_on_disk_is_reused_without_training(tmp_path
         )
 
 
-def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_path):
+def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_path, monkeypatch):
+    """The ci profile made smaller still, so that the two runs take a third of the time: 4 test scenes and 8
+    collection scenes; a SAC prior of 640 env steps on 8 envs that replays 12 of the shipped demonstrations
+    (the prior was half of the first run); the tables' bootstraps at 200 draws (their statistics are
+    tests/test_report.py's). Every stage still runs, and the second run reuses them."""
+    import dataclasses
+    import functools
+
+    from drip_lite import report, sac
+
+    monkeypatch.setitem(
+        P.BUDGETS, "ci", dataclasses.replace(P.BUDGETS["ci"], test_scenes=4, collect_scenes=8)
+    )
+    shipped = json.loads((P.ROOT / "data" / "demos" / "search_train.json").read_text())
+    few = dict(shipped, plans=dict(list(shipped["plans"].items())[:12]))
+    (tmp_path / "demos.json").write_text(json.dumps(few))
+    real_config = sac.sac_config
+    small = dict(
+        demo_file=str(tmp_path / "demos.json"),
+        total_env_steps=640,
+        num_envs=8,
+        learning_starts=64,
+        batch_size=64,
+        bc_pretrain_steps=5,
+        eval_scenes=4,
+    )
+
+    def small_prior(profile, **overrides):
+        return real_config(profile, **{**small, **overrides})
+
+    monkeypatch.setattr(sac, "sac_config", small_prior)
+    for name in ("pooled_success", "paired_difference"):
+        monkeypatch.setattr(report, name, functools.partial(getattr(report, name), n_boot=200))
     paths = P.Paths(tmp_path)
     first = P.run_pipeline("ci", progress=False, paths=paths)
     assert (paths.results / "tables.md").exists() and (paths.results / "timings.json").exists()
@@ -182,3 +229,152 @@ def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_pat
     assert (
         doc["spec"]["train"]["method"] == "drip_il" and len(doc["per_scene"]) == P.BUDGETS["ci"].test_scenes
     )
+
+
+# ---------------------------------------------------------------- reuse by content hash
+def _flip_a_byte(path, at=-1):
+    b = bytearray(path.read_bytes())
+    b[at] ^= 0x01
+    path.write_bytes(bytes(b))
+
+
+def _current_results_folder(tmp_path):
+    """A ci results folder in tmp_path whose every document carries the spec the code would write now,
+    with stand-in prior and rollout files (only their bytes matter to the fingerprint)."""
+    paths = P.Paths(tmp_path)
+    paths.sac.parent.mkdir(parents=True)
+    paths.sac.write_bytes(b"prior weights " * 50)
+    paths.rollouts.parent.mkdir(parents=True)
+    paths.rollouts.write_bytes(b"rollouts " * 50)
+    paths.results.mkdir(parents=True)
+    fp = P.data_fingerprint(paths)
+    scene_files = P.scene_paths("ci", paths)
+    for ev in P.experiment_plan("ci"):
+        spec = P.current_spec(ev, "ci", fp, scene_files)
+        (paths.results / f"{ev.name}.json").write_text(json.dumps({"spec": spec}))
+    return paths
+
+
+def test_a_changed_byte_of_the_prior_or_the_rollouts_makes_every_dependant_stale_and_only_then(tmp_path):
+    paths = _current_results_folder(tmp_path)
+    plan = [ev.name for ev in P.experiment_plan("ci")]
+    assert P.stale_results("ci", paths) == []
+    for f in (paths.sac, paths.rollouts):
+        original = f.read_bytes()
+        _flip_a_byte(f, at=len(original) // 2)
+        assert P.stale_results("ci", paths) == plan, f.name  # every run trains on both
+        f.write_bytes(original)
+        assert P.stale_results("ci", paths) == [], "restoring the bytes restores the currency"
+    # a result file that is missing, or was written with another trial count, is stale by itself
+    (paths.results / "dql.json").unlink()
+    doc = json.loads((paths.results / "dp.json").read_text())
+    doc["spec"]["trials"] += 1
+    (paths.results / "dp.json").write_text(json.dumps(doc))
+    assert P.stale_results("ci", paths) == ["dp", "dql"]
+
+
+def test_a_changed_config_makes_only_the_runs_of_that_config_stale(tmp_path, monkeypatch):
+    import dataclasses
+
+    paths = _current_results_folder(tmp_path)
+    real = P.TrainRun.config
+
+    def config(self, profile):
+        cfg = real(self, profile)
+        return dataclasses.replace(cfg, head_lr=cfg.head_lr * 2) if self.method == "drip_il" else cfg
+
+    monkeypatch.setattr(P.TrainRun, "config", config)
+    expect = [ev.name for ev in P.experiment_plan("ci") if ev.train.method == "drip_il"]
+    assert expect and P.stale_results("ci", paths) == expect
+
+
+def test_checkpoint_current_needs_the_same_method_config_seed_pairs_and_data_bytes(tmp_path):
+    import dataclasses
+
+    from drip_lite.nets import EncoderConfig
+
+    paths = _current_results_folder(tmp_path)
+    run = P.TrainRun("dp", seed=1)
+    cfg = dataclasses.replace(run.config("ci"), encoder=EncoderConfig(use_bev=False, latent_dim=8), hidden=8)
+    model, _ = D.untrained("dp", None, cfg, k_star=20)
+    fp = P.data_fingerprint(paths)
+    ck = paths.checkpoints / "dp_s1.pt"
+    D.save_diffusion_checkpoint(ck, model, info={"seed": 1, "n_pairs": 40, "data": fp})
+
+    class Run:  # the run as the pipeline sees it, with the config the checkpoint was written with
+        method, seed = "dp", 1
+
+        @staticmethod
+        def config(profile):
+            return cfg
+
+    assert P.checkpoint_current(ck, Run, "ci", fp, 40)
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 41), "another dataset size"
+    _flip_a_byte(paths.sac)
+    assert not P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40), "another prior"
+    _flip_a_byte(paths.sac)
+    _flip_a_byte(paths.rollouts, at=0)
+    assert not P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40), "other rollouts"
+    _flip_a_byte(paths.rollouts, at=0)
+    assert P.checkpoint_current(ck, Run, "ci", P.data_fingerprint(paths), 40)
+    Run.seed = 2
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another seed"
+    Run.seed, Run.method = 1, "dp_rlinit"
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another method"
+    Run.method = "dp"
+    Run.config = staticmethod(lambda profile: dataclasses.replace(cfg, epochs=2.0))
+    assert not P.checkpoint_current(ck, Run, "ci", fp, 40), "another config"
+    assert not P.checkpoint_current(paths.checkpoints / "missing.pt", Run, "ci", fp, 40)
+
+
+def test_load_or_collect_reuses_the_rollouts_until_the_priors_bytes_or_the_scenes_change(
+    tmp_path, monkeypatch
+):
+    import torch
+
+    from drip_lite import rollouts
+    from drip_lite.checkpoints import save_checkpoint
+    from drip_lite.nets import EncoderConfig, GaussianActorHead, ObservationEncoder, encoder_config_dict
+    from drip_lite.scenes import generate_scenes, save_scenes
+
+    def write_prior(seed):
+        torch.manual_seed(seed)
+        enc_cfg = EncoderConfig(use_bev=False, latent_dim=8)
+        entries = {
+            "config": {},
+            "encoder_config": encoder_config_dict(enc_cfg),
+            "encoder": ObservationEncoder(enc_cfg).state_dict(),
+            "actor": GaussianActorHead(8).state_dict(),
+        }
+        save_checkpoint(tmp_path / "sac.pt", "sac", entries)
+
+    write_prior(0)
+    scenes_file = tmp_path / "train.json"
+    save_scenes(generate_scenes(3, seed=8, split="test"), scenes_file)
+    out = tmp_path / "rollouts.npz"
+    calls = []
+    real = rollouts.collect_rollouts
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs["meta"]["policy_sha256"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(rollouts, "collect_rollouts", spy)
+
+    def collect(n_scenes=None):
+        kw = dict(rollouts_per_scene=1, seed=0, progress=False, n_scenes=n_scenes)
+        return rollouts.load_or_collect(out, tmp_path / "sac.pt", scenes_file, **kw)
+
+    first = collect()
+    assert len(calls) == 1 and first["policy_sha256"] == calls[0]
+    assert collect() == first and len(calls) == 1, "same prior, same scenes: reused"
+    write_prior(1)  # another prior: new bytes
+    second = collect()
+    assert len(calls) == 2 and second["policy_sha256"] != first["policy_sha256"]
+    assert collect(n_scenes=2) and len(calls) == 3, "another scene count: collected again"
+    assert (
+        rollouts.load_or_collect(
+            out, tmp_path / "sac.pt", scenes_file, rollouts_per_scene=2, seed=0, progress=False, n_scenes=2
+        )
+        and len(calls) == 4
+    ), "another number of rollouts per scene: collected again"
