@@ -578,7 +578,9 @@ def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chain
             q[-1].bias.sub_(shift)
         q = torch.minimum(*critic.q(h_critic, a_ref))
     term, a0_hat = D.q_value_term(model, critic, h_critic, h, start, steps, lam=2.5)
-    torch.testing.assert_close(a0_hat.detach(), a_ref, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(a0_hat.detach(), a_ref, rtol=1e-5, atol=1e-6)  # the chain, by hand
     assert (q > 0).any() and (q < 0).any()
-    assert float(term.detach()) == pytest.approx(float(-2.5 * q.mean() / q.abs().mean()), rel=1e-5)
+    with torch.no_grad():  # the term's formula, on the chain's own end (Q's mean is near 0 here by design)
+        q_end = torch.minimum(*critic.q(h_critic, a0_hat))
+    assert float(term.detach()) == pytest.approx(float(-2.5 * q_end.mean() / q_end.abs().mean()), rel=1e-5)
     assert all(p.requires_grad for p in critic.q.parameters()), "the critics learn again after the term"
