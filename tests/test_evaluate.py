@@ -466,3 +466,24 @@ def test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_perc
     np.testing.assert_allclose(bootstrap_ci(x), expect, rtol=0, atol=1e-12)
     lo90, hi90 = bootstrap_ci(x, level=0.9)
     assert expect[0] < lo90 < hi90 < expect[1]
+
+
+def test_summarize_ci_is_drawn_from_the_documents_seed_and_nothing_else():
+    """Scenes with 1 to 12 trials: their success fractions take many values, so a CI drawn from any other
+    stream than default_rng(seed) would move."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(2)
+    counts = np.arange(60) % 12 + 1
+    scene = np.repeat(np.arange(60), counts)
+    res = {
+        "scene": scene,
+        "success": rng.random(scene.size) < 0.6,
+        **{k: np.ones(scene.size) for k in ("steps", "path_length", "gear_shifts")},
+    }
+    res["termination"] = np.where(res["success"], SUCCESS, 2)
+    scenes = [SimpleNamespace(kind="bay", level="normal")] * 60
+    doc = summarize(res, scenes, "varied", 12, 7)
+    frac = [res["success"][scene == s].mean() for s in range(60)]
+    assert doc["ci95"]["overall"] == list(bootstrap_ci(np.array(frac), seed=7))
+    assert doc["ci95"]["normal"] == doc["ci95"]["overall"]  # one level: the same scenes, the same draws

@@ -99,6 +99,7 @@ T_EVAL = (
     "tests/test_evaluate.py::test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes",
     "tests/test_evaluate.py::test_trajectory_metrics_of_runs_that_never_parked_are_nan",
     "tests/test_evaluate.py::test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_percent",
+    "tests/test_evaluate.py::test_summarize_ci_is_drawn_from_the_documents_seed_and_nothing_else",
 )
 T_REPORT = tuple(
     f"tests/test_report.py::{name}"
