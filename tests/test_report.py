@@ -287,21 +287,27 @@ def test_table2_rows_hold_the_pooled_cells_and_the_papers_numbers():
 
 
 def test_claims_rows_hold_the_paired_difference_and_the_verdict():
-    base = np.linspace(0.2, 0.7, 12)
-    better, worse = [_doc(base + 0.2)], [_doc(base)]
-    text = R.claims(
-        [
-            ("B beats A", better, worse, "overall"),
-            ("A beats B", worse, better, "hard"),
-            ("same", worse, worse, "overall"),
-            ("none yet", [], worse, "medium"),
-        ]
-    )
-    rows = text.splitlines()[2:]
-    d = R.paired_difference(better, worse, "overall")
-    ci = f"[{100 * d[1]:+.1f}, {100 * d[2]:+.1f}]"
-    assert rows[0] == f"| B beats A | overall | {100 * d[0]:+.1f} | {ci} | holds (A > B) |"
-    assert rows[0].split("|")[3].strip() == "+20.0"
-    assert rows[1].endswith("| reversed (A < B) |") and "| hard |" in rows[1]
-    assert rows[2].endswith("| no difference |")
-    assert rows[3] == "| none yet | medium | – | – | pending |"
+    rng = np.random.default_rng(4)
+    base = rng.uniform(0.1, 0.6, 12)
+    better, worse = (
+        [_doc(base + rng.uniform(0.1, 0.35, 12))],
+        [_doc(base)],
+    )  # an uneven gain: mean != lo != hi
+    checks = [
+        ("none yet", [], worse, "medium"),
+        ("B beats A", better, worse, "overall"),
+        ("A beats B", worse, better, "hard"),
+        ("same", worse, worse, "overall"),
+    ]
+    lines = R.claims(checks).splitlines()
+    assert lines[:2] == ["| claim | level | A − B [points] | 95% CI | measured |", "|---|---|---|---|---|"]
+    rows = lines[2:]
+    assert rows[0] == "| none yet | medium | – | – | pending |" and len(rows) == 4
+    for row, (text, a, b, lvl) in zip(rows[1:3], checks[1:3], strict=True):
+        d = R.paired_difference(a, b, lvl)
+        assert len({round(100 * x, 1) for x in d}) == 3
+        word = "holds (A > B)" if d[1] > 0 else "reversed (A < B)"
+        ci = f"[{100 * d[1]:+.1f}, {100 * d[2]:+.1f}]"
+        assert row == f"| {text} | {lvl} | {100 * d[0]:+.1f} | {ci} | {word} |"
+    assert R.paired_difference(better, worse, "hard") != R.paired_difference(better, worse, "overall")
+    assert rows[3].endswith("| no difference |")

@@ -305,6 +305,7 @@ EQUIVALENT: dict[str, str] = {
     " stream as rng.integers(0, S, ...)",
     "drip_lite.report.x_pooled_success__mutmut_44": "zip strict=None over two n_boot-long arrays",
     "drip_lite.report.x_pooled_success__mutmut_47": "zip without strict over two n_boot-long arrays",
+    "drip_lite.report.x_pooled_success__mutmut_48": "zip strict=False over two n_boot-long arrays",
     "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
     "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
     # evaluate.py
