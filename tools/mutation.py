@@ -99,6 +99,7 @@ T_EVAL = (
     "tests/test_evaluate.py::test_per_scene_success_divides_by_each_scenes_own_trials_and_keeps_scenes_without_episodes",
     "tests/test_evaluate.py::test_trajectory_metrics_of_runs_that_never_parked_are_nan",
     "tests/test_evaluate.py::test_bootstrap_ci_defaults_to_2000_draws_from_seed_0_and_the_central_95_percent",
+    "tests/test_evaluate.py::test_summarize_ci_is_drawn_from_the_documents_seed_and_nothing_else",
 )
 T_REPORT = tuple(
     f"tests/test_report.py::{name}"
@@ -304,6 +305,7 @@ EQUIVALENT: dict[str, str] = {
     " stream as rng.integers(0, S, ...)",
     "drip_lite.report.x_pooled_success__mutmut_44": "zip strict=None over two n_boot-long arrays",
     "drip_lite.report.x_pooled_success__mutmut_47": "zip without strict over two n_boot-long arrays",
+    "drip_lite.report.x_pooled_success__mutmut_48": "zip strict=False over two n_boot-long arrays",
     "drip_lite.report.x_pooled_metric__mutmut_22": "np.mean([]) is nan too (with a warning)",
     "drip_lite.report.x_pooled_metric__mutmut_27": 'float("NAN") is nan like float("nan")',
     # evaluate.py
