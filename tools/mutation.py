@@ -124,9 +124,11 @@ TARGETS: dict[str, Target] = {
     "nets": Target("drip_lite/nets.py", ("x_*", "xǁ*"), T_NETS),
     "evaluate": Target(
         "drip_lite/evaluate.py",
-        ("x_bootstrap_ci", "x_per_scene_success", "x_trajectory_metrics", "x_summarize"),
+        ("x_bootstrap_ci", "x_trajectory_metrics", "x_summarize"),
         T_EVAL,
     ),
+    # per_scene_success moved with run_episodes to episodes.py (the layering): the same tests judge it
+    "episodes": Target("drip_lite/episodes.py", ("x_per_scene_success", "x_success_rates"), T_EVAL),
     "report": Target(
         "drip_lite/report.py",
         (
@@ -150,7 +152,9 @@ TARGETS: dict[str, Target] = {
         T_SAC,
     ),
     "ppo_update": Target("drip_lite/ppo.py", ("xǁPPOTrainerǁupdate", "x_gae"), T_PPO),
-    "dql_critic": Target("drip_lite/diffusion.py", ("x__critic_step", "x_q_value_term"), T_DQL),
+    # diffusion.py became a package: the critic step lives in training.py, the value term in losses.py
+    "dql_critic": Target("drip_lite/diffusion/training.py", ("x__critic_step",), T_DQL),
+    "dql_value_term": Target("drip_lite/diffusion/losses.py", ("x_q_value_term",), T_DQL),
     "env_reward_success": Target(
         "drip_lite/env.py", ("xǁParkingCoreǁstep", "xǁParkingCoreǁ_distance", "xǁParkingCoreǁ_overlap"), T_ENV
     ),
@@ -311,7 +315,7 @@ EQUIVALENT: dict[str, str] = {
     # evaluate.py
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
     " stream as rng.integers(0, S, ...)",
-    "drip_lite.evaluate.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
+    "drip_lite.episodes.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_6": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_8": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_13": 'float("NAN") is nan like float("nan")',
@@ -327,18 +331,19 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.evaluate.x_trajectory_metrics__mutmut_42": 'float("NAN") is nan like float("nan")',
     "drip_lite.evaluate.x_summarize__mutmut_24": "the mean of an empty level is nan too (with a warning)",
     "drip_lite.evaluate.x_summarize__mutmut_28": 'float("NAN") is nan like float("nan")',
-    # diffusion.py
-    "drip_lite.diffusion.x__critic_step__mutmut_7": 'mu2 = sigma2 = "": a noise-started chain never reads'
-    " them",
-    "drip_lite.diffusion.x__critic_step__mutmut_22": _CPU,
-    "drip_lite.diffusion.x__critic_step__mutmut_26": _CPU,
-    "drip_lite.diffusion.x__critic_step__mutmut_100": "the parameters are read only to clip the gradient"
-    " norm, which max_grad_norm = None (Table I: none) switches off",
-    "drip_lite.diffusion.x__critic_step__mutmut_101": "max_grad_norm None instead of the config's, which is"
-    " None (Table I: no clip)",
-    "drip_lite.diffusion.x__critic_step__mutmut_108": "zip strict=None over two equally long parameter lists",
-    "drip_lite.diffusion.x__critic_step__mutmut_111": "zip without strict, equally long lists",
-    "drip_lite.diffusion.x__critic_step__mutmut_112": "zip strict=False, equally long lists",
+    # diffusion/training.py
+    "drip_lite.diffusion.training.x__critic_step__mutmut_7": 'mu2 = sigma2 = "": a noise-started chain'
+    " never reads them",
+    "drip_lite.diffusion.training.x__critic_step__mutmut_22": _CPU,
+    "drip_lite.diffusion.training.x__critic_step__mutmut_26": _CPU,
+    "drip_lite.diffusion.training.x__critic_step__mutmut_100": "the parameters are read only to clip the"
+    " gradient norm, which max_grad_norm = None (Table I: none) switches off",
+    "drip_lite.diffusion.training.x__critic_step__mutmut_101": "max_grad_norm None instead of the config's,"
+    " which is None (Table I: no clip)",
+    "drip_lite.diffusion.training.x__critic_step__mutmut_108": "zip strict=None over two equally long"
+    " parameter lists",
+    "drip_lite.diffusion.training.x__critic_step__mutmut_111": "zip without strict, equally long lists",
+    "drip_lite.diffusion.training.x__critic_step__mutmut_112": "zip strict=False, equally long lists",
 }
 """mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
