@@ -136,13 +136,9 @@ def test_paper_profile_holds_table_one_budgets(tmp_path, monkeypatch):
     """The paper profile's scene stage generates 7,000 / 700 / 700 scenes with the shipped sets' seeds into
     its own folder (never the shipped one), and its runs train Table I's 60 epochs (2,480 steps each of
     the paper's 158,706 pairs at batch 64)."""
-    from drip_lite import scenes as scenes_module
-
-    made = []
-    monkeypatch.setattr(scenes_module, "generate_scenes", lambda n, seed, split, progress: [(n, seed, split)])
-    monkeypatch.setattr(
-        scenes_module, "save_scenes", lambda scenes, path, meta: made.append((*scenes[0], path))
-    )
+    made = []  # the names the pipeline module calls (it imports them from drip_lite.scenes at load time)
+    monkeypatch.setattr(P, "generate_scenes", lambda n, seed, split, progress: [(n, seed, split)])
+    monkeypatch.setattr(P, "save_scenes", lambda scenes, path, meta: made.append((*scenes[0], path)))
     files = P.stage_scenes("paper", P.Paths(tmp_path))
     folder = tmp_path / "scenes"
     assert made == [
@@ -213,6 +209,7 @@ def test_ci_pipeline_runs_every_stage_and_a_second_run_reuses_everything(tmp_pat
         return real_config(profile, **{**small, **overrides})
 
     monkeypatch.setattr(sac, "sac_config", small_prior)
+    monkeypatch.setattr(P, "sac_config", small_prior)  # the name stage_sac calls (imported at load time)
     for name in ("pooled_success", "paired_difference"):
         monkeypatch.setattr(report, name, functools.partial(getattr(report, name), n_boot=200))
     paths = P.Paths(tmp_path)
