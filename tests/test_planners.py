@@ -79,7 +79,7 @@ def test_search_plans_park_collision_free_by_shapely_and_failures_use_the_whole_
     replays to a parked car whose every pose along the way, expansion path included, is clear of every
     obstacle by shapely, and whose path length is what the env measured; a failed plan used all 50 steps.
     The normal scenes (the last two) are parked (environment.md: the planner parks all normal test scenes)."""
-    from drip_lite.evaluate import episode_trajectory
+    from drip_lite.episodes import episode_trajectory
 
     for i, scene in enumerate(scenes):
         r = search_plan(scene, beam=16, seed=0, step_fractions=(1.0,))
