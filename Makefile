@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet torch==2.13.0 $(TORCH_PIP_ARGS)
 	$(PY) -m pip install --quiet -e ".[dev]"
 	# optional independent implementations for cross-check tests; absent means those tests skip
-	$(PY) -m pip install --quiet -e ".[dev,reference]" || echo "reference extra unavailable: cross-check tests will be skipped"
+	$(PY) -m pip install --quiet -e ".[dev,reference]" || echo "reference extra unavailable: the rsplan cross-check skips (and fails under CI=true)"
 	touch $(STAMP)
 
 test: lint unit nbval
