@@ -250,23 +250,9 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
-    try:
-        refuse_output_over_inputs(args.out, _training_inputs(cfg))
-    except ValueError as e:
-        print(f"drip-lite train-sac: {e}", file=sys.stderr)
-        return 2
-    try:
-        payload = train(cfg, args.out)
-    except ValueError as e:  # a resume file of another config, scene files that do not load
-        print(f"drip-lite train-sac: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # checked before training; a full disk shows only at the write
-        print(
-            f"drip-lite train-sac: could not write --out {args.out}: {e} (the resume file keeps the run "
-            "from its last save; rerun the same command to continue)",
-            file=sys.stderr,
-        )
-        return 1
+    payload = _train_checked("train-sac", train, cfg, args.out)
+    if isinstance(payload, int):
+        return payload
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates, "
@@ -278,28 +264,33 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_checked(command: str, train, cfg, out: Path) -> dict | int:
+    """``train(cfg, out)`` for ``train-sac`` / ``train-ppo``: the payload, or the exit code after a message
+    (2: --out is one of the run's inputs, a resume file of another config, scene files that do not load;
+    1: the final write failed, e.g. a full disk, which only shows at the end)."""
+    try:
+        refuse_output_over_inputs(out, _training_inputs(cfg))
+        return train(cfg, out)
+    except ValueError as e:
+        print(f"drip-lite {command}: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # checked before training; a full disk shows only at the write
+        print(
+            f"drip-lite {command}: could not write --out {out}: {e} (the resume file keeps the run "
+            "from its last save; rerun the same command to continue)",
+            file=sys.stderr,
+        )
+        return 1
+
+
 def _cmd_train_ppo(args: argparse.Namespace) -> int:
     from drip_lite.ppo import ppo_config, train
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
-    try:
-        refuse_output_over_inputs(args.out, _training_inputs(cfg))
-    except ValueError as e:
-        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
-        return 2
-    try:
-        payload = train(cfg, args.out)
-    except ValueError as e:
-        print(f"drip-lite train-ppo: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # checked before training; a full disk shows only at the write
-        print(
-            f"drip-lite train-ppo: could not write --out {args.out}: {e} (the resume file keeps the run "
-            "from its last save; rerun the same command to continue)",
-            file=sys.stderr,
-        )
-        return 1
+    payload = _train_checked("train-ppo", train, cfg, args.out)
+    if isinstance(payload, int):
+        return payload
     val = next((r["val"] for r in reversed(payload["log"]) if "val" in r), {})
     print(
         f"wrote {args.out}: {payload['env_steps']} env steps, {payload['updates']} updates "
