@@ -194,23 +194,32 @@ def _device(text: str) -> str:
 
 
 def _cmd_scenes(args: argparse.Namespace) -> int:
+    from collections import Counter
+
     from drip_lite.scenes import generate_scenes, save_scenes, split_levels
 
-    scenes = generate_scenes(args.n, args.seed, split=args.split, progress=True)
+    scenes = generate_scenes(args.n, args.seed, split=args.split, progress=True, style=args.style)
+    style = "" if args.style == "classic" else f" --style {args.style}"
     meta = {
         "split": args.split,
         "n": args.n,
         "seed": args.seed,
-        "command": f"python -m drip_lite scenes --split {args.split} --n {args.n} --seed {args.seed}",
+        "style": args.style,
+        "command": f"python -m drip_lite scenes{style} --split {args.split} --n {args.n} --seed {args.seed}",
     }
     try:
         save_scenes(scenes, args.out, meta=meta)
     except OSError as e:
         print(f"drip-lite scenes: could not write --out {args.out}: {e}", file=sys.stderr)
         return 1
+    if args.style == "hope":
+        cells = Counter(f"{s.level} {s.kind}" for s in scenes)
+        shown = ", ".join(f"{k} {v}" for k, v in cells.items())
+        print(f"wrote {len(scenes)} hope-style scenes ({shown}) to {args.out}")
+        return 0
     levels = split_levels(args.split, args.n)
     counts = ", ".join(f"{lvl} {levels.count(lvl)}" for lvl in ("normal", "medium", "hard"))
-    print(f"wrote {len(scenes)} scenes ({counts}; bay and parallel alternating) to {args.out}")
+    print(f"wrote {len(scenes)} {args.style} scenes ({counts}; bay and parallel alternating) to {args.out}")
     return 0
 
 
@@ -448,6 +457,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=_positive_int, required=True, help="number of scenes (>= 1)")
     p.add_argument(
         "--seed", type=_seed, required=True, help="seed >= 0; scene i draws from default_rng([seed, i])"
+    )
+    p.add_argument(
+        "--style",
+        choices=("classic", "wide", "hope"),
+        default="classic",
+        help="classic: the shipped splits' layout; wide: covers HOPE's slots too (training); hope: HOPE's "
+        "generation rules, its five cells in turn (a held-out test); environment.md, 'Scene styles'",
     )
     p.add_argument(
         "--out", type=_scene_file, required=True, help="output JSON file (written whole or not at all)"

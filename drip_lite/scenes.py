@@ -35,7 +35,7 @@ import math
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -124,10 +124,75 @@ LEVELS: dict[str, dict[str, LevelSpec]] = {
 }
 """The shipped levels (environment.md, "Levels"): slot_extra in metres beyond L (parallel) or W (bay)."""
 
+STYLES: tuple[str, ...] = ("classic", "wide", "hope")
+"""Scene generators (environment.md, "Scene styles"): ``classic`` the shipped splits' layout
+(:data:`LEVELS`); ``wide`` the training distribution of issue 23, which covers HOPE's slots as well as
+ours (:data:`WIDE_LEVELS`, HOPE's kerb gaps, open layouts); ``hope`` our own implementation of HOPE's
+generation rules (:func:`generate_hope_scene`), for a held-out test set that is never trained on."""
 
-def level_spec(kind: str, level: str, vehicle: Vehicle = PAPER_SUV) -> LevelSpec:
-    """The :class:`LevelSpec` of ``kind`` / ``level`` (:data:`LEVELS`)."""
-    return LEVELS[_check_choice("kind", kind, KINDS)][_check_choice("level", level, LEVEL_NAMES)]
+WIDE_LEVELS: dict[str, dict[str, LevelSpec]] = {
+    # bays: the shipped figures (HOPE's two levels and our hard one); the wide style adds open layouts
+    "bay": LEVELS["bay"],
+    "parallel": {
+        # each range is the union of HOPE's level (HOPE_LEVELS) and ours (LEVELS):
+        # normal 1.25L .. L + 1.85, medium L + 0.90 .. L + 1.50, hard L + 0.60 .. L + 1.30 [m]
+        "normal": LevelSpec((0.25 * 4.52, 1.85), 4.5, 3, 3.0),
+        "medium": LevelSpec((0.90, 1.50), 4.0, 5, 2.0),
+        "hard": LevelSpec((0.60, 1.30), 3.5, 8, 1.0),
+    },
+}
+"""The ``wide`` style's levels: parallel slot lengths that cover HOPE's and ours at every level (still
+ordered by narrowness: both ends of the range shrink from normal to hard)."""
+
+HOPE_MIN_CLEARANCE = 0.1
+"""HOPE's ``MIN_DIST_TO_OBST`` [m]: the least gap its generator leaves between the goal car and the kerb,
+the wall behind a bay or a neighbour"""
+HOPE_GAP_MEAN, HOPE_GAP_STD, HOPE_GAP_SPAN = 0.4, 0.2, 0.8
+"""HOPE's goal depth: the car's kerb side (parallel) or back bumper (bay) sits
+``HOPE_MIN_CLEARANCE + clip(N(0.4, 0.2), 0, 0.8)`` [m] off the kerb or wall (0.1 .. 0.9 m, median 0.5 m)"""
+WIDE_PARALLEL_DEPTH_EXTRA = 1.0
+"""[m] the ``wide`` style's parallel slot depth beyond W: holds HOPE's deepest goal (0.9 m off the kerb)
+with 0.1 m to the slot mouth"""
+OPEN_LAYOUT_PROB = 0.5
+"""share of ``wide`` scenes built in HOPE's open layout (no far row; the extra obstacles beyond the aisle;
+the start nearer the row and roughly along it) rather than our closed aisle"""
+HOPE_BAND_DEPTH = 8.0
+"""[m] depth of the band beyond the aisle where HOPE places its extra obstacles"""
+HOPE_WALL_PROB = 0.2
+"""HOPE's chance that the far side of the aisle is one thin wall instead of scattered obstacles"""
+HOPE_SLOT_MARGIN = 0.3
+"""[m] HOPE has no slot polygon (a car has arrived when it covers 95 % of the goal box); our success rule
+needs one: the ``hope`` style's slot is the goal footprint grown by this much on every side"""
+HOPE_LEVEL_NAMES = {"normal": "Normal", "medium": "Complex", "hard": "Extrem"}
+"""our level names for HOPE's (HOPE has no hard bay: its Extrem level is parallel only)"""
+HOPE_SPECS: dict[str, dict[str, tuple[tuple[float, float], float, int]]] = {
+    # (slot length - L or slot width - W range [m], aisle / lane from the outermost neighbour [m],
+    #  extra obstacles): HOPE's configs.py with L, W this car's (L = 4.52 m, W = 1.86 m)
+    "bay": {"normal": ((0.85, 1.20), 7.0, 3), "medium": ((0.40, 0.85), 6.0, 5)},
+    "parallel": {
+        "normal": ((0.25 * 4.52, 0.25 * 4.52 + 0.5), 4.5, 3),
+        "medium": ((0.90, 0.25 * 4.52), 4.0, 5),
+        "hard": ((0.60, 0.90), 3.5, 8),
+    },
+}
+"""HOPE's generator figures by kind and level (issue 23), the ``hope`` style's only parameters"""
+HOPE_CELLS: tuple[tuple[str, str], ...] = (
+    ("bay", "normal"),
+    ("bay", "medium"),
+    ("parallel", "normal"),
+    ("parallel", "medium"),
+    ("parallel", "hard"),
+)
+"""the (kind, level) cells HOPE's generator has; :func:`generate_hope_scenes` deals scenes over them evenly"""
+
+
+def level_spec(kind: str, level: str, vehicle: Vehicle = PAPER_SUV, style: str = "classic") -> LevelSpec:
+    """The :class:`LevelSpec` of ``kind`` / ``level`` (:data:`LEVELS`; :data:`WIDE_LEVELS` for the
+    ``wide`` style; the ``hope`` style has no LevelSpec, see :data:`HOPE_SPECS`)."""
+    table = {"classic": LEVELS, "wide": WIDE_LEVELS}
+    if _check_choice("style", style, STYLES) == "hope":
+        raise ValueError("the 'hope' style has no LevelSpec; its figures are HOPE_SPECS")
+    return table[style][_check_choice("kind", kind, KINDS)][_check_choice("level", level, LEVEL_NAMES)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -619,6 +684,7 @@ def generate_scene(
     vehicle: Vehicle = PAPER_SUV,
     max_tries: int = 200,
     spec: LevelSpec | None = None,
+    style: str = "classic",
 ) -> Scene:
     """One random scene of ``kind`` ('bay' | 'parallel') at ``level`` (Sec. V-A, after HOPE).
 
@@ -629,26 +695,86 @@ def generate_scene(
     The start pose is uniform in the aisle (heading uniform for bays, within 25 deg of the lane
     direction for parallel slots) and rejected until its footprint is 0.3 m clear of everything.
     ``spec`` overrides the level's :class:`LevelSpec` (e.g. ``HOPE_LEVELS["parallel"]["hard"]``).
+
+    ``style`` (:data:`STYLES`): ``classic`` is the layout above, the shipped splits'; ``wide`` draws the
+    parallel slot from :data:`WIDE_LEVELS`, puts the parallel goal HOPE's 0.1 .. 0.9 m off the kerb in a
+    W + 1.0 m deep slot, and builds half the scenes of both kinds in HOPE's open layout (no far row or far
+    wall: HOPE's extra obstacles in a band beyond the aisle, or one wall; the start 1 m clear of the row
+    and of the band, heading N(0, 30 deg) along the row); ``hope`` is :func:`generate_hope_scene`. A
+    ``classic`` scene draws exactly the random numbers it drew before the styles existed.
     """
-    spec = level_spec(kind, level, vehicle) if spec is None else spec
+    if _check_choice("style", style, STYLES) == "hope":
+        if spec is not None:
+            raise ValueError("the 'hope' style takes HOPE's figures (HOPE_SPECS), not a LevelSpec")
+        return generate_hope_scene(kind, level, rng, vehicle, max_tries)
+    spec = level_spec(kind, level, vehicle, style) if spec is None else spec
     for _ in range(max_tries):
-        scene = (_bay if kind == "bay" else _parallel)(spec, rng, vehicle, level)
+        scene = (_bay if kind == "bay" else _parallel)(spec, rng, vehicle, level, style == "wide")
         if scene is not None:
             return scene
     raise RuntimeError(f"could not generate a valid {kind}/{level} scene in {max_tries} tries")
 
 
-def _bay(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str) -> Scene | None:
+def _hope_gap(rng: np.random.Generator) -> float:
+    """HOPE's goal depth [m]: kerb (or wall) to the car's near side, 0.1 .. 0.9 m (:data:`HOPE_GAP_MEAN`)."""
+    return HOPE_MIN_CLEARANCE + _clipped_normal(rng, HOPE_GAP_MEAN, HOPE_GAP_STD, 0.0, HOPE_GAP_SPAN)
+
+
+def _clipped_normal(rng: np.random.Generator, mean: float, std: float, low: float, high: float) -> float:
+    """HOPE's ``random_gaussian_num``: N(mean, std^2) clipped to [low, high] (not truncated: the ends
+    carry the clipped mass)."""
+    return float(np.clip(rng.normal(mean, std), low, high))
+
+
+def _along_row_heading(rng: np.random.Generator, both_ways: bool) -> float:
+    """HOPE's start heading [rad]: N(0, (pi/6)^2) clipped to +-pi/2, turned round with probability 0.5
+    when ``both_ways`` (bays; a parallel scene is mirrored instead, so its start faces +x)."""
+    heading = _clipped_normal(rng, 0.0, math.pi / 6, -math.pi / 2, math.pi / 2)
+    if both_ways and rng.uniform() < 0.5:
+        heading = math.remainder(heading + math.pi, 2 * math.pi)
+    return heading
+
+
+def _band_obstacles(
+    rng: np.random.Generator, vehicle: Vehicle, half_x: float, y0: float, n: int
+) -> list[np.ndarray]:
+    """HOPE's extra obstacles beyond the aisle: ``n`` tries at a car-sized box at a uniform pose in
+    ``[-half_x + 2, half_x - 2] x [y0 + 2, y0 + 6]``, any yaw, each corner moved by U(0, 0.5) m in x and y;
+    a box that crosses the band ``[-half_x, half_x] x [y0, y0 + 8]``'s edge or touches an earlier one is
+    dropped (so a band holds up to ``n``), as HOPE's generator does."""
+    edge = box(-half_x, y0, half_x, y0 + HOPE_BAND_DEPTH).exterior
+    out: list[np.ndarray] = []
+    for _ in range(n):
+        pose = np.array(
+            [
+                rng.uniform(-half_x + 2.0, half_x - 2.0),
+                rng.uniform(y0 + 2.0, y0 + 6.0),
+                rng.uniform(0.0, 2 * math.pi),
+            ]
+        )
+        quad = vehicle.footprint(pose) + 0.5 * rng.uniform(size=(4, 2))
+        poly = Polygon(quad)
+        if poly.intersects(edge) or any(poly.intersects(Polygon(q)) for q in out):
+            continue
+        out.append(quad)
+    return out
+
+
+def _bay(
+    spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str, wide: bool = False
+) -> Scene | None:
     L, W = vehicle.length, vehicle.width
     slot_w = W + rng.uniform(*spec.slot_extra)  # [m]
     depth = L + BAY_DEPTH_EXTRA  # [m]
     aisle = spec.aisle
     half_x = 12.0  # map half-width [m]
     far_row = depth + aisle  # y of the far row's front line [m]
+    open_layout = wide and rng.uniform() < OPEN_LAYOUT_PROB
     bounds = np.array([-half_x, -WALL, half_x, far_row + depth + WALL])
     b = _Builder(rng, vehicle)
     b.add(aabb(-half_x, -WALL, half_x, 0.0))  # wall behind the own row
-    b.add(aabb(-half_x, far_row + depth, half_x, far_row + depth + WALL))  # wall behind the far row
+    if not open_layout:
+        b.add(aabb(-half_x, far_row + depth, half_x, far_row + depth + WALL))  # wall behind the far row
     # own row: neighbours next to the slot, then cars further out; the neighbours use the same width
     for side in (-1, 1):
         if rng.uniform() < 0.15:  # a wall (pillar line) right at the slot's side instead of a car
@@ -661,6 +787,28 @@ def _bay(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str
             cx = side * (slot_w / 2 + (k - 0.5) * slot_w)
             yaw = math.pi / 2 if rng.uniform() < 0.5 else -math.pi / 2
             b.parked_car(cx, depth / 2, yaw, slot_room=slot_w - W)
+    slot = aabb(-slot_w / 2, 0.0, slot_w / 2, depth)
+    goal = goal_in_slot((0.0, depth / 2), math.pi / 2, vehicle)  # reversed in: heading out of the slot
+    mouth = shapely.LineString([(-slot_w / 2, depth), (slot_w / 2, depth)])
+    if open_layout:  # HOPE's: the aisle's far side is a band of obstacles (or a wall), the start near the row
+        _open_far_side(b, rng, vehicle, half_x, far_row, spec.n_extra)
+        bounds = np.array([-half_x, -WALL, half_x, far_row + HOPE_BAND_DEPTH])
+        return _finish(
+            "bay",
+            level,
+            replace(spec, n_extra=0),
+            rng,
+            vehicle,
+            b,
+            slot,
+            goal,
+            bounds,
+            (-7.5, depth + 1.0, 7.5, far_row - 1.0),
+            (-math.pi, math.pi),
+            mouth,
+            (0.0, 0.0, 0.0, 0.0),
+            draw_heading=lambda r: _along_row_heading(r, both_ways=True),
+        )
     # far row of bays facing the aisle
     x = -half_x + rng.uniform(0.0, 2.0)
     while x + 2.6 < half_x:
@@ -669,10 +817,7 @@ def _bay(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str
             yaw = math.pi / 2 if rng.uniform() < 0.5 else -math.pi / 2
             b.parked_car(x + far_w / 2, far_row + depth / 2, yaw, slot_room=far_w - W)
         x += far_w
-    slot = aabb(-slot_w / 2, 0.0, slot_w / 2, depth)
-    goal = goal_in_slot((0.0, depth / 2), math.pi / 2, vehicle)  # reversed in: heading out of the slot
     start_box = (-9.0, depth + 0.6, 9.0, far_row - 0.6)  # rear-axle sampling box [m]
-    mouth = shapely.LineString([(-slot_w / 2, depth), (slot_w / 2, depth)])
     extra_box = (-half_x, depth - 1.0, half_x, far_row + 1.0)
     return _finish(
         "bay",
@@ -691,17 +836,34 @@ def _bay(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str
     )
 
 
-def _parallel(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str) -> Scene | None:
+def _open_far_side(
+    b: _Builder, rng: np.random.Generator, vehicle: Vehicle, half_x: float, y0: float, n_extra: int
+) -> None:
+    """HOPE's far side of an open aisle starting at y = ``y0``: one wall with probability
+    :data:`HOPE_WALL_PROB`, else :func:`_band_obstacles` (``n_extra`` tries)."""
+    if rng.uniform() < HOPE_WALL_PROB:
+        b.add(aabb(-half_x, y0, half_x, y0 + WALL))
+    else:
+        for quad in _band_obstacles(rng, vehicle, half_x, y0, n_extra):
+            b.add(quad)
+
+
+def _parallel(
+    spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level: str, wide: bool = False
+) -> Scene | None:
     L, W = vehicle.length, vehicle.width
     slot_len = L + rng.uniform(*spec.slot_extra)  # [m]
-    depth = W + PARALLEL_DEPTH_EXTRA  # kerb to lane [m]
+    depth = W + (WIDE_PARALLEL_DEPTH_EXTRA if wide else PARALLEL_DEPTH_EXTRA)  # kerb to lane [m]
     lane = spec.aisle
     half_x = 15.0
     top = depth + lane
+    open_layout = wide and rng.uniform() < OPEN_LAYOUT_PROB
+    kerb_gap = _hope_gap(rng) if wide else PARALLEL_DEPTH_EXTRA / 2  # kerb to the car's side [m]
     bounds = np.array([-half_x, -WALL, half_x, top + WALL])
     b = _Builder(rng, vehicle)
     b.add(aabb(-half_x, -WALL, half_x, 0.0))  # kerb wall
-    b.add(aabb(-half_x, top, half_x, top + WALL))  # far side of the street
+    if not open_layout:
+        b.add(aabb(-half_x, top, half_x, top + WALL))  # far side of the street
     for side in (-1, 1):  # -1: the neighbour behind the slot, +1: ahead of it
         if rng.uniform() < 0.15:  # a wall (e.g. a driveway edge) right at the slot's end
             x_in = side * slot_len / 2
@@ -720,9 +882,27 @@ def _parallel(spec: LevelSpec, rng: np.random.Generator, vehicle: Vehicle, level
                 )
             edge = edge + side * (length + rng.uniform(0.8, 2.5))
     slot = aabb(-slot_len / 2, 0.0, slot_len / 2, depth)
-    goal = goal_in_slot((0.0, depth / 2), 0.0, vehicle)
-    start_box = (-12.0, depth + 0.9, 5.0, top - 0.9)
+    goal = goal_in_slot((0.0, kerb_gap + W / 2), 0.0, vehicle)  # classic: kerb_gap + W / 2 = depth / 2
     mouth = shapely.LineString([(-slot_len / 2, depth), (slot_len / 2, depth)])
+    if open_layout:  # HOPE's: no far wall, obstacles beyond the lane (or a wall), the start along the lane
+        _open_far_side(b, rng, vehicle, half_x, top, spec.n_extra)
+        return _finish(
+            "parallel",
+            level,
+            replace(spec, n_extra=0),
+            rng,
+            vehicle,
+            b,
+            slot,
+            goal,
+            np.array([-half_x, -WALL, half_x, top + HOPE_BAND_DEPTH]),
+            (-9.0, depth + 1.0, 9.0, top - 1.0),
+            (-math.pi / 2, math.pi / 2),
+            mouth,
+            (0.0, 0.0, 0.0, 0.0),
+            draw_heading=lambda r: _along_row_heading(r, both_ways=False),
+        )
+    start_box = (-12.0, depth + 0.9, 5.0, top - 0.9)
     extra_box = (-half_x, depth - 0.5, half_x, top)
     return _finish(
         "parallel",
@@ -758,8 +938,10 @@ def _finish(
     mouth,
     extra_box,
     keep_free: Polygon | None = None,
+    draw_heading=None,
 ) -> Scene | None:
-    """Add extra obstacles and a start pose, round, validate; None when this draw is rejected."""
+    """Add extra obstacles and a start pose, round, validate; None when this draw is rejected.
+    ``draw_heading(rng)`` draws the start heading [rad] (default uniform in ``heading_range``)."""
     slot_poly = Polygon(slot)
     goal_poly = Polygon(vehicle.footprint(goal))
     map_poly = box(*bounds)
@@ -787,7 +969,8 @@ def _finish(
     obstacles_union = b.union()
     for _ in range(200):
         xy = rng.uniform(start_box[:2], start_box[2:])
-        start = np.array([xy[0], xy[1], rng.uniform(*heading_range)])
+        heading = rng.uniform(*heading_range) if draw_heading is None else draw_heading(rng)
+        start = np.array([xy[0], xy[1], heading])
         start_poly = Polygon(vehicle.footprint(start))
         if (
             map_poly.contains(start_poly.buffer(0.3))
@@ -804,6 +987,244 @@ def _finish(
         return None
     problems = validate_scene(scene, vehicle)
     return None if problems else scene
+
+
+def generate_hope_scene(
+    kind: str, level: str, rng: np.random.Generator, vehicle: Vehicle = PAPER_SUV, max_tries: int = 200
+) -> Scene:
+    """One scene by HOPE's generation rules (the ``hope`` style; environment.md, "Scene styles").
+
+    Written afresh from the facts of HOPE's ``parking_map_normal.py`` and ``configs.py`` (GPL; read, not
+    copied), with this car's size and :data:`HOPE_SPECS`' figures:
+
+    * a wall behind the slot row (its front on y = 0); the goal car (rear-axle pose) 0.1 .. 0.9 m off it
+      (:func:`_hope_gap` after HOPE's rule, measured from the nearer corner), its heading
+      N(goal, (pi/36)^2) clipped to +-pi/12 of the kind's goal heading;
+    * on each side (left first) with probability 0.5 a block reaching the map's end, whose near edge
+      runs between two points drawn around the goal's near corners (angle N about the outward direction,
+      clipped to +-15 deg; distance N about the middle of its range, clipped), else a parked car at a
+      uniform gap with a heading and kerb gap drawn like the goal's, and beyond it 3 (bay) or 2 (parallel)
+      more cars, each kept with probability 0.7; the draw is repeated unless the two gaps beside the goal
+      sum to the level's slot range and each is >= 0.1 m, and nothing touches the goal;
+    * beyond the aisle (the level's width from the outermost obstacle + 0.1 m): one wall with probability
+      0.2, else HOPE's band of car-sized obstacles (:func:`_band_obstacles`);
+    * the start uniform in x within half the row's length and in y from 1 m off the row to 1 m before the
+      aisle's far side, its heading :func:`_along_row_heading`, redrawn until it touches neither an
+      obstacle nor the goal box; a parallel goal is turned round to face the way the start does;
+    * the map: the rectangle 10 m beyond the start and goal rear axles (HOPE's bounds).
+
+    Then converted rigidly into the frame of :class:`Scene`: a parallel scene whose goal faces -x is
+    mirrored, the whole scene is rotated about the goal so that the goal heading is exact, and the slot
+    (which HOPE does not have; its success is 95 % overlap with the goal box) is the goal footprint grown
+    by :data:`HOPE_SLOT_MARGIN`, its back edge on y = 0. Levels: normal / medium / hard are HOPE's Normal /
+    Complex / Extrem; HOPE has no hard bay (ValueError).
+    """
+    _check_choice("kind", kind, KINDS)
+    _check_choice("level", level, LEVEL_NAMES)
+    if level not in HOPE_SPECS[kind]:
+        raise ValueError(
+            f"HOPE has no {level} ({HOPE_LEVEL_NAMES[level]}) {kind} level; its cells are {list(HOPE_CELLS)}"
+        )
+    for _ in range(max_tries):
+        scene = _hope_draw(kind, level, rng, vehicle)
+        if scene is not None:
+            return scene
+    raise RuntimeError(f"could not generate a valid hope-style {kind}/{level} scene in {max_tries} tries")
+
+
+def _hope_point(rng: np.random.Generator, origin, angle: tuple[float, float], radius: tuple[float, float]):
+    """HOPE's ``get_rand_pos``: a point at a clipped-normal angle [rad] and distance [m] from ``origin``."""
+    a = _clipped_normal(rng, sum(angle) / 2, (angle[1] - angle[0]) / 4, *angle)
+    r = _clipped_normal(rng, sum(radius) / 2, (radius[1] - radius[0]) / 4, *radius)
+    return (float(origin[0]) + math.cos(a) * r, float(origin[1]) + math.sin(a) * r)
+
+
+def _hope_car(rng: np.random.Generator, vehicle: Vehicle, x: float, kind: str) -> np.ndarray:
+    """A HOPE neighbour car at rear-axle x [m] (bay: its centre line; parallel: its rear axle): heading
+    and kerb gap drawn as the goal's; returns its rear-axle pose."""
+    yaw = _hope_heading(rng, kind)
+    near = vehicle.footprint(np.array([x, 0.0, yaw]))[[0, 3] if kind == "bay" else [0, 1], 1]
+    low = -near.min() + HOPE_MIN_CLEARANCE
+    y = _clipped_normal(rng, low + HOPE_GAP_MEAN, HOPE_GAP_STD, low, low + HOPE_GAP_SPAN)
+    return np.array([x, y, yaw])
+
+
+def _hope_heading(rng: np.random.Generator, kind: str) -> float:
+    """HOPE's heading of a parked car or the goal [rad]: N(pi/2 | 0, (pi/36)^2) clipped to +-pi/12."""
+    mean = GOAL_HEADINGS[kind]
+    return _clipped_normal(rng, mean, math.pi / 36, mean - math.pi / 12, mean + math.pi / 12)
+
+
+def _hope_draw(kind: str, level: str, rng: np.random.Generator, vehicle: Vehicle) -> Scene | None:
+    """One draw of :func:`generate_hope_scene`; None when HOPE's generator would redraw, or when the
+    converted scene fails the checks of :class:`Scene`."""
+    bay = kind == "bay"
+    L, W = vehicle.length, vehicle.width
+    extra, aisle, n_obst = HOPE_SPECS[kind][level]
+    half = 15.0 if bay else 18.0  # half length of the row [m]
+    car_size = W if bay else L  # the neighbours' pitch along the row, beyond their gap [m]
+    obstacles: list[np.ndarray] = [aabb(-half, -1.0, half, 0.0)]  # the wall or kerb behind the row
+    goal = _hope_car(rng, vehicle, 0.0, kind)
+    goal_fp = vehicle.footprint(goal)  # rear right, front right, front left, rear left [m]
+    goal_poly = Polygon(goal_fp)
+    # the corners facing each neighbour: bay left = -x side (left of a car facing +y), parallel left = behind
+    left_pts, right_pts = ((2, 3), (1, 0)) if bay else ((3, 0), (2, 1))
+    # left side
+    r_max = extra[1] * 4 / 5
+    r_min = (extra[1] if bay else extra[0]) / 5
+    if rng.uniform() < 0.5:  # a block to the row's end
+        p = _hope_point(rng, goal_fp[left_pts[0]], (math.pi * 11 / 12, math.pi * 13 / 12), (r_min, r_max))
+        q = _hope_point(rng, goal_fp[left_pts[1]], (math.pi * 11 / 12, math.pi * 13 / 12), (r_min, r_max))
+        left = np.array((p, q, (-half, 0.0), (-half, p[1])))
+        cars = []
+    else:
+        x = -(car_size + rng.uniform(r_min, r_max))
+        pose = _hope_car(rng, vehicle, x, kind)
+        left = vehicle.footprint(pose)
+        cars = _hope_row(rng, vehicle, kind, pose, -1.0, car_size, (r_min, r_max), 3 if bay else 2)
+    obstacles.append(left)
+    obstacles.extend(cars)
+    d_left = goal_poly.distance(Polygon(_ccw(left)))
+    # right side: its gap range is what the left gap leaves of the slot range
+    r_min = max(extra[0] - d_left, 0.0) + HOPE_MIN_CLEARANCE
+    r_max = max(extra[1] - d_left, 0.0) + HOPE_MIN_CLEARANCE
+    if rng.uniform() < 0.5:
+        p = _hope_point(rng, goal_fp[right_pts[0]], (-math.pi / 12, math.pi / 12), (r_min, r_max))
+        q = _hope_point(rng, goal_fp[right_pts[1]], (-math.pi / 12, math.pi / 12), (r_min, r_max))
+        right = np.array(((half, p[1]), (half, 0.0), q, p))
+        cars = []
+    else:
+        x = car_size + rng.uniform(r_min, r_max)
+        pose = _hope_car(rng, vehicle, x, kind)
+        right = vehicle.footprint(pose)
+        cars = _hope_row(rng, vehicle, kind, pose, 1.0, car_size, (r_min, r_max), 3 if bay else 2)
+    obstacles.append(right)
+    obstacles.extend(cars)
+    d_right = goal_poly.distance(Polygon(_ccw(right)))
+    if not (extra[0] <= d_left + d_right <= extra[1]) or min(d_left, d_right) < HOPE_MIN_CLEARANCE:
+        return None
+    polys = [Polygon(_ccw(q)) for q in obstacles]
+    if any(poly.intersects(goal_poly) for poly in polys):
+        return None
+    # beyond the aisle
+    row_top = max(float(q[:, 1].max()) for q in obstacles) + HOPE_MIN_CLEARANCE  # [m]
+    far = aisle + row_top
+    if rng.uniform() < HOPE_WALL_PROB:
+        far_side = [aabb(-half, far + HOPE_MIN_CLEARANCE, half, far + 2 * HOPE_MIN_CLEARANCE)]
+    else:
+        far_side = _band_obstacles(rng, vehicle, half, far, n_obst)
+    obstacles.extend(far_side)
+    polys.extend(Polygon(_ccw(q)) for q in far_side)
+    # the start
+    for _ in range(200):
+        start = np.array(
+            [
+                rng.uniform(-half / 2, half / 2),
+                rng.uniform(row_top + 1.0, far - 1.0),
+                _along_row_heading(rng, both_ways=True),
+            ]
+        )
+        start_poly = Polygon(vehicle.footprint(start))
+        if not start_poly.intersects(goal_poly) and not any(start_poly.intersects(p) for p in polys):
+            break
+    else:
+        return None
+    return _hope_to_frame(kind, level, start, goal, obstacles, vehicle)
+
+
+def _hope_row(
+    rng: np.random.Generator,
+    vehicle: Vehicle,
+    kind: str,
+    pose: np.ndarray,
+    side: float,
+    car_size: float,
+    gap: tuple[float, float],
+    n: int,
+) -> list[np.ndarray]:
+    """HOPE's cars beyond a neighbour car: ``n`` more places along the row (pitch car size + 0.1 m + a
+    uniform gap, kerb gap walking by N(0, 0.05^2) clipped to +-0.1 m), each occupied with probability 0.7."""
+    x, y = float(pose[0]), float(pose[1])
+    cars = []
+    for _ in range(n):
+        x += side * (car_size + HOPE_MIN_CLEARANCE + rng.uniform(*gap))
+        y += _clipped_normal(rng, 0.0, 0.05, -0.1, 0.1)
+        yaw = _hope_heading(rng, kind)
+        car = vehicle.footprint(np.array([x, y, yaw]))
+        if rng.uniform() < 0.7:
+            cars.append(car)
+    return cars
+
+
+def _ccw(quad: np.ndarray) -> np.ndarray:
+    """``quad`` with counter-clockwise corners (reversed if they run clockwise)."""
+    quad = np.asarray(quad, dtype=np.float64)
+    return quad if _signed_area(quad) > 0 else quad[::-1].copy()
+
+
+def _hope_to_frame(
+    kind: str,
+    level: str,
+    start: np.ndarray,
+    goal: np.ndarray,
+    obstacles: list[np.ndarray],
+    vehicle: Vehicle,
+) -> Scene | None:
+    """A HOPE-rule draw moved rigidly into the frame of :class:`Scene` (:func:`generate_hope_scene`)."""
+    start, goal = start.astype(np.float64).copy(), goal.astype(np.float64).copy()
+    quads = np.stack([_ccw(q) for q in obstacles])  # (M, 4, 2)
+    if kind == "parallel" and math.cos(float(start[2])) < 0:
+        # HOPE turns the goal round to face the start's way; the mirror x -> -x does that in our frame
+        # (the goal box stays where it is: the rear axle moves to the other end of the body)
+        centre = vehicle.centres(goal)
+        goal = np.array([2 * centre[0] - goal[0], 2 * centre[1] - goal[1], goal[2] + math.pi])
+        mirror = np.array([-1.0, 1.0])
+        quads = quads * mirror
+        quads = quads[:, ::-1].copy()  # a mirror reverses the corner order
+        start = np.array([-start[0], start[1], math.pi - start[2]])
+        goal = np.array([-goal[0], goal[1], math.pi - goal[2]])
+    turn = GOAL_HEADINGS[kind] - float(goal[2])  # rotate about the goal's rear axle [rad]
+    c, s_ = math.cos(turn), math.sin(turn)
+    rot = np.array([[c, -s_], [s_, c]])
+
+    def move(points: np.ndarray) -> np.ndarray:
+        return (points - goal[:2]) @ rot.T + goal[:2]
+
+    quads = move(quads)
+    start = np.array([*move(start[:2]), math.remainder(float(start[2]) + turn, 2 * math.pi)])
+    goal = np.array([goal[0], goal[1], GOAL_HEADINGS[kind]])
+    fp = vehicle.footprint(goal)
+    m = HOPE_SLOT_MARGIN
+    lo, hi = fp.min(axis=0) - m, fp.max(axis=0) + m
+    shift = np.array([-goal[0], -lo[1]])  # goal on x = 0, the slot's back edge on y = 0
+    quads, start[:2], goal[:2] = quads + shift, start[:2] + shift, goal[:2] + shift
+    slot = aabb(lo[0] + shift[0], 0.0, hi[0] + shift[0], hi[1] + shift[1])
+    xy = np.stack([start[:2], goal[:2]])
+    bounds = np.array([*np.floor(xy.min(axis=0) - 10.0), *np.ceil(xy.max(axis=0) + 10.0)])
+    if not geometry.quads_are_convex(quads).all():
+        return None
+    scene = Scene(kind, level, start, goal, slot, quads, bounds)
+    try:  # round to the files' grid, then validate what is stored (as generate_scene does)
+        scene = Scene.from_dict(scene.rounded().to_dict(), vehicle=vehicle)
+    except ValueError:
+        return None
+    return None if validate_scene(scene, vehicle) else scene
+
+
+def generate_hope_scenes(
+    n: int, seed: int, vehicle: Vehicle = PAPER_SUV, progress: bool = False
+) -> list[Scene]:
+    """``n`` hope-style scenes dealt over :data:`HOPE_CELLS` in turn (scene i is cell i mod 5), scene i
+    drawn from ``numpy.random.default_rng([seed, i])``."""
+    it = range(n)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc="scenes hope-style", unit="scene")
+    cells = HOPE_CELLS
+    return [
+        generate_hope_scene(*cells[i % len(cells)], np.random.default_rng([seed, i]), vehicle) for i in it
+    ]
 
 
 def validate_scene(scene: Scene, vehicle: Vehicle = PAPER_SUV) -> list[str]:
@@ -849,20 +1270,31 @@ def split_levels(split: str, n: int) -> list[str]:
 
 
 def generate_scenes(
-    n: int, seed: int, split: str = "train", vehicle: Vehicle = PAPER_SUV, progress: bool = False
+    n: int,
+    seed: int,
+    split: str = "train",
+    vehicle: Vehicle = PAPER_SUV,
+    progress: bool = False,
+    style: str = "classic",
 ) -> list[Scene]:
-    """``n`` scenes of a split (levels by :func:`split_levels`, kinds alternating bay / parallel).
+    """``n`` scenes of a split (levels by :func:`split_levels`, kinds alternating bay / parallel) in
+    ``style`` (:data:`STYLES`; ``hope`` deals its five cells in turn instead, :func:`generate_hope_scenes`).
 
     Scene i draws from ``numpy.random.default_rng([seed, i])``, so a scene does not depend on how
     many scenes come before it.
     """
+    if _check_choice("style", style, STYLES) == "hope":
+        return generate_hope_scenes(n, seed, vehicle, progress)
     levels = split_levels(split, n)
     it = range(n)
     if progress:
         from tqdm.auto import tqdm
 
         it = tqdm(it, desc=f"scenes {split}", unit="scene")
-    return [generate_scene(KINDS[i % 2], levels[i], np.random.default_rng([seed, i]), vehicle) for i in it]
+    return [
+        generate_scene(KINDS[i % 2], levels[i], np.random.default_rng([seed, i]), vehicle, style=style)
+        for i in it
+    ]
 
 
 def scene_arrays(scenes: Sequence[Scene], max_obstacles: int | None = None) -> dict[str, np.ndarray]:

@@ -637,3 +637,191 @@ def test_a_file_without_a_vehicle_block_or_for_the_paper_car_loads(tmp_path):
     assert len(load_scenes(_write(tmp_path, lambda d: None))) == 5
     for name in ("train", "val", "test"):  # the shipped files name the paper's SUV
         load_scenes(Path(__file__).resolve().parent.parent / "data" / "scenes" / f"{name}.json")
+
+
+# --------------------------------------------------------------------------- scene styles (issue 23)
+
+from drip_lite import scenes as S  # noqa: E402
+
+L, W = PAPER_SUV.length, PAPER_SUV.width
+
+
+def test_wide_parallel_ranges_are_hopes_and_ours_together():
+    # the figures environment.md documents: 1.25L .. L + 1.85, L + 0.90 .. L + 1.50, L + 0.60 .. L + 1.30
+    documented = {"normal": (1.13, 1.85), "medium": (0.90, 1.50), "hard": (0.60, 1.30)}
+    for level, (lo, hi) in documented.items():
+        wide = S.WIDE_LEVELS["parallel"][level]
+        assert wide.slot_extra == pytest.approx((lo, hi), abs=1e-9)
+        ours, hope = S.LEVELS["parallel"][level].slot_extra, S.HOPE_LEVELS["parallel"][level].slot_extra
+        assert wide.slot_extra[0] == pytest.approx(min(ours[0], hope[0]))
+        assert wide.slot_extra[1] == pytest.approx(max(ours[1], hope[1]))
+        assert wide.aisle == S.LEVELS["parallel"][level].aisle
+    assert S.WIDE_LEVELS["bay"] == S.LEVELS["bay"]
+    # still ordered by narrowness: both ends of the range shrink from normal to hard
+    ends = [S.WIDE_LEVELS["parallel"][lvl].slot_extra for lvl in LEVEL_NAMES]
+    assert ends[0][0] > ends[1][0] > ends[2][0] and ends[0][1] > ends[1][1] > ends[2][1]
+
+
+def test_hope_style_figures_are_hopes_configs():
+    # HOPE's configs.py: parallel slot 1.25L .. 1.25L + 0.5, L + 0.9 .. 1.25L, L + 0.6 .. L + 0.9; bay
+    # W + 0.85 .. W + 1.2, W + 0.4 .. W + 0.85; lane 4.5 / 4.0 / 3.5, aisle 7.0 / 6.0; 3 / 5 / 8 obstacles
+    documented = {
+        ("parallel", "normal"): ((1.13, 1.63), 4.5, 3),
+        ("parallel", "medium"): ((0.90, 1.13), 4.0, 5),
+        ("parallel", "hard"): ((0.60, 0.90), 3.5, 8),
+        ("bay", "normal"): ((0.85, 1.20), 7.0, 3),
+        ("bay", "medium"): ((0.40, 0.85), 6.0, 5),
+    }
+    for (kind, level), (extra, aisle, n_obst) in documented.items():
+        got = S.HOPE_SPECS[kind][level]
+        assert got[0] == pytest.approx(extra, abs=1e-9) and (got[1], got[2]) == (aisle, n_obst)
+    assert "hard" not in S.HOPE_SPECS["bay"]
+    assert (S.HOPE_MIN_CLEARANCE, S.HOPE_GAP_MEAN, S.HOPE_GAP_STD, S.HOPE_GAP_SPAN) == (0.1, 0.4, 0.2, 0.8)
+
+
+def test_a_classic_scene_draws_what_the_shipped_files_hold():
+    shipped = load_scenes(DATA / "val.json")
+    for i in range(4):
+        again = generate_scene(KINDS[i % 2], shipped[i].level, np.random.default_rng([2, i]), style="classic")
+        _assert_same_scene(again, shipped[i])
+
+
+def _far_wall(scene):
+    """Whether the map's far side is our closed aisle's wall: a wall longer than 20 m beyond the slot."""
+    edges = np.linalg.norm(np.roll(scene.obstacles, -1, axis=1) - scene.obstacles, axis=-1).max(axis=1)
+    return bool(((edges > 20.0) & (scene.obstacles[:, :, 1].min(axis=1) > scene.slot[:, 1].max())).any())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("level", LEVEL_NAMES)
+def test_wide_scenes_are_valid_and_measure_within_their_ranges(tmp_path, kind, level):
+    spec = level_spec(kind, level, style="wide")
+    scenes = [generate_scene(kind, level, np.random.default_rng([21, i]), style="wide") for i in range(10)]
+    save_scenes(scenes, tmp_path / "wide.json")
+    for a, b in zip(scenes, load_scenes(tmp_path / "wide.json"), strict=True):
+        _assert_same_scene(a, b)
+    layouts = set()
+    for scene in scenes:
+        assert validate_scene(scene) == []
+        xs, ys = scene.slot[:, 0], scene.slot[:, 1]
+        across = xs.max() - xs.min()
+        base = W if kind == "bay" else L
+        assert base + spec.slot_extra[0] - 2e-3 <= across <= base + spec.slot_extra[1] + 2e-3
+        feet = PAPER_SUV.footprint(scene.goal)
+        if kind == "parallel":
+            assert ys.max() == pytest.approx(W + 1.0, abs=1e-3)  # holds HOPE's deepest goal
+            gap = feet[:, 1].min()  # the car's kerb side to the kerb [m]
+            assert 0.1 - 1e-3 <= gap <= 0.9 + 1e-3
+        closed = _far_wall(scene)
+        layouts.add(closed)
+        if not closed and kind == "parallel":
+            assert abs(scene.start[2]) <= math.pi / 2 + 1e-4  # HOPE's start: roughly along the lane
+    assert layouts == {True, False}  # both our closed aisle and HOPE's open layout occur
+
+
+def test_wide_parallel_goals_spread_over_hopes_depths_and_classic_ones_sit_at_ours():
+    gaps = []
+    for i in range(40):
+        scene = generate_scene("parallel", "normal", np.random.default_rng([22, i]), style="wide")
+        gaps.append(PAPER_SUV.footprint(scene.goal)[:, 1].min())
+    assert 0.35 < np.median(gaps) < 0.65 and min(gaps) < 0.3 and max(gaps) > 0.7
+    classic = generate_scene("parallel", "normal", np.random.default_rng([22, 0]))
+    assert PAPER_SUV.footprint(classic.goal)[:, 1].min() == pytest.approx(0.25, abs=1e-3)
+
+
+@pytest.mark.parametrize("edge", ["back", "mouth"])
+def test_a_goal_flush_with_the_kerb_or_the_mouth_of_the_deepest_slot_round_trips(tmp_path, edge):
+    """The wide style's parallel slot (W + 1.0 m) at its extremes: the car's side on the kerb, or its
+    lane side on the slot's mouth (deeper than any goal the generator draws, 0.9 m + W)."""
+    scene = generate_scene("parallel", "hard", np.random.default_rng([23, 1]), style="wide")
+    goal = scene.goal.copy()
+    feet = PAPER_SUV.footprint(goal)
+    goal[1] += -feet[:, 1].min() if edge == "back" else scene.slot[:, 1].max() - feet[:, 1].max()
+    fp = Polygon(PAPER_SUV.footprint(goal))
+    kept = np.array([q for q in scene.obstacles if fp.distance(Polygon(q)) > 1e-6])
+    moved = Scene("parallel", "hard", scene.start, goal, scene.slot, kept, scene.bounds)
+    assert scene_problems([moved]) == [[]]
+    save_scenes([moved], tmp_path / "flush.json")
+    (loaded,) = load_scenes(tmp_path / "flush.json")
+    _assert_same_scene(moved, loaded)
+
+
+def _row_gaps(scene):
+    """(left, right, back) gaps [m] of a hope-style goal: its footprint to the nearest obstacle on each
+    side along the row (centroid beside the goal, within the goal's band across the row) and to the wall
+    behind it (the long obstacle lowest in y); all distances survive the rigid conversion."""
+    fp = Polygon(PAPER_SUV.footprint(scene.goal))
+    g = PAPER_SUV.footprint(scene.goal)
+    ylo, yhi = g[:, 1].min(), g[:, 1].max()
+    centroids = scene.obstacles.mean(axis=1)
+    long_side = np.linalg.norm(np.roll(scene.obstacles, -1, axis=1) - scene.obstacles, axis=-1).max(axis=1)
+    walls = np.flatnonzero(long_side > 25.0)
+    back = walls[np.argmin(centroids[walls, 1])]
+    row = (centroids[:, 1] > ylo - 0.5) & (centroids[:, 1] < yhi + 0.5) & (np.arange(len(centroids)) != back)
+    cx = PAPER_SUV.centres(scene.goal)[0]
+    left = min(fp.distance(Polygon(q)) for q in scene.obstacles[row & (centroids[:, 0] < cx)])
+    right = min(fp.distance(Polygon(q)) for q in scene.obstacles[row & (centroids[:, 0] > cx)])
+    return left, right, fp.distance(Polygon(scene.obstacles[back])), scene.obstacles[back]
+
+
+@pytest.mark.parametrize(("kind", "level"), S.HOPE_CELLS)
+def test_hope_style_scenes_follow_hopes_rules_and_round_trip(tmp_path, kind, level):
+    extra, _, n_obst = S.HOPE_SPECS[kind][level]
+    scenes = [generate_scene(kind, level, np.random.default_rng([24, i]), style="hope") for i in range(8)]
+    save_scenes(scenes, tmp_path / "hope.json")
+    for a, b in zip(scenes, load_scenes(tmp_path / "hope.json"), strict=True):  # the strict loader
+        _assert_same_scene(a, b)
+    for scene in scenes:
+        assert validate_scene(scene) == [] and abs(scene.goal[2] - GOAL_HEADINGS[kind]) <= 1e-4
+        left, right, back, wall = _row_gaps(scene)
+        assert extra[0] - 2e-3 <= left + right <= extra[1] + 2e-3  # HOPE's slot range
+        assert min(left, right) >= 0.1 - 2e-3
+        assert 0.1 - 2e-3 <= back <= 0.9 + 2e-3  # HOPE's goal depth
+        edge = wall[1] - wall[0]  # the wall's long edge: at most 15 deg off the goal's frame
+        tilt = abs(math.remainder(math.atan2(edge[1], edge[0]), math.pi))
+        assert tilt <= math.pi / 12 + 1e-3
+        if kind == "parallel":
+            assert math.cos(scene.start[2]) >= -1e-9  # mirrored so the goal faces the start's way
+        bounds = scene.bounds  # 10 m beyond the start and goal rear axles, on whole metres
+        xy = np.stack([scene.start[:2], scene.goal[:2]])
+        assert (bounds[:2] <= xy.min(axis=0) - 10 + 1e-9).all() and (
+            bounds[2:] >= xy.max(axis=0) + 10 - 1e-9
+        ).all()
+        band = scene.obstacles[scene.obstacles[:, :, 1].min(axis=1) > scene.slot[:, 1].max() + 1.0]
+        assert len(band) <= n_obst  # HOPE's tries at its extra obstacles
+
+
+def test_hope_style_has_no_hard_bay_and_styles_are_checked():
+    with pytest.raises(ValueError, match="no hard .*Extrem.* bay"):
+        generate_scene("bay", "hard", np.random.default_rng(0), style="hope")
+    with pytest.raises(ValueError, match="style is 'hopeish'"):
+        generate_scene("bay", "normal", np.random.default_rng(0), style="hopeish")
+    with pytest.raises(ValueError, match="not a LevelSpec"):
+        generate_scene(
+            "bay", "normal", np.random.default_rng(0), style="hope", spec=level_spec("bay", "normal")
+        )
+
+
+def test_hope_style_scenes_are_dealt_over_hopes_five_cells(tmp_path, capsys):
+    scenes = generate_scenes(10, seed=5, style="hope")
+    assert [(s.kind, s.level) for s in scenes] == list(S.HOPE_CELLS) * 2
+    out = tmp_path / "hope.json"
+    assert (
+        main(["scenes", "--style", "hope", "--split", "test", "--n", "5", "--seed", "5", "--out", str(out)])
+        == 0
+    )
+    doc = json.loads(out.read_text())
+    assert doc["meta"]["style"] == "hope" and "--style hope" in doc["meta"]["command"]
+    for a, b in zip(load_scenes(out), scenes[:5], strict=True):
+        _assert_same_scene(a, b)
+
+
+def test_shipped_hope_style_test_set_is_the_documented_command():
+    doc = json.loads((DATA / "test_hope_style.json").read_text())
+    assert doc["meta"]["command"] == "python -m drip_lite scenes --style hope --split test --n 200 --seed 4"
+    scenes = load_scenes(DATA / "test_hope_style.json")
+    cells = [(s.kind, s.level) for s in scenes]
+    assert len(scenes) == 200 and all(cells.count(c) == 40 for c in S.HOPE_CELLS)
+    for i in (0, 77, 199):
+        again = generate_scene(*S.HOPE_CELLS[i % 5], np.random.default_rng([4, i]), style="hope")
+        _assert_same_scene(again, scenes[i])
