@@ -227,6 +227,10 @@ def experiment_plan(profile: str) -> list[EvalRun]:
         for s in b.k_sweep_seeds:
             for m in ("drip_il", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, k_ratio=kr), "k_sweep"))
+    if profile == "full":  # the held-out hope-style test (issue 23): DRIP's headline checkpoints on it
+        for s in b.seeds:
+            for m in ("drip_il", "drip_rl"):
+                plan.append(_ev(TrainRun(m, s), "hope", "_hope", split="test_hope"))
     steps = sorted({*b.budget_steps})
     for m in BUDGET_SWEEP_METHODS if steps else ():
         for s in b.budget_seeds:
@@ -293,7 +297,7 @@ def current_spec(
     :func:`stale_results` checks)."""
 
     b = BUDGETS[profile]
-    trials = b.test_trials if ev.split == "test" else b.val_trials
+    trials = b.test_trials if ev.split in ("test", "test_hope") else b.val_trials
     spec = eval_spec(ev, profile, data_fp, trials, repo_relative(scene_files[ev.split]))
     spec["test_scenes"] = b.test_scenes
     return spec
@@ -325,6 +329,8 @@ class Timer:
 
 SHIPPED_SCENES = {"train": (1400, 1), "val": (140, 2), "test": (210, 3)}
 """(count, seed) of the shipped scene sets, as recorded in their files' ``meta.command``"""
+HOPE_STYLE_TEST = "test_hope_style.json"
+"""the held-out test by HOPE's generation rules (``scenes --style hope --n 200 --seed 4``), in data/scenes"""
 
 
 def scene_paths(profile: str = "full", paths: Paths | None = None) -> dict[str, Path]:
@@ -335,6 +341,7 @@ def scene_paths(profile: str = "full", paths: Paths | None = None) -> dict[str, 
     root = (paths or Paths.of(profile)).root
     folder = SCENES_DIR if b.scene_counts is None else root / "scenes"
     out = {split: folder / f"{split}.json" for split in SHIPPED_SCENES}
+    out["test_hope"] = SCENES_DIR / HOPE_STYLE_TEST  # shipped, never generated here: a held-out test
     if b.test_scenes is not None:
         out["test"] = root / "scenes" / "test_subset.json"
     return out
@@ -672,9 +679,20 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
         refs["hybrid_astar_generous"] = ("hybrid_astar_generous", b.test_trials)
         if (paths.checkpoints / "ppo.pt").exists():
             refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
+    hope = {}
+    if profile == "full":  # the held-out hope-style test: the rows of its table (report.HOPE_STYLE_REFS)
+        hope = {f"{k}_hope": refs[k] for k in ("sac", "random", "search", "hybrid_astar_paper")}
     for name, (policy, trials) in refs.items():
         out[name] = load_or_evaluate(
             paths.results / f"{name}.json", policy, str(scene_files["test"]), trials=trials, progress=False
+        )
+    for name, (policy, trials) in hope.items():
+        out[name] = load_or_evaluate(
+            paths.results / f"{name}.json",
+            policy,
+            str(scene_files["test_hope"]),
+            trials=trials,
+            progress=False,
         )
     for name in ("witnesses",):
         f = paths.results / f"{name}.json"

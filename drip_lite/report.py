@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from drip_lite.config import BUDGET_SWEEP_METHODS
-from drip_lite.files import atomic_write, atomic_write_text
+from drip_lite.files import REPO_ROOT, atomic_write, atomic_write_text
+from drip_lite.scenes import load_scenes
 
 LEVELS = ("normal", "medium", "hard")
 ALL_LEVELS = (*LEVELS, "overall")
@@ -190,6 +191,58 @@ def table2(groups: Mapping[str, Sequence[Mapping[str, Any]]], pending: Sequence[
     return "\n".join(rows)
 
 
+HOPE_STYLE_CELLS: tuple[tuple[str, str, str], ...] = (
+    ("bay", "normal", "normal bay"),
+    ("bay", "medium", "complex bay"),
+    ("parallel", "normal", "normal parallel"),
+    ("parallel", "medium", "complex parallel"),
+    ("parallel", "hard", "extreme parallel"),
+)
+"""the held-out hope-style test's cells in HOPE's names (scenes.HOPE_CELLS; our normal / medium / hard are
+HOPE's Normal / Complex / Extrem)"""
+
+
+def cell_documents(
+    docs: Sequence[Mapping[str, Any]], kinds: Sequence[str], kind: str, level: str
+) -> list[dict[str, Any]]:
+    """``docs`` restricted to the scenes of one (kind, level) cell, ``kinds`` the scene file's kinds in
+    order: documents :func:`pooled_success` pools at ``level`` (a result document stores each scene's
+    level, not its kind)."""
+    out = []
+    for d in docs:
+        if len(d["levels"]) != len(kinds):
+            raise ValueError(
+                f"result {d.get('method')!r} has {len(d['levels'])} scenes; "
+                f"the kinds given are for {len(kinds)}"
+            )
+        idx = [
+            i for i, (k, lvl) in enumerate(zip(kinds, d["levels"], strict=True)) if k == kind and lvl == level
+        ]
+        out.append(
+            {
+                "method": d.get("method"),
+                "levels": [level] * len(idx),
+                "per_scene": [d["per_scene"][i] for i in idx],
+            }
+        )
+    return out
+
+
+def hope_style_table(groups: Mapping[str, Sequence[Mapping[str, Any]]], kinds: Sequence[str]) -> str:
+    """The held-out hope-style test (scenes by HOPE's generation rules, never trained on): one row per
+    method (label -> its seeds' documents), success with the two-level CI per HOPE cell and overall;
+    ``kinds`` are the scene file's kinds in order."""
+    head = "| method | seeds | " + " | ".join(c[2] for c in HOPE_STYLE_CELLS) + " | overall |"
+    rows = [head, "|---" * (len(HOPE_STYLE_CELLS) + 3) + "|"]
+    for label, docs in groups.items():
+        if not docs:
+            rows.append(f"| {label} | – | pending |" + " |" * len(HOPE_STYLE_CELLS))
+            continue
+        cells = [_cell(cell_documents(docs, kinds, k, lvl), lvl) for k, lvl, _ in HOPE_STYLE_CELLS]
+        rows.append(f"| {label} | {len(docs)} | " + " | ".join([*cells, _cell(docs, "overall")]) + " |")
+    return "\n".join(rows)
+
+
 def table3(rl: Sequence[Mapping[str, Any]], drip: Mapping[str, Sequence[Mapping[str, Any]]]) -> str:
     """Table III: path length [m], interaction steps, gear shifts, Avg and Avg-Best, RL prior vs each DRIP
     variant with the delta (DRIP - RL), next to the paper's DRIP - RL delta."""
@@ -331,7 +384,7 @@ def _split_name(name: str) -> tuple[str, str]:
     evaluation suffix."""
     import re
 
-    m = re.match(r"^(.*?)(?:_s\d+)?((?:_noclip|_marginal|_at0\.2|_prior_at0\.2|_val)?)$", name)
+    m = re.match(r"^(.*?)(?:_s\d+)?((?:_noclip|_marginal|_at0\.2|_prior_at0\.2|_val|_hope)?)$", name)
     return (m.group(1), m.group(2)) if m else (name, "")
 
 
@@ -547,6 +600,9 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
         "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
     }
+    hope = hope_style_section(docs, refs)
+    if hope:
+        sec["hope_style"] = hope
     if wit is not None and wit.get("per_level"):
         counts = ", ".join(f"{lvl} {v['witnesses']} / {v['scenes']}" for lvl, v in wit["per_level"].items())
         sec["witnesses"] = (
@@ -554,6 +610,39 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
             f"found a collision-free parking within 50 steps, `data/results/witnesses.json`): {counts}.\n"
         )
     return Report(sec, figures, head)
+
+
+HOPE_STYLE_REFS = (
+    ("random_hope", "random + expansion"),
+    ("search_hope", "search planner"),
+    ("hybrid_astar_paper_hope", "HA*"),
+    ("sac_hope", "SAC"),
+)
+"""the reference rows of the hope-style table: result stem -> label"""
+
+
+def hope_style_section(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping]) -> str | None:
+    """tables.md's section on the held-out hope-style test, or None when nothing was evaluated on it."""
+    groups: dict[str, list] = {}
+    for key, label in HOPE_STYLE_REFS:
+        if refs.get(key) is not None and "per_scene" in refs[key]:
+            groups[label] = [refs[key]]
+    for method in ("drip_il", "drip_rl"):
+        run = by_run(docs, "hope", f"{method}_hope")
+        if run:
+            groups[LABELS[method]] = run
+    if not groups:
+        return None
+    first = next(iter(groups.values()))[0]
+    kinds = [sc.kind for sc in load_scenes(REPO_ROOT / first["scenes_file"])]
+    return (
+        "## The held-out hope-style test (scenes by HOPE's rules, never trained or tuned on)\n\n"
+        f"`{first['scenes_file']}`: {len(kinds)} scenes by our implementation of HOPE's generation rules "
+        '(`python -m drip_lite scenes --style hope`, environment.md "Scene styles"), 40 per cell; '
+        f"{first['trials']} trials per scene; every policy as trained on the shipped (classic) splits.\n\n"
+        + hope_style_table(groups, kinds)
+        + "\n"
+    )
 
 
 def _budget_steps(docs: Mapping[str, Mapping[str, Any]]) -> list[int]:

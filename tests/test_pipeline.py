@@ -19,7 +19,25 @@ def test_full_plan_has_three_seeds_of_every_method_and_unique_result_names():
     assert sorted({ev.train.method for ev in head}) == sorted(D.METHOD_NAMES)
     assert all(sum(ev.train.method == m for ev in head) == 3 for m in D.METHOD_NAMES)
     assert {ev.split for ev in plan if ev.group == "budget"} == {"val"}, "the budget sweep never reads test"
-    assert {ev.split for ev in plan if ev.group != "budget"} == {"test"}
+    assert {ev.split for ev in plan if ev.group not in ("budget", "hope")} == {"test"}
+
+
+def test_the_hope_style_test_evaluates_the_headline_drip_checkpoints_and_trains_nothing_new():
+    plan = P.experiment_plan("full")
+    hope = [ev for ev in plan if ev.group == "hope"]
+    head = {ev.train for ev in plan if ev.group == "headline"}
+    assert sorted(ev.name for ev in hope) == sorted(
+        f"{m}{'' if s == 0 else f'_s{s}'}_hope" for m in ("drip_il", "drip_rl") for s in (0, 1, 2)
+    )
+    assert all(ev.split == "test_hope" and ev.train in head and not ev.options for ev in hope)
+    files = P.scene_paths("full")
+    assert files["test_hope"] == P.SCENES_DIR / "test_hope_style.json" and files["test_hope"].exists()
+    spec = P.current_spec(hope[0], "full", {"rollouts_sha256": "r", "sac_sha256": "s"}, files)
+    assert (
+        spec["trials"] == P.BUDGETS["full"].test_trials
+        and spec["scenes_file"] == "data/scenes/test_hope_style.json"
+    )
+    assert not [ev for ev in P.experiment_plan("ci") if ev.group == "hope"]  # full only: 200 scenes x 10
 
 
 def test_run_names_and_configs_carry_what_the_run_changes():

@@ -395,3 +395,24 @@ def test_claims_rows_hold_the_paired_difference_and_the_verdict():
         assert row == f"| {text} | {lvl} | {100 * d[0]:+.1f} | {ci} | {word} |"
     assert R.paired_difference(better, worse, "hard") != R.paired_difference(better, worse, "overall")
     assert rows[3].endswith("| no difference |")
+
+
+def test_hope_style_table_pools_each_cell_of_the_scenes_it_names():
+    # 10 scenes: kinds and levels as a hope-style file deals them (bay normal, bay medium, parallel n / m / h)
+    kinds = ["bay", "bay", "parallel", "parallel", "parallel"] * 2
+    levels = ["normal", "medium", "normal", "medium", "hard"] * 2
+    a = _doc([1.0, 0.5, 0.2, 0.0, 0.0, 0.8, 0.5, 0.4, 0.1, 0.0], levels=levels)
+    b = _doc([1.0, 0.7, 0.4, 0.2, 0.0, 1.0, 0.3, 0.6, 0.1, 0.0], levels=levels)
+    cell = R.cell_documents([a, b], kinds, "parallel", "normal")
+    assert [d["per_scene"] for d in cell] == [[0.2, 0.4], [0.4, 0.6]] and cell[0]["levels"] == ["normal"] * 2
+    table = R.hope_style_table({"two seeds": [a, b], "missing": []}, kinds)
+    header, rule, row, pending = table.splitlines()
+    assert header.split(" | ")[2:7] == [c[2] for c in R.HOPE_STYLE_CELLS]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:2] == ["two seeds", "2"]
+    means = [float(c.split(" [")[0]) for c in cells[2:]]
+    # by hand: bay normal (1 + .8 + 1 + 1) / 4, bay medium, parallel normal / medium / hard, overall
+    assert means == pytest.approx([95.0, 50.0, 40.0, 10.0, 0.0, 39.0], abs=0.051)
+    assert "pending" in pending
+    with pytest.raises(ValueError, match="kinds given are for 9"):
+        R.cell_documents([a], kinds[:9], "bay", "normal")
