@@ -219,7 +219,8 @@ def _cmd_scenes(args: argparse.Namespace) -> int:
         return 0
     levels = split_levels(args.split, args.n)
     counts = ", ".join(f"{lvl} {levels.count(lvl)}" for lvl in ("normal", "medium", "hard"))
-    print(f"wrote {len(scenes)} {args.style} scenes ({counts}; bay and parallel alternating) to {args.out}")
+    word = "" if args.style == "classic" else f"{args.style} "
+    print(f"wrote {len(scenes)} {word}scenes ({counts}; bay and parallel alternating) to {args.out}")
     return 0
 
 
