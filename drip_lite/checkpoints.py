@@ -38,6 +38,7 @@ def _numpy_array_globals() -> list:
 NUMPY_ARRAY_GLOBALS = _numpy_array_globals()
 """allowed, besides tensors and plain data, when a checkpoint is read (``torch.load(weights_only=True)``)"""
 
+
 def save_checkpoint(path: str | os.PathLike, kind: str, payload: dict[str, Any]) -> None:
     """Write ``{"format": FORMAT_VERSION, "kind": kind, **payload}`` to ``path`` atomically."""
     path = Path(path)

@@ -24,7 +24,7 @@ import json
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -272,7 +272,8 @@ def data_fingerprint(paths: Paths) -> dict[str, str]:
 
 
 def train_spec(run: TrainRun, profile: str, data_fp: dict[str, str]) -> dict[str, Any]:
-    return {"method": run.method, "seed": run.seed, "config": asdict(run.config(profile)), "data": data_fp}
+    # to_dict: the later options of DiffusionConfig are left out while off, so shipped results stay current
+    return {"method": run.method, "seed": run.seed, "config": run.config(profile).to_dict(), "data": data_fp}
 
 
 def eval_spec(ev: EvalRun, profile: str, data_fp: dict[str, str], trials: int, scenes_file: str) -> dict:

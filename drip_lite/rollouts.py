@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drip_lite.checkpoints import load_checkpoint
-from drip_lite.env import RUNNING, SUCCESS, ParkingCore
+from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, TIMEOUT, ParkingCore
 from drip_lite.files import atomic_write_text, file_sha256, repo_relative
 from drip_lite.planners import search_plan
 from drip_lite.sac import SACPolicy
@@ -87,6 +87,7 @@ def collect_rollouts(
     seed: int = 0,
     meta: dict | None = None,
     progress: bool = True,
+    keep_failures: bool = False,
 ) -> dict:
     """Roll out ``policy`` (a :class:`drip_lite.sac.SACPolicy`, mode "prior": actions drawn from
     N(mu_RL, sigma_RL^2) and clipped to the box, Sec. IV-A) ``rollouts_per_scene`` times on every scene,
@@ -94,14 +95,20 @@ def collect_rollouts(
     (npz) compactly: per kept step the scene, episode, normalised action, mu_RL, sigma_RL, reward and
     whether the analytic expansion parked the car right after it. Observations are not stored: the env
     is deterministic, so :func:`load_rollouts` rebuilds them by replaying the actions (and checks that
-    every replayed episode parks again). Returns the summary stored with it."""
+    every replayed episode parks again). Returns the summary stored with it.
+
+    ``keep_failures``: keep every episode and *mark* the file: per pair ``success`` (its episode parked)
+    and ``termination`` (how its episode ended, an index into :data:`drip_lite.env.TERMINATIONS`), and in
+    the summary ``keep_failures`` and ``failed_episodes``. The paper discards the failures (Sec. IV-A);
+    the imitation methods refuse such a file, the critic methods learn Q from all of it (issue 22)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
     queue = np.repeat(np.arange(len(scenes)), rollouts_per_scene)
     wave = 256
     kept: dict[str, list] = {
-        k: [] for k in ("scene", "episode", "t", "action", "mu", "sigma", "reward", "expansion")
+        k: []
+        for k in ("scene", "episode", "t", "action", "mu", "sigma", "reward", "expansion", "termination")
     }
     episode_id, n_success = 0, np.zeros(len(scenes), dtype=np.int64)
     bar = tqdm(total=len(queue), desc="rollouts", unit="ep", disable=not progress)
@@ -136,7 +143,7 @@ def collect_rollouts(
             exp_end = ended & core.used_expansion
             live &= ~ended
             for i in np.flatnonzero(ended):
-                if final[i] == SUCCESS:
+                if final[i] == SUCCESS or keep_failures:
                     m = int(n_act[i])
                     kept["scene"].append(np.full(m, picks[i]))
                     kept["episode"].append(np.full(m, episode_id))
@@ -148,7 +155,8 @@ def collect_rollouts(
                     e = np.zeros(m, bool)
                     e[-1] = bool(exp_end[i])
                     kept["expansion"].append(e)
-                    n_success[picks[i]] += 1
+                    kept["termination"].append(np.full(m, final[i]))
+                    n_success[picks[i]] += int(final[i] == SUCCESS)
                     episode_id += 1
         bar.update(n)
         bar.set_postfix(kept=episode_id)
@@ -168,6 +176,13 @@ def collect_rollouts(
         "successes": {lvl: int(n_success[levels == lvl].sum()) for lvl in ("normal", "medium", "hard")},
         **(meta or {}),
     }
+    marks = {}
+    if keep_failures:  # a marked file; an unmarked one is byte-for-byte what it was before the option
+        term = arrays["termination"].astype(np.int8)
+        marks = {"success": term == SUCCESS, "termination": term}
+        episode_ends = np.r_[arrays["episode"][1:] != arrays["episode"][:-1], True] if len(term) else term
+        summary["keep_failures"] = True
+        summary["failed_episodes"] = int((term[episode_ends.astype(bool)] != SUCCESS).sum())
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp.npz")
@@ -184,6 +199,7 @@ def collect_rollouts(
             reward=arrays["reward"].astype(np.float32),
             expansion=arrays["expansion"].astype(bool),
             summary=np.array(json.dumps(summary)),
+            **marks,
         )
         os.chmod(tmp, 0o644)  # mkstemp makes files private; results are for everyone
         os.replace(tmp, out)
@@ -200,7 +216,12 @@ def load_rollouts(
     in lockstep through one ParkingCore). Returns per pair: obs (bev uint8, lidar, target), action, mu_rl,
     sigma_rl, reward, next obs (``next_bev`` ...), done (1 at the last step of an episode: it parked),
     expansion, scene, episode; and ``summary``. ``check``: refuse the file if a replay does not park
-    (the file does not belong to these scenes, or the env changed)."""
+    (the file does not belong to these scenes, or the env changed).
+
+    A marked file (``collect_rollouts(keep_failures=True)``) also gives ``success`` (per pair: its episode
+    parked) and ``termination``; its ``done`` is 1 at the last step of an episode that terminated (parked,
+    collided, left the map) and 0 where it ran out of steps (a time limit, not a terminal state, so the TD
+    target bootstraps there); ``check`` then asks every replay to end as it is marked."""
 
     path = Path(path)
     if not path.is_file():
@@ -246,6 +267,18 @@ def load_rollouts(
             f"rollout file {str(path)!r} refers to scene {int(d['scene'].max())}; "
             f"only {len(scenes)} scenes given"
         )
+    marked = "termination" in d
+    if marked != ("success" in d):
+        raise ValueError(f"rollout file {str(path)!r} has one of 'success' and 'termination'; expected both")
+    if marked and len(d["termination"]):
+        t_codes = d["termination"].astype(np.int64)
+        if t_codes.min() < SUCCESS or t_codes.max() >= len(TERMINATIONS):
+            raise ValueError(
+                f"rollout file {str(path)!r}: 'termination' holds codes outside "
+                f"{SUCCESS}..{len(TERMINATIONS) - 1} (success .. timeout)"
+            )
+        if not np.array_equal(d["success"].astype(bool), t_codes == SUCCESS):
+            raise ValueError(f"rollout file {str(path)!r}: 'success' disagrees with 'termination'")
     ep_ids, first = np.unique(d["episode"], return_index=True)
     n = len(ep_ids)
     obs_parts = {
@@ -259,11 +292,13 @@ def load_rollouts(
     next_parts = {k: np.zeros_like(v) for k, v in obs_parts.items()}
     row_of = np.searchsorted(ep_ids, d["episode"])
     core = ParkingCore(scenes, max(n, 1))
+    ended_as = np.full(n, -1)  # each replayed episode's status at its own last step
     if n:
         core.reset(np.arange(n), d["scene"][first])
         T = int(d["t"].max()) + 1
         idx = np.full((n, T), -1)
         idx[row_of, d["t"]] = np.arange(len(d["action"]))
+        ep_len = (idx >= 0).sum(axis=1)
         for t in range(T):
             sel = np.flatnonzero(idx[:, t] >= 0)
             o = core.observe()
@@ -274,11 +309,13 @@ def load_rollouts(
             for k in obs_parts:
                 obs_parts[k][idx[sel, t]] = o[k][sel]
                 next_parts[k][idx[sel, t]] = o2[k][sel]
-        if check and not (core.status[:n] == SUCCESS).all():
-            bad = int((core.status[:n] != SUCCESS).sum())
-            raise ValueError(
-                f"rollout file {str(path)!r}: {bad} of {n} episodes do not park on replay; wrong scene file?"
-            )
+            last_here = sel[ep_len[sel] == t + 1]
+            ended_as[last_here] = core.status[last_here]
+        expected = d["termination"][first].astype(np.int64) if marked else np.full(n, SUCCESS)
+        if check and not (ended_as == expected).all():
+            bad = int((ended_as != expected).sum())
+            what = "do not end on replay as the file marks them" if marked else "do not park on replay"
+            raise ValueError(f"rollout file {str(path)!r}: {bad} of {n} episodes {what}; wrong scene file?")
     # episodes are stored contiguously: the last pair of each is where the car parked
     last = (
         np.r_[d["episode"][1:] != d["episode"][:-1], True].astype(np.float32)
@@ -286,6 +323,8 @@ def load_rollouts(
         else np.zeros(0, np.float32)
     )
     out = {**obs_parts, **{"next_" + k: v for k, v in next_parts.items()}}
+    if marked:  # no TD bootstrap stop where an episode only ran out of steps (a time limit)
+        last = last * (d["termination"] != TIMEOUT).astype(np.float32)
     out.update(
         action=d["action"],
         mu_rl=d["mu_rl"],
@@ -296,6 +335,8 @@ def load_rollouts(
         scene=d["scene"],
         episode=d["episode"],
     )
+    if marked:
+        out.update(success=d["success"].astype(bool), termination=d["termination"])
     out["summary"] = summary
     return out
 
@@ -317,10 +358,12 @@ def load_or_collect(
     seed: int = 0,
     progress: bool = True,
     n_scenes: int | None = None,
+    keep_failures: bool = False,
 ) -> dict:
     """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, number
-    of scenes, rollouts per scene and seed); otherwise collect it again. Returns its summary. ``n_scenes``:
-    collect on that many evenly spaced scenes of the file (:func:`evenly_spaced`; None = all)."""
+    of scenes, rollouts per scene, seed and marking); otherwise collect it again. Returns its summary.
+    ``n_scenes``: collect on that many evenly spaced scenes of the file (:func:`evenly_spaced`; None = all).
+    ``keep_failures``: a marked file with the failed episodes too (:func:`collect_rollouts`)."""
 
     path, policy_file = Path(path), Path(policy_file)
     scenes = evenly_spaced(load_scenes(scenes_file), n_scenes)
@@ -336,6 +379,7 @@ def load_or_collect(
             all(summary.get(k) == v for k, v in meta.items())
             and (summary.get("rollouts_per_scene"), summary.get("seed")) == (rollouts_per_scene, seed)
             and sum(summary.get("scenes", {}).values()) == len(scenes)
+            and summary.get("keep_failures", False) == keep_failures
         ):
             return summary
     return collect_rollouts(
@@ -346,4 +390,5 @@ def load_or_collect(
         seed=seed,
         meta=meta,
         progress=progress,
+        keep_failures=keep_failures,
     )

@@ -148,7 +148,8 @@ def test_drip_trains_on_the_aligned_pair_and_the_others_on_the_standard_one(meth
     seen = []
     real = D.dp_loss
 
-    def spy(model, h, a0, mu, k, eps):
+    def spy(model, h, a0, mu, k, eps, mask=None):
+        assert mask is None, "an unmarked dataset's imitation term has no mask"
         loss = real(model, h, a0, mu, k, eps)
         args = (model, h.detach(), a0, mu, k, eps)
         seen.append((loss.item(), reference_loss(*args, aligned=True), reference_loss(*args, aligned=False)))

@@ -22,7 +22,9 @@ def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, mon
     captured = {}
     step = training._train_step
 
-    def capture(model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain):
+    def capture(
+        model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain, **kw
+    ):
         if not captured:  # the first step: everything it depends on, before it changes anything
             captured.update(
                 model=copy.deepcopy(model),
@@ -31,7 +33,9 @@ def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, mon
                 nets=[copy.deepcopy(x) for x in (critic, critic_target)],
                 rest=(config, alpha_bars, prior, chain),
             )
-        return step(model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain)
+        return step(
+            model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain, **kw
+        )
 
     monkeypatch.setattr(training, "_train_step", capture)
     cfg = D.DiffusionConfig(max_steps=2, batch_size=8, hidden=32)

@@ -76,12 +76,18 @@ as D; D.train(...)``):
 - :mod:`~drip_lite.diffusion.data`: :class:`TransitionData`, the dataset interface;
 - :mod:`~drip_lite.diffusion.losses`: :func:`dp_loss` (Eqs. (14) (dp loss), (22) (new loss)) and
   :func:`q_value_term` (Eq. (27) (dql)), Alg. 1 lines 7-15;
-- :mod:`~drip_lite.diffusion.inference`: :class:`DiffusionPolicy` (Alg. 2);
+- :mod:`~drip_lite.diffusion.averaging`: the averaged actor (torch's ``AveragedModel``, Diffusion Policy's
+  power-law or a constant EMA decay; issue 22, off by default);
+- :mod:`~drip_lite.diffusion.inference`: :class:`DiffusionPolicy` (Alg. 2; N-candidate selection by Q);
+- :mod:`~drip_lite.diffusion.gaussian_bc`: the ``bc_gauss`` baseline (the encoder with a clipped-Gaussian
+  head, trained by likelihood) and its policy;
 - :mod:`~drip_lite.diffusion.checkpoint_io`: save / load a checkpoint, :func:`policy_from_checkpoint`;
-- :mod:`~drip_lite.diffusion.training`: :func:`train` (Alg. 1), :class:`TrainResult`, :func:`untrained`;
+- :mod:`~drip_lite.diffusion.training`: :func:`train` (Alg. 1, and ``bc_gauss``), :class:`TrainResult`,
+  :func:`untrained`;
 - :mod:`~drip_lite.diffusion.pipeline_io`: checkpoint file names, reuse, the dataset file.
 """
 
+from drip_lite.diffusion.averaging import averaged_actor, ema_decay, ema_due
 from drip_lite.diffusion.chain import (
     ChainStep,
     chain_start,
@@ -92,6 +98,7 @@ from drip_lite.diffusion.chain import (
     select_k_star_on_grid,
 )
 from drip_lite.diffusion.checkpoint_io import (
+    critic_from_checkpoint,
     load_diffusion_policy,
     model_from_checkpoint,
     policy_from_checkpoint,
@@ -99,20 +106,32 @@ from drip_lite.diffusion.checkpoint_io import (
 )
 from drip_lite.diffusion.config import (
     ACTION_DIM,
+    BASELINE_METHODS,
     DIFFUSION_PROFILES,
+    EMA_KINDS,
+    LATER_OPTIONS,
     METHOD_NAMES,
     METHODS,
     PRIOR_STARTS,
+    TRAIN_METHOD_NAMES,
     DiffusionConfig,
     MethodSpec,
     PriorStart,
     alpha_bars_of,
     diffusion_config,
+    diffusion_policy_ema,
+    diffusion_ql_recipe,
     method_spec,
 )
 from drip_lite.diffusion.data import OBS_KEYS, TransitionData
 from drip_lite.diffusion.data import _check_array as _check_array
 from drip_lite.diffusion.data import _check_obs as _check_obs
+from drip_lite.diffusion.gaussian_bc import (
+    GaussianBCHead,
+    GaussianBCModel,
+    GaussianBCPolicy,
+    clipped_gaussian_nll,
+)
 from drip_lite.diffusion.inference import DiffusionPolicy
 from drip_lite.diffusion.losses import dp_loss, q_value_term
 from drip_lite.diffusion.networks import (
@@ -134,16 +153,30 @@ from drip_lite.diffusion.training import _resolve_encoder_config as _resolve_enc
 # the private helpers above are re-exported too (tests and notebook 05 call D._critic_step)
 __all__ = [
     "ACTION_DIM",
+    "BASELINE_METHODS",
     "DIFFUSION_PROFILES",
+    "EMA_KINDS",
+    "LATER_OPTIONS",
     "METHODS",
     "METHOD_NAMES",
     "PRIOR_STARTS",
+    "TRAIN_METHOD_NAMES",
     "DiffusionConfig",
     "MethodSpec",
     "PriorStart",
     "alpha_bars_of",
     "diffusion_config",
+    "diffusion_policy_ema",
+    "diffusion_ql_recipe",
     "method_spec",
+    "averaged_actor",
+    "ema_decay",
+    "ema_due",
+    "GaussianBCHead",
+    "GaussianBCModel",
+    "GaussianBCPolicy",
+    "clipped_gaussian_nll",
+    "critic_from_checkpoint",
     "ChainStep",
     "chain_start",
     "chain_steps",

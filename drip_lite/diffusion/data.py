@@ -30,11 +30,17 @@ class TransitionData:
       needed by the offline-RL methods only;
     - ``next_mu_rl``, ``next_sigma_rl`` (N, 2): the prior at o' (optional; DRIP-RL's TD target computes
       them with the SAC prior when absent);
-    - ``from_expansion`` (N,): carried, not used by training.
+    - ``from_expansion`` (N,): carried, not used by training;
+    - ``success`` (N,) bool: whether the episode of each pair parked (a *marked* rollout file, collected
+      with ``keep_failures=True``); None = every pair is from a successful episode (the paper's dataset,
+      Sec. IV-A: "other trajectories are discarded"). The imitation methods refuse a dataset with failures
+      (:func:`~drip_lite.diffusion.train`); the critic methods learn Q from every pair and the actor's
+      imitation term from the successful ones only.
 
     :meth:`from_arrays` builds it from flat arrays (an ``np.load`` of an .npz with keys ``bev``, ``lidar``,
     ``target``, ``action``, ``mu_rl``, ``sigma_rl``, ``reward``, ``next_bev``, ``next_lidar``,
-    ``next_target``, ``done`` and optionally ``next_mu_rl``, ``next_sigma_rl``, ``from_expansion``).
+    ``next_target``, ``done`` and optionally ``next_mu_rl``, ``next_sigma_rl``, ``from_expansion``,
+    ``success``).
     """
 
     obs: dict[str, np.ndarray]
@@ -47,6 +53,7 @@ class TransitionData:
     next_mu_rl: np.ndarray | None = None
     next_sigma_rl: np.ndarray | None = None
     from_expansion: np.ndarray | None = None
+    success: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.action)
@@ -74,6 +81,32 @@ class TransitionData:
                 setattr(self, name, _check_array(getattr(self, name), (n, ACTION_DIM), name))
         if (self.next_mu_rl is None) != (self.next_sigma_rl is None):
             raise ValueError("next_mu_rl and next_sigma_rl come together; got only one of them")
+        if self.success is not None:
+            flag = np.asarray(self.success)
+            if flag.shape != (n,) or not np.isin(flag, (0, 1)).all():
+                raise ValueError(
+                    f"dataset field 'success' has shape {flag.shape} or values other than 0 / 1; expected "
+                    f"({n},) episode-success flags"
+                )
+            self.success = flag.astype(bool)
+
+    @property
+    def failed_pairs(self) -> int:
+        """How many pairs come from episodes that did not park (0 for an unmarked dataset)."""
+        return 0 if self.success is None else int((~self.success).sum())
+
+    def only_successes(self) -> TransitionData:
+        """The pairs of the successful episodes (what the imitation methods may train on)."""
+        if self.failed_pairs == 0:
+            return self
+        keep = np.flatnonzero(self.success)
+
+        def sub(x):
+            if x is None:
+                return None
+            return {k: v[keep] for k, v in x.items()} if isinstance(x, dict) else x[keep]
+
+        return TransitionData(**{f: sub(getattr(self, f)) for f in self.__dataclass_fields__})
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> TransitionData:
@@ -98,6 +131,7 @@ class TransitionData:
             next_mu_rl=get("next_mu_rl"),
             next_sigma_rl=get("next_sigma_rl"),
             from_expansion=get("from_expansion"),
+            success=get("success"),
         )
 
     def __len__(self) -> int:
@@ -125,6 +159,8 @@ class TransitionData:
             b["next_obs"] = obs_to_tensor({k: v[idx] for k, v in self.next_obs.items()}, device)
         if self.next_mu_rl is not None:
             b["next_mu_rl"], b["next_sigma_rl"] = t(self.next_mu_rl), t(self.next_sigma_rl)
+        if self.failed_pairs:
+            b["success"] = t(self.success)  # 1 / 0: the mask of the actor's imitation term
         return b
 
 

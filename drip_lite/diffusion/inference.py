@@ -10,7 +10,7 @@ import torch
 
 from drip_lite.diffusion.chain import chain_start, chain_steps, ddim_chain, inference_grid, k_from_ratio
 from drip_lite.diffusion.config import ACTION_DIM, PRIOR_STARTS, PriorStart
-from drip_lite.diffusion.networks import ConditionedEps, DiffusionModel, RLPrior
+from drip_lite.diffusion.networks import ConditionedEps, Critic, DiffusionModel, RLPrior
 from drip_lite.nets import obs_to_tensor
 from drip_lite.policy import BasePolicy
 
@@ -25,7 +25,9 @@ class DiffusionPolicy(BasePolicy):
 
     Options (None = the checkpoint's setting): ``k_ratio`` (k*/K, overrides the trained k*; needs a prior
     start), ``prior_start`` ("paper" | "marginal"), ``clip`` (bool), ``start_from_prior`` (override the
-    method's start: True on a DP / DQL model is the "prior init only" ablation at any k*/K).
+    method's start: True on a DP / DQL model is the "prior init only" ablation at any k*/K),
+    ``n_candidates`` (N >= 2: N chains per observation, one kept by a softmax over Q; needs ``critic``, so
+    the critic methods only; :meth:`select_by_q`).
     """
 
     def __init__(
@@ -37,6 +39,8 @@ class DiffusionPolicy(BasePolicy):
         clip: bool | None = None,
         start_from_prior: bool | None = None,
         device: str | torch.device = "cpu",
+        critic: Critic | None = None,
+        n_candidates: int | None = None,
     ):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -67,6 +71,20 @@ class DiffusionPolicy(BasePolicy):
         self.steps = chain_steps(self.timesteps, model.alpha_bars)
         self.name = self.method if k_ratio is None else f"{self.method}@{k_ratio:g}"
         self.eps = ConditionedEps(model.head, self.timesteps[:-1])
+        n_cand = model.config.n_candidates if n_candidates is None else n_candidates
+        n_cand = 1 if n_cand is None else n_cand
+        if isinstance(n_cand, bool) or not isinstance(n_cand, (int, np.integer)) or n_cand < 1:
+            raise ValueError(f"n_candidates is {n_cand!r}; expected an integer >= 1 (1 = one chain)")
+        self.n_candidates = int(n_cand)
+        self.critic = None
+        if self.n_candidates > 1:
+            if critic is None:
+                raise ValueError(
+                    f"n_candidates = {self.n_candidates} picks actions by Q, which needs the critics; "
+                    f"{self.method!r} has none (the critic methods are dql, dql_rlinit and drip_rl)"
+                )
+            self.critic = critic.to(self.device).eval()
+            self.name += f"+q{self.n_candidates}"
 
     @property
     def n_network_evals(self) -> int:
@@ -83,8 +101,13 @@ class DiffusionPolicy(BasePolicy):
         self, obs: dict[str, np.ndarray], rng: np.random.Generator, return_chain: bool = False
     ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, list[np.ndarray]]:
         """(a^(k_start), a^(0)) for the batched observation ``obs``, or (start, chain) with the whole chain
-        (first = start, last = final action before the box clip) for the denoising pictures."""
+        (first = start, last = final action before the box clip) for the denoising pictures. With
+        ``n_candidates`` > 1: (the chosen candidate's start, the chosen action), :meth:`select_by_q`."""
         o = obs_to_tensor(obs, self.device)
+        if self.n_candidates > 1:
+            if return_chain:
+                raise ValueError("return_chain shows one chain; it is not offered with n_candidates > 1")
+            return self.select_by_q(o, rng)
         n = o["target"].shape[0]
         z = torch.as_tensor(rng.standard_normal((n, ACTION_DIM)), dtype=torch.float32, device=self.device)
         mu = sigma = None
@@ -104,3 +127,32 @@ class DiffusionPolicy(BasePolicy):
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """(N, 2) actions in [-1, 1]^2 (Alg. 2 line 7)."""
         return np.clip(self.sample(obs, rng)[1], -1.0, 1.0)
+
+    def select_by_q(
+        self, o: dict[str, torch.Tensor], rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """N-candidate selection (Diffusion-QL's ``sample_action``): N = ``n_candidates`` chains per
+        observation, each final action clipped to the box, then one index per observation drawn from
+        softmax_j(Q-tilde(o, a_j)) with Q-tilde = min(Q_1, Q_2) (the authors draw by ``torch.multinomial``
+        over the softmax of their target critics' min; the checkpoint keeps the critics, not their Polyak
+        targets, so these are the critics). All draws (starts, then one uniform per observation for the
+        pick) come from the harness's ``rng``. Returns (the chosen chains' starts, the chosen actions)."""
+        n, N = o["target"].shape[0], self.n_candidates
+        z = torch.as_tensor(rng.standard_normal((n * N, ACTION_DIM)), dtype=torch.float32, device=self.device)
+        mu = sigma = None
+        if self.start_from_prior:
+            mu, sigma = (x.repeat_interleave(N, dim=0) for x in self.prior.moments(o))
+        start = chain_start(
+            z, self.start_from_prior, mu, sigma, self.k_start, self.model.alpha_bars, self.prior_start
+        )
+        base = self.eps.bind(self.model.encoder(o)).repeat_interleave(N, dim=0)
+        final = ddim_chain(lambda a, k: self.eps(a, k, base), start, self.steps, self.clip).clamp(-1.0, 1.0)
+        q1, q2 = self.critic.q(self.critic.encoder(o).repeat_interleave(N, dim=0), final)
+        probs = torch.softmax(torch.min(q1, q2).reshape(n, N).double(), dim=1).cpu().numpy()
+        u = rng.random((n, 1))
+        pick = np.minimum((probs.cumsum(axis=1) < u).sum(axis=1), N - 1)
+        rows = np.arange(n) * N + pick
+        return (
+            start[rows].cpu().numpy().astype(np.float64),
+            final[rows].cpu().numpy().astype(np.float64),
+        )

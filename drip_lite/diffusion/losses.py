@@ -22,6 +22,7 @@ def dp_loss(
     mu_rl: torch.Tensor,
     k: torch.Tensor,
     eps: torch.Tensor,
+    mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_DP: mean || eps_target - eps_theta(a^(k), k, h) ||^2 (Alg. 1 lines 7-10).
 
@@ -29,9 +30,15 @@ def dp_loss(
     (modified forward), mu(k) of Eq. (26) (mu final)) and eps_target = eps + sqrt(abar_k / (1 - abar_k))
     (mu(k) - a0) (Eq. (22) (new loss)); with the standard table a^(k) = sqrt(abar_k) a0 +
     sqrt(1 - abar_k) eps and eps_target = eps (Eq. (14) (dp loss)).
+
+    ``mask`` (B,) of 1 / 0: the mean over the rows where it is 1 only (a marked dataset's successful
+    episodes; 0 when the batch holds none); None: every row.
     """
     a_k, eps_target = S.prior_aligned_sample_torch(a0, mu_rl, k, model.train_table, eps)
-    return F.mse_loss(model.eps(a_k, k, h), eps_target)
+    if mask is None:
+        return F.mse_loss(model.eps(a_k, k, h), eps_target)
+    per_row = (model.eps(a_k, k, h) - eps_target).pow(2).mean(-1)
+    return (per_row * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def q_value_term(

@@ -5,7 +5,6 @@ disk is current for a config and seed (:func:`checkpoint_is_current`), and the r
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,9 @@ def checkpoint_is_current(
     path: str | Path, method: str, config: DiffusionConfig, seed: int = 0, n_pairs: int | None = None
 ) -> bool:
     """Whether ``path`` holds ``method`` trained with exactly ``config`` and ``seed`` (and, if given, on a
-    dataset of ``n_pairs`` pairs): the pipeline reuses such a file and retrains when anything changed."""
+    dataset of ``n_pairs`` pairs): the pipeline reuses such a file and retrains when anything changed.
+    Configs compare as :meth:`DiffusionConfig.to_dict` (the later options at their default left out, so
+    files written before them stay current)."""
     path = Path(path)
     if not path.is_file():
         return False
@@ -38,7 +39,7 @@ def checkpoint_is_current(
     info = ck.get("info", {})
     return (
         ck["kind"] == method
-        and ck.get("config") == asdict(config)
+        and ck.get("config") == config.to_dict()
         and info.get("seed") == seed
         and (n_pairs is None or info.get("n_pairs") == n_pairs)
     )

@@ -2,7 +2,23 @@
 L_DP, and for offline RL the critics' TD step :func:`_critic_step` and the value term of Eq. (27) (dql)),
 what it returns (:class:`TrainResult`), its helpers (k* of a run, Eq. (17) (k selection), Alg. 1 line 3;
 the number of gradient steps; minibatches; the AdamW step, line 19), and :func:`untrained`, the same
-initialisation without data (for the benchmarks).
+initialisation without data (for the benchmarks). The ``bc_gauss`` baseline trains through the same loop
+(its step is the likelihood of :func:`~drip_lite.diffusion.gaussian_bc.clipped_gaussian_nll`).
+
+Options of issue 22, each a :class:`DiffusionConfig` field and off by default: the averaged actor
+(``ema``: torch's ``AveragedModel``, :mod:`~drip_lite.diffusion.averaging`), the TD target from it
+(``ema_td_target``), gradient-norm clipping (``max_grad_norm``), and datasets with failed episodes.
+
+**Failed episodes** (a marked rollout file, ``TransitionData.success``). The paper trains every method on
+the prior's successful rollouts only: "Rollouts that reach the target position within a prescribed time
+step budget and remain collision-free are retained as successful demonstrations, and other trajectories
+are discarded" (Sec. IV-A). It does not say what a critic would do with the others. Here the imitation
+methods (DP, DP + RL init, DRIP (IL), prior init only, bc_gauss) refuse such a dataset (their loss would
+imitate crashes); the critic methods (DQL, DQL + RL init, DRIP (RL)) accept it, and we chose: every pair
+enters the critics' TD step (failures are what teaches Q that a collision costs), the actor's L_DP is the
+mean over the batch's successful pairs only (:func:`~drip_lite.diffusion.dp_loss` with a mask), and the
+value term of Eq. (27) (dql) is taken at every observation of the batch (improving the action at a state
+the prior failed from is what the term is for). Batches are drawn uniformly over all pairs.
 """
 
 from __future__ import annotations
@@ -11,7 +27,7 @@ import copy
 import math
 import time
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,12 +35,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.optim.swa_utils import AveragedModel
 
 from drip_lite.checkpoints import load_checkpoint, load_state_checked
+from drip_lite.diffusion.averaging import averaged_actor, ema_due
 from drip_lite.diffusion.chain import ChainStep, chain_start, ddim_chain, k_from_ratio, select_k_star_on_grid
 from drip_lite.diffusion.checkpoint_io import save_diffusion_checkpoint
 from drip_lite.diffusion.config import ACTION_DIM, PRIOR_STARTS, DiffusionConfig, alpha_bars_of, method_spec
 from drip_lite.diffusion.data import TransitionData
+from drip_lite.diffusion.gaussian_bc import GaussianBCModel, GaussianBCPolicy, clipped_gaussian_nll
 from drip_lite.diffusion.inference import DiffusionPolicy
 from drip_lite.diffusion.losses import dp_loss, q_value_term
 from drip_lite.diffusion.networks import Critic, DiffusionModel, RLPrior
@@ -35,25 +54,38 @@ from drip_lite.nets import EncoderConfig, encoder_config_from_dict
 class TrainResult:
     """What :func:`train` returns: the model, the prior it was trained with, the critics (offline RL), the
     per-step loss history and ``info`` (seed, steps, pairs, mean sigma_RL, device, seconds); :meth:`save`
-    writes the checkpoint."""
+    writes the checkpoint.
 
-    model: DiffusionModel
+    ``model`` holds the weights that are evaluated (the checkpoint's): with ``config.ema`` and ``ema_eval``
+    the averaged ones. ``other_weights``: the run's other weight set of the same network, by checkpoint
+    entry name: ``raw_weights`` (the trained weights, when the average is evaluated) or ``ema_weights``
+    (the average, when it only gave the TD target); empty without ``ema``."""
+
+    model: DiffusionModel | GaussianBCModel
     prior: RLPrior | None
     critic: Critic | None
     history: dict[str, np.ndarray]
     info: dict[str, Any]
+    other_weights: dict[str, DiffusionModel | GaussianBCModel] = field(default_factory=dict)
 
     @property
     def method(self) -> str:
         return self.model.method
 
-    def policy(self, **kwargs) -> DiffusionPolicy:
-        """The evaluation policy (:class:`DiffusionPolicy`; keyword arguments are its options)."""
+    def policy(self, **kwargs) -> DiffusionPolicy | GaussianBCPolicy:
+        """The evaluation policy (:class:`DiffusionPolicy`, or :class:`GaussianBCPolicy` for ``bc_gauss``;
+        keyword arguments are its options). The critics are handed over for N-candidate selection."""
+        if isinstance(self.model, GaussianBCModel):
+            return GaussianBCPolicy(self.model, **kwargs)
+        if self.critic is not None:
+            kwargs.setdefault("critic", self.critic)
         return DiffusionPolicy(self.model, self.prior, **kwargs)
 
     def save(self, path: str | Path) -> None:
         """Write the checkpoint (kind = method name), atomically."""
-        save_diffusion_checkpoint(path, self.model, self.prior, self.critic, self.history, self.info)
+        save_diffusion_checkpoint(
+            path, self.model, self.prior, self.critic, self.history, self.info, self.other_weights
+        )
 
 
 def _load_sac(sac: str | Path | Mapping[str, Any] | None) -> Mapping[str, Any] | None:
@@ -134,6 +166,11 @@ def train(
     ``sac``: the SAC checkpoint (path or dict with ``encoder``, ``encoder_config``, ``actor``); needed by
     every method except ``dp`` and ``dql`` (encoder initialisation, the prior at inference).
     ``device``: "cpu", or "cuda" where a user has one. The same seed gives the same weights (on one device).
+
+    ``method="bc_gauss"``: the Gaussian BC baseline on the same encoder (from SAC's) and data, each step the
+    clipped-Gaussian likelihood of the batch's actions. A dataset with failed episodes (``data.success``) is
+    refused by the imitation methods and used, marked, by the critic methods (module docstring).
+    ``config.ema``: an averaged actor is kept (torch's ``AveragedModel``); see :class:`TrainResult`.
     """
     from tqdm import tqdm
 
@@ -148,6 +185,15 @@ def train(
         raise ValueError(
             f"method {method!r} is offline RL and needs reward, next_obs and done in the dataset"
         )
+    if spec.imitation_only and data.failed_pairs:
+        raise ValueError(
+            f"method {method!r} imitates its dataset's actions, but {data.failed_pairs} of its {len(data)} "
+            "pairs come from episodes that failed (success flag False); the imitation methods train on "
+            "successful episodes only (Sec. IV-A): pass data.only_successes(), a file collected without "
+            "keep_failures, or a critic method (dql, dql_rlinit, drip_rl)"
+        )
+    if config.ema_td_target and not spec.offline_rl:
+        raise ValueError(f"ema_td_target: method {method!r} has no TD target (it is not a critic method)")
     sac_ck = _load_sac(sac)
     if sac_ck is None and (spec.rl_init or spec.prior_start):
         raise ValueError(
@@ -162,7 +208,10 @@ def train(
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     gen = torch.Generator(device=device).manual_seed(seed)
-    model = DiffusionModel(method, config, enc_cfg, k_star)
+    if spec.head == "gaussian":
+        model = GaussianBCModel(method, config, enc_cfg)
+    else:
+        model = DiffusionModel(method, config, enc_cfg, k_star)
     if spec.rl_init:
         load_state_checked(model.encoder, sac_ck["encoder"], f"SAC encoder for {method!r}")
     model.to(device).train()
@@ -185,24 +234,45 @@ def train(
         steps_chain = model.train_steps()
         if spec.prior_start and data.next_mu_rl is None and prior is None:
             raise ValueError(f"method {method!r}: the TD target needs the prior at o' (next_mu_rl or SAC)")
+    ema = averaged_actor(model, config) if config.ema is not None else None
 
     n_steps = n_train_steps(config, len(data))
-    hist = {k: np.full(n_steps, np.nan) for k in ("loss_dp", "loss_q", "loss_critic", "q_mean")}
+    keys = ("loss_nll",) if spec.head == "gaussian" else ("loss_dp", "loss_q", "loss_critic", "q_mean")
+    hist = {k: np.full(n_steps, np.nan) for k in keys}
     batches = _batches(len(data), config.batch_size, rng)
     bar = tqdm(range(n_steps), desc=f"train {method}", unit="step", disable=not progress)
     for step in bar:
         b = data.batch(next(batches), device)
         losses = _train_step(
-            model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, steps_chain
+            model,
+            opt,
+            b,
+            gen,
+            config,
+            alpha_bars,
+            critic,
+            critic_target,
+            critic_opt,
+            prior,
+            steps_chain,
+            ema=ema,
+            step=step,
         )
         for key, value in losses.items():
             hist[key][step] = value
         if step % 20 == 0:
-            bar.set_postfix(loss_dp=f"{hist['loss_dp'][step]:.4f}")
+            bar.set_postfix({keys[0]: f"{hist[keys[0]][step]:.4f}"})
     bar.close()
     model.eval()
     if critic is not None:
         critic.eval()
+    other: dict[str, DiffusionModel | GaussianBCModel] = {}
+    if ema is not None:
+        averaged = ema.module.eval()
+        if config.ema_eval:
+            model, other = averaged, {"raw_weights": model}
+        else:
+            other = {"ema_weights": averaged}
     info = {
         "seed": int(seed),
         "steps": n_steps,
@@ -212,7 +282,13 @@ def train(
         "device": str(device),
         "seconds": round(time.perf_counter() - t_start, 2),
     }
-    return TrainResult(model, prior, critic, hist, info)
+    if data.failed_pairs:  # a marked dataset: say so in the checkpoint
+        info["failed_pairs"] = data.failed_pairs
+    if ema is not None:
+        info["ema_updates"] = int(ema.n_averaged)
+    if spec.head == "gaussian":
+        info.pop("k_star")
+    return TrainResult(model, prior, critic, hist, info, other)
 
 
 def _train_step(
@@ -227,24 +303,38 @@ def _train_step(
     critic_opt: torch.optim.Optimizer | None = None,
     prior: RLPrior | None = None,
     steps_chain: Sequence[ChainStep] = (),
+    *,
+    ema: AveragedModel | None = None,
+    step: int = 0,
 ) -> dict[str, float]:
     """One gradient step of Alg. 1 on the batch ``b`` (:meth:`TransitionData.batch`): for the offline-RL
     methods the critics' TD step first, then L_DP (lines 5-10) plus the value term (lines 11-15), one AdamW
-    step (line 19). Returns the step's losses by name (the entries of ``TrainResult.history``). Everything
-    :func:`train` does per step besides drawing the batch and logging; ``benchmarks/diffusion_train.py``
-    times it alone as the bare step."""
+    step (line 19), then the averaged actor's update when ``ema`` is given and step ``step`` is due
+    (:func:`~drip_lite.diffusion.averaging.ema_due`). Returns the step's losses by name (the entries of
+    ``TrainResult.history``). Everything :func:`train` does per step besides drawing the batch and logging;
+    ``benchmarks/diffusion_train.py`` times it alone as the bare step. ``bc_gauss``: the clipped-Gaussian
+    likelihood of the batch's actions, one AdamW step."""
     spec = method_spec(model.method)
+    if spec.head == "gaussian":
+        m, s = model(b["obs"])
+        loss = clipped_gaussian_nll(m, s, b["action"])
+        _adamw_step(opt, loss, model.parameters(), config.max_grad_norm)
+        if ema is not None and ema_due(config, step):
+            ema.update_parameters(model)
+        return {"loss_nll": loss.item()}
     a0, mu, sigma = b["action"], b["mu_rl"], b["sigma_rl"]
     B, K, device = a0.shape[0], model.K, a0.device
     out: dict[str, float] = {}
     if spec.offline_rl:
+        td_actor = ema.module if ema is not None and config.ema_td_target else model
         out["loss_critic"], out["q_mean"] = _critic_step(
-            model, critic, critic_target, critic_opt, prior, b, steps_chain, gen, config
+            model, critic, critic_target, critic_opt, prior, b, steps_chain, gen, config, td_actor
         )
     h = model.encoder(b["obs"])
     k = torch.randint(1, K + 1, (B,), generator=gen, device=device)  # Alg. 1 line 5
     eps = torch.randn(B, ACTION_DIM, generator=gen, device=device)
-    loss = l_dp = dp_loss(model, h, a0, mu, k, eps)  # lines 7-10
+    # lines 7-10; a marked dataset's failed pairs are left out of the imitation term (module docstring)
+    loss = l_dp = dp_loss(model, h, a0, mu, k, eps, b.get("success"))
     if spec.offline_rl:
         z = torch.randn(B, ACTION_DIM, generator=gen, device=device)
         start = chain_start(z, spec.prior_start, mu, sigma, steps_chain[0].k, alpha_bars, config.prior_start)
@@ -254,6 +344,8 @@ def _train_step(
         loss = l_dp + l_q
         out["loss_q"] = l_q.item()
     _adamw_step(opt, loss, model.parameters(), config.max_grad_norm)  # line 19
+    if ema is not None and ema_due(config, step):
+        ema.update_parameters(model)
     out["loss_dp"] = l_dp.item()
     return out
 
@@ -268,14 +360,17 @@ def _critic_step(
     steps_chain: Sequence[ChainStep],
     gen: torch.Generator,
     config: DiffusionConfig,
+    td_actor: DiffusionModel | None = None,
 ) -> tuple[float, float]:
     """One TD step of the twin critics with target networks (Diffusion-QL): y = r + gamma (1 - done)
-    min(Q'_1, Q'_2)(o', a'), a' = the current diffusion policy's chain at o' (no gradient); then Polyak.
-    Returns (TD loss, mean Q on the batch)."""
+    min(Q'_1, Q'_2)(o', a'), a' = the chain at o' of ``td_actor`` (no gradient): the current diffusion
+    policy ``model`` by default, the averaged actor with ``ema_td_target`` (Diffusion-QL's ``ema_model``);
+    then Polyak. Returns (TD loss, mean Q on the batch)."""
     spec = model.spec
+    actor = model if td_actor is None else td_actor
     with torch.no_grad():
         o2 = b["next_obs"]
-        h2 = model.encoder(o2)
+        h2 = actor.encoder(o2)
         mu2 = sigma2 = None
         if spec.prior_start:
             if "next_mu_rl" in b:
@@ -286,7 +381,7 @@ def _critic_step(
         start = chain_start(
             z, spec.prior_start, mu2, sigma2, steps_chain[0].k, model.alpha_bars, config.prior_start
         )
-        a2 = ddim_chain(lambda a, k: model.eps(a, k, h2), start, steps_chain, clip=config.clip_sample)
+        a2 = ddim_chain(lambda a, k: actor.eps(a, k, h2), start, steps_chain, clip=config.clip_sample)
         q1t, q2t = critic_target(o2, a2)
         y = b["reward"] + config.gamma * (1.0 - b["done"]) * torch.min(q1t, q2t)
     q1, q2 = critic(b["obs"], b["action"])
