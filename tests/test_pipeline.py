@@ -375,3 +375,28 @@ def test_load_or_collect_reuses_the_rollouts_until_the_priors_bytes_or_the_scene
         )
         and len(calls) == 4
     ), "another number of rollouts per scene: collected again"
+
+
+def test_the_shipped_checkpoints_and_results_keep_the_config_the_pipeline_asks_for_now():
+    """Issue 22 added DiffusionConfig options, all off by default; the config the pipeline compares
+    (``to_dict``) must still equal what every shipped checkpoint and result document stores, or a fresh
+    clone's ``make reproduce`` would retrain everything."""
+    from drip_lite.checkpoints import load_checkpoint
+
+    paths = P.Paths.of("full")
+    plan = P.experiment_plan("full")
+    checked = 0
+    for ev in plan:
+        if ev.train is None:
+            continue
+        want = P.train_spec(ev.train, "full", {})["config"]
+        ck = paths.checkpoints / f"{ev.train.name}.pt"
+        doc = paths.results / f"{ev.name}.json"
+        if ev.group == "headline" and ck.is_file():
+            assert load_checkpoint(ck)["config"] == want, ck.name
+            checked += 1
+        if doc.is_file():
+            assert json.loads(doc.read_text())["spec"]["train"]["config"] == want, doc.name
+            checked += 1
+    if checked == 0:
+        pytest.skip("no shipped checkpoints or results in data/")
