@@ -97,3 +97,68 @@ def test_truncated_text_pickled_or_inconsistent_rollout_files_are_refused_with_a
         with pytest.raises(ValueError, match=message) as e:
             load_rollouts(tmp_path / name, scenes)
         assert "allow_pickle" not in str(e.value), name
+
+
+# ------------------------------------------------------------------------- marked files (issue 22)
+@pytest.fixture(scope="module")
+def marked(scenes, tmp_path_factory):
+    path = tmp_path_factory.mktemp("roll") / "marked.npz"
+    summary = collect_rollouts(
+        WidePrior(), scenes, path, rollouts_per_scene=6, seed=3, progress=False, keep_failures=True
+    )
+    return path, summary
+
+
+def test_a_marked_file_keeps_every_episode_with_its_success_flag_and_termination(collected, marked, scenes):
+    from drip_lite.env import SUCCESS, TIMEOUT
+
+    (plain_path, plain), (path, summary) = collected, marked
+    assert summary["episodes"] == 6 * len(scenes) and summary["keep_failures"] is True
+    assert summary["failed_episodes"] == summary["episodes"] - plain["episodes"] > 0
+    assert summary["successes"] == plain["successes"]  # the same draws: keeping failures changes nothing else
+    with np.load(plain_path) as z:
+        assert "success" not in z.files and "termination" not in z.files  # an unmarked file is as before
+    ds = load_rollouts(path, scenes, check=True)  # every replay ends as the file marks it
+    plain_ds = load_rollouts(plain_path, scenes)
+    assert ds["success"].dtype == bool and (ds["success"] == (ds["termination"] == SUCCESS)).all()
+    np.testing.assert_array_equal(ds["action"][ds["success"]], plain_ds["action"])
+    last = np.r_[ds["episode"][1:] != ds["episode"][:-1], True]
+    np.testing.assert_array_equal(ds["done"], (last & (ds["termination"] != TIMEOUT)).astype(np.float32))
+    assert (ds["done"][~last] == 0).all()
+    # a mark that does not match the replay is refused
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    first_fail = int(np.flatnonzero(~arrays["success"])[0])
+    ep = arrays["episode"] == arrays["episode"][first_fail]
+    wrong = arrays["termination"].copy()
+    wrong[ep] = TIMEOUT if wrong[first_fail] != TIMEOUT else 2
+    np.savez(path.parent / "wrong.npz", **{**arrays, "termination": wrong})
+    with pytest.raises(ValueError, match="do not end on replay as the file marks them"):
+        load_rollouts(path.parent / "wrong.npz", scenes)
+    np.savez(path.parent / "half.npz", **{k: v for k, v in arrays.items() if k != "success"})
+    with pytest.raises(ValueError, match="expected both"):
+        load_rollouts(path.parent / "half.npz", scenes)
+
+
+def test_a_rollout_file_with_failures_is_refused_by_the_il_methods_and_accepted_marked_by_the_critic_row(
+    marked, scenes
+):
+    import sys
+    from pathlib import Path
+
+    from drip_lite import diffusion as D
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_diffusion import fake_sac
+
+    path, summary = marked
+    arr = load_rollouts(path, scenes)
+    data = D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+    assert data.failed_pairs == int((~arr["success"]).sum()) > 0
+    cfg = D.DiffusionConfig(max_steps=2, batch_size=16, hidden=32)
+    for method in ("dp", "dp_rlinit", "drip_il", "prior_init_only", "bc_gauss"):
+        with pytest.raises(ValueError, match=f"'{method}' imitates its dataset's actions"):
+            D.train(method, data, cfg, sac=fake_sac(), progress=False)
+    res = D.train("drip_rl", data, cfg, sac=fake_sac(), progress=False)
+    assert res.info["failed_pairs"] == data.failed_pairs and res.info["n_pairs"] == summary["pairs"]
+    assert np.isfinite(res.history["loss_critic"]).all() and np.isfinite(res.history["loss_dp"]).all()
