@@ -88,10 +88,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except OSError as e:  # checked before training; a full disk shows only at the write
         print(f"drip-lite train: could not write --out {args.out}: {e}", file=sys.stderr)
         return 1
-    final = float(np.nanmean(result.history["loss_dp"][-200:]))
+    loss = "loss_nll" if "loss_nll" in result.history else "loss_dp"
+    final = float(np.nanmean(result.history[loss][-200:]))
+    k_star = f"k* = {result.info['k_star']}, " if "k_star" in result.info else ""
     print(
         f"wrote {args.out}: {args.method}, {result.info['steps']} steps on {result.info['n_pairs']} pairs, "
-        f"k* = {result.info['k_star']}, {result.info['seconds'] / 60:.1f} min; final L_DP {final:.4f}"
+        f"{k_star}{result.info['seconds'] / 60:.1f} min; final {'NLL' if loss == 'loss_nll' else 'L_DP'} "
+        f"{final:.4f}"
     )
     return 0
 
@@ -370,6 +373,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
             rollouts_per_scene=args.rollouts,
             seed=args.seed,
             meta={"policy": repo_relative(args.policy), "scenes_file": repo_relative(args.scenes)},
+            keep_failures=args.keep_failures,
         )
     except ValueError as e:  # a scene file that does not load
         print(f"drip-lite collect: {e}", file=sys.stderr)
@@ -377,8 +381,14 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     except OSError as e:  # checked before the work; a full disk shows only at the write
         print(f"drip-lite collect: could not write --out {args.out}: {e}", file=sys.stderr)
         return 1
+    failed = summary.get("failed_episodes", 0)
+    kept = (
+        f"{summary['episodes'] - failed} successful and {failed} failed (marked)"
+        if args.keep_failures
+        else (f"{summary['episodes']} successful")
+    )
     print(
-        f"wrote {args.out}: {summary['pairs']} pairs from {summary['episodes']} successful episodes; "
+        f"wrote {args.out}: {summary['pairs']} pairs from {kept} episodes; "
         f"scenes with a success {summary['scenes_with_success']} of {summary['scenes']}"
     )
     return 0
@@ -424,10 +434,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", type=_device, default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)
 
-    from drip_lite.diffusion import METHOD_NAMES
+    from drip_lite.diffusion import TRAIN_METHOD_NAMES
 
     p = sub.add_parser("train", help="train one diffusion method (Alg. 1) on the rollout dataset")
-    p.add_argument("--method", required=True, choices=METHOD_NAMES)
+    p.add_argument(
+        "--method", required=True, choices=TRAIN_METHOD_NAMES, help="bc_gauss: the Gaussian BC row"
+    )
     p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
     p.add_argument("--out", type=_scene_file, required=True, help="checkpoint to write")
     p.add_argument("--data", type=_existing_file, default="data/rollouts/train.npz", help="rollout file")
@@ -573,6 +585,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=_scene_file, default="data/rollouts/train.npz")
     p.add_argument("--rollouts", type=_positive_int, default=4, help="rollouts per scene")
     p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument(
+        "--keep-failures",
+        action="store_true",
+        help="keep the failed episodes too, each pair marked by its episode's success (the critic methods "
+        "learn from them; the imitation methods refuse such a file)",
+    )
     p.set_defaults(func=_cmd_collect)
     return parser
 

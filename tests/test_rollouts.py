@@ -162,3 +162,32 @@ def test_a_rollout_file_with_failures_is_refused_by_the_il_methods_and_accepted_
     res = D.train("drip_rl", data, cfg, sac=fake_sac(), progress=False)
     assert res.info["failed_pairs"] == data.failed_pairs and res.info["n_pairs"] == summary["pairs"]
     assert np.isfinite(res.history["loss_critic"]).all() and np.isfinite(res.history["loss_dp"]).all()
+
+
+def test_the_cli_collects_a_marked_file_and_trains_the_bc_row_on_an_unmarked_one(tmp_path, scenes, collected):
+    import sys
+    from pathlib import Path
+
+    from drip_lite.__main__ import main
+    from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+    from drip_lite.scenes import save_scenes
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_diffusion import fake_sac
+
+    sac = fake_sac()
+    save_checkpoint(tmp_path / "sac.pt", "sac", {k: v for k, v in sac.items() if k != "kind"})
+    save_scenes(scenes, tmp_path / "s.json")
+    plain, _ = collected
+    argv = ["--scenes", str(tmp_path / "s.json"), "--sac", str(tmp_path / "sac.pt"), "--profile", "ci"]
+    out = tmp_path / "bc.pt"
+    assert main(["train", "--method", "bc_gauss", "--data", str(plain), "--out", str(out), *argv]) == 0
+    assert load_checkpoint(out)["kind"] == "bc_gauss"
+    marked_out = tmp_path / "m.npz"
+    collect = ["collect", "--policy", str(tmp_path / "sac.pt"), "--scenes", str(tmp_path / "s.json")]
+    assert main([*collect, "--out", str(marked_out), "--rollouts", "2", "--keep-failures"]) == 0
+    with np.load(marked_out) as z:
+        assert {"success", "termination"} <= set(z.files)
+    drip_il = ["train", "--method", "drip_il", "--data", str(marked_out), "--out", str(tmp_path / "x.pt")]
+    assert main([*drip_il, *argv]) == 2  # refused with the message, nothing written
+    assert not (tmp_path / "x.pt").exists()
