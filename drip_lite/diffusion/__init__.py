@@ -60,6 +60,23 @@ Choices where the paper is silent (each one is a field of :class:`DiffusionConfi
 - **Optimiser.** AdamW (Table I) with head lr 1e-4 and encoder lr 1e-5 (Table I) for every method, weight
   decay 1e-6 (Diffusion Policy's; Table I gives none).
 
+Options of issue 22, each a :class:`DiffusionConfig` field, all off by default (and left out of the stored
+config while off, :meth:`DiffusionConfig.to_dict`, so every shipped checkpoint and result stays current):
+
+- **Averaged actor** (``ema``): torch's ``AveragedModel`` of f_phi + eps_theta, Diffusion Policy's power
+  warm-up (``"power"``, 0.75, cap 0.9999; :func:`diffusion_policy_ema`) or a constant decay
+  (``"constant"``), from ``ema_start`` every ``ema_every`` steps; the checkpoint evaluates the average
+  (``ema_eval``, Diffusion Policy) or keeps it for the TD target only (``ema_td_target``, Diffusion-QL).
+- **Diffusion-QL's recipe** (:func:`diffusion_ql_recipe`, from the authors' ``agents/ql_diffusion.py``): the
+  averaged actor at 0.995 from step 1,000 every 5 steps giving the TD target's next actions, the raw actor
+  evaluated, ``max_grad_norm`` 1.0 on the actor's and the critics' steps, and ``n_candidates`` = 50 at
+  inference: N chains per observation, one drawn by a softmax over min(Q_1, Q_2)
+  (:meth:`DiffusionPolicy.select_by_q`; for the critic methods, also on checkpoints trained without it).
+- **Gaussian BC** (``bc_gauss``, :data:`BASELINE_METHODS`): the same encoder (from SAC's) and data with a
+  clipped-Gaussian head trained by the censored likelihood of the actions (:mod:`.gaussian_bc`).
+- **Failed episodes** (a marked rollout file, ``TransitionData.success``): refused by the imitation methods;
+  the critic methods learn Q from every pair and L_DP from the successful ones (:mod:`.training`).
+
 Derived in notebooks/02_prior_aligned_diffusion.ipynb (the schedules and the toy); notebooks 04 and 05 (to
 come) walk through Algs. 1 and 2 with this package.
 
