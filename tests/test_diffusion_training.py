@@ -17,9 +17,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_diffusion import fake_sac, synthetic_data  # noqa: E402
 
 
-@pytest.mark.parametrize("method", ["drip_il", "drip_rl", "dp"])
-def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, monkeypatch):
+@pytest.mark.parametrize(
+    ("method", "options"),
+    [("drip_il", None), ("drip_rl", None), ("dp", None), ("bc_gauss", None), ("drip_rl", "dql_recipe"),
+     ("dql", "marked"), ("drip_il", "ema")],
+)  # fmt: skip
+def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, options, monkeypatch):
     data, sac = synthetic_data(n=40), fake_sac()
+    if options == "marked":
+        data = dataclasses.replace(data, success=np.arange(40) % 4 != 0)
     captured = {}
     step = training._train_step
 
@@ -33,6 +39,7 @@ def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, mon
                 gen=gen.get_state(),
                 nets=[copy.deepcopy(x) for x in (critic, critic_target)],
                 rest=(config, alpha_bars, prior, chain),
+                kw=copy.deepcopy(kw),  # the averaged actor, before the step updates it
             )
         return step(
             model, opt, b, gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain, **kw
@@ -40,7 +47,11 @@ def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, mon
 
     monkeypatch.setattr(training, "_train_step", capture)
     cfg = D.DiffusionConfig(max_steps=2, batch_size=8, hidden=32)
-    res = D.train(method, data, cfg, sac=None if method == "dp" else sac, seed=4, progress=False)
+    if options == "dql_recipe":
+        cfg = dataclasses.replace(D.diffusion_ql_recipe(cfg), ema_start=0)
+    if options == "ema":
+        cfg = D.diffusion_policy_ema(cfg)
+    res = D.train(method, data, cfg, sac=None if method in ("dp", "dql") else sac, seed=4, progress=False)
 
     model = captured["model"]
     config, alpha_bars, prior, chain = captured["rest"]
@@ -53,14 +64,16 @@ def test_the_loop_logs_what_the_bare_step_computes_on_the_same_batch(method, mon
         )
     gen = torch.Generator().set_state(captured["gen"])
     bare = step(
-        model, opt, captured["b"], gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain
-    )
-    assert set(bare) == {"loss_dp"} | (
-        {"loss_q", "loss_critic", "q_mean"} if D.METHODS[method].offline_rl else set()
+        model, opt, captured["b"], gen, config, alpha_bars, critic, critic_target, critic_opt, prior, chain,
+        **captured["kw"],
+    )  # fmt: skip
+    spec = D.method_spec(method)
+    assert set(bare) == ({"loss_nll"} if spec.head == "gaussian" else {"loss_dp"}) | (
+        {"loss_q", "loss_critic", "q_mean"} if spec.offline_rl else set()
     )
     for key, value in bare.items():
         assert res.history[key][0] == pytest.approx(value, rel=1e-6), key
-    assert np.isfinite(res.history["loss_dp"]).all()
+        assert np.isfinite(res.history[key]).all()
 
 
 # ---------------------------------------------------------------- issue 22's options, off by default
