@@ -327,6 +327,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             json_out=args.json,
             grid=args.grid,
             mask=args.mask,
+            **({"n_candidates": args.candidates} if args.candidates is not None else {}),
         )
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite evaluate: {e}", file=sys.stderr)
@@ -576,6 +577,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--mask",
         action="store_true",
         help="play the policy through the lidar action mask (drip_lite.action_mask; learned policies only)",
+    )
+    p.add_argument(
+        "--candidates",
+        type=_int_at_least(1, "a number of candidate actions"),
+        default=None,
+        help="N-candidate selection (Diffusion-QL: 50): N chains per step, one drawn by a softmax over Q; "
+        "the critic methods only (dql, dql_rlinit, drip_rl); 1 = off",
     )
     p.set_defaults(func=_cmd_evaluate)
 

@@ -3,6 +3,7 @@ observation, one kept by a softmax over Q, for the critic methods only."""
 
 import copy
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -86,3 +87,16 @@ def test_selection_needs_the_critics_and_a_checkpoint_carries_the_option(trained
         pol.act(obs, np.random.default_rng(0)), withq.policy().act(obs, np.random.default_rng(0))
     )
     assert load_policy(str(tmp_path / "dql.pt"), n_candidates=1).name == "dql"
+
+
+def test_the_evaluate_command_takes_the_candidates_option(trained, tmp_path):
+    from drip_lite.__main__ import main
+    from drip_lite.scenes import generate_scenes, save_scenes
+
+    _, res = trained
+    res.save(tmp_path / "drip_rl.pt")
+    save_scenes(generate_scenes(1, seed=2, split="test"), tmp_path / "one.json")
+    argv = ["evaluate", "--policy", str(tmp_path / "drip_rl.pt"), "--scenes", str(tmp_path / "one.json")]
+    out = tmp_path / "r.json"
+    assert main([*argv, "--trials", "1", "--candidates", "3", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["method"] == "drip_rl+q3"
