@@ -164,7 +164,10 @@ def test_paper_profile_holds_table_one_budgets(tmp_path, monkeypatch):
         (700, 2, "val", folder / "val.json"),
         (700, 3, "test", folder / "test.json"),
     ]
-    assert files == {split: folder / f"{split}.json" for split in ("train", "val", "test")}
+    assert files == {
+        **{split: folder / f"{split}.json" for split in ("train", "val", "test")},
+        "test_hope": P.SCENES_DIR / "test_hope_style.json",  # the shipped held-out set, never generated
+    }
     assert P.scene_paths("full")["train"].parent == P.SCENES_DIR
     assert D.n_train_steps(P.TrainRun("drip_rl").config("paper"), 158_706) == 60 * 2480
     plan = P.experiment_plan("paper")
