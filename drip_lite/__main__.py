@@ -260,6 +260,8 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "eval_every_steps": args.eval_every_steps,
     }
     chosen = {field: value for field, value in given.items() if value is not None}  # else the profile's
+    files = {"train_scenes": args.train_scenes, "val_scenes": args.val_scenes, "demo_file": args.demo_file}
+    chosen.update({field: value for field, value in files.items() if value is not None})
     cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
         cfg = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=args.lidar_near))
@@ -486,6 +488,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train-sac", help="SAC pretraining of the RL prior (notebook 03)")
     p.add_argument("--profile", choices=(*PROFILES, "paper"), default="full")
+    for flag, what in (
+        ("--train-scenes", "training scene file (default: the profile's, data/scenes/train.json)"),
+        ("--val-scenes", "validation scene file of the checks (default: data/scenes/val.json)"),
+        ("--demo-file", "search-planner demonstrations of the training scenes (default: the profile's)"),
+    ):
+        p.add_argument(flag, type=_existing_file, default=None, help=what)
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's; full: 1)")
     p.add_argument(

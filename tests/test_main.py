@@ -107,3 +107,27 @@ def test_a_full_disk_at_the_end_of_training_is_a_message(command, module, tmp_pa
     assert main([command, "--profile", "ci", "--out", str(tmp_path / "x.pt")]) == 1
     err = capsys.readouterr().err
     assert "could not write --out" in err and "No space left on device" in err
+
+
+def test_train_sac_takes_other_scene_and_demonstration_files(tmp_path, monkeypatch):
+    """The wide prior of issue 23 is the shipped configuration on other files: the flags replace exactly the
+    three file fields of the profile's config and nothing else."""
+    import drip_lite.sac as sac_module
+
+    seen = {}
+
+    def fake_train(cfg, out, **kwargs):
+        seen["cfg"] = cfg
+        raise OSError(errno.ENOSPC, "No space left on device")  # stop before any work
+
+    monkeypatch.setattr(sac_module, "train", fake_train)
+    files = ["data/scenes/wide/train.json", "data/scenes/wide/val.json", "data/scenes/test_hope_style.json"]
+    argv = ["train-sac", "--profile", "ci", "--out", str(tmp_path / "x.pt")]
+    assert main([*argv, "--train-scenes", files[0], "--val-scenes", files[1], "--demo-file", files[2]]) == 1
+    cfg = seen["cfg"]
+    assert (cfg.train_scenes, cfg.val_scenes, cfg.demo_file) == tuple(files)
+    from dataclasses import replace
+
+    assert cfg == replace(
+        sac_module.sac_config("ci"), train_scenes=files[0], val_scenes=files[1], demo_file=files[2]
+    )
