@@ -863,3 +863,71 @@ def test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap
     assert core.path_length[0] == pytest.approx(4.0, abs=1e-9)
     expect = -0.07 * steps + 1.5 * d / max(d, 1.0) + 3.0 * (1.0 - best) + 7.0
     assert r[0] == pytest.approx(expect, abs=1e-9)
+
+
+def test_pose_distance_is_the_axle_distance_plus_heading_weight_times_the_wrapped_heading_error():
+    """d = |p - p_goal| + heading_weight |wrap(theta - theta_goal)|, for goals of any heading (the scenes'
+    goals face +-x or +-y, so a sign slip on the goal's heading would hide behind a goal heading of 0)."""
+    from dataclasses import replace
+
+    from drip_lite.env import RewardConfig
+
+    cfg = replace(EnvConfig(), reward=RewardConfig(heading_weight=0.8))
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, cfg, analytic_expansion=False)
+    rng = np.random.default_rng(11)
+    pose = np.c_[rng.uniform(-10, 10, (200, 2)), rng.uniform(-4, 4, 200)]
+    goal = np.c_[rng.uniform(-10, 10, (200, 2)), rng.uniform(-4, 4, 200)]
+    expect = [_distance_by_hand(p, g, 0.8) for p, g in zip(pose, goal, strict=True)]
+    np.testing.assert_allclose(core._distance(pose, goal), expect, rtol=0, atol=1e-12)
+    # the heading error wraps: 2 pi - 0.1 apart is 0.1 apart
+    same_spot = core._distance(np.array([[1.0, 2.0, np.pi - 0.05]]), np.array([[1.0, 2.0, -np.pi + 0.05]]))
+    assert same_spot[0] == pytest.approx(0.8 * 0.1, abs=1e-12)
+
+
+def _exact_shift(edge: float, sample: float) -> float:
+    """The float shift t with sample + t == edge exactly (a few ulps around edge - sample)."""
+    t = edge - sample
+    for _ in range(8):
+        if sample + t == edge:
+            return t
+        t = np.nextafter(t, np.inf if sample + t < edge else -np.inf)
+    raise AssertionError((edge, sample))
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included(kernel):
+    """Both geometry kernels: on random poses around goals of any heading the overlap is shapely's share of
+    the 7 x 3 body samples inside the goal footprint; a sample exactly on the footprint's rear, front or side
+    edge counts as inside, one just past it does not."""
+    from dataclasses import replace
+
+    v = PAPER_SUV
+    core = ParkingCore(
+        [_open_scene()], 1, v, replace(EnvConfig(), geometry_kernel=kernel), analytic_expansion=False
+    )
+    rng = np.random.default_rng(12)
+    goal = np.c_[rng.uniform(-5, 5, (300, 2)), rng.uniform(-np.pi, np.pi, 300)]
+    pose = goal + np.c_[rng.normal(0, 1.5, (300, 2)), rng.normal(0, 0.6, 300)]
+    expect = [_body_overlap_by_shapely(p, g) for p, g in zip(pose, goal, strict=True)]
+    got = core._overlap(pose, goal)
+    np.testing.assert_allclose(got, expect, rtol=0, atol=1e-12)
+    assert 0.0 < got.mean() < 1.0 and (got == 1.0).any() and (got == 0.0).any()
+    # at the edges: the goal at the origin facing +x, the car shifted so that a row of samples lies on an edge
+    xs, ys = np.unique(core.body_samples[:, 0]), np.unique(core.body_samples[:, 1])
+    front = _exact_shift(v.length - v.rear_overhang, xs[-1])  # the front column onto the front edge
+    rear = _exact_shift(-v.rear_overhang, xs[0])  # the rear column onto the rear edge
+    left = _exact_shift(v.width / 2, ys[-1])  # the left row onto the left edge
+    right = _exact_shift(-v.width / 2, ys[0])  # the right row onto the right edge
+    past = 1e-9  # [m]
+    cases = {
+        (front, 0.0): 1.0,
+        (front + past, 0.0): 18 / 21,
+        (rear, 0.0): 1.0,
+        (rear - past, 0.0): 18 / 21,
+        (0.0, left): 1.0,
+        (0.0, left + past): 14 / 21,
+        (0.0, right): 1.0,
+        (0.0, right - past): 14 / 21,
+    }
+    poses = np.array([[dx, dy, 0.0] for dx, dy in cases])
+    np.testing.assert_array_equal(core._overlap(poses, np.zeros_like(poses)), list(cases.values()))
