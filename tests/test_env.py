@@ -714,9 +714,9 @@ def test_make_vector_env_refuses_a_count_that_is_not_a_positive_integer(scenes, 
 
 # ---------------------------------------------------------------- the success rule and the reward by hand
 def _open_scene(obstacle: np.ndarray | None = None):
-    """A parallel slot 14 m x 6 m (far wider than the car) around the goal (0, 3, 0), one obstacle, a 60 m
-    map: the footprint-in-slot condition holds for every pose the tolerance tests try, so only the pose rule
-    decides."""
+    """A parallel slot 14 m x 6 m (far wider than the car) around the goal (0, 3, 0), one obstacle (or a
+    stack of them), a 60 m map: the footprint-in-slot condition holds for every pose the tolerance tests
+    try, so only the pose rule decides."""
     from drip_lite.scenes import Scene, aabb
 
     obs = aabb(25.0, 25.0, 26.0, 26.0) if obstacle is None else obstacle
@@ -726,7 +726,7 @@ def _open_scene(obstacle: np.ndarray | None = None):
         np.array([-8.0, 12.0, 0.0]),
         np.array([0.0, 3.0, 0.0]),
         aabb(-7.0, 0.0, 7.0, 6.0),
-        obs[None],
+        obs if obs.ndim == 3 else obs[None],
         np.array([-30.0, -30.0, 30.0, 30.0]),
     )
 
@@ -931,3 +931,75 @@ def test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_in
     }
     poses = np.array([[dx, dy, 0.0] for dx, dy in cases])
     np.testing.assert_array_equal(core._overlap(poses, np.zeros_like(poses)), list(cases.values()))
+
+
+def test_a_non_finite_action_is_refused_naming_its_first_four_bad_rows_and_the_expected_range():
+    core = ParkingCore([_open_scene()], 6, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.arange(6), np.zeros(6, dtype=np.int64))
+    actions = np.array(
+        [[0.5, 0.1], [np.nan, 0.0], [0.2, np.inf], [-np.inf, 0.3], [0.1, np.nan], [np.nan, 1.0]]
+    )
+    with pytest.raises(ValueError) as refused:
+        core.step(actions)
+    assert str(refused.value) == (
+        "action contains NaN or infinity: [[nan, 0.0], [0.2, inf], [-inf, 0.3], [0.1, nan]]; "
+        "expected finite (step length, steering) in [-1, 1]"
+    )
+
+
+def test_a_float32_action_drives_exactly_like_the_same_float64_action():
+    """The policies hand the env float32 actions: step() reads them as float64, so the pose, the path length
+    and the reward are those of the float64 numbers the float32 ones stand for."""
+    a32 = np.array([[0.37, -0.71], [-0.83, 0.29]], dtype=np.float32)
+    out = []
+    for actions in (a32, a32.astype(np.float64)):
+        core = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+        core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+        reward, _, _ = core.step(actions)
+        out.append((core.pose.copy(), core.path_length.copy(), reward))
+    for got, expect in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(got, expect)
+
+
+def test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on():
+    """A scene of 41 obstacles switches the per-row obstacle window on: the row driving into the post stops
+    at its first colliding sub-pose, short of the step, with the path length it drove, and ends in a
+    collision, while the row beside it in the batch drives its full step and runs on."""
+    from drip_lite.scenes import aabb
+
+    far = [aabb(x, -27.0, x + 0.5, -26.5) for x in np.linspace(-28.0, 27.0, 40)]  # along the map's far edge
+    post = aabb(-3.5, 11.0, -3.0, 13.0)  # across the lane 1.5 m ahead of the start's front bumper
+    core = ParkingCore(
+        [_open_scene(np.stack([post, *far]))], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False
+    )
+    assert core._win_centre is not None  # the window applies
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    core.pose[0] = np.array([10.0, 12.0, 0.0])  # an open lane ahead; row 1 starts behind the post
+    s = EnvConfig().max_step_length
+    core.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert [TERMINATIONS[k] for k in core.status] == ["running", "collision"]
+    np.testing.assert_allclose(core.pose[0], [10.0 + s, 12.0, 0.0], atol=1e-12)
+    assert core.path_length[0] == pytest.approx(s, abs=1e-12)
+    front = core.pose[1, 0] + PAPER_SUV.length - PAPER_SUV.rear_overhang  # the front bumper's x [m]
+    assert -3.5 <= front < -3.5 + EnvConfig().substep_travel + 1e-9  # the first sub-pose into the post
+    assert core.pose[1, 1:].tolist() == [12.0, 0.0]
+    assert core.path_length[1] == pytest.approx(core.pose[1, 0] + 8.0, abs=1e-9) and core.path_length[1] < s
+
+
+def test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still():
+    """A gear shift is a step whose direction differs from the last step that moved; a step of no length
+    (or shorter than 1e-9 m) shifts nothing and keeps the last direction; the first move of an episode is
+    no shift. The path length is the sum of the steps' lengths."""
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = np.array([0.0, 12.0, 0.0])  # the middle of the open lane
+    s = EnvConfig().max_step_length
+    # directions +, +, -, still, -, still (5e-10 m), +, -: reversals at the 3rd, 7th and 8th steps
+    a0 = [0.6, 0.5, -0.4, 0.0, -0.7, 4e-10, 0.8, -0.3]
+    shifts = []
+    for a in a0:
+        core.step(np.array([[a, 0.0]]))
+        shifts.append(int(core.gear_shifts[0]))
+    assert shifts == [0, 0, 1, 1, 1, 1, 2, 3]
+    assert core.path_length[0] == pytest.approx(s * sum(abs(a) for a in a0), abs=1e-12)
+    assert core.pose[0, 0] == pytest.approx(s * sum(a0), abs=1e-12)

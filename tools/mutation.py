@@ -88,6 +88,12 @@ T_ENV = (
     "tests/test_env.py::test_pose_based_checks_match_footprint_based_ones",
     "tests/test_env.py::test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap_and_the_bonus",
     "tests/test_env.py::test_expansion_episode_reports_info",
+    "tests/test_env.py::test_pose_distance_is_the_axle_distance_plus_heading_weight_times_the_wrapped_heading_error",
+    "tests/test_env.py::test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included",
+    "tests/test_env.py::test_a_non_finite_action_is_refused_naming_its_first_four_bad_rows_and_the_expected_range",
+    "tests/test_env.py::test_a_float32_action_drives_exactly_like_the_same_float64_action",
+    "tests/test_env.py::test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on",
+    "tests/test_env.py::test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still",
 )
 T_EVAL = (
     "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
