@@ -1003,3 +1003,21 @@ def test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_st
     assert shifts == [0, 0, 1, 1, 1, 1, 2, 3]
     assert core.path_length[0] == pytest.approx(s * sum(abs(a) for a in a0), abs=1e-12)
     assert core.pose[0, 0] == pytest.approx(s * sum(a0), abs=1e-12)
+
+
+def test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identically():
+    """A resume restores the env mid-episode: the state of a core that drove forward and back (gear shifts,
+    the last direction, path length, reward bookkeeping) loads into a new core of the same scenes, and both
+    take the next steps to the same poses, counters and rewards."""
+    a = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    a.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    for act in ([[0.6, 0.2], [-0.5, 0.0]], [[-0.4, -0.3], [0.0, 0.0]], [[0.3, 0.0], [0.7, 0.5]]):
+        a.step(np.array(act))
+    b = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    b.load_state_dict(a.state_dict())
+    for act in ([[-0.8, 0.1], [0.5, -0.2]], [[0.9, 0.0], [-0.6, 0.4]]):
+        ra, rb = a.step(np.array(act))[0], b.step(np.array(act))[0]
+        np.testing.assert_array_equal(ra, rb)
+        for k in ("pose", "gear_shifts", "last_dir", "path_length", "steps", "status"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert a.gear_shifts.tolist() == [4, 2]  # row 0: +, -, +, -, +; row 1: -, still, +, +, -

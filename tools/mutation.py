@@ -94,6 +94,7 @@ T_ENV = (
     "tests/test_env.py::test_a_float32_action_drives_exactly_like_the_same_float64_action",
     "tests/test_env.py::test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on",
     "tests/test_env.py::test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still",
+    "tests/test_env.py::test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identically",
 )
 T_EVAL = (
     "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
@@ -198,10 +199,26 @@ def prepare(name: str, target: Target, reuse: bool = False) -> Path:
     return work
 
 
-def run_target(name: str, target: Target, max_children: int, reuse: bool = False) -> None:
-    work = prepare(name, target, reuse)
+def run_target(
+    name: str, target: Target, max_children: int, reuse: bool = False, survivors: bool = False
+) -> None:
+    """mutmut over ``target``; its statuses go to build/mutation/<name>.json. With ``survivors`` (implies
+    ``reuse``) only the mutants the stored run left alive and not listed in EQUIVALENT are tested again and
+    the other verdicts are kept: for a rerun after tests were added (none weakened), where a killed mutant
+    stays killed. mutmut itself would test every mutant of a function again once a test file that covers it
+    changed."""
     module = target.source[:-3].replace("/", ".")
     patterns = [f"{module}.{f}__mutmut_*" for f in target.functions]
+    previous: dict[str, str] = {}
+    if survivors:
+        reuse = True
+        previous = json.loads((WORK / f"{name}.json").read_text())
+        (WORK / f"{name}.previous.json").write_text(json.dumps(previous, indent=1, ensure_ascii=False))
+        patterns = [k for k, v in previous.items() if CATEGORY.get(v) != "killed" and k not in EQUIVALENT]
+        if not patterns:
+            print(f"[{name}] no survivors to test again", flush=True)
+            return
+    work = prepare(name, target, reuse)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win the import
     env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children), *patterns]
@@ -209,6 +226,8 @@ def run_target(name: str, target: Target, max_children: int, reuse: bool = False
     log = (WORK / f"{name}.log").open("a" if reuse else "w")
     subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False)
     statuses = collect(work, module, target.functions)
+    if survivors:  # the verdicts of the mutants not tested again are the stored run's
+        statuses = {k: statuses.get(k, v) if k in patterns else v for k, v in previous.items()}
     (WORK / f"{name}.json").write_text(json.dumps(statuses, indent=1, ensure_ascii=False))
     counts = {s: list(statuses.values()).count(s) for s in sorted(set(statuses.values()))}
     print(f"[{name}] {counts}", flush=True)
@@ -249,6 +268,15 @@ def diff_of(name: str, mutant: str) -> str:
 
 _CPU = "device None / left out: tensors land on the default device, the CPU every run here uses"
 _2D = "dim +1 instead of -1 on the (N, F) tensors this code only ever sees"
+_NUMPY_KERNEL = (
+    "the overlap's numpy program runs instead of the numba loop: the two give the same shares"
+    " (test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included checks both against"
+    " shapely)"
+)
+_DEFAULT_KERNEL = (
+    "the collision kernel left out: the default is the config's default, 'numba', and the two kernels give"
+    " the same answers (test_numba_and_numpy_geometry_kernels_give_identical_episodes)"
+)
 EQUIVALENT: dict[str, str] = {
     # nets.py
     "drip_lite.nets.x_obs_to_tensor__mutmut_5": _CPU,
@@ -350,6 +378,17 @@ EQUIVALENT: dict[str, str] = {
     " parameter lists",
     "drip_lite.diffusion.training.x__critic_step__mutmut_111": "zip without strict, equally long lists",
     "drip_lite.diffusion.training.x__critic_step__mutmut_112": "zip strict=False, equally long lists",
+    # env.py
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_2": _NUMPY_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_3": _NUMPY_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_4": _NUMPY_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_58": "the map-edge test's kernel None instead of the config's:"
+    " None is not 'numba', so the numpy program runs, which gives the same answers"
+    " (test_numba_and_numpy_geometry_kernels_give_identical_episodes)",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_62": _DEFAULT_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_70": _DEFAULT_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_103": "|step| >= 1e-9 instead of > as the moving threshold:"
+    " differs only on a step of exactly 1e-9 m",
 }
 """mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
@@ -397,6 +436,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--reuse", action="store_true", help="keep an earlier run's mutants; rerun with the new tests"
     )
+    ap.add_argument(
+        "--survivors",
+        action="store_true",
+        help="with the stored run's mutants, test again only its non-equivalent survivors, keep the rest",
+    )
     args = ap.parse_args(argv)
     names = args.targets or list(TARGETS)
     unknown = [n for n in names if n not in TARGETS]
@@ -406,7 +450,7 @@ def main(argv=None) -> int:
         print(write_report(names))
         return 0
     for name in names:
-        run_target(name, TARGETS[name], args.max_children, args.reuse)
+        run_target(name, TARGETS[name], args.max_children, args.reuse, args.survivors)
         if args.show_survivors:
             statuses = json.loads((WORK / f"{name}.json").read_text())
             for mutant, status in statuses.items():
