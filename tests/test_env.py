@@ -373,6 +373,12 @@ def test_success_needs_the_whole_car_inside_the_slot(scenes):
         results[offset] = core.status[0]
     assert results[margin - 0.03] == SUCCESS
     assert results[margin + 0.03] != SUCCESS
+    # in one batch each row is judged by its own corners: the car over the edge does not spoil its neighbour
+    core = ParkingCore([scene], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    core.pose[:] = scene.goal + np.array([[margin - 0.03, 0.0, 0.0], [margin + 0.03, 0.0, 0.0]])
+    core.step(np.zeros((2, 2)))
+    assert core.status.tolist() == [SUCCESS, RUNNING]
 
 
 def test_max_steps_of_a_config_is_kept_unless_given(scenes):
@@ -759,6 +765,12 @@ def test_success_rule_holds_at_each_tolerance_and_fails_just_past_it():
     # the tolerances are read from the config
     assert _status_at([0.4, 0.0, 0.0], EnvConfig(success_position_tol=0.5)) == "success"
     assert _status_at([0.0, 0.0, 0.3], EnvConfig(success_heading_tol=0.35)) == "success"
+    # a heading error of exactly the tolerance passes (<=): 0.1 itself is no wrapped angle's error (wrap_angle
+    # returns pi - a float near 3.04, on a grid of 4.4e-16 that misses 0.1), 0.125 is one
+    eighth = EnvConfig(success_heading_tol=0.125)
+    assert _status_at([0.0, 0.0, 0.125], eighth) == "success"
+    assert _status_at([0.0, 0.0, -0.125], eighth) == "success"
+    assert _status_at([0.0, 0.0, 0.125 + 1e-9], eighth) == "running"
 
 
 def _body_overlap_by_shapely(pose, goal):

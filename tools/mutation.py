@@ -387,6 +387,10 @@ EQUIVALENT: dict[str, str] = {
     " (test_numba_and_numpy_geometry_kernels_give_identical_episodes)",
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_62": _DEFAULT_KERNEL,
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_70": _DEFAULT_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_170": "all(axis=+1) over the (K, 4) corners-in-slot answers"
+    " is all(axis=-1)",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_175": "steps_used as float64 ones: the step counts it holds"
+    " (1 plus the expansion's chunks) are small integers, exact in float64, and only the reward reads it",
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_103": "|step| >= 1e-9 instead of > as the moving threshold:"
     " differs only on a step of exactly 1e-9 m",
 }
