@@ -1033,3 +1033,20 @@ def test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identica
         for k in ("pose", "gear_shifts", "last_dir", "path_length", "steps", "status"):
             np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
     assert a.gear_shifts.tolist() == [4, 2]  # row 0: +, -, +, -, +; row 1: -, still, +, +, -
+
+
+def test_a_car_parked_by_the_pose_rule_is_not_driven_on_by_the_expansion():
+    """With the analytic expansion on, a step that ends within the success tolerances is a success of its
+    own: the car stays where it stopped (not moved onto the goal), the step counts once, and no expansion is
+    recorded; a car further away in the same batch is parked by the expansion."""
+    core = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig())
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    goal = np.array([0.0, 3.0, 0.0])
+    near = goal + np.array([0.1, 0.0, 0.05])
+    core.pose[:] = [near, goal + np.array([-4.0, 0.0, 0.0])]
+    core.step(np.zeros((2, 2)))
+    assert core.status.tolist() == [SUCCESS, SUCCESS]
+    assert core.used_expansion.tolist() == [False, True]
+    np.testing.assert_allclose(core.pose[0], near, atol=1e-12)  # (the heading comes back wrapped)
+    np.testing.assert_allclose(core.pose[1], goal, atol=1e-9)
+    assert core.steps[0] == 1 and core.steps[1] > 1 and core.path_length[0] == 0.0

@@ -95,6 +95,7 @@ T_ENV = (
     "tests/test_env.py::test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on",
     "tests/test_env.py::test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still",
     "tests/test_env.py::test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identically",
+    "tests/test_env.py::test_a_car_parked_by_the_pose_rule_is_not_driven_on_by_the_expansion",
 )
 T_EVAL = (
     "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
@@ -391,6 +392,11 @@ EQUIVALENT: dict[str, str] = {
     " is all(axis=-1)",
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_175": "steps_used as float64 ones: the step counts it holds"
     " (1 plus the expansion's chunks) are small integers, exact in float64, and only the reward reads it",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_177": "steps_used without a dtype: float64 ones, as for"
+    " step__mutmut_175",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_182": "the expansion tried at steps == max_steps too: its"
+    " budget is then 0 chunks, which no path of positive length fits (a car on its goal has already parked"
+    " by the pose rule), so it finds nothing",
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_103": "|step| >= 1e-9 instead of > as the moving threshold:"
     " differs only on a step of exactly 1e-9 m",
 }
