@@ -383,6 +383,11 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_2": _NUMPY_KERNEL,
     "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_3": _NUMPY_KERNEL,
     "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_4": _NUMPY_KERNEL,
+    **{
+        f"drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_{k}": "[:, 2:4] instead of [:, 2:3] of the (N, 3)"
+        " poses is the same heading column"
+        for k in (55, 58, 78, 81)
+    },
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_58": "the map-edge test's kernel None instead of the config's:"
     " None is not 'numba', so the numpy program runs, which gives the same answers"
     " (test_numba_and_numpy_geometry_kernels_give_identical_episodes)",
