@@ -388,6 +388,8 @@ EQUIVALENT: dict[str, str] = {
         " poses is the same heading column"
         for k in (55, 58, 78, 81)
     },
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_109": "mean(axis=+1) of the (N, 21) inside-answers is"
+    " mean(axis=-1)",
     "drip_lite.env.xǁParkingCoreǁstep__mutmut_58": "the map-edge test's kernel None instead of the config's:"
     " None is not 'numba', so the numpy program runs, which gives the same answers"
     " (test_numba_and_numpy_geometry_kernels_give_identical_episodes)",
