@@ -278,6 +278,15 @@ _DEFAULT_KERNEL = (
     "the collision kernel left out: the default is the config's default, 'numba', and the two kernels give"
     " the same answers (test_numba_and_numpy_geometry_kernels_give_identical_episodes)"
 )
+_GAE_ZEROS = (
+    "the starting advantage 0 in the dtype of last_value: 0 times anything is 0, and the first step's delta"
+    " (a float64 one, built on the float64 last_value) makes it float64"
+)
+_GAE_LAST_VALUE = (
+    "last_value kept in its own dtype (float32 from the value net): the last step's delta is then rounded to"
+    " float32 once, as every other step's delta is (rewards, values and dones are float32 rollouts), and"
+    " collect stores the advantages and returns as float32: a change below float32 resolution"
+)
 EQUIVALENT: dict[str, str] = {
     # nets.py
     "drip_lite.nets.x_obs_to_tensor__mutmut_5": _CPU,
@@ -321,6 +330,10 @@ EQUIVALENT: dict[str, str] = {
     # ppo.py
     "drip_lite.ppo.x_gae__mutmut_8": "np.zeros_like(None) is a 0-d float64 zero that broadcasts like the (N,)"
     " one",
+    "drip_lite.ppo.x_gae__mutmut_9": _GAE_ZEROS,
+    "drip_lite.ppo.x_gae__mutmut_11": _GAE_ZEROS,
+    "drip_lite.ppo.x_gae__mutmut_14": _GAE_LAST_VALUE,
+    "drip_lite.ppo.x_gae__mutmut_16": _GAE_LAST_VALUE,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_19": _CPU,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_22": _CPU,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_26": "approx_kl's start value is overwritten by the first"
