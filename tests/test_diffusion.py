@@ -558,6 +558,35 @@ def test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_
         assert (_ddim_by_hand(model, h2, start, grid, True) != a2).any()
 
 
+def test_critic_step_clips_the_gradients_global_norm_at_max_grad_norm():
+    """With max_grad_norm set, the critics' step follows the gradient scaled to that global norm: with plain
+    SGD (lr 1) in place of AdamW the parameters move by exactly the clipped gradient, the unclipped step's
+    direction at length max_grad_norm."""
+    import copy
+
+    config = dataclasses.replace(SMALL, encoder=TINY_ENC)
+    model, _ = D.untrained("dql", None, config)
+    torch.manual_seed(12)
+    critic = D.Critic(TINY_ENC, 32)
+    b = synthetic_data(8, seed=6).batch(np.arange(8))
+
+    def step(max_grad_norm):
+        c, t = copy.deepcopy(critic), copy.deepcopy(critic).requires_grad_(False)
+        opt = torch.optim.SGD(c.parameters(), lr=1.0)
+        cfg = dataclasses.replace(config, max_grad_norm=max_grad_norm)
+        D._critic_step(model, c, t, opt, None, b, model.train_steps(), torch.Generator().manual_seed(5), cfg)
+        with torch.no_grad():
+            moves = [(p - p0).flatten() for p, p0 in zip(c.parameters(), critic.parameters(), strict=True)]
+        return torch.cat(moves).double()
+
+    free = step(None)
+    assert float(free.norm()) > 0.5  # the gradient is far longer than the clip below
+    clipped = step(0.05)
+    expect = free * (0.05 / free.norm())
+    # float32 parameters of size ~0.1 carry the differences to ~1e-8 per entry
+    assert float((clipped - expect).norm()) < 1e-3 * 0.05
+
+
 @pytest.mark.parametrize("clip", [True, False])
 def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end(clip):
     config = dataclasses.replace(SMALL, encoder=TINY_ENC, clip_sample=clip)

@@ -73,6 +73,7 @@ T_PPO = (
 )
 T_DQL = (
     "tests/test_diffusion.py::test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages",
+    "tests/test_diffusion.py::test_critic_step_clips_the_gradients_global_norm_at_max_grad_norm",
     "tests/test_diffusion.py::test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end",
     "tests/test_diffusion.py::test_q_terms_gradient_reaches_eps_theta_through_every_step_of_the_chain",
 )
@@ -384,10 +385,6 @@ EQUIVALENT: dict[str, str] = {
     " never reads them",
     "drip_lite.diffusion.training.x__critic_step__mutmut_22": _CPU,
     "drip_lite.diffusion.training.x__critic_step__mutmut_26": _CPU,
-    "drip_lite.diffusion.training.x__critic_step__mutmut_100": "the parameters are read only to clip the"
-    " gradient norm, which max_grad_norm = None (Table I: none) switches off",
-    "drip_lite.diffusion.training.x__critic_step__mutmut_101": "max_grad_norm None instead of the config's,"
-    " which is None (Table I: no clip)",
     "drip_lite.diffusion.training.x__critic_step__mutmut_108": "zip strict=None over two equally long"
     " parameter lists",
     "drip_lite.diffusion.training.x__critic_step__mutmut_111": "zip without strict, equally long lists",
