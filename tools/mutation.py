@@ -365,6 +365,9 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
     " stream as rng.integers(0, S, ...)",
     "drip_lite.episodes.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
+    "drip_lite.episodes.x_success_rates__mutmut_24": "the mean of a level without scenes is nan too (with a"
+    " warning)",
+    "drip_lite.episodes.x_success_rates__mutmut_28": 'float("NAN") is nan like float("nan")',
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_6": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_8": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_13": 'float("NAN") is nan like float("nan")',
