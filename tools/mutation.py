@@ -1,8 +1,9 @@
 """Mutation testing of the code the tables rest on (issue 27, item 2), with mutmut 3.
 
-    python tools/mutation.py                 # every target, then docs/mutation.md
-    python tools/mutation.py nets sac_update # some targets
-    python tools/mutation.py --table         # the score table of the stored runs (for docs/mutation.md)
+    python tools/mutation.py                         # every target
+    python tools/mutation.py nets sac_update         # some targets
+    python tools/mutation.py env_reward_success --survivors  # after new tests: the survivors again
+    python tools/mutation.py --table                 # the score table of the stored runs
 
 Slow (minutes per target on 2 cores), so not part of ``make test``; run it under ``nice -n 10``. Needs the
 ``mutation`` extra (``pip install -e ".[mutation]"``).
