@@ -373,6 +373,12 @@ def test_success_needs_the_whole_car_inside_the_slot(scenes):
         results[offset] = core.status[0]
     assert results[margin - 0.03] == SUCCESS
     assert results[margin + 0.03] != SUCCESS
+    # in one batch each row is judged by its own corners: the car over the edge does not spoil its neighbour
+    core = ParkingCore([scene], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    core.pose[:] = scene.goal + np.array([[margin - 0.03, 0.0, 0.0], [margin + 0.03, 0.0, 0.0]])
+    core.step(np.zeros((2, 2)))
+    assert core.status.tolist() == [SUCCESS, RUNNING]
 
 
 def test_max_steps_of_a_config_is_kept_unless_given(scenes):
@@ -714,9 +720,9 @@ def test_make_vector_env_refuses_a_count_that_is_not_a_positive_integer(scenes, 
 
 # ---------------------------------------------------------------- the success rule and the reward by hand
 def _open_scene(obstacle: np.ndarray | None = None):
-    """A parallel slot 14 m x 6 m (far wider than the car) around the goal (0, 3, 0), one obstacle, a 60 m
-    map: the footprint-in-slot condition holds for every pose the tolerance tests try, so only the pose rule
-    decides."""
+    """A parallel slot 14 m x 6 m (far wider than the car) around the goal (0, 3, 0), one obstacle (or a
+    stack of them), a 60 m map: the footprint-in-slot condition holds for every pose the tolerance tests
+    try, so only the pose rule decides."""
     from drip_lite.scenes import Scene, aabb
 
     obs = aabb(25.0, 25.0, 26.0, 26.0) if obstacle is None else obstacle
@@ -726,7 +732,7 @@ def _open_scene(obstacle: np.ndarray | None = None):
         np.array([-8.0, 12.0, 0.0]),
         np.array([0.0, 3.0, 0.0]),
         aabb(-7.0, 0.0, 7.0, 6.0),
-        obs[None],
+        obs if obs.ndim == 3 else obs[None],
         np.array([-30.0, -30.0, 30.0, 30.0]),
     )
 
@@ -759,6 +765,12 @@ def test_success_rule_holds_at_each_tolerance_and_fails_just_past_it():
     # the tolerances are read from the config
     assert _status_at([0.4, 0.0, 0.0], EnvConfig(success_position_tol=0.5)) == "success"
     assert _status_at([0.0, 0.0, 0.3], EnvConfig(success_heading_tol=0.35)) == "success"
+    # a heading error of exactly the tolerance passes (<=): 0.1 itself is no wrapped angle's error (wrap_angle
+    # returns pi - a float near 3.04, on a grid of 4.4e-16 that misses 0.1), 0.125 is one
+    eighth = EnvConfig(success_heading_tol=0.125)
+    assert _status_at([0.0, 0.0, 0.125], eighth) == "success"
+    assert _status_at([0.0, 0.0, -0.125], eighth) == "success"
+    assert _status_at([0.0, 0.0, 0.125 + 1e-9], eighth) == "running"
 
 
 def _body_overlap_by_shapely(pose, goal):
@@ -863,3 +875,178 @@ def test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap
     assert core.path_length[0] == pytest.approx(4.0, abs=1e-9)
     expect = -0.07 * steps + 1.5 * d / max(d, 1.0) + 3.0 * (1.0 - best) + 7.0
     assert r[0] == pytest.approx(expect, abs=1e-9)
+
+
+def test_pose_distance_is_the_axle_distance_plus_heading_weight_times_the_wrapped_heading_error():
+    """d = |p - p_goal| + heading_weight |wrap(theta - theta_goal)|, for goals of any heading (the scenes'
+    goals face +-x or +-y, so a sign slip on the goal's heading would hide behind a goal heading of 0)."""
+    from dataclasses import replace
+
+    from drip_lite.env import RewardConfig
+
+    cfg = replace(EnvConfig(), reward=RewardConfig(heading_weight=0.8))
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, cfg, analytic_expansion=False)
+    rng = np.random.default_rng(11)
+    pose = np.c_[rng.uniform(-10, 10, (200, 2)), rng.uniform(-4, 4, 200)]
+    goal = np.c_[rng.uniform(-10, 10, (200, 2)), rng.uniform(-4, 4, 200)]
+    expect = [_distance_by_hand(p, g, 0.8) for p, g in zip(pose, goal, strict=True)]
+    np.testing.assert_allclose(core._distance(pose, goal), expect, rtol=0, atol=1e-12)
+    # the heading error wraps: 2 pi - 0.1 apart is 0.1 apart
+    same_spot = core._distance(np.array([[1.0, 2.0, np.pi - 0.05]]), np.array([[1.0, 2.0, -np.pi + 0.05]]))
+    assert same_spot[0] == pytest.approx(0.8 * 0.1, abs=1e-12)
+
+
+def _exact_shift(edge: float, sample: float) -> float:
+    """The float shift t with sample + t == edge exactly (a few ulps around edge - sample)."""
+    t = edge - sample
+    for _ in range(8):
+        if sample + t == edge:
+            return t
+        t = np.nextafter(t, np.inf if sample + t < edge else -np.inf)
+    raise AssertionError((edge, sample))
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included(kernel):
+    """Both geometry kernels: on random poses around goals of any heading the overlap is shapely's share of
+    the 7 x 3 body samples inside the goal footprint; a sample exactly on the footprint's rear, front or side
+    edge counts as inside, one just past it does not."""
+    from dataclasses import replace
+
+    v = PAPER_SUV
+    core = ParkingCore(
+        [_open_scene()], 1, v, replace(EnvConfig(), geometry_kernel=kernel), analytic_expansion=False
+    )
+    rng = np.random.default_rng(12)
+    goal = np.c_[rng.uniform(-5, 5, (300, 2)), rng.uniform(-np.pi, np.pi, 300)]
+    pose = goal + np.c_[rng.normal(0, 1.5, (300, 2)), rng.normal(0, 0.6, 300)]
+    expect = [_body_overlap_by_shapely(p, g) for p, g in zip(pose, goal, strict=True)]
+    got = core._overlap(pose, goal)
+    np.testing.assert_allclose(got, expect, rtol=0, atol=1e-12)
+    assert 0.0 < got.mean() < 1.0 and (got == 1.0).any() and (got == 0.0).any()
+    # at the edges: the goal at the origin facing +x, the car shifted so that a row of samples lies on an edge
+    xs, ys = np.unique(core.body_samples[:, 0]), np.unique(core.body_samples[:, 1])
+    front = _exact_shift(v.length - v.rear_overhang, xs[-1])  # the front column onto the front edge
+    rear = _exact_shift(-v.rear_overhang, xs[0])  # the rear column onto the rear edge
+    left = _exact_shift(v.width / 2, ys[-1])  # the left row onto the left edge
+    right = _exact_shift(-v.width / 2, ys[0])  # the right row onto the right edge
+    past = 1e-9  # [m]
+    cases = {
+        (front, 0.0): 1.0,
+        (front + past, 0.0): 18 / 21,
+        (rear, 0.0): 1.0,
+        (rear - past, 0.0): 18 / 21,
+        (0.0, left): 1.0,
+        (0.0, left + past): 14 / 21,
+        (0.0, right): 1.0,
+        (0.0, right - past): 14 / 21,
+    }
+    poses = np.array([[dx, dy, 0.0] for dx, dy in cases])
+    np.testing.assert_array_equal(core._overlap(poses, np.zeros_like(poses)), list(cases.values()))
+
+
+def test_a_non_finite_action_is_refused_naming_its_first_four_bad_rows_and_the_expected_range():
+    core = ParkingCore([_open_scene()], 6, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.arange(6), np.zeros(6, dtype=np.int64))
+    actions = np.array(
+        [[0.5, 0.1], [np.nan, 0.0], [0.2, np.inf], [-np.inf, 0.3], [0.1, np.nan], [np.nan, 1.0]]
+    )
+    with pytest.raises(ValueError) as refused:
+        core.step(actions)
+    assert str(refused.value) == (
+        "action contains NaN or infinity: [[nan, 0.0], [0.2, inf], [-inf, 0.3], [0.1, nan]]; "
+        "expected finite (step length, steering) in [-1, 1]"
+    )
+
+
+def test_a_float32_action_drives_exactly_like_the_same_float64_action():
+    """The policies hand the env float32 actions: step() reads them as float64, so the pose, the path length
+    and the reward are those of the float64 numbers the float32 ones stand for."""
+    a32 = np.array([[0.37, -0.71], [-0.83, 0.29]], dtype=np.float32)
+    out = []
+    for actions in (a32, a32.astype(np.float64)):
+        core = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+        core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+        reward, _, _ = core.step(actions)
+        out.append((core.pose.copy(), core.path_length.copy(), reward))
+    for got, expect in zip(out[0], out[1], strict=True):
+        np.testing.assert_array_equal(got, expect)
+
+
+def test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on():
+    """A scene of 41 obstacles switches the per-row obstacle window on: the row driving into the post stops
+    at its first colliding sub-pose, short of the step, with the path length it drove, and ends in a
+    collision, while the row beside it in the batch drives its full step and runs on."""
+    from drip_lite.scenes import aabb
+
+    far = [aabb(x, -27.0, x + 0.5, -26.5) for x in np.linspace(-28.0, 27.0, 40)]  # along the map's far edge
+    post = aabb(-3.5, 11.0, -3.0, 13.0)  # across the lane 1.5 m ahead of the start's front bumper
+    core = ParkingCore(
+        [_open_scene(np.stack([post, *far]))], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False
+    )
+    assert core._win_centre is not None  # the window applies
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    core.pose[0] = np.array([10.0, 12.0, 0.0])  # an open lane ahead; row 1 starts behind the post
+    s = EnvConfig().max_step_length
+    core.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert [TERMINATIONS[k] for k in core.status] == ["running", "collision"]
+    np.testing.assert_allclose(core.pose[0], [10.0 + s, 12.0, 0.0], atol=1e-12)
+    assert core.path_length[0] == pytest.approx(s, abs=1e-12)
+    front = core.pose[1, 0] + PAPER_SUV.length - PAPER_SUV.rear_overhang  # the front bumper's x [m]
+    assert -3.5 <= front < -3.5 + EnvConfig().substep_travel + 1e-9  # the first sub-pose into the post
+    assert core.pose[1, 1:].tolist() == [12.0, 0.0]
+    assert core.path_length[1] == pytest.approx(core.pose[1, 0] + 8.0, abs=1e-9) and core.path_length[1] < s
+
+
+def test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still():
+    """A gear shift is a step whose direction differs from the last step that moved; a step of no length
+    (or shorter than 1e-9 m) shifts nothing and keeps the last direction; the first move of an episode is
+    no shift. The path length is the sum of the steps' lengths."""
+    core = ParkingCore([_open_scene()], 1, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    core.reset(np.array([0]), np.array([0]))
+    core.pose[0] = np.array([0.0, 12.0, 0.0])  # the middle of the open lane
+    s = EnvConfig().max_step_length
+    # directions +, +, -, still, -, still (5e-10 m), +, -: reversals at the 3rd, 7th and 8th steps
+    a0 = [0.6, 0.5, -0.4, 0.0, -0.7, 4e-10, 0.8, -0.3]
+    shifts = []
+    for a in a0:
+        core.step(np.array([[a, 0.0]]))
+        shifts.append(int(core.gear_shifts[0]))
+    assert shifts == [0, 0, 1, 1, 1, 1, 2, 3]
+    assert core.path_length[0] == pytest.approx(s * sum(abs(a) for a in a0), abs=1e-12)
+    assert core.pose[0, 0] == pytest.approx(s * sum(a0), abs=1e-12)
+
+
+def test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identically():
+    """A resume restores the env mid-episode: the state of a core that drove forward and back (gear shifts,
+    the last direction, path length, reward bookkeeping) loads into a new core of the same scenes, and both
+    take the next steps to the same poses, counters and rewards."""
+    a = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    a.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    for act in ([[0.6, 0.2], [-0.5, 0.0]], [[-0.4, -0.3], [0.0, 0.0]], [[0.3, 0.0], [0.7, 0.5]]):
+        a.step(np.array(act))
+    b = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig(), analytic_expansion=False)
+    b.load_state_dict(a.state_dict())
+    for act in ([[-0.8, 0.1], [0.5, -0.2]], [[0.9, 0.0], [-0.6, 0.4]]):
+        ra, rb = a.step(np.array(act))[0], b.step(np.array(act))[0]
+        np.testing.assert_array_equal(ra, rb)
+        for k in ("pose", "gear_shifts", "last_dir", "path_length", "steps", "status"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert a.gear_shifts.tolist() == [4, 2]  # row 0: +, -, +, -, +; row 1: -, still, +, +, -
+
+
+def test_a_car_parked_by_the_pose_rule_is_not_driven_on_by_the_expansion():
+    """With the analytic expansion on, a step that ends within the success tolerances is a success of its
+    own: the car stays where it stopped (not moved onto the goal), the step counts once, and no expansion is
+    recorded; a car further away in the same batch is parked by the expansion."""
+    core = ParkingCore([_open_scene()], 2, PAPER_SUV, EnvConfig())
+    core.reset(np.arange(2), np.zeros(2, dtype=np.int64))
+    goal = np.array([0.0, 3.0, 0.0])
+    near = goal + np.array([0.1, 0.0, 0.05])
+    core.pose[:] = [near, goal + np.array([-4.0, 0.0, 0.0])]
+    core.step(np.zeros((2, 2)))
+    assert core.status.tolist() == [SUCCESS, SUCCESS]
+    assert core.used_expansion.tolist() == [False, True]
+    np.testing.assert_allclose(core.pose[0], near, atol=1e-12)  # (the heading comes back wrapped)
+    np.testing.assert_allclose(core.pose[1], goal, atol=1e-9)
+    assert core.steps[0] == 1 and core.steps[1] > 1 and core.path_length[0] == 0.0

@@ -1,8 +1,9 @@
 """Mutation testing of the code the tables rest on (issue 27, item 2), with mutmut 3.
 
-    python tools/mutation.py                 # every target, then docs/mutation.md
-    python tools/mutation.py nets sac_update # some targets
-    python tools/mutation.py --table         # the score table of the stored runs (for docs/mutation.md)
+    python tools/mutation.py                         # every target
+    python tools/mutation.py nets sac_update         # some targets
+    python tools/mutation.py env_reward_success --survivors  # after new tests: the survivors again
+    python tools/mutation.py --table                 # the score table of the stored runs
 
 Slow (minutes per target on 2 cores), so not part of ``make test``; run it under ``nice -n 10``. Needs the
 ``mutation`` extra (``pip install -e ".[mutation]"``).
@@ -73,6 +74,7 @@ T_PPO = (
 )
 T_DQL = (
     "tests/test_diffusion.py::test_critic_step_regresses_on_the_td_target_of_the_policys_chain_and_polyak_averages",
+    "tests/test_diffusion.py::test_critic_step_clips_the_gradients_global_norm_at_max_grad_norm",
     "tests/test_diffusion.py::test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chains_end",
     "tests/test_diffusion.py::test_q_terms_gradient_reaches_eps_theta_through_every_step_of_the_chain",
 )
@@ -88,6 +90,14 @@ T_ENV = (
     "tests/test_env.py::test_pose_based_checks_match_footprint_based_ones",
     "tests/test_env.py::test_an_expansion_that_parks_pays_every_chunk_the_whole_progress_and_overlap_and_the_bonus",
     "tests/test_env.py::test_expansion_episode_reports_info",
+    "tests/test_env.py::test_pose_distance_is_the_axle_distance_plus_heading_weight_times_the_wrapped_heading_error",
+    "tests/test_env.py::test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included",
+    "tests/test_env.py::test_a_non_finite_action_is_refused_naming_its_first_four_bad_rows_and_the_expected_range",
+    "tests/test_env.py::test_a_float32_action_drives_exactly_like_the_same_float64_action",
+    "tests/test_env.py::test_with_the_obstacle_window_on_one_row_collides_and_its_neighbour_drives_on",
+    "tests/test_env.py::test_gear_shifts_count_reversals_of_the_driving_direction_across_standing_still",
+    "tests/test_env.py::test_a_stepped_cores_state_loads_into_a_fresh_core_which_then_steps_identically",
+    "tests/test_env.py::test_a_car_parked_by_the_pose_rule_is_not_driven_on_by_the_expansion",
 )
 T_EVAL = (
     "tests/test_evaluate.py::test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample",
@@ -192,10 +202,26 @@ def prepare(name: str, target: Target, reuse: bool = False) -> Path:
     return work
 
 
-def run_target(name: str, target: Target, max_children: int, reuse: bool = False) -> None:
-    work = prepare(name, target, reuse)
+def run_target(
+    name: str, target: Target, max_children: int, reuse: bool = False, survivors: bool = False
+) -> None:
+    """mutmut over ``target``; its statuses go to build/mutation/<name>.json. With ``survivors`` (implies
+    ``reuse``) only the mutants the stored run left alive and not listed in EQUIVALENT are tested again and
+    the other verdicts are kept: for a rerun after tests were added (none weakened), where a killed mutant
+    stays killed. mutmut itself would test every mutant of a function again once a test file that covers it
+    changed."""
     module = target.source[:-3].replace("/", ".")
     patterns = [f"{module}.{f}__mutmut_*" for f in target.functions]
+    previous: dict[str, str] = {}
+    if survivors:
+        reuse = True
+        previous = json.loads((WORK / f"{name}.json").read_text())
+        (WORK / f"{name}.previous.json").write_text(json.dumps(previous, indent=1, ensure_ascii=False))
+        patterns = [k for k, v in previous.items() if CATEGORY.get(v) != "killed" and k not in EQUIVALENT]
+        if not patterns:
+            print(f"[{name}] no survivors to test again", flush=True)
+            return
+    work = prepare(name, target, reuse)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # mutants/ must win the import
     env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPLBACKEND="Agg")
     cmd = [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children), *patterns]
@@ -203,6 +229,8 @@ def run_target(name: str, target: Target, max_children: int, reuse: bool = False
     log = (WORK / f"{name}.log").open("a" if reuse else "w")
     subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, check=False)
     statuses = collect(work, module, target.functions)
+    if survivors:  # the verdicts of the mutants not tested again are the stored run's
+        statuses = {k: statuses.get(k, v) if k in patterns else v for k, v in previous.items()}
     (WORK / f"{name}.json").write_text(json.dumps(statuses, indent=1, ensure_ascii=False))
     counts = {s: list(statuses.values()).count(s) for s in sorted(set(statuses.values()))}
     print(f"[{name}] {counts}", flush=True)
@@ -243,6 +271,24 @@ def diff_of(name: str, mutant: str) -> str:
 
 _CPU = "device None / left out: tensors land on the default device, the CPU every run here uses"
 _2D = "dim +1 instead of -1 on the (N, F) tensors this code only ever sees"
+_NUMPY_KERNEL = (
+    "the overlap's numpy program runs instead of the numba loop: the two give the same shares"
+    " (test_overlap_is_the_share_of_body_samples_inside_the_goal_footprint_edges_included checks both against"
+    " shapely)"
+)
+_DEFAULT_KERNEL = (
+    "the collision kernel left out: the default is the config's default, 'numba', and the two kernels give"
+    " the same answers (test_numba_and_numpy_geometry_kernels_give_identical_episodes)"
+)
+_GAE_ZEROS = (
+    "the starting advantage 0 in the dtype of last_value: 0 times anything is 0, and the first step's delta"
+    " (a float64 one, built on the float64 last_value) makes it float64"
+)
+_GAE_LAST_VALUE = (
+    "last_value kept in its own dtype (float32 from the value net): the last step's delta is then rounded to"
+    " float32 once, as every other step's delta is (rewards, values and dones are float32 rollouts), and"
+    " collect stores the advantages and returns as float32: a change below float32 resolution"
+)
 EQUIVALENT: dict[str, str] = {
     # nets.py
     "drip_lite.nets.x_obs_to_tensor__mutmut_5": _CPU,
@@ -286,6 +332,10 @@ EQUIVALENT: dict[str, str] = {
     # ppo.py
     "drip_lite.ppo.x_gae__mutmut_8": "np.zeros_like(None) is a 0-d float64 zero that broadcasts like the (N,)"
     " one",
+    "drip_lite.ppo.x_gae__mutmut_9": _GAE_ZEROS,
+    "drip_lite.ppo.x_gae__mutmut_11": _GAE_ZEROS,
+    "drip_lite.ppo.x_gae__mutmut_14": _GAE_LAST_VALUE,
+    "drip_lite.ppo.x_gae__mutmut_16": _GAE_LAST_VALUE,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_19": _CPU,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_22": _CPU,
     "drip_lite.ppo.xǁPPOTrainerǁupdate__mutmut_26": "approx_kl's start value is overwritten by the first"
@@ -316,6 +366,9 @@ EQUIVALENT: dict[str, str] = {
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_24": "rng.integers(S, ...) draws from [0, S) with the same"
     " stream as rng.integers(0, S, ...)",
     "drip_lite.episodes.x_per_scene_success__mutmut_10": "astype(None) is float64 like astype(float)",
+    "drip_lite.episodes.x_success_rates__mutmut_24": "the mean of a level without scenes is nan too (with a"
+    " warning)",
+    "drip_lite.episodes.x_success_rates__mutmut_28": 'float("NAN") is nan like float("nan")',
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_6": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_8": "no dtype: int or float means are equal",
     "drip_lite.evaluate.x_bootstrap_ci__mutmut_13": 'float("NAN") is nan like float("nan")',
@@ -336,14 +389,37 @@ EQUIVALENT: dict[str, str] = {
     " never reads them",
     "drip_lite.diffusion.training.x__critic_step__mutmut_22": _CPU,
     "drip_lite.diffusion.training.x__critic_step__mutmut_26": _CPU,
-    "drip_lite.diffusion.training.x__critic_step__mutmut_100": "the parameters are read only to clip the"
-    " gradient norm, which max_grad_norm = None (Table I: none) switches off",
-    "drip_lite.diffusion.training.x__critic_step__mutmut_101": "max_grad_norm None instead of the config's,"
-    " which is None (Table I: no clip)",
     "drip_lite.diffusion.training.x__critic_step__mutmut_108": "zip strict=None over two equally long"
     " parameter lists",
     "drip_lite.diffusion.training.x__critic_step__mutmut_111": "zip without strict, equally long lists",
     "drip_lite.diffusion.training.x__critic_step__mutmut_112": "zip strict=False, equally long lists",
+    # env.py
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_2": _NUMPY_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_3": _NUMPY_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_4": _NUMPY_KERNEL,
+    **{
+        f"drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_{k}": "[:, 2:4] instead of [:, 2:3] of the (N, 3)"
+        " poses is the same heading column"
+        for k in (55, 58, 78, 81)
+    },
+    "drip_lite.env.xǁParkingCoreǁ_overlap__mutmut_109": "mean(axis=+1) of the (N, 21) inside-answers is"
+    " mean(axis=-1)",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_58": "the map-edge test's kernel None instead of the config's:"
+    " None is not 'numba', so the numpy program runs, which gives the same answers"
+    " (test_numba_and_numpy_geometry_kernels_give_identical_episodes)",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_62": _DEFAULT_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_70": _DEFAULT_KERNEL,
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_170": "all(axis=+1) over the (K, 4) corners-in-slot answers"
+    " is all(axis=-1)",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_175": "steps_used as float64 ones: the step counts it holds"
+    " (1 plus the expansion's chunks) are small integers, exact in float64, and only the reward reads it",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_177": "steps_used without a dtype: float64 ones, as for"
+    " step__mutmut_175",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_182": "the expansion tried at steps == max_steps too: its"
+    " budget is then 0 chunks, which no path of positive length fits (a car on its goal has already parked"
+    " by the pose rule), so it finds nothing",
+    "drip_lite.env.xǁParkingCoreǁstep__mutmut_103": "|step| >= 1e-9 instead of > as the moving threshold:"
+    " differs only on a step of exactly 1e-9 m",
 }
 """mutant name -> why it cannot change behaviour here (docs/mutation.md lists them)"""
 
@@ -391,6 +467,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--reuse", action="store_true", help="keep an earlier run's mutants; rerun with the new tests"
     )
+    ap.add_argument(
+        "--survivors",
+        action="store_true",
+        help="with the stored run's mutants, test again only its non-equivalent survivors, keep the rest",
+    )
     args = ap.parse_args(argv)
     names = args.targets or list(TARGETS)
     unknown = [n for n in names if n not in TARGETS]
@@ -400,7 +481,7 @@ def main(argv=None) -> int:
         print(write_report(names))
         return 0
     for name in names:
-        run_target(name, TARGETS[name], args.max_children, args.reuse)
+        run_target(name, TARGETS[name], args.max_children, args.reuse, args.survivors)
         if args.show_survivors:
             statuses = json.loads((WORK / f"{name}.json").read_text())
             for mutant, status in statuses.items():
