@@ -119,25 +119,41 @@ def test_write_json_writes_null_for_non_finite_numbers_so_strict_parsers_accept_
     assert back["policy_sha256"] is None and back["spec"] == {"k_ratio": None, "x": [1, 2.5]}  # metadata
 
 
-def test_every_shipped_result_file_reads_as_before():
+def test_every_shipped_result_file_reads_as_written_with_null_metrics_as_nan():
+    """Files written before nulls existed (a bare NaN) read exactly as json reads them; in files written
+    since (the hope-style rows have metrics with nothing parked), a null under a metric field reads as NaN
+    and a null among the metadata stays None."""
     import json
     import math
 
-    from drip_lite.files import read_result_json
+    from drip_lite.files import RESULT_METRIC_FIELDS, read_result_json
 
-    def same(a, b):
-        if isinstance(a, dict):
-            return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-        if isinstance(a, list):
-            return isinstance(b, list) and len(a) == len(b) and all(map(same, a, b))
-        if isinstance(a, float) and math.isnan(a):
-            return isinstance(b, float) and math.isnan(b)
+    def same(a, b, metric):
+        if isinstance(b, dict):
+            return isinstance(a, dict) and a.keys() == b.keys() and all(same(a[k], b[k], metric) for k in b)
+        if isinstance(b, list):
+            return (
+                isinstance(a, list)
+                and len(a) == len(b)
+                and all(same(x, y, metric) for x, y in zip(a, b, strict=True))
+            )
+        if b is None and metric or isinstance(b, float) and math.isnan(b):
+            return isinstance(a, float) and math.isnan(a)
         return a == b and type(a) is type(b)
 
     files = sorted((REPO_ROOT / "data" / "results").rglob("*.json"))
     assert len(files) > 100
+    nulls = 0
     for f in files:
-        assert same(read_result_json(f), json.loads(f.read_text())), f
+        raw, read = json.loads(f.read_text()), read_result_json(f)
+        if not isinstance(raw, dict):
+            assert same(read, raw, False), f
+            continue
+        assert read.keys() == raw.keys(), f
+        for k in raw:
+            assert same(read[k], raw[k], k in RESULT_METRIC_FIELDS), (f, k)
+        nulls += any(raw.get(k) is not None and "null" in json.dumps(raw[k]) for k in RESULT_METRIC_FIELDS)
+    assert nulls > 0  # the null branch is exercised by shipped files
 
 
 def test_a_reused_result_holds_nan_where_the_fresh_evaluation_did(tmp_path):
