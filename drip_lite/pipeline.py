@@ -680,20 +680,14 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
         refs["hybrid_astar_generous"] = ("hybrid_astar_generous", b.test_trials)
         if (paths.checkpoints / "ppo.pt").exists():
             refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
-    hope = {}
+    runs = {name: (*ref, "test") for name, ref in refs.items()}
     if profile == "full":  # the held-out hope-style test: the rows of its table (report.HOPE_STYLE_REFS)
-        hope = {f"{k}_hope": refs[k] for k in ("sac", "random", "search", "hybrid_astar_paper")}
-    for name, (policy, trials) in refs.items():
+        runs |= {
+            f"{k}_hope": (*refs[k], "test_hope") for k in ("sac", "random", "search", "hybrid_astar_paper")
+        }
+    for name, (policy, trials, split) in runs.items():
         out[name] = load_or_evaluate(
-            paths.results / f"{name}.json", policy, str(scene_files["test"]), trials=trials, progress=False
-        )
-    for name, (policy, trials) in hope.items():
-        out[name] = load_or_evaluate(
-            paths.results / f"{name}.json",
-            policy,
-            str(scene_files["test_hope"]),
-            trials=trials,
-            progress=False,
+            paths.results / f"{name}.json", policy, str(scene_files[split]), trials=trials, progress=False
         )
     for name in ("witnesses",):
         f = paths.results / f"{name}.json"

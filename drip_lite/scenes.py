@@ -791,23 +791,8 @@ def _bay(
     goal = goal_in_slot((0.0, depth / 2), math.pi / 2, vehicle)  # reversed in: heading out of the slot
     mouth = shapely.LineString([(-slot_w / 2, depth), (slot_w / 2, depth)])
     if open_layout:  # HOPE's: the aisle's far side is a band of obstacles (or a wall), the start near the row
-        _open_far_side(b, rng, vehicle, half_x, far_row, spec.n_extra)
-        bounds = np.array([-half_x, -WALL, half_x, far_row + HOPE_BAND_DEPTH])
-        return _finish(
-            "bay",
-            level,
-            replace(spec, n_extra=0),
-            rng,
-            vehicle,
-            b,
-            slot,
-            goal,
-            bounds,
-            (-7.5, depth + 1.0, 7.5, far_row - 1.0),
-            (-math.pi, math.pi),
-            mouth,
-            (0.0, 0.0, 0.0, 0.0),
-            draw_heading=lambda r: _along_row_heading(r, both_ways=True),
+        return _finish_open(
+            "bay", level, spec, rng, vehicle, b, slot, goal, mouth, half_x, far_row, 7.5, depth
         )
     # far row of bays facing the aisle
     x = -half_x + rng.uniform(0.0, 2.0)
@@ -836,16 +821,48 @@ def _bay(
     )
 
 
-def _open_far_side(
-    b: _Builder, rng: np.random.Generator, vehicle: Vehicle, half_x: float, y0: float, n_extra: int
-) -> None:
-    """HOPE's far side of an open aisle starting at y = ``y0``: one wall with probability
-    :data:`HOPE_WALL_PROB`, else :func:`_band_obstacles` (``n_extra`` tries)."""
+def _finish_open(
+    kind: str,
+    level: str,
+    spec: LevelSpec,
+    rng: np.random.Generator,
+    vehicle: Vehicle,
+    b: _Builder,
+    slot: np.ndarray,
+    goal: np.ndarray,
+    mouth,
+    half_x: float,
+    y0: float,
+    start_half_x: float,
+    row_top: float,
+) -> Scene | None:
+    """:func:`_finish` for HOPE's open layout (the ``wide`` style): the aisle's far side from y = ``y0`` is
+    one wall with probability :data:`HOPE_WALL_PROB`, else :func:`_band_obstacles` (the level's ``n_extra``
+    tries, instead of our extras in the aisle); the map ends with the band; the start lies within
+    ``start_half_x`` [m] of the slot along the row, 1 m clear of the row (its front at ``row_top``) and of
+    the far side, heading :func:`_along_row_heading` (either way for a bay; a parallel start faces +x)."""
     if rng.uniform() < HOPE_WALL_PROB:
         b.add(aabb(-half_x, y0, half_x, y0 + WALL))
     else:
-        for quad in _band_obstacles(rng, vehicle, half_x, y0, n_extra):
+        for quad in _band_obstacles(rng, vehicle, half_x, y0, spec.n_extra):
             b.add(quad)
+    bay = kind == "bay"
+    return _finish(
+        kind,
+        level,
+        replace(spec, n_extra=0),
+        rng,
+        vehicle,
+        b,
+        slot,
+        goal,
+        np.array([-half_x, -WALL, half_x, y0 + HOPE_BAND_DEPTH]),
+        (-start_half_x, row_top + 1.0, start_half_x, y0 - 1.0),
+        (-math.pi, math.pi) if bay else (-math.pi / 2, math.pi / 2),
+        mouth,
+        (0.0, 0.0, 0.0, 0.0),  # no extras in the aisle (n_extra = 0 above)
+        draw_heading=lambda r: _along_row_heading(r, both_ways=bay),
+    )
 
 
 def _parallel(
@@ -885,22 +902,8 @@ def _parallel(
     goal = goal_in_slot((0.0, kerb_gap + W / 2), 0.0, vehicle)  # classic: kerb_gap + W / 2 = depth / 2
     mouth = shapely.LineString([(-slot_len / 2, depth), (slot_len / 2, depth)])
     if open_layout:  # HOPE's: no far wall, obstacles beyond the lane (or a wall), the start along the lane
-        _open_far_side(b, rng, vehicle, half_x, top, spec.n_extra)
-        return _finish(
-            "parallel",
-            level,
-            replace(spec, n_extra=0),
-            rng,
-            vehicle,
-            b,
-            slot,
-            goal,
-            np.array([-half_x, -WALL, half_x, top + HOPE_BAND_DEPTH]),
-            (-9.0, depth + 1.0, 9.0, top - 1.0),
-            (-math.pi / 2, math.pi / 2),
-            mouth,
-            (0.0, 0.0, 0.0, 0.0),
-            draw_heading=lambda r: _along_row_heading(r, both_ways=False),
+        return _finish_open(
+            "parallel", level, spec, rng, vehicle, b, slot, goal, mouth, half_x, top, 9.0, depth
         )
     start_box = (-12.0, depth + 0.9, 5.0, top - 0.9)
     extra_box = (-half_x, depth - 0.5, half_x, top)

@@ -747,9 +747,9 @@ def test_a_goal_flush_with_the_kerb_or_the_mouth_of_the_deepest_slot_round_trips
 
 
 def _row_gaps(scene):
-    """(left, right, back) gaps [m] of a hope-style goal: its footprint to the nearest obstacle on each
-    side along the row (centroid beside the goal, within the goal's band across the row) and to the wall
-    behind it (the long obstacle lowest in y); all distances survive the rigid conversion."""
+    """(left, right, back) gaps [m] of a hope-style goal and the wall behind it: its footprint to the nearest
+    obstacle on each side along the row (centroid beside the goal, within the goal's band across the row)
+    and to that wall (the long obstacle lowest in y); all distances survive the rigid conversion."""
     fp = Polygon(PAPER_SUV.footprint(scene.goal))
     g = PAPER_SUV.footprint(scene.goal)
     ylo, yhi = g[:, 1].min(), g[:, 1].max()
