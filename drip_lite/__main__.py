@@ -99,6 +99,48 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from drip_lite import convergence as C
+    from drip_lite.figures import draw_convergence, save_figure
+
+    try:
+        spec = C.SweepSpec(
+            tag=args.tag,
+            methods=tuple(args.methods.split(",")),
+            seeds=tuple(args.seeds),
+            steps=tuple(args.steps) if args.steps else C.SWEEP_STEPS,
+            recipe=args.recipe,
+            data=args.data,
+            train_scenes=args.scenes,
+            sac=args.sac,
+            val_scenes=args.val_scenes,
+            trials=args.trials,
+            flat_points=None if args.every_step else C.FLAT_POINTS,
+        )
+        rows = C.sweep_rows(spec) if args.report else C.run_sweep(spec)
+        prior = C.evaluate_prior(spec) if not args.report or spec.prior_path.exists() else None
+    except (FileNotFoundError, ValueError) as e:
+        print(f"drip-lite sweep: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"{'method':16s} {'recipe':7s} {'seed':>4s} {'steps':>8s} {'val overall':>11s}  95% CI        minutes"
+    )
+    for r in rows:
+        lo, hi = r["ci95"]
+        print(
+            f"{r['method']:16s} {r['recipe']:7s} {r['seed']:4d} {r['step']:8d} {r['overall']:10.1%}  "
+            f"[{lo:.1%}, {hi:.1%}]  {r['train_seconds'] / 60:6.1f}"
+        )
+    band = None
+    if prior is not None:
+        band = (prior["success_rate"]["overall"], *prior["ci95"]["overall"])
+        print(f"SAC prior (sampled) on the same episodes: {band[0]:.1%} [{band[1]:.1%}, {band[2]:.1%}]")
+    if rows:
+        fig = draw_convergence(C.curves(rows), band, title=f"Convergence sweep '{spec.tag}' (validation)")
+        print(f"figure: {save_figure(fig, spec.results_dir / 'convergence.png')}")
+    return 0
+
+
 def _int_at_least(low: int, what: str):
     """argparse type: an integer >= ``low`` (argparse names the flag in its error); ``what`` says what
     the number is, for the message."""
@@ -611,6 +653,28 @@ def build_parser() -> argparse.ArgumentParser:
         "the critic methods only (dql, dql_rlinit, drip_rl); 1 = off",
     )
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser(
+        "sweep",
+        help="convergence sweep: train methods with snapshots, evaluate each on val (issue 22; resumable)",
+    )
+    p.add_argument("--tag", required=True, help="names the sweep's folders (one prior and dataset per tag)")
+    p.add_argument(
+        "--methods", default="dp_rlinit,prior_init_only,drip_il,dp,bc_gauss", help="comma-separated"
+    )
+    p.add_argument("--seeds", type=_seed, nargs="+", default=[0])
+    p.add_argument(
+        "--steps", type=_positive_int, nargs="+", default=None, help="snapshot steps (default: the grid)"
+    )
+    p.add_argument("--recipe", choices=("table1", "dp_ema"), default="table1")
+    p.add_argument("--data", type=_existing_file, default="data/rollouts/train.npz", help="rollout file")
+    p.add_argument("--scenes", type=_existing_file, default="data/scenes/train.json", help="its scene file")
+    p.add_argument("--sac", type=_existing_file, default="data/checkpoints/sac.pt", help="the SAC prior")
+    p.add_argument("--val-scenes", type=_existing_file, default="data/scenes/val.json")
+    p.add_argument("--trials", type=_trials, default=10, help="episodes per validation scene")
+    p.add_argument("--every-step", action="store_true", help="no stopping rule: every step of the grid")
+    p.add_argument("--report", action="store_true", help="print the table and figure of what is on disk")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("collect", help="successful rollouts of the SAC prior (the diffusion dataset)")
     p.add_argument("--policy", type=_existing_file, required=True, help="SAC checkpoint")

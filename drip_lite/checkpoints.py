@@ -1,7 +1,9 @@
 """Checkpoint files: one ``torch.save`` dict per trained model, with its kind (``sac``, ``dp``, ...), its
 config and the encoder's config, so that a file of another kind or shape is refused with a message that
 names both (issue 7: "a checkpoint of the wrong kind or shape fails with a message naming what was
-expected"). Files are written to a temporary name, then renamed.
+expected"). Files are written to a temporary name, then renamed. Resume files of the long runs (SAC, PPO,
+diffusion training) are checkpoints too; :func:`read_resume` and :func:`restore_resume_state` turn any
+trouble with one into :class:`UnreadableResume`.
 """
 
 from __future__ import annotations
@@ -116,3 +118,31 @@ def load_state_checked(module: torch.nn.Module, state: dict, what: str) -> None:
             f"shape mismatches {wrong[:4]})"
         )
     module.load_state_dict(state)
+
+
+class UnreadableResume(ValueError):
+    """A resume file that cannot be read or restored: damaged, of an older version, hand-edited, or
+    holding Python objects (refused unread: :func:`drip_lite.checkpoints.load_checkpoint`)."""
+
+
+def read_resume(path: Path, kind: str) -> dict:
+    """The resume checkpoint ``path`` of ``kind`` (``sac_resume``, ``ppo_resume``, ``diffusion_resume``), or
+    :class:`UnreadableResume`."""
+    try:
+        ck = load_checkpoint(path, kinds=(kind,))
+    except ValueError as e:
+        raise UnreadableResume(f"resume file {str(path)!r} cannot be used: {e}") from None
+    if not isinstance(ck.get("config"), dict) or not isinstance(ck.get("state"), dict):
+        raise UnreadableResume(f"resume file {str(path)!r} lacks its 'config' or 'state' entry")
+    return ck
+
+
+def restore_resume_state(path: Path, restore) -> None:
+    """Call ``restore()`` (a trainer reading a resume file's state); a state that does not fit (a file of
+    an older version, hand-edited or damaged) raises UnreadableResume naming the file."""
+    try:
+        restore()
+    except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
+        raise UnreadableResume(
+            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e})"
+        ) from None

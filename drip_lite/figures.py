@@ -268,3 +268,50 @@ def trajectories_figure(
     the scene set; the four scenes are picked by :func:`visualisation_scenes`)."""
     picks = visualisation_scenes(scenes)
     return draw_trajectories(picks, visualisation_trials(policies, picks, trials, seed))
+
+
+METHOD_LABELS = {
+    "dp": "DP (scratch)",
+    "dp_rlinit": "DP + RL init, from noise",
+    "prior_init_only": "DP + RL init, from the prior",
+    "drip_il": "DRIP (IL)",
+    "drip_rl": "DRIP (RL)",
+    "bc_gauss": "Gaussian BC",
+    "dql": "DQL",
+    "dql_rlinit": "DQL + RL init",
+}
+"""legend names of the methods in the convergence figure"""
+
+
+def draw_convergence(
+    curves: Mapping[tuple[str, str], Mapping[str, np.ndarray]],
+    prior: tuple[float, float, float] | None = None,
+    title: str = "",
+) -> Figure:
+    """Validation success [%] against gradient steps (log axis), one line per (method, recipe) with its
+    95 % CI as error bars (``drip_lite.convergence.curves``), the prior's success and CI as a band
+    (``prior`` = (mean, lo, hi), fractions). Table I's budget (53,040 steps) is marked."""
+    fig = Figure(figsize=(7.5, 4.2))
+    ax = fig.subplots()
+    if prior is not None:
+        mean, lo, hi = prior
+        ax.axhspan(100 * lo, 100 * hi, color="0.85", zorder=0, label="SAC prior (95 % CI)")
+        ax.axhline(100 * mean, color="0.5", lw=1, zorder=1)
+    for (method, recipe), c in curves.items():
+        label = METHOD_LABELS.get(method, method) + ("" if recipe == "table1" else f" + {recipe}")
+        seeds = int(c["seeds"].min()) if len(c["seeds"]) else 0
+        label += f" ({seeds} seed{'s' if seeds != 1 else ''})"
+        err = 100 * np.vstack([c["mean"] - c["lo"], c["hi"] - c["mean"]])
+        ax.errorbar(c["step"], 100 * c["mean"], yerr=err, marker="o", ms=4, capsize=3, label=label,
+                    ls="--" if recipe != "table1" else "-")  # fmt: skip
+    ax.axvline(53_040, color="0.6", ls=":", lw=1)
+    ax.annotate("Table I (60 epochs)", (53_040, 0.02), xycoords=("data", "axes fraction"), fontsize=8,
+                rotation=90, ha="right", va="bottom", color="0.4")  # fmt: skip
+    ax.set_xscale("log")
+    ax.set_xlabel("gradient steps (batch 64)")
+    ax.set_ylabel("validation success [%]")
+    ax.set_title(title or "Convergence sweep (validation scenes)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    return fig

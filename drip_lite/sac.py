@@ -33,11 +33,16 @@ import torch
 from torch import nn
 
 from drip_lite.action_mask import LidarMaskedPolicy, masked_choice
+from drip_lite.checkpoints import (  # the resume-file helpers are re-exported (ppo imports them here)
+    UnreadableResume as UnreadableResume,
+)
 from drip_lite.checkpoints import (
     generator_from_state,
     load_checkpoint,
     load_state_checked,
+    read_resume,
     require_entries,
+    restore_resume_state,
     save_checkpoint,
 )
 from drip_lite.env import RUNNING, SUCCESS, EnvConfig, ParkingCore, _with_max_steps, make_vector_env
@@ -665,33 +670,6 @@ class SACTrainer:
             raise ValueError(
                 f"{len(self.episode_rows)} rows of episode indices; expected {self.cfg.num_envs}"
             )
-
-
-class UnreadableResume(ValueError):
-    """A resume file that cannot be read or restored: damaged, of an older version, hand-edited, or
-    holding Python objects (refused unread: :func:`drip_lite.checkpoints.load_checkpoint`)."""
-
-
-def read_resume(path: Path, kind: str) -> dict:
-    """The resume checkpoint ``path`` of ``kind`` (``sac_resume``, ``ppo_resume``), or UnreadableResume."""
-    try:
-        ck = load_checkpoint(path, kinds=(kind,))
-    except ValueError as e:
-        raise UnreadableResume(f"resume file {str(path)!r} cannot be used: {e}") from None
-    if not isinstance(ck.get("config"), dict) or not isinstance(ck.get("state"), dict):
-        raise UnreadableResume(f"resume file {str(path)!r} lacks its 'config' or 'state' entry")
-    return ck
-
-
-def restore_resume_state(path: Path, restore) -> None:
-    """Call ``restore()`` (a trainer reading a resume file's state); a state that does not fit (a file of
-    an older version, hand-edited or damaged) raises UnreadableResume naming the file."""
-    try:
-        restore()
-    except (KeyError, TypeError, ValueError, RuntimeError, IndexError) as e:
-        raise UnreadableResume(
-            f"resume file {str(path)!r} does not hold a resumable state ({type(e).__name__}: {e})"
-        ) from None
 
 
 def start_or_resume(make_trainer, path: Path):

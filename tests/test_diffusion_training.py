@@ -181,7 +181,7 @@ def test_diffusion_qls_averaged_actor_gives_the_td_targets_next_actions_and_the_
         assert td_actor is not model and isinstance(td_actor, D.DiffusionModel)  # the average's module
     assert res.info["ema_updates"] == 2  # steps 2 and 3
     averaged = res.other_weights["ema_weights"]
-    assert averaged is actors[0][1]
+    assert _same_weights(averaged, actors[-1][1])  # the result holds a copy of the average, as it ended
     assert not torch.equal(averaged.head.net[0].weight, res.model.head.net[0].weight)
     # without ema_td_target the current actor gives them
     actors.clear()
@@ -252,3 +252,94 @@ def test_a_critic_method_learns_q_from_every_pair_and_imitates_the_successful_on
     rc = D.train(method, dataclasses.replace(b, success=None), cfg, sac=sac, seed=2, progress=False)
     assert rc.history["loss_dp"][0] != pytest.approx(rb.history["loss_dp"][0], rel=1e-3)
     assert "failed_pairs" not in rc.info
+
+
+# ---------------------------------------------------------------- snapshots and resume (convergence sweep)
+def _weights(model) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def _same_weights(a, b) -> bool:
+    wa, wb = _weights(a), _weights(b)
+    return wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+@pytest.mark.parametrize(("method", "ema"), [("drip_il", False), ("drip_rl", True), ("bc_gauss", False)])
+def test_a_snapshot_at_step_s_holds_what_a_run_of_s_steps_ends_with(method, ema):
+    data, sac = synthetic_data(n=40), fake_sac()
+    cfg = D.DiffusionConfig(max_steps=7, batch_size=8, hidden=32)  # 5 batches an epoch: s = 6 is in epoch 2
+    if ema:
+        cfg = dataclasses.replace(D.diffusion_ql_recipe(cfg), ema_start=1, ema_every=2)
+    got = []
+    full = D.train(
+        method, data, cfg, sac=sac, seed=3, progress=False, snapshots=(2, 6), on_snapshot=got.append
+    )
+    assert [r.info["steps"] for r in got] == [2, 6]
+    for snap in got:
+        short = D.train(
+            method,
+            data,
+            dataclasses.replace(cfg, max_steps=snap.info["steps"]),
+            sac=sac,
+            seed=3,
+            progress=False,
+        )
+        assert _same_weights(snap.model, short.model)
+        for name, other in short.other_weights.items():
+            assert _same_weights(snap.other_weights[name], other)
+        for key, h in short.history.items():
+            np.testing.assert_array_equal(snap.history[key], h)
+    assert not _same_weights(got[-1].model, full.model)  # the snapshot is a copy: training went on past it
+
+
+def test_a_resumed_run_ends_where_the_uninterrupted_one_ends(tmp_path, monkeypatch):
+    data, sac = synthetic_data(n=40), fake_sac()
+    cfg = dataclasses.replace(
+        D.diffusion_ql_recipe(D.DiffusionConfig(max_steps=9, batch_size=8, hidden=32)), ema_start=0
+    )
+    whole = D.train("drip_rl", data, cfg, sac=sac, seed=5, progress=False)
+    resume = tmp_path / "run.resume"
+    step, calls = training._train_step, {"n": 0}
+
+    def crash_after_six(*args, **kwargs):
+        if calls["n"] == 6:
+            raise KeyboardInterrupt  # the machine going away mid-run
+        calls["n"] += 1
+        return step(*args, **kwargs)
+
+    monkeypatch.setattr(training, "_train_step", crash_after_six)
+    with pytest.raises(KeyboardInterrupt):  # the snapshot at 4 wrote the resume file
+        D.train("drip_rl", data, cfg, sac=sac, seed=5, progress=False, snapshots=(4,), resume_file=resume)
+    assert resume.exists()
+    monkeypatch.setattr(training, "_train_step", step)
+    torch.manual_seed(123)  # whatever the process did in between: the file restores the RNGs
+    again = D.train("drip_rl", data, cfg, sac=sac, seed=5, progress=False, resume_file=resume)
+    assert not resume.exists()  # complete: the file is gone
+    assert _same_weights(again.model, whole.model) and _same_weights(again.critic, whole.critic)
+    for key, h in whole.history.items():
+        np.testing.assert_array_equal(again.history[key], h)
+
+
+def test_a_resume_file_of_another_run_is_refused_naming_what_differs(tmp_path):
+    data, sac = synthetic_data(n=40), fake_sac()
+    cfg = D.DiffusionConfig(max_steps=6, batch_size=8, hidden=32)
+    resume = tmp_path / "run.resume"
+    with pytest.raises(KeyboardInterrupt):
+        D.train(
+            "drip_il", data, cfg, sac=sac, seed=1, progress=False, snapshots=(2,), resume_file=resume,
+            on_snapshot=lambda r: (_ for _ in ()).throw(KeyboardInterrupt),
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="another run.*seed"):
+        D.train("drip_il", data, cfg, sac=sac, seed=2, progress=False, resume_file=resume)
+    resume.write_bytes(b"not a torch file")
+    with pytest.raises(ValueError, match="cannot be used"):
+        D.train("drip_il", data, cfg, sac=sac, seed=1, progress=False, resume_file=resume)
+
+
+@pytest.mark.parametrize(
+    ("snapshots", "match"), [((0,), "expected integers >= 1"), ((7,), "past the run's 6")]
+)
+def test_snapshots_outside_the_run_are_refused(snapshots, match):
+    cfg = D.DiffusionConfig(max_steps=6, batch_size=8, hidden=32)
+    with pytest.raises(ValueError, match=match):
+        D.train("dp", synthetic_data(n=40), cfg, progress=False, snapshots=snapshots)

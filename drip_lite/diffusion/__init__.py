@@ -162,9 +162,9 @@ from drip_lite.diffusion.networks import (
 from drip_lite.diffusion.pipeline_io import checkpoint_is_current, checkpoint_name, load_transitions
 from drip_lite.diffusion.training import TrainResult, n_train_steps, resolve_k_star, train, untrained
 from drip_lite.diffusion.training import _adamw_step as _adamw_step
-from drip_lite.diffusion.training import _batches as _batches
 from drip_lite.diffusion.training import _critic_step as _critic_step
 from drip_lite.diffusion.training import _load_sac as _load_sac
+from drip_lite.diffusion.training import _Minibatches as _Minibatches
 from drip_lite.diffusion.training import _resolve_encoder_config as _resolve_encoder_config
 
 # the private helpers above are re-exported too (tests and notebook 05 call D._critic_step)

@@ -24,9 +24,10 @@ the prior failed from is what the term is for). Batches are drawn uniformly over
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,14 @@ import torch.nn.functional as F
 from torch import nn
 from torch.optim.swa_utils import AveragedModel
 
-from drip_lite.checkpoints import load_checkpoint, load_state_checked
+from drip_lite.checkpoints import (
+    generator_from_state,
+    load_checkpoint,
+    load_state_checked,
+    read_resume,
+    restore_resume_state,
+    save_checkpoint,
+)
 from drip_lite.diffusion.averaging import averaged_actor, ema_due
 from drip_lite.diffusion.chain import ChainStep, chain_start, ddim_chain, k_from_ratio, select_k_star_on_grid
 from drip_lite.diffusion.checkpoint_io import save_diffusion_checkpoint
@@ -129,12 +137,32 @@ def n_train_steps(config: DiffusionConfig, n_data: int) -> int:
     return steps
 
 
-def _batches(n: int, batch_size: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
-    """Minibatch indices forever: a fresh permutation each epoch, in consecutive slices."""
-    while True:
-        perm = rng.permutation(n)
-        for i in range(0, n, batch_size):
-            yield perm[i : i + batch_size]
+class _Minibatches:
+    """Minibatch indices forever: a fresh permutation each epoch, in consecutive slices. Its state (the
+    generator's, the epoch's permutation and the position in it) is plain data, so a resume file can hold
+    it and a resumed run draws the batches the uninterrupted one would have drawn."""
+
+    def __init__(self, n: int, batch_size: int, rng: np.random.Generator) -> None:
+        self.n, self.batch_size, self.rng = n, batch_size, rng
+        self.perm: np.ndarray | None = None
+        self.pos = 0
+
+    def __next__(self) -> np.ndarray:
+        if self.perm is None or self.pos >= self.n:
+            self.perm, self.pos = self.rng.permutation(self.n), 0
+        idx = self.perm[self.pos : self.pos + self.batch_size]
+        self.pos += self.batch_size
+        return idx
+
+    def state(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "perm": self.perm, "pos": self.pos}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        self.rng = generator_from_state(state["rng"])
+        perm = state["perm"]
+        if perm is not None and (len(perm) != self.n or not isinstance(perm, np.ndarray)):
+            raise ValueError(f"the stored permutation has {len(perm)} entries; the dataset {self.n} pairs")
+        self.perm, self.pos = perm, int(state["pos"])
 
 
 def _adamw_step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, max_norm: float | None) -> None:
@@ -153,6 +181,11 @@ def train(
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: bool = True,
+    *,
+    snapshots: Sequence[int] = (),
+    on_snapshot: Callable[[TrainResult], None] | None = None,
+    resume_file: str | Path | None = None,
+    resume_every_s: float = 300.0,
 ) -> TrainResult:
     """Alg. 1 for every method of :data:`METHODS` (IL and offline RL).
 
@@ -171,6 +204,16 @@ def train(
     clipped-Gaussian likelihood of the batch's actions. A dataset with failed episodes (``data.success``) is
     refused by the imitation methods and used, marked, by the critic methods (module docstring).
     ``config.ema``: an averaged actor is kept (torch's ``AveragedModel``); see :class:`TrainResult`.
+
+    ``snapshots``: gradient-step counts at which ``on_snapshot`` receives the run's :class:`TrainResult` so
+    far (copies of the networks). No learning rate here depends on the run's length, so the snapshot at
+    step s holds the weights a run of ``max_steps = s`` with the same seed ends with: one run gives every
+    budget of a convergence sweep. ``resume_file``: a resume file written every ``resume_every_s`` seconds
+    and at each snapshot, and read back when it exists at the start (a file of another run is refused),
+    so an interrupted run continues where it stopped and draws what the uninterrupted one would have; it
+    is deleted when the run completes. The file is written before the snapshot is handed over, and a run
+    resumed at a snapshot's step hands that snapshot over again, so a callback that failed (a full disk,
+    an evaluation that crashed) loses nothing.
     """
     from tqdm import tqdm
 
@@ -237,10 +280,43 @@ def train(
     ema = averaged_actor(model, config) if config.ema is not None else None
 
     n_steps = n_train_steps(config, len(data))
+    snapshot_at = _snapshot_steps(snapshots, n_steps)
     keys = ("loss_nll",) if spec.head == "gaussian" else ("loss_dp", "loss_q", "loss_critic", "q_mean")
     hist = {k: np.full(n_steps, np.nan) for k in keys}
-    batches = _batches(len(data), config.batch_size, rng)
-    bar = tqdm(range(n_steps), desc=f"train {method}", unit="step", disable=not progress)
+    batches = _Minibatches(len(data), config.batch_size, rng)
+    run = _Run(model, opt, critic, critic_target, critic_opt, ema, batches, gen, hist)
+    key = _run_key(method, config, seed, n_steps, data, sac_ck)
+    first, seconds_before = 0, 0.0
+    if resume_file is not None and Path(resume_file).exists():
+        first, seconds_before = run.load(Path(resume_file), key)
+    last_save = time.perf_counter()
+
+    def result(steps: int) -> TrainResult:
+        seconds = seconds_before + time.perf_counter() - t_start
+        return _result(
+            run,
+            prior,
+            {k: v[:steps] for k, v in hist.items()},
+            steps,
+            seed,
+            data,
+            k_star,
+            spec,
+            config,
+            device,
+            seconds,
+        )
+
+    if first in snapshot_at and on_snapshot is not None:  # resumed at a snapshot: deliver it (again)
+        on_snapshot(result(first))
+    bar = tqdm(
+        range(first, n_steps),
+        desc=f"train {method}",
+        unit="step",
+        disable=not progress,
+        initial=first,
+        total=n_steps,
+    )
     for step in bar:
         b = data.batch(next(batches), device)
         losses = _train_step(
@@ -258,34 +334,178 @@ def train(
             ema=ema,
             step=step,
         )
-        for key, value in losses.items():
-            hist[key][step] = value
+        for name, value in losses.items():
+            hist[name][step] = value
         if step % 20 == 0:
             bar.set_postfix({keys[0]: f"{hist[keys[0]][step]:.4f}"})
+        done = step + 1
+        now = time.perf_counter()
+        due = done in snapshot_at or now - last_save >= resume_every_s
+        if resume_file is not None and done < n_steps and due:  # first, so a failing callback loses nothing
+            run.save(Path(resume_file), key, done, seconds_before + now - t_start)
+            last_save = now
+        if done in snapshot_at and on_snapshot is not None:
+            on_snapshot(result(done))
     bar.close()
-    model.eval()
-    if critic is not None:
-        critic.eval()
+    out = result(n_steps)
+    if resume_file is not None:
+        Path(resume_file).unlink(missing_ok=True)  # the run is complete; what it made is in ``out``
+    return out
+
+
+def _snapshot_steps(snapshots: Sequence[int], n_steps: int) -> frozenset[int]:
+    """The snapshot steps, checked: positive integers no larger than the run's ``n_steps``."""
+    bad = [s for s in snapshots if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1]
+    if bad:
+        raise ValueError(f"snapshots {bad} are not gradient-step counts; expected integers >= 1")
+    late = [int(s) for s in snapshots if s > n_steps]
+    if late:
+        raise ValueError(f"snapshots {late} lie past the run's {n_steps} steps (raise epochs or max_steps)")
+    return frozenset(int(s) for s in snapshots)
+
+
+def _run_key(
+    method: str,
+    config: DiffusionConfig,
+    seed: int,
+    n_steps: int,
+    data: TransitionData,
+    sac: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """What a resume file must match to continue a run: method, config, seed, length, and the data and
+    prior by content (a digest of the actions and prior moments, and of the SAC actor's weights)."""
+    digest = hashlib.sha256()
+    for arr in (data.action, data.mu_rl, data.sigma_rl):
+        digest.update(np.ascontiguousarray(arr).tobytes())
+    prior = hashlib.sha256()
+    if sac is not None:
+        for name, t in sorted(sac["actor"].items()):
+            prior.update(name.encode())
+            prior.update(t.detach().cpu().numpy().tobytes())
+    return {
+        "method": method,
+        "config": config.to_dict(),
+        "seed": int(seed),
+        "steps": int(n_steps),
+        "data": f"{len(data)}:{digest.hexdigest()}",
+        "sac_actor": prior.hexdigest() if sac is not None else None,
+    }
+
+
+@dataclass
+class _Run:
+    """The live state of one :func:`train` run: what a resume file holds and restores."""
+
+    model: DiffusionModel | GaussianBCModel
+    opt: torch.optim.Optimizer
+    critic: Critic | None
+    critic_target: Critic | None
+    critic_opt: torch.optim.Optimizer | None
+    ema: AveragedModel | None
+    batches: _Minibatches
+    gen: torch.Generator
+    hist: dict[str, np.ndarray]
+
+    def _parts(self) -> dict[str, Any]:
+        return {
+            name: part
+            for name, part in (
+                ("model", self.model),
+                ("opt", self.opt),
+                ("critic", self.critic),
+                ("critic_target", self.critic_target),
+                ("critic_opt", self.critic_opt),
+                ("ema", self.ema),
+            )
+            if part is not None
+        }
+
+    def save(self, path: Path, key: dict[str, Any], steps: int, seconds: float) -> None:
+        """Write the resume file (atomically): every network and optimiser, the EMA, the RNGs, the batch
+        order and the loss history so far, as tensors, arrays and plain data."""
+        state = {
+            "steps": int(steps),
+            "seconds": float(seconds),
+            "parts": {name: part.state_dict() for name, part in self._parts().items()},
+            "batches": self.batches.state(),
+            "gen": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "hist": {k: v[:steps].copy() for k, v in self.hist.items()},
+        }
+        save_checkpoint(path, "diffusion_resume", {"config": key, "state": state})
+
+    def load(self, path: Path, key: dict[str, Any]) -> tuple[int, float]:
+        """Restore from the resume file ``path``; returns (steps done, seconds spent). A file of another run
+        (method, config, seed, length, data or prior) is refused; an unreadable one raises
+        :class:`~drip_lite.checkpoints.UnreadableResume`."""
+        ck = read_resume(path, "diffusion_resume")
+        stored = ck["config"]
+        if stored != key:
+            differ = sorted(k for k in set(stored) | set(key) if stored.get(k) != key.get(k))
+            raise ValueError(
+                f"resume file {str(path)!r} belongs to another run (it differs in {', '.join(differ)}); "
+                "delete it to start this one over"
+            )
+        out: list[tuple[int, float]] = []
+
+        def restore() -> None:
+            s = ck["state"]
+            parts = self._parts()
+            if set(s["parts"]) != set(parts):
+                raise ValueError(f"the file holds {sorted(s['parts'])}; this run has {sorted(parts)}")
+            for name, part in parts.items():
+                part.load_state_dict(s["parts"][name])
+            self.batches.restore(s["batches"])
+            self.gen.set_state(s["gen"])
+            torch.set_rng_state(s["torch_rng"])
+            steps = int(s["steps"])
+            if not 0 < steps <= key["steps"]:
+                raise ValueError(f"the file says {steps} steps were done; the run has {key['steps']}")
+            for k, v in s["hist"].items():
+                self.hist[k][:steps] = v
+            out.append((steps, float(s["seconds"])))
+
+        restore_resume_state(path, restore)
+        return out[0]
+
+
+def _result(
+    run: _Run,
+    prior: RLPrior | None,
+    hist: dict[str, np.ndarray],
+    steps: int,
+    seed: int,
+    data: TransitionData,
+    k_star: int,
+    spec: Any,
+    config: DiffusionConfig,
+    device: torch.device,
+    seconds: float,
+) -> TrainResult:
+    """The :class:`TrainResult` of ``run`` after ``steps`` steps: copies of the networks in eval mode (the
+    run goes on training its own), the loss history so far and ``info``."""
+    model = copy.deepcopy(run.model).eval()
+    critic = copy.deepcopy(run.critic).eval() if run.critic is not None else None
     other: dict[str, DiffusionModel | GaussianBCModel] = {}
-    if ema is not None:
-        averaged = ema.module.eval()
+    if run.ema is not None:
+        averaged = copy.deepcopy(run.ema.module).eval()
         if config.ema_eval:
             model, other = averaged, {"raw_weights": model}
         else:
             other = {"ema_weights": averaged}
     info = {
         "seed": int(seed),
-        "steps": n_steps,
+        "steps": int(steps),
         "n_pairs": len(data),
         "sigma_rl_mean": float(data.sigma_rl.mean()),
         "k_star": int(k_star),
         "device": str(device),
-        "seconds": round(time.perf_counter() - t_start, 2),
+        "seconds": round(seconds, 2),
     }
     if data.failed_pairs:  # a marked dataset: say so in the checkpoint
         info["failed_pairs"] = data.failed_pairs
-    if ema is not None:
-        info["ema_updates"] = int(ema.n_averaged)
+    if run.ema is not None:
+        info["ema_updates"] = int(run.ema.n_averaged)
     if spec.head == "gaussian":
         info.pop("k_star")
     return TrainResult(model, prior, critic, hist, info, other)

@@ -1,0 +1,294 @@
+"""The convergence sweep of issue 22 (item 2): how far each diffusion method's validation success climbs
+with its training budget, so that every table can train each method at a budget where its curve has
+flattened instead of at one budget for all.
+
+Each (method, recipe, seed) is **one** training run with snapshots at the sweep's step counts
+(:func:`drip_lite.diffusion.train`'s ``snapshots``: no learning rate depends on the run's length, so the
+snapshot at step s is the run of s steps). Each snapshot is written as a checkpoint and evaluated on the
+validation scenes (never test) with the project's own harness (:func:`drip_lite.results.evaluate_policy`,
+the same episodes for every method: evaluation seed 0); the prior (SAC, sampled) is evaluated on the same
+episodes as the reference band. Everything is resumable: a finished snapshot's result file is kept and not
+redone, and the run in progress continues from its resume file (written every 5 min and at each snapshot).
+
+**Stopping rule (written before any run was read):** a method's run stops after the first snapshot s whose
+overall validation success is less than ``flat_points`` (2) points above the snapshot at s / 2 (the issue's
+"until the last doubling moves DP + RL init by < 2 points"), or at the last step of the grid. The default
+grid has a doubling at every point but Table I's 60 epochs (53,040 = 60 x 884 steps of the 56,528-pair
+set at batch 64): 8,840 (the ``full`` profile's 10 epochs), 17,680, 35,360, 53,040, 70,720, 141,440,
+282,880.
+
+Files (``<run>`` = ``<method>_<recipe>_s<seed>``):
+
+- ``data/results/convergence/<tag>/<run>_step<N>.json``: the evaluation document of each snapshot, with a
+  ``sweep`` entry (tag, method, recipe, seed, step, training seconds so far);
+- ``data/results/convergence/<tag>/prior.json``: the SAC prior on the same episodes;
+- ``build/convergence/<tag>/<run>_step<N>.pt`` and ``<run>.resume``: the snapshot checkpoints (rebuilt by
+  rerunning, so kept out of git) and the resume file of the run in progress.
+
+    python -m drip_lite sweep --tag wide_prior --methods dp_rlinit,drip_il --seeds 0
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drip_lite import diffusion as D
+from drip_lite.evaluate import bootstrap_ci
+from drip_lite.files import read_result_json, repo_relative, write_json
+from drip_lite.results import evaluate_policy
+from drip_lite.rollouts import load_rollouts
+from drip_lite.scenes import load_scenes
+
+SWEEP_STEPS: tuple[int, ...] = (8_840, 17_680, 35_360, 53_040, 70_720, 141_440, 282_880)
+"""gradient steps of the snapshots (module docstring)"""
+SWEEP_METHODS: tuple[str, ...] = ("dp", "dp_rlinit", "prior_init_only", "drip_il", "bc_gauss")
+"""the imitation methods of item 2 (DP, DP + RL init from noise and from the prior, DRIP (IL), Gaussian BC)"""
+RECIPES: dict[str, Callable[[D.DiffusionConfig], D.DiffusionConfig]] = {
+    "table1": lambda cfg: cfg,
+    "dp_ema": D.diffusion_policy_ema,
+}
+"""``table1``: the paper's Table I settings; ``dp_ema``: with Diffusion Policy's EMA of the weights
+(torch's ``AveragedModel``, power 0.75, the averaged weights evaluated)"""
+FLAT_POINTS = 2.0
+"""[percentage points] the stopping rule's threshold (module docstring)"""
+
+
+@dataclass
+class SweepSpec:
+    """What one sweep trains and where it writes (paths relative to ``root``, the repository)."""
+
+    tag: str
+    """names the sweep's folders (one prior and dataset per tag)"""
+    methods: Sequence[str] = SWEEP_METHODS
+    seeds: Sequence[int] = (0,)
+    steps: Sequence[int] = SWEEP_STEPS
+    recipe: str = "table1"
+    data: str = "data/rollouts/train.npz"
+    """the rollout file (successful episodes of the prior)"""
+    train_scenes: str = "data/scenes/train.json"
+    """the scenes the rollouts were collected on"""
+    sac: str = "data/checkpoints/sac.pt"
+    val_scenes: str = "data/scenes/val.json"
+    trials: int = 10
+    """episodes per validation scene"""
+    eval_seed: int = 0
+    flat_points: float | None = FLAT_POINTS
+    """the stopping rule's threshold; None: every step of the grid"""
+    root: Path = field(default_factory=Path.cwd)
+
+    def __post_init__(self) -> None:
+        if not self.tag or any(c in self.tag for c in "/\\ ") or self.tag.startswith("."):
+            raise ValueError(f"tag is {self.tag!r}; expected a plain folder name")
+        unknown = [m for m in self.methods if m not in D.TRAIN_METHOD_NAMES]
+        if unknown:
+            raise ValueError(f"methods {unknown} are not trainable; expected some of {D.TRAIN_METHOD_NAMES}")
+        if self.recipe not in RECIPES:
+            raise ValueError(f"recipe is {self.recipe!r}; expected one of {', '.join(RECIPES)}")
+        steps = list(self.steps)
+        if not steps or steps != sorted(set(steps)) or steps[0] < 1:
+            raise ValueError(f"steps are {steps}; expected increasing positive gradient-step counts")
+        if self.trials < 1:
+            raise ValueError(f"trials is {self.trials!r}; expected >= 1")
+
+    def run_name(self, method: str, seed: int) -> str:
+        return f"{method}_{self.recipe}_s{seed}"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.root / "data" / "results" / "convergence" / self.tag
+
+    @property
+    def work_dir(self) -> Path:
+        return self.root / "build" / "convergence" / self.tag
+
+    def result_path(self, method: str, seed: int, step: int) -> Path:
+        return self.results_dir / f"{self.run_name(method, seed)}_step{step}.json"
+
+    def checkpoint_path(self, method: str, seed: int, step: int) -> Path:
+        return self.work_dir / f"{self.run_name(method, seed)}_step{step}.pt"
+
+    def resume_path(self, method: str, seed: int) -> Path:
+        return self.work_dir / f"{self.run_name(method, seed)}.resume"
+
+    @property
+    def prior_path(self) -> Path:
+        return self.results_dir / "prior.json"
+
+
+def flat_after(success_by_step: dict[int, float], step: int, flat_points: float | None) -> bool:
+    """The stopping rule at snapshot ``step``: its overall success (a fraction) is less than
+    ``flat_points`` points above the snapshot at ``step / 2`` (one within 5 % of it); False when there is
+    none or the rule is off."""
+    if flat_points is None:
+        return False
+    half = [s for s in success_by_step if s < step and abs(s - step / 2) <= 0.05 * step / 2]
+    if not half:
+        return False
+    return 100.0 * (success_by_step[step] - success_by_step[half[0]]) < flat_points
+
+
+def sweep_config(spec: SweepSpec, n_pairs: int, last_step: int) -> D.DiffusionConfig:
+    """The run's config: the ``full`` profile's (Table I), the recipe applied, long enough for
+    ``last_step`` (epochs and max_steps; neither changes a step before it)."""
+    cfg = RECIPES[spec.recipe](D.diffusion_config("full"))
+    per_epoch = math.ceil(n_pairs / cfg.batch_size)
+    cfg.epochs = float(math.ceil(last_step / per_epoch))
+    cfg.max_steps = int(last_step)
+    return cfg
+
+
+def _load_data(spec: SweepSpec) -> D.TransitionData:
+    arr = load_rollouts(spec.root / spec.data, load_scenes(spec.root / spec.train_scenes))
+    return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+
+
+def evaluate_prior(spec: SweepSpec, progress: bool = True) -> dict:
+    """The SAC prior (sampled, as it made the rollouts) on the sweep's validation episodes; reused when
+    its file exists."""
+    if spec.prior_path.exists():
+        return read_result_json(spec.prior_path)
+    doc = evaluate_policy(
+        str(spec.root / spec.sac), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
+        progress=progress,
+    )  # fmt: skip
+    doc["sweep"] = {"tag": spec.tag, "method": "sac_prior"}
+    write_json(doc, spec.prior_path)
+    return doc
+
+
+def run_sweep(spec: SweepSpec, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
+    """Train and evaluate every (method, seed) of ``spec`` (module docstring); returns the rows of
+    :func:`sweep_rows`. Finished snapshots are kept; an interrupted run resumes."""
+    evaluate_prior(spec, progress)
+    data = None
+    for method in spec.methods:
+        for seed in spec.seeds:
+            done = _evaluated(spec, method, seed)
+            if _run_finished(spec, done):
+                continue
+            if data is None:
+                data = _load_data(spec)
+            todo = [s for s in spec.steps if s not in done]
+            log(f"sweep {spec.tag}: {spec.run_name(method, seed)}, snapshots {todo}")
+            _train_run(spec, method, seed, data, done, progress, log)
+    return sweep_rows(spec)
+
+
+class _Stop(Exception):
+    """Raised by the snapshot callback when the stopping rule fires (the run ends there)."""
+
+
+def _evaluated(spec: SweepSpec, method: str, seed: int) -> dict[int, float]:
+    out = {}
+    for step in spec.steps:
+        path = spec.result_path(method, seed, step)
+        if path.exists():
+            out[step] = float(read_result_json(path)["success_rate"]["overall"])
+    return out
+
+
+def _run_finished(spec: SweepSpec, done: dict[int, float]) -> bool:
+    if spec.steps[-1] in done:
+        return True
+    return any(flat_after(done, s, spec.flat_points) for s in done)
+
+
+def _train_run(
+    spec: SweepSpec,
+    method: str,
+    seed: int,
+    data: D.TransitionData,
+    done: dict[int, float],
+    progress: bool,
+    log: Callable[[str], None],
+) -> None:
+    cfg = sweep_config(spec, len(data), spec.steps[-1])
+    sac = str(spec.root / spec.sac) if method not in ("dp", "dql") else None
+
+    def on_snapshot(result: D.TrainResult) -> None:
+        step = int(result.info["steps"])
+        if step not in done:
+            ck = spec.checkpoint_path(method, seed, step)
+            result.save(ck)
+            doc = evaluate_policy(
+                str(ck), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
+                progress=progress,
+            )  # fmt: skip
+            doc["sweep"] = {
+                "tag": spec.tag,
+                "method": method,
+                "recipe": spec.recipe,
+                "seed": int(seed),
+                "step": step,
+                "train_seconds": float(result.info["seconds"]),
+                "data": repo_relative(spec.root / spec.data),
+                "sac": repo_relative(spec.root / spec.sac),
+            }
+            write_json(doc, spec.result_path(method, seed, step))
+            done[step] = float(doc["success_rate"]["overall"])
+            log(
+                f"  step {step}: val overall {done[step]:.1%} ({result.info['seconds'] / 60:.1f} min trained)"
+            )
+        if flat_after(done, step, spec.flat_points):
+            log(f"  flat: less than {spec.flat_points} points over step {step // 2}; the run stops here")
+            raise _Stop
+
+    spec.work_dir.mkdir(parents=True, exist_ok=True)
+    resume = spec.resume_path(method, seed)
+    try:
+        D.train(
+            method, data, cfg, sac=sac, seed=seed, progress=progress, snapshots=tuple(spec.steps),
+            on_snapshot=on_snapshot, resume_file=resume,
+        )  # fmt: skip
+    except _Stop:
+        resume.unlink(missing_ok=True)  # the run is over by the rule: nothing to resume
+
+
+def sweep_rows(spec: SweepSpec) -> list[dict[str, Any]]:
+    """One row per evaluated snapshot on disk: method, recipe, seed, step, overall success and its CI,
+    by level, the per-scene success vector, training seconds."""
+    rows = []
+    for path in sorted(spec.results_dir.glob("*_step*.json")):
+        doc = read_result_json(path)
+        sw = doc.get("sweep", {})
+        rows.append(
+            {
+                "method": sw["method"],
+                "recipe": sw["recipe"],
+                "seed": sw["seed"],
+                "step": sw["step"],
+                "overall": doc["success_rate"]["overall"],
+                "ci95": doc["ci95"]["overall"],
+                "by_level": {k: doc["success_rate"][k] for k in ("normal", "medium", "hard")},
+                "per_scene": np.asarray(doc["per_scene"], dtype=float),
+                "train_seconds": sw["train_seconds"],
+            }
+        )
+    return sorted(rows, key=lambda r: (r["method"], r["recipe"], r["step"], r["seed"]))
+
+
+def curves(
+    rows: Sequence[dict[str, Any]], n_boot: int = 2000
+) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """Per (method, recipe): steps, the success averaged over the seeds evaluated at each step, and its
+    95 % bootstrap CI over validation scenes (of the seed-averaged per-scene success), and the seed count."""
+    out: dict[tuple[str, str], dict[str, list]] = {}
+    for key in sorted({(r["method"], r["recipe"]) for r in rows}):
+        acc: dict[str, list] = {"step": [], "mean": [], "lo": [], "hi": [], "seeds": []}
+        for step in sorted({r["step"] for r in rows if (r["method"], r["recipe"]) == key}):
+            group = [r for r in rows if (r["method"], r["recipe"]) == key and r["step"] == step]
+            per_scene = np.mean([r["per_scene"] for r in group], axis=0)
+            lo, hi = bootstrap_ci(per_scene, n_boot=n_boot)
+            acc["step"].append(step)
+            acc["mean"].append(float(np.mean([r["overall"] for r in group])))
+            acc["lo"].append(lo)
+            acc["hi"].append(hi)
+            acc["seeds"].append(len(group))
+        out[key] = {k: np.asarray(v) for k, v in acc.items()}
+    return out

@@ -1,0 +1,117 @@
+"""convergence.py: the sweep trains each method once with snapshots, evaluates each snapshot once, stops by
+its rule, and resumes after a crash (issue 22, item 2). Evaluation is replaced by a scripted one here; the
+training is the real loop on a synthetic dataset."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drip_lite import convergence as C
+from drip_lite import diffusion as D
+from drip_lite.checkpoints import save_checkpoint
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_diffusion import fake_sac, synthetic_data  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    ("by_step", "step", "flat"),
+    [
+        ({10: 0.50, 20: 0.519}, 20, True),  # +1.9 points over the half: flat
+        ({10: 0.50, 20: 0.52}, 20, False),  # +2.0 points: still climbing
+        ({10: 0.60, 20: 0.55}, 20, True),  # a drop is flat too
+        ({10: 0.50, 15: 0.50}, 15, False),  # no snapshot at half the steps
+        ({10: 0.50, 21: 0.50}, 21, True),  # 10.5 within 5 % of 10
+    ],
+)
+def test_the_stopping_rule_compares_a_snapshot_with_the_one_at_half_its_steps(by_step, step, flat):
+    assert C.flat_after(by_step, step, 2.0) is flat
+    assert C.flat_after(by_step, step, None) is False
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"tag": "a/b"}, "plain folder name"),
+        ({"tag": "t", "methods": ("nope",)}, "not trainable"),
+        ({"tag": "t", "recipe": "adam"}, "recipe"),
+        ({"tag": "t", "steps": (20, 10)}, "increasing"),
+        ({"tag": "t", "trials": 0}, "trials"),
+    ],
+)
+def test_a_sweep_spec_refuses_what_it_cannot_run(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        C.SweepSpec(**kwargs)
+
+
+def test_the_sweep_config_reaches_the_last_step_and_keeps_table_one_otherwise():
+    cfg = C.sweep_config(C.SweepSpec(tag="t"), n_pairs=56_528, last_step=282_880)
+    assert D.n_train_steps(cfg, 56_528) == 282_880
+    assert (cfg.batch_size, cfg.head_lr, cfg.encoder_lr, cfg.ema) == (64, 1e-4, 1e-5, None)
+    ema = C.sweep_config(C.SweepSpec(tag="t", recipe="dp_ema"), n_pairs=100, last_step=10)
+    assert ema.ema == "power" and ema.ema_eval
+
+
+@pytest.fixture
+def sweep_world(tmp_path, monkeypatch):
+    """A repository root with a fake SAC checkpoint, the synthetic dataset and a scripted evaluation whose
+    success climbs 10 points per snapshot until step 4, then stays."""
+    sac = fake_sac()
+    save_checkpoint(tmp_path / "sac.pt", "sac", {k: v for k, v in sac.items() if k != "kind"})
+    monkeypatch.setattr(C, "_load_data", lambda spec: synthetic_data(n=40))
+    evaluated = []
+
+    def scripted(policy, scenes_file, trials, seed, progress=True):
+        if policy.endswith("sac.pt"):
+            step, success = 0, 0.7
+        else:
+            step = int(policy.rsplit("_step", 1)[1].removesuffix(".pt"))
+            assert Path(policy).is_file()  # the snapshot was written before it was evaluated
+            success = 0.3 + 0.1 * min(step, 4)
+        evaluated.append(step)
+        per_scene = success + np.tile([-0.1, 0.1], 10)  # mean: success
+        return {
+            "success_rate": {"overall": success, "normal": success, "medium": success, "hard": success},
+            "ci95": {"overall": [success - 0.05, success + 0.05]},
+            "per_scene": per_scene.tolist(),
+        }
+
+    monkeypatch.setattr(C, "evaluate_policy", scripted)
+    spec = C.SweepSpec(tag="t", methods=("drip_il",), steps=(1, 2, 4, 8, 16), sac="sac.pt", root=tmp_path)
+    return spec, evaluated
+
+
+def test_the_sweep_stops_when_a_doubling_adds_less_than_two_points_and_does_not_redo_work(sweep_world):
+    spec, evaluated = sweep_world
+    rows = C.run_sweep(spec, progress=False, log=lambda _: None)
+    # 1 -> 2 -> 4 climb 10 points each, 8 adds nothing over 4: the run stops at 8, 16 is never trained
+    assert evaluated == [0, 1, 2, 4, 8]
+    assert [r["step"] for r in rows] == [1, 2, 4, 8]
+    assert not spec.resume_path("drip_il", 0).exists()
+    assert spec.result_path("drip_il", 0, 8).exists() and not spec.result_path("drip_il", 0, 16).exists()
+    C.run_sweep(spec, progress=False, log=lambda _: None)  # everything on disk: nothing trained or evaluated
+    assert evaluated == [0, 1, 2, 4, 8]
+    curve = C.curves(rows)[("drip_il", "table1")]
+    np.testing.assert_allclose(curve["mean"], [0.4, 0.5, 0.7, 0.7])
+    assert (curve["lo"] <= curve["mean"]).all() and (curve["mean"] <= curve["hi"]).all()
+
+
+def test_an_interrupted_sweep_resumes_from_its_last_snapshot(sweep_world, monkeypatch):
+    spec, evaluated = sweep_world
+    real = C.evaluate_policy
+
+    def crash_at_four(policy, *args, **kwargs):
+        if policy.endswith("_step4.pt"):
+            raise KeyboardInterrupt
+        return real(policy, *args, **kwargs)
+
+    monkeypatch.setattr(C, "evaluate_policy", crash_at_four)
+    with pytest.raises(KeyboardInterrupt):
+        C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert spec.resume_path("drip_il", 0).exists()
+    monkeypatch.setattr(C, "evaluate_policy", real)
+    rows = C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert evaluated == [0, 1, 2, 4, 8]  # 1 and 2 once each; 4 handed over again from the resume file
+    assert [r["step"] for r in rows] == [1, 2, 4, 8]
