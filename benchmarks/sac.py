@@ -4,8 +4,9 @@ side by side in one run (issue 7's goal).
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/sac.py [--seconds 10]
 
 Rows: the shipped configuration (``sac_config("full")``: lidar + target with the near-field channel, no BEV,
-1 torch thread), the same with 2 torch threads, and the same with the BEV branch on (the CNN that the lever
-rows of notebook 10 dropped). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
+1 torch thread), the same with 2 torch threads, the same with the BEV branch on (the CNN that the lever
+rows of notebook 10 dropped), and the same on the wide training split and its demonstrations (issue 23: what
+the wider scenes cost per step). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
 32 / 8 = 4 gradient updates):
 
 * env physics: ``VectorEnv.step`` (kinematics, collision checks, lidar, BEV, reward, resets);
@@ -100,6 +101,12 @@ def main() -> None:
         "shipped (1 thread)": shipped,
         "shipped, 2 threads": replace(shipped, threads=2),
         "shipped + BEV branch": replace(shipped, encoder=replace(shipped.encoder, use_bev=True)),
+        "shipped, wide scenes": replace(
+            shipped,
+            train_scenes="data/scenes/wide/train.json",
+            val_scenes="data/scenes/wide/val.json",
+            demo_file="data/demos/search_train_wide.json",
+        ),
     }
     rows = {label: measure(cfg, args.seconds) for label, cfg in configs.items()}
     n = shipped.num_envs
