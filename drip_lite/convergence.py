@@ -17,6 +17,11 @@ grid has a doubling at every point but Table I's 60 epochs (53,040 = 60 x 884 st
 set at batch 64): 8,840 (the ``full`` profile's 10 epochs), 17,680, 35,360, 53,040, 70,720, 141,440,
 282,880.
 
+**Budget rule (item 3, written with the stopping rule):** a method's chosen budget is s / 2 for the
+snapshot s where its run stopped by the rule (so its success at twice the chosen budget is within 2 points),
+or the grid's last step when the rule never fired; :func:`chosen_budget`. A recipe other than Table I's is
+adopted for a method only where it beats Table I's at the same budget by more than ``flat_points`` on val.
+
 Files (``<run>`` = ``<method>_<recipe>_s<seed>``):
 
 - ``data/results/convergence/<tag>/<run>_step<N>.json``: the evaluation document of each snapshot, with a
@@ -292,3 +297,16 @@ def curves(
             acc["seeds"].append(len(group))
         out[key] = {k: np.asarray(v) for k, v in acc.items()}
     return out
+
+
+def chosen_budget(
+    success_by_step: dict[int, float], grid_last: int, flat_points: float | None = FLAT_POINTS
+) -> int | None:
+    """The budget rule (module docstring) on one run's val success by snapshot step: the snapshot at half
+    of the first s where :func:`flat_after` fires; else ``grid_last`` (the grid's end) when the run got
+    there; None while the run is still climbing short of it (no verdict yet)."""
+    steps = sorted(success_by_step)
+    for s in steps:
+        if flat_after(success_by_step, s, flat_points):
+            return next(h for h in steps if abs(h - s / 2) <= 0.05 * s / 2)
+    return grid_last if grid_last in success_by_step else None

@@ -32,6 +32,19 @@ def test_the_stopping_rule_compares_a_snapshot_with_the_one_at_half_its_steps(by
 
 
 @pytest.mark.parametrize(
+    ("by_step", "budget"),
+    [
+        ({10: 0.4, 20: 0.5, 40: 0.51}, 20),  # 40 adds 1 point over 20: 20 is enough
+        ({10: 0.4, 20: 0.41, 40: 0.6}, 10),  # the first flat doubling decides, even if a later one climbs
+        ({10: 0.4, 20: 0.5, 40: 0.6}, None),  # still climbing, grid not done: no verdict
+        ({10: 0.4, 20: 0.5, 40: 0.6, 80: 0.7}, 80),  # climbing to the grid's end: its last step
+    ],
+)
+def test_the_chosen_budget_is_half_the_first_flat_snapshot_or_the_grids_end(by_step, budget):
+    assert C.chosen_budget(by_step, grid_last=80) == budget
+
+
+@pytest.mark.parametrize(
     ("kwargs", "match"),
     [
         ({"tag": "a/b"}, "plain folder name"),
