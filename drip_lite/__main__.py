@@ -131,6 +131,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             f"{r['method']:16s} {r['recipe']:7s} {r['seed']:4d} {r['step']:8d} {r['overall']:10.1%}  "
             f"[{lo:.1%}, {hi:.1%}]  {r['train_seconds'] / 60:6.1f}"
         )
+    for method, recipe, seed in sorted({(r["method"], r["recipe"], r["seed"]) for r in rows}):
+        by_step = {
+            r["step"]: r["overall"]
+            for r in rows
+            if (r["method"], r["recipe"], r["seed"]) == (method, recipe, seed)
+        }
+        budget = C.chosen_budget(by_step, grid_last=spec.steps[-1], flat_points=C.FLAT_POINTS)
+        verdict = f"chosen budget {budget:,} steps" if budget is not None else "still climbing: no budget yet"
+        print(f"{method} {recipe} seed {seed}: {verdict}")
     band = None
     if prior is not None:
         band = (prior["success_rate"]["overall"], *prior["ci95"]["overall"])

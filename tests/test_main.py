@@ -131,3 +131,19 @@ def test_train_sac_takes_other_scene_and_demonstration_files(tmp_path, monkeypat
     assert cfg == replace(
         sac_module.sac_config("ci"), train_scenes=files[0], val_scenes=files[1], demo_file=files[2]
     )
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--tag", "a/b"], "plain folder name"),
+        (["--tag", "t", "--methods", "dp,nope"], "not trainable"),
+        (["--tag", "t", "--steps", "200", "100"], "increasing"),
+    ],
+)
+def test_a_sweep_it_cannot_run_is_a_message_before_any_work(flags, message, monkeypatch, capsys):
+    import drip_lite.convergence
+
+    monkeypatch.setattr(drip_lite.convergence, "run_sweep", _must_not_train)
+    assert main(["sweep", *flags]) == 2
+    assert message in capsys.readouterr().err
