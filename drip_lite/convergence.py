@@ -214,7 +214,9 @@ def _train_run(
     log: Callable[[str], None],
 ) -> None:
     cfg = sweep_config(spec, len(data), spec.steps[-1])
-    sac = str(spec.root / spec.sac) if method not in ("dp", "dql") else None
+    # every method gets the prior's checkpoint: DP and DQL from scratch take only its encoder *shape* from it
+    # (near-field channel, no BEV), as the pipeline's rows do; without it they would get EncoderConfig()'s
+    sac = str(spec.root / spec.sac)
 
     def on_snapshot(result: D.TrainResult) -> None:
         step = int(result.info["steps"])

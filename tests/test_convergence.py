@@ -10,7 +10,7 @@ import pytest
 
 from drip_lite import convergence as C
 from drip_lite import diffusion as D
-from drip_lite.checkpoints import save_checkpoint
+from drip_lite.checkpoints import load_checkpoint, save_checkpoint
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_diffusion import fake_sac, synthetic_data  # noqa: E402
@@ -128,3 +128,20 @@ def test_an_interrupted_sweep_resumes_from_its_last_snapshot(sweep_world, monkey
     rows = C.run_sweep(spec, progress=False, log=lambda _: None)
     assert evaluated == [0, 1, 2, 4, 8]  # 1 and 2 once each; 4 handed over again from the resume file
     assert [r["step"] for r in rows] == [1, 2, 4, 8]
+
+
+def test_every_method_of_the_sweep_gets_the_priors_encoder_shape(sweep_world, monkeypatch):
+    spec, _ = sweep_world
+    shapes = []
+    real = D.train
+
+    def spy(method, data, config, sac=None, **kwargs):
+        shapes.append((method, sac))
+        return real(method, data, config, sac=sac, **kwargs)
+
+    monkeypatch.setattr(C.D, "train", spy)
+    spec.methods = ("dp",)
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert shapes == [("dp", str(spec.root / spec.sac))]
+    snapshot = load_checkpoint(spec.checkpoint_path("dp", 0, 1))
+    assert snapshot["encoder_config"] == load_checkpoint(spec.root / spec.sac)["encoder_config"]
