@@ -45,7 +45,7 @@ import numpy as np
 
 from drip_lite import diffusion as D
 from drip_lite.evaluate import bootstrap_ci
-from drip_lite.files import read_result_json, repo_relative, write_json
+from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy
 from drip_lite.rollouts import load_rollouts
 from drip_lite.scenes import load_scenes
@@ -153,16 +153,43 @@ def _load_data(spec: SweepSpec) -> D.TransitionData:
     return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
 
 
-def evaluate_prior(spec: SweepSpec, progress: bool = True) -> dict:
-    """The SAC prior (sampled, as it made the rollouts) on the sweep's validation episodes; reused when
-    its file exists."""
+def sweep_sources(spec: SweepSpec) -> dict[str, str]:
+    """What every result of the sweep depends on, by content: the SHA-256 of the prior's checkpoint, of the
+    rollout file and of the validation scenes. Each result file records them (``sweep`` entry)."""
+    return {
+        "sac_sha256": file_sha256(spec.root / spec.sac),
+        "data_sha256": file_sha256(spec.root / spec.data),
+        "val_scenes_sha256": file_sha256(spec.root / spec.val_scenes),
+    }
+
+
+def _check_current(spec: SweepSpec, doc: dict, sources: dict[str, str], path: Path) -> None:
+    """Refuse a result file of this tag that another prior, dataset, scene set, trial count or evaluation
+    seed made (a tag holds one of each, module docstring). Files written before the hashes were recorded
+    carry none and are taken as they are."""
+    recorded = doc.get("sweep", {})
+    stale = [k for k, v in sources.items() if recorded.get(k, v) != v]
+    stale += [k for k, v in (("trials", spec.trials), ("seed", spec.eval_seed)) if doc.get(k, v) != v]
+    if stale:
+        raise ValueError(
+            f"{repo_relative(path)} was made with another {', '.join(stale)} than sweep {spec.tag!r} has "
+            "now; a tag holds one prior, dataset and protocol: run under a new --tag, or delete its results"
+        )
+
+
+def evaluate_prior(spec: SweepSpec, progress: bool = True, sources: dict[str, str] | None = None) -> dict:
+    """The SAC prior (sampled, as it made the rollouts) on the sweep's validation episodes; reused when its
+    file exists and is current (:func:`_check_current`)."""
+    sources = sweep_sources(spec) if sources is None else sources
     if spec.prior_path.exists():
-        return read_result_json(spec.prior_path)
+        doc = read_result_json(spec.prior_path)
+        _check_current(spec, doc, sources, spec.prior_path)
+        return doc
     doc = evaluate_policy(
         str(spec.root / spec.sac), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
         progress=progress,
     )  # fmt: skip
-    doc["sweep"] = {"tag": spec.tag, "method": "sac_prior"}
+    doc["sweep"] = {"tag": spec.tag, "method": "sac_prior", **sources}
     write_json(doc, spec.prior_path)
     return doc
 
@@ -170,18 +197,19 @@ def evaluate_prior(spec: SweepSpec, progress: bool = True) -> dict:
 def run_sweep(spec: SweepSpec, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
     """Train and evaluate every (method, seed) of ``spec`` (module docstring); returns the rows of
     :func:`sweep_rows`. Finished snapshots are kept; an interrupted run resumes."""
-    evaluate_prior(spec, progress)
+    sources = sweep_sources(spec)
+    evaluate_prior(spec, progress, sources)
     data = None
     for method in spec.methods:
         for seed in spec.seeds:
-            done = _evaluated(spec, method, seed)
+            done = _evaluated(spec, method, seed, sources)
             if _run_finished(spec, done):
                 continue
             if data is None:
                 data = _load_data(spec)
             todo = [s for s in spec.steps if s not in done]
             log(f"sweep {spec.tag}: {spec.run_name(method, seed)}, snapshots {todo}")
-            _train_run(spec, method, seed, data, done, progress, log)
+            _train_run(spec, method, seed, data, done, sources, progress, log)
     return sweep_rows(spec)
 
 
@@ -189,12 +217,14 @@ class _Stop(Exception):
     """Raised by the snapshot callback when the stopping rule fires (the run ends there)."""
 
 
-def _evaluated(spec: SweepSpec, method: str, seed: int) -> dict[int, float]:
+def _evaluated(spec: SweepSpec, method: str, seed: int, sources: dict[str, str]) -> dict[int, float]:
     out = {}
     for step in spec.steps:
         path = spec.result_path(method, seed, step)
         if path.exists():
-            out[step] = float(read_result_json(path)["success_rate"]["overall"])
+            doc = read_result_json(path)
+            _check_current(spec, doc, sources, path)
+            out[step] = float(doc["success_rate"]["overall"])
     return out
 
 
@@ -210,6 +240,7 @@ def _train_run(
     seed: int,
     data: D.TransitionData,
     done: dict[int, float],
+    sources: dict[str, str],
     progress: bool,
     log: Callable[[str], None],
 ) -> None:
@@ -236,6 +267,7 @@ def _train_run(
                 "train_seconds": float(result.info["seconds"]),
                 "data": repo_relative(spec.root / spec.data),
                 "sac": repo_relative(spec.root / spec.sac),
+                **sources,
             }
             write_json(doc, spec.result_path(method, seed, step))
             done[step] = float(doc["success_rate"]["overall"])

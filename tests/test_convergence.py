@@ -11,6 +11,7 @@ import pytest
 from drip_lite import convergence as C
 from drip_lite import diffusion as D
 from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+from drip_lite.files import file_sha256, read_result_json, write_json
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_diffusion import fake_sac, synthetic_data  # noqa: E402
@@ -73,6 +74,9 @@ def sweep_world(tmp_path, monkeypatch):
     success climbs 10 points per snapshot until step 4, then stays."""
     sac = fake_sac()
     save_checkpoint(tmp_path / "sac.pt", "sac", {k: v for k, v in sac.items() if k != "kind"})
+    for name in ("data/rollouts/train.npz", "data/scenes/val.json"):  # only hashed: the loaders are scripted
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(name.encode())
     monkeypatch.setattr(C, "_load_data", lambda spec: synthetic_data(n=40))
     evaluated = []
 
@@ -89,6 +93,8 @@ def sweep_world(tmp_path, monkeypatch):
             "success_rate": {"overall": success, "normal": success, "medium": success, "hard": success},
             "ci95": {"overall": [success - 0.05, success + 0.05]},
             "per_scene": per_scene.tolist(),
+            "trials": trials,
+            "seed": seed,
         }
 
     monkeypatch.setattr(C, "evaluate_policy", scripted)
@@ -145,3 +151,29 @@ def test_every_method_of_the_sweep_gets_the_priors_encoder_shape(sweep_world, mo
     assert shapes == [("dp", str(spec.root / spec.sac))]
     snapshot = load_checkpoint(spec.checkpoint_path("dp", 0, 1))
     assert snapshot["encoder_config"] == load_checkpoint(spec.root / spec.sac)["encoder_config"]
+
+
+def test_a_tags_results_from_another_prior_or_protocol_are_refused_not_reused(sweep_world):
+    spec, evaluated = sweep_world
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    recorded = read_result_json(spec.result_path("drip_il", 0, 1))["sweep"]
+    assert recorded["sac_sha256"] == file_sha256(spec.root / spec.sac)
+    (spec.root / spec.data).write_bytes(b"other rollouts")
+    with pytest.raises(ValueError, match="data_sha256"):
+        C.run_sweep(spec, progress=False, log=lambda _: None)
+    (spec.root / spec.data).write_bytes(spec.data.encode())
+    spec.trials = 5
+    with pytest.raises(ValueError, match="trials"):
+        C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert evaluated == [0, 1, 2, 4, 8]  # nothing evaluated again
+
+
+def test_result_files_from_before_the_hashes_were_recorded_are_taken_as_they_are(sweep_world):
+    spec, evaluated = sweep_world
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    for path in [spec.prior_path, *spec.results_dir.glob("*_step*.json")]:
+        doc = read_result_json(path)
+        doc["sweep"] = {k: v for k, v in doc["sweep"].items() if not k.endswith("_sha256")}
+        write_json(doc, path)
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert evaluated == [0, 1, 2, 4, 8]
