@@ -127,6 +127,17 @@ def test_rl_init_encoder_starts_from_sac_and_dp_from_scratch(data, sac):
     assert not all(torch.equal(scratch[k], v) for k, v in sac["encoder"].items())
 
 
+@pytest.mark.parametrize("method", ["dp_rlinit", "drip_rl"])
+def test_an_encoder_lr_of_zero_freezes_the_sac_encoder_and_trains_the_head(data, sac, method):
+    cfg = dataclasses.replace(SMALL, encoder_lr=0.0, max_steps=3)
+    model = D.train(method, data, cfg, sac=sac, progress=False).model
+    assert all(torch.equal(model.encoder.state_dict()[k], v) for k, v in sac["encoder"].items())
+    assert not any(p.requires_grad or p.grad is not None for p in model.encoder.parameters())
+    untrained, _ = D.untrained(method, sac, cfg)
+    heads = zip(model.head.parameters(), untrained.head.parameters(), strict=True)
+    assert not all(torch.equal(p, q) for p, q in heads)
+
+
 # ---------------------------------------------------------------- Alg. 1: the training pair of each method
 def reference_loss(model, h, a0, mu, k, eps, aligned: bool) -> torch.Tensor:
     """L_DP from the numpy reference: Eq. (22) (new loss) via schedules.prior_aligned_sample, or Eq. (14)

@@ -112,7 +112,8 @@ class DiffusionConfig:
     head_lr: float = 1e-4
     """AdamW learning rate of eps_theta ("Diffusion learning rate", Table I)"""
     encoder_lr: float = 1e-5
-    """AdamW learning rate of f_phi (Table I), for scratch and SAC-initialised encoders alike"""
+    """AdamW learning rate of f_phi (Table I), for scratch and SAC-initialised encoders alike; 0 freezes it
+    (no gradient is computed for it: the "SAC encoder frozen" reading of issue 22, with an RL-init method)"""
     weight_decay: float = 1e-6
     """AdamW weight decay (Diffusion Policy's; Table I gives none)"""
     hidden: int = 256

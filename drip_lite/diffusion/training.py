@@ -257,6 +257,8 @@ def train(
         model = DiffusionModel(method, config, enc_cfg, k_star)
     if spec.rl_init:
         load_state_checked(model.encoder, sac_ck["encoder"], f"SAC encoder for {method!r}")
+    if config.encoder_lr == 0.0:  # frozen f_phi: AdamW at lr 0 leaves it as it is, so skip its backward pass
+        model.encoder.requires_grad_(False)
     model.to(device).train()
     opt = torch.optim.AdamW(
         [
