@@ -71,11 +71,16 @@ class Budget:
     """test scenes evaluated (None: all 210; quick / ci take an evenly spaced subset)"""
     scene_counts: tuple[int, int, int] | None = None
     """(train, val, test) scenes generated into the profile's own folder (None: the shipped scene sets)"""
+    frozen_encoder: bool = False
+    """also train every method that can start from SAC's encoder with that encoder frozen (encoder lr 0,
+    group "frozen", :data:`FROZEN_METHODS`): the paper's "all ... share the same observation encoder, a
+    pretrained ... module" reading, next to Table II's rows as named (DP and DQL from scratch)"""
 
 
 BUDGETS: dict[str, Budget] = {
     "ci": Budget(
         seeds=(0,),
+        frozen_encoder=True,
         test_trials=1,
         collect_scenes=30,
         collect_rollouts=1,
@@ -88,6 +93,7 @@ BUDGETS: dict[str, Budget] = {
     ),
     "quick": Budget(
         seeds=(0,),
+        frozen_encoder=True,
         test_trials=2,
         collect_scenes=300,
         collect_rollouts=1,
@@ -127,10 +133,15 @@ Table I's 60 epochs of the 36k-pair dataset of the prior shipped before the near
 about 38 epochs of the current 56.5k-pair one (60 epochs would be 53,040 steps; the cap was kept so that the
 reruns on newer priors fit one session). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
 profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
-checked in tests, not run here."""
+checked in tests, not run here. ``frozen_encoder`` is on in ``ci`` and ``quick`` and off in ``full`` until
+the rerun of issue 22 (item 6: at each method's chosen budget, on the final prior), so that the shipped
+results stay current until then."""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")
+FROZEN_METHODS = ("dp_rlinit", "prior_init_only", "drip_il", "dql_rlinit", "drip_rl")
+"""the methods trained on SAC's frozen encoder (``Budget.frozen_encoder``): DP and DQL read as sharing the
+prior's encoder are DP + RL init and DQL + RL init with it frozen (``dp_rlinit_enclr0``, ...)"""
 
 
 @dataclass(frozen=True)
@@ -206,6 +217,7 @@ def experiment_plan(profile: str) -> list[EvalRun]:
       at 0.2 (the RL paradigm's prior-init-only row, training unchanged);
     - k_sweep: DRIP (IL and RL) retrained at each k*/K of the sweep;
     - dp_best: DP with the encoder learning rate of the head (1e-4), DP's best honest shot next to Table I's;
+    - frozen (profiles with ``Budget.frozen_encoder``): :data:`FROZEN_METHODS` on SAC's encoder, frozen;
     - budget: DP, prior init only and DRIP-IL at each gradient-step budget, on **val**.
     """
     if profile not in BUDGETS:
@@ -223,6 +235,8 @@ def experiment_plan(profile: str) -> list[EvalRun]:
         plan.append(_ev(TrainRun("prior_init_only", s), "ablation", "_at0.2", k_ratio=0.2))
         plan.append(_ev(TrainRun("dql", s), "ablation", "_prior_at0.2", k_ratio=0.2, start_from_prior=True))
         plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
+        for m in FROZEN_METHODS if b.frozen_encoder else ():
+            plan.append(_ev(TrainRun(m, s, encoder_lr=0.0), "frozen"))
     for kr in b.k_sweep:
         for s in b.k_sweep_seeds:
             for m in ("drip_il", "drip_rl"):

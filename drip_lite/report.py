@@ -600,6 +600,9 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
         "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
     }
+    encoder = encoder_readings_section(docs, head)
+    if encoder:
+        sec["encoder"] = encoder
     hope = hope_style_section(docs, refs)
     if hope:
         sec["hope_style"] = hope
@@ -641,6 +644,43 @@ def hope_style_section(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str,
         '(`python -m drip_lite scenes --style hope`, environment.md "Scene styles"), 40 per cell; '
         f"{first['trials']} trials per scene; every policy as trained on the shipped (classic) splits.\n\n"
         + hope_style_table(groups, kinds)
+        + "\n"
+    )
+
+
+ENCODER_READINGS: tuple[tuple[str, str], ...] = (
+    ("dp", 'DP: f_φ from scratch (Table II\'s DP, "trained from scratch")'),
+    ("dp_rlinit", "DP + RL init: f_φ from SAC's, fine-tuned at 1e-5"),
+    ("dp_rlinit_enclr0", "DP on SAC's encoder, frozen"),
+    ("prior_init_only", "Prior init. only: f_φ from SAC's, fine-tuned"),
+    ("prior_init_only_enclr0", "Prior init. only on SAC's encoder, frozen"),
+    ("drip_il", "DRIP (IL): f_φ from SAC's, fine-tuned (the paper's DRIP)"),
+    ("drip_il_enclr0", "DRIP (IL) on SAC's encoder, frozen"),
+    ("dql", "DQL: f_φ from scratch (Table II's DQL)"),
+    ("dql_rlinit", "DQL + RL init: f_φ from SAC's, fine-tuned"),
+    ("dql_rlinit_enclr0", "DQL on SAC's encoder, frozen (its critics' copy trains)"),
+    ("drip_rl", "DRIP (RL): f_φ from SAC's, fine-tuned"),
+    ("drip_rl_enclr0", "DRIP (RL) on SAC's encoder, frozen"),
+)
+"""the rows of the encoder section: run stem (a headline method, or a ``frozen`` run) -> the reading it is"""
+
+
+def encoder_readings_section(docs: Mapping[str, Mapping[str, Any]], head: Mapping[str, list]) -> str | None:
+    """tables.md's section on the paper's two readings of the encoder (issue 22, item 4): every method as
+    Table II names it next to the same method on SAC's encoder frozen; None when no frozen run exists."""
+    frozen = {stem: by_run(docs, "frozen", stem) for stem, _ in ENCODER_READINGS if stem.endswith("_enclr0")}
+    if not any(frozen.values()):
+        return None
+    rows = [SUCCESS_HEADER.replace("| method |", "| method: its encoder |")]
+    for stem, label in ENCODER_READINGS:
+        ds = frozen.get(stem) if stem in frozen else head.get(stem, [])
+        rows.append(success_row(label, ds) if ds else f"| {label} | – | not run in this profile | | | | – |")
+    return (
+        "## The encoder, both readings\n\n"
+        'The paper says both "all learning-based baselines and our approach share the same observation '
+        'encoder, a pretrained transformer-based module" and that DP is "trained from scratch". Each row '
+        "says which reading it is; the frozen rows train with encoder lr 0 (f_φ stays SAC's).\n\n"
+        + "\n".join(rows)
         + "\n"
     )
 

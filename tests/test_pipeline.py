@@ -421,3 +421,12 @@ def test_the_shipped_checkpoints_and_results_keep_the_config_the_pipeline_asks_f
             checked += 1
     if checked == 0:
         pytest.skip("no shipped checkpoints or results in data/")
+
+
+def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_where_the_profile_asks():
+    ci = [ev for ev in P.experiment_plan("ci") if ev.group == "frozen"]
+    assert [ev.name for ev in ci] == [f"{m}_enclr0" for m in P.FROZEN_METHODS]
+    assert all(D.method_spec(ev.train.method).rl_init for ev in ci)
+    assert all(ev.train.config("ci").encoder_lr == 0.0 and ev.split == "test" for ev in ci)
+    # full keeps the shipped plan until the rerun at the chosen budgets (BUDGETS' docstring)
+    assert not [ev for ev in P.experiment_plan("full") if ev.group == "frozen"]

@@ -416,3 +416,16 @@ def test_hope_style_table_pools_each_cell_of_the_scenes_it_names():
     assert "pending" in pending
     with pytest.raises(ValueError, match="kinds given are for 9"):
         R.cell_documents([a], kinds[:9], "bay", "normal")
+
+
+def test_the_encoder_section_sets_each_method_as_named_beside_it_on_the_frozen_sac_encoder(tmp_path):
+    rng = np.random.default_rng(3)
+    docs = {m: _doc(rng.uniform(0, 1, 12)) for m in R.LABELS}
+    assert R.encoder_readings_section(docs, {m: [d] for m, d in docs.items()}) is None  # no frozen run
+    docs["dp_rlinit_enclr0"] = _doc(rng.uniform(0, 1, 12), group="frozen")
+    text = R.write_report(tmp_path, docs, {}, BUDGETS["ci"]).read_text()
+    section = text.split("## The encoder, both readings")[1].split("\n## ")[0]
+    frozen = next(line for line in section.splitlines() if line.startswith("| DP on SAC's encoder, frozen |"))
+    assert frozen.startswith("| DP on SAC's encoder, frozen | 1 |")
+    assert "| DRIP (IL) on SAC's encoder, frozen | – | not run" in section
+    assert section.count("| DP: f_φ from scratch") == 1
