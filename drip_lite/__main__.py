@@ -114,6 +114,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             train_scenes=args.scenes,
             sac=args.sac,
             val_scenes=args.val_scenes,
+            demos=args.demos,
+            demo_repeat=args.demo_repeat,
+            demos_only=args.demos_only,
             trials=args.trials,
             flat_points=None if args.every_step else C.FLAT_POINTS,
         )
@@ -680,6 +683,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenes", type=_existing_file, default="data/scenes/train.json", help="its scene file")
     p.add_argument("--sac", type=_existing_file, default="data/checkpoints/sac.pt", help="the SAC prior")
     p.add_argument("--val-scenes", type=_existing_file, default="data/scenes/val.json")
+    p.add_argument(
+        "--demos", type=_existing_file, default=None, help="search-planner plans of --scenes to mix in"
+    )
+    p.add_argument(
+        "--demo-repeat", type=_positive_int, default=1, help="times the plans enter the mix (their weight)"
+    )
+    p.add_argument("--demos-only", action="store_true", help="train on the plans alone, no rollouts")
     p.add_argument("--trials", type=_trials, default=10, help="episodes per validation scene")
     p.add_argument("--every-step", action="store_true", help="no stopping rule: every step of the grid")
     p.add_argument("--report", action="store_true", help="print the table and figure of what is on disk")

@@ -47,7 +47,7 @@ from drip_lite import diffusion as D
 from drip_lite.evaluate import bootstrap_ci
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy
-from drip_lite.rollouts import load_rollouts
+from drip_lite.rollouts import demonstration_arrays, load_rollouts
 from drip_lite.scenes import load_scenes
 
 SWEEP_STEPS: tuple[int, ...] = (8_840, 17_680, 35_360, 53_040, 70_720, 141_440, 282_880)
@@ -80,6 +80,14 @@ class SweepSpec:
     """the scenes the rollouts were collected on"""
     sac: str = "data/checkpoints/sac.pt"
     val_scenes: str = "data/scenes/val.json"
+    demos: str | None = None
+    """a search-planner demonstration file of the same training scenes (:func:`~drip_lite.rollouts.
+    demonstration_arrays`): its plans join the dataset, ``demo_repeat`` times (issue 22, item 5: data
+    better than the prior); None: the rollouts alone"""
+    demo_repeat: int = 1
+    """how many times the demonstrations enter the mix (batches are uniform over pairs: this weights them)"""
+    demos_only: bool = False
+    """train on the demonstrations alone (the rollouts left out)"""
     trials: int = 10
     """episodes per validation scene"""
     eval_seed: int = 0
@@ -100,6 +108,10 @@ class SweepSpec:
             raise ValueError(f"steps are {steps}; expected increasing positive gradient-step counts")
         if self.trials < 1:
             raise ValueError(f"trials is {self.trials!r}; expected >= 1")
+        if self.demo_repeat < 1:
+            raise ValueError(f"demo_repeat is {self.demo_repeat!r}; expected >= 1")
+        if (self.demos_only or self.demo_repeat > 1) and self.demos is None:
+            raise ValueError("demos_only / demo_repeat weight a demonstration file; give demos")
 
     def run_name(self, method: str, seed: int) -> str:
         return f"{method}_{self.recipe}_s{seed}"
@@ -149,18 +161,33 @@ def sweep_config(spec: SweepSpec, n_pairs: int, last_step: int) -> D.DiffusionCo
 
 
 def _load_data(spec: SweepSpec) -> D.TransitionData:
-    arr = load_rollouts(spec.root / spec.data, load_scenes(spec.root / spec.train_scenes))
-    return D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+    """The sweep's dataset: the rollouts, the demonstrations (``demo_repeat`` times), or both."""
+    scenes = load_scenes(spec.root / spec.train_scenes)
+    parts = []
+    if not spec.demos_only:
+        arr = load_rollouts(spec.root / spec.data, scenes)
+        parts.append(D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"}))
+    if spec.demos is not None:
+        arr = demonstration_arrays(spec.root / spec.demos, scenes, spec.root / spec.sac)
+        parts += [
+            D.TransitionData.from_arrays({k: v for k, v in arr.items() if k != "summary"})
+        ] * spec.demo_repeat
+    return D.TransitionData.concatenate(parts)
 
 
 def sweep_sources(spec: SweepSpec) -> dict[str, str]:
     """What every result of the sweep depends on, by content: the SHA-256 of the prior's checkpoint, of the
-    rollout file and of the validation scenes. Each result file records them (``sweep`` entry)."""
-    return {
+    rollout file and of the validation scenes, and with demonstrations their file's and the mix. Each result
+    file records them (``sweep`` entry)."""
+    out = {
         "sac_sha256": file_sha256(spec.root / spec.sac),
         "data_sha256": file_sha256(spec.root / spec.data),
         "val_scenes_sha256": file_sha256(spec.root / spec.val_scenes),
     }
+    if spec.demos is not None:  # a mix: the demonstrations and their weight too
+        out["demos_sha256"] = file_sha256(spec.root / spec.demos)
+        out["data_mix"] = f"{'' if spec.demos_only else 'rollouts + '}demos x {spec.demo_repeat}"
+    return out
 
 
 def _check_current(spec: SweepSpec, doc: dict, sources: dict[str, str], path: Path) -> None:
@@ -168,7 +195,11 @@ def _check_current(spec: SweepSpec, doc: dict, sources: dict[str, str], path: Pa
     seed made (a tag holds one of each, module docstring). Files written before the hashes were recorded
     carry none and are taken as they are."""
     recorded = doc.get("sweep", {})
-    stale = [k for k, v in sources.items() if recorded.get(k, v) != v]
+    if "sac_sha256" in recorded:  # a file that records its sources: they must be these, no more, no fewer
+        keys = sorted({*sources, *(k for k in recorded if k.endswith("_sha256") or k == "data_mix")})
+        stale = [k for k in keys if recorded.get(k) != sources.get(k)]
+    else:
+        stale = []
     stale += [k for k, v in (("trials", spec.trials), ("seed", spec.eval_seed)) if doc.get(k, v) != v]
     if stale:
         raise ValueError(

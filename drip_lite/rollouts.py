@@ -14,6 +14,7 @@ import time
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from drip_lite.checkpoints import load_checkpoint
 from drip_lite.env import RUNNING, SUCCESS, TERMINATIONS, TIMEOUT, ParkingCore
 from drip_lite.files import atomic_write_text, file_sha256, repo_relative
 from drip_lite.planners import search_plan
-from drip_lite.sac import SACPolicy
+from drip_lite.sac import SACPolicy, replay_plans
 from drip_lite.scenes import Scene, load_scenes
 
 DEMO_PLANNER = {"beam": 48, "step_fractions": [1.0, 0.4]}
@@ -338,6 +339,53 @@ def load_rollouts(
     if marked:
         out.update(success=d["success"].astype(bool), termination=d["termination"])
     out["summary"] = summary
+    return out
+
+
+def demonstration_arrays(
+    demo_file: str | os.PathLike, scenes: Sequence[Scene], prior: str | os.PathLike | Any, batch: int = 4096
+) -> dict[str, Any]:
+    """The search planner's plans (a file of :func:`plan_demonstrations`) as a dataset in the flat keys of
+    :func:`load_rollouts` (obs, action, next obs, reward, done, scene), with the prior's moments mu_RL,
+    sigma_RL at each observation from ``prior`` (a SAC checkpoint file, or an object with the
+    ``prior(obs)`` of :class:`~drip_lite.sac.SACPolicy`), so that the diffusion methods can train on
+    actions that are not the prior's own (issue 22, item 5: data better than the prior).
+
+    Each plan is replayed through the env (:func:`drip_lite.sac.replay_plans`, the 50-step budget) and
+    kept only if it parks again, as SAC's demonstration buffer does (4 of the 1,064 plans of
+    ``data/demos/search_train.json`` do not); ``summary`` says how many. ``done`` is 1 at each plan's
+    last step (it parked) and ``episode`` numbers the plans."""
+    path = Path(demo_file)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"demonstration file {str(path)!r} does not exist; plan it with rollouts.plan_demonstrations"
+        )
+    doc = json.loads(path.read_text())
+    plans = doc.get("plans") if isinstance(doc, dict) else None
+    if not isinstance(plans, dict):
+        raise ValueError(f"{str(path)!r} is not a demonstration file: no 'plans' mapping")
+    if plans and max(int(k) for k in plans) >= len(scenes):
+        raise ValueError(
+            f"{str(path)!r} has a plan for scene {max(int(k) for k in plans)}; {len(scenes)} scenes given"
+        )
+    d = replay_plans(plans, scenes)
+    parked, n_plans = (int(x) for x in d["parked"])
+    if parked == 0:
+        raise ValueError(f"{str(path)!r}: none of its {n_plans} plans parks on replay; wrong scene file?")
+    policy = (
+        prior if hasattr(prior, "prior") else SACPolicy.from_checkpoint(load_checkpoint(prior), mode="prior")
+    )
+    out = {k: d[k] for k in ("bev", "lidar", "target", "next_bev", "next_lidar", "next_target")}
+    keys = ("bev", "lidar", "target")
+    moments = [
+        policy.prior({k: d[k][i : i + batch] for k in keys}) for i in range(0, len(d["action"]), batch)
+    ]
+    out["mu_rl"] = np.concatenate([m for m, _ in moments]).astype(np.float32)
+    out["sigma_rl"] = np.concatenate([s for _, s in moments]).astype(np.float32)
+    # replay_plans orders rows by time step across plans; each plan's pairs are found by its scene
+    out.update(action=d["action"], reward=d["reward"], done=d["done"], scene=d["scene"].astype(np.int32))
+    out["episode"] = np.unique(out["scene"], return_inverse=True)[1].astype(np.int32)
+    out["summary"] = {"demo_file": repo_relative(path), "plans": n_plans, "parked_on_replay": parked}
     return out
 
 

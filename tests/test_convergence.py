@@ -16,6 +16,8 @@ from drip_lite.files import file_sha256, read_result_json, write_json
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_diffusion import fake_sac, synthetic_data  # noqa: E402
 
+REAL_LOAD_DATA = C._load_data
+
 
 @pytest.mark.parametrize(
     ("by_step", "step", "flat"),
@@ -177,3 +179,57 @@ def test_result_files_from_before_the_hashes_were_recorded_are_taken_as_they_are
         write_json(doc, path)
     C.run_sweep(spec, progress=False, log=lambda _: None)
     assert evaluated == [0, 1, 2, 4, 8]
+
+
+def test_a_sweep_with_demonstrations_trains_on_the_weighted_mix_and_records_it(sweep_world, monkeypatch):
+    spec, _ = sweep_world
+    rollouts, demos = synthetic_data(n=40, seed=0), synthetic_data(n=5, seed=9)
+    monkeypatch.setattr(C, "load_rollouts", lambda path, scenes: _flat(rollouts))
+    monkeypatch.setattr(C, "demonstration_arrays", lambda path, scenes, prior: _flat(demos))
+    monkeypatch.setattr(C, "load_scenes", lambda path: [])
+    monkeypatch.setattr(C, "_load_data", REAL_LOAD_DATA)
+    (spec.root / "demos.json").write_text("{}")
+    spec.demos, spec.demo_repeat = "demos.json", 3
+    sizes = []
+    real = D.train
+
+    def spy(method, data, *args, **kwargs):
+        sizes.append(len(data))
+        return real(method, data, *args, **kwargs)
+
+    monkeypatch.setattr(C.D, "train", spy)
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert sizes == [40 + 3 * 5]
+    recorded = read_result_json(spec.result_path("drip_il", 0, 1))["sweep"]
+    assert recorded["data_mix"] == "rollouts + demos x 3" and recorded["demos_sha256"] == file_sha256(
+        spec.root / "demos.json"
+    )
+    spec.demo_repeat = 1  # another weight is another dataset: refused under the same tag
+    with pytest.raises(ValueError, match="data_mix"):
+        C.run_sweep(spec, progress=False, log=lambda _: None)
+    only = C.SweepSpec(
+        tag="t2",
+        methods=("drip_il",),
+        steps=(1,),
+        sac="sac.pt",
+        root=spec.root,
+        demos="demos.json",
+        demos_only=True,
+    )
+    C.run_sweep(only, progress=False, log=lambda _: None)
+    assert sizes[-1] == 5
+    with pytest.raises(ValueError, match="give demos"):
+        C.SweepSpec(tag="t", demos_only=True)
+
+
+def _flat(data: D.TransitionData) -> dict:
+    arrays = {**data.obs, **{f"next_{k}": v for k, v in data.next_obs.items()}}
+    return {
+        **arrays,
+        "action": data.action,
+        "mu_rl": data.mu_rl,
+        "sigma_rl": data.sigma_rl,
+        "reward": data.reward,
+        "done": data.done,
+        "summary": {},
+    }

@@ -626,3 +626,21 @@ def test_q_value_term_is_minus_lambda_min_q_over_its_mean_magnitude_at_the_chain
         q_end = torch.minimum(*critic.q(h_critic, a0_hat))
     assert float(term.detach()) == pytest.approx(float(-2.5 * q_end.mean() / q_end.abs().mean()), rel=1e-5)
     assert all(p.requires_grad for p in critic.q.parameters()), "the critics learn again after the term"
+
+
+def test_concatenated_datasets_hold_every_pair_in_order_and_a_repeated_part_counts_twice():
+    a, b = synthetic_data(n=10, seed=1), synthetic_data(n=4, seed=2)
+    mix = D.TransitionData.concatenate([a, b, b])
+    assert len(mix) == 18
+    np.testing.assert_array_equal(mix.action, np.concatenate([a.action, b.action, b.action]))
+    np.testing.assert_array_equal(mix.obs["bev"][10:14], b.obs["bev"])
+    np.testing.assert_array_equal(mix.next_obs["lidar"][14:], b.next_obs["lidar"])
+    assert mix.success is None and mix.failed_pairs == 0
+    marked = dataclasses.replace(b, success=np.array([1, 0, 1, 1]))
+    flags = D.TransitionData.concatenate([a, marked]).success
+    assert flags.tolist() == [True] * 10 + [True, False, True, True]  # an unmarked part parked throughout
+    bare = D.TransitionData(obs=b.obs, action=b.action, mu_rl=b.mu_rl, sigma_rl=b.sigma_rl)
+    with pytest.raises(ValueError, match="disagree on 'reward'"):
+        D.TransitionData.concatenate([a, bare])
+    with pytest.raises(ValueError, match="at least one"):
+        D.TransitionData.concatenate([])

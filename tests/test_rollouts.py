@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from drip_lite.rollouts import collect_rollouts, load_rollouts, plan_demonstrations
+from drip_lite.rollouts import collect_rollouts, demonstration_arrays, load_rollouts, plan_demonstrations
 from drip_lite.scenes import generate_scenes
 
 
@@ -191,3 +191,23 @@ def test_the_cli_collects_a_marked_file_and_trains_the_bc_row_on_an_unmarked_one
     drip_il = ["train", "--method", "drip_il", "--data", str(marked_out), "--out", str(tmp_path / "x.pt")]
     assert main([*drip_il, *argv]) == 2  # refused with the message, nothing written
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_planner_demonstrations_become_a_dataset_with_the_priors_moments_at_each_observation(
+    scenes, tmp_path
+):
+    out = tmp_path / "demos.json"
+    doc = plan_demonstrations(scenes, out, indices=[0, 1, 2], progress=False)
+    assert doc["plans"], "the planner parks some of these normal scenes"
+    d = demonstration_arrays(out, scenes, WidePrior())
+    assert d["summary"]["plans"] == d["summary"]["parked_on_replay"] == len(doc["plans"])
+    for key, plan in doc["plans"].items():  # each plan's actions, in order, and one done at its end
+        rows = d["scene"] == int(key)
+        np.testing.assert_allclose(d["action"][rows], np.asarray(plan).reshape(-1, 2), atol=1e-6)
+        assert d["done"][rows].tolist() == [0.0] * (rows.sum() - 1) + [1.0]
+    np.testing.assert_allclose(d["sigma_rl"], 0.6, rtol=1e-6)
+    assert d["bev"].dtype == np.uint8 and d["next_lidar"].shape == (len(d["action"]), 36)
+    with pytest.raises(ValueError, match="scenes given"):
+        demonstration_arrays(out, scenes[:1], WidePrior())
+    with pytest.raises(FileNotFoundError, match="plan_demonstrations"):
+        demonstration_arrays(tmp_path / "none.json", scenes, WidePrior())

@@ -5,7 +5,7 @@ checks and minibatches.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,6 +136,32 @@ class TransitionData:
 
     def __len__(self) -> int:
         return len(self.action)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[TransitionData]) -> TransitionData:
+        """The pairs of ``parts`` one after another (a part given twice counts twice: how a smaller, better
+        dataset is weighted up in a mix, since batches are drawn uniformly over pairs). Every part must
+        carry the same optional fields; ``success`` may be missing from some (their pairs all parked)."""
+        if not parts:
+            raise ValueError("nothing to concatenate; expected at least one dataset")
+        fields = [f for f in cls.__dataclass_fields__ if f != "success"]
+        for f in fields:
+            have = {getattr(p, f) is not None for p in parts}
+            if len(have) > 1:
+                raise ValueError(f"the datasets disagree on {f!r}: some carry it, some do not")
+
+        def cat(values):
+            if values[0] is None:
+                return None
+            if isinstance(values[0], dict):
+                return {k: np.concatenate([v[k] for v in values]) for k in values[0]}
+            return np.concatenate(values)
+
+        out = {f: cat([getattr(p, f) for p in parts]) for f in fields}
+        if any(p.success is not None for p in parts):
+            flags = [p.success if p.success is not None else np.ones(len(p), bool) for p in parts]
+            out["success"] = np.concatenate(flags)
+        return cls(**out)
 
     @property
     def has_transitions(self) -> bool:
