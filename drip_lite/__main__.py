@@ -143,6 +143,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         budget = C.chosen_budget(by_step, grid_last=spec.steps[-1], flat_points=C.FLAT_POINTS)
         verdict = f"chosen budget {budget:,} steps" if budget is not None else "still climbing: no budget yet"
         print(f"{method} {recipe} seed {seed}: {verdict}")
+    for recipe in sorted({r["recipe"] for r in rows}):
+        for method, budget in C.chosen_budgets(rows, grid_last=spec.steps[-1], recipe=recipe).items():
+            verdict = f"{budget:,} steps" if budget is not None else "no verdict while a seed climbs"
+            print(f"{method} {recipe}, over its seeds: {verdict}")
     band = None
     if prior is not None:
         band = (prior["success_rate"]["overall"], *prior["ci95"]["overall"])

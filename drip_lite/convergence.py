@@ -19,7 +19,9 @@ set at batch 64): 8,840 (the ``full`` profile's 10 epochs), 17,680, 35,360, 53,0
 
 **Budget rule (item 3, written with the stopping rule):** a method's chosen budget is s / 2 for the
 snapshot s where its run stopped by the rule (so its success at twice the chosen budget is within 2 points),
-or the grid's last step when the rule never fired; :func:`chosen_budget`. A recipe other than Table I's is
+or the grid's last step when the rule never fired; :func:`chosen_budget`. With several seeds, the largest
+of the seeds' budgets (every seed flat there), and no verdict while any seed has none
+(:func:`chosen_budgets`). A recipe other than Table I's is
 adopted for a method only where it beats Table I's at the same budget by more than ``flat_points`` on val.
 
 Files (``<run>`` = ``<method>_<recipe>_s<seed>``):
@@ -375,3 +377,19 @@ def chosen_budget(
         if flat_after(success_by_step, s, flat_points):
             return next(h for h in steps if abs(h - s / 2) <= 0.05 * s / 2)
     return grid_last if grid_last in success_by_step else None
+
+
+def chosen_budgets(
+    rows: Sequence[dict[str, Any]], grid_last: int, recipe: str = "table1"
+) -> dict[str, int | None]:
+    """The budget rule over seeds (module docstring) for every method of ``rows`` (:func:`sweep_rows`) with
+    ``recipe``: the largest of its seeds' :func:`chosen_budget`, None while a seed has no verdict."""
+    out: dict[str, int | None] = {}
+    for method in sorted({r["method"] for r in rows if r["recipe"] == recipe}):
+        runs = [r for r in rows if (r["method"], r["recipe"]) == (method, recipe)]
+        per_seed = [
+            chosen_budget({r["step"]: r["overall"] for r in runs if r["seed"] == seed}, grid_last)
+            for seed in sorted({r["seed"] for r in runs})
+        ]
+        out[method] = None if None in per_seed else max(per_seed)
+    return out

@@ -233,3 +233,24 @@ def _flat(data: D.TransitionData) -> dict:
         "done": data.done,
         "summary": {},
     }
+
+
+def test_the_budget_over_seeds_is_the_largest_seeds_and_none_while_a_seed_has_no_verdict():
+    def rows(method, seed, by_step, recipe="table1"):
+        return [
+            {"method": method, "recipe": recipe, "seed": seed, "step": s, "overall": v}
+            for s, v in by_step.items()
+        ]
+
+    flat_early = {10: 0.4, 20: 0.41}  # budget 10
+    flat_later = {10: 0.4, 20: 0.5, 40: 0.51}  # budget 20
+    climbing = {10: 0.4, 20: 0.5, 40: 0.6}  # no verdict yet
+    sweep = (
+        rows("a", 0, flat_early)
+        + rows("a", 1, flat_later)
+        + rows("b", 0, flat_early)
+        + rows("b", 1, climbing)
+    )
+    sweep += rows("c", 0, climbing, recipe="dp_ema")
+    assert C.chosen_budgets(sweep, grid_last=80) == {"a": 20, "b": None}
+    assert C.chosen_budgets(sweep, grid_last=80, recipe="dp_ema") == {"c": None}
