@@ -120,6 +120,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             trials=args.trials,
             flat_points=None if args.every_step else C.FLAT_POINTS,
         )
+        if args.refine_k:
+            return _sweep_refine(C, spec, args)
         rows = C.sweep_rows(spec) if args.report else C.run_sweep(spec)
         prior = C.evaluate_prior(spec) if not args.report or spec.prior_path.exists() else None
     except (FileNotFoundError, ValueError) as e:
@@ -154,6 +156,27 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if rows:
         fig = draw_convergence(C.curves(rows), band, title=f"Convergence sweep '{spec.tag}' (validation)")
         print(f"figure: {save_figure(fig, spec.results_dir / 'convergence.png')}")
+    return 0
+
+
+def _sweep_refine(C, spec, args: argparse.Namespace) -> int:
+    """``sweep --refine-k``: the snapshots at ``--refine-step`` started from the prior at each k*/K."""
+    if args.refine_step is None:
+        print("drip-lite sweep: --refine-k needs --refine-step (the snapshot to refine)", file=sys.stderr)
+        return 2
+    try:
+        for method in spec.methods:
+            for seed in spec.seeds:
+                for k_ratio in args.refine_k:
+                    doc = C.evaluate_refinement(spec, method, seed, args.refine_step, k_ratio)
+                    lo, hi = doc["ci95"]["overall"]
+                    print(
+                        f"{method} seed {seed} step {args.refine_step:,}, from the prior, k*/K {k_ratio:g}: "
+                        f"val {doc['success_rate']['overall']:.1%} [{lo:.1%}, {hi:.1%}]"
+                    )
+    except (FileNotFoundError, ValueError) as e:
+        print(f"drip-lite sweep: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -697,6 +720,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=_trials, default=10, help="episodes per validation scene")
     p.add_argument("--every-step", action="store_true", help="no stopping rule: every step of the grid")
     p.add_argument("--report", action="store_true", help="print the table and figure of what is on disk")
+    p.add_argument(
+        "--refine-k",
+        type=float,
+        nargs="+",
+        default=None,
+        help="instead of training: start the --refine-step snapshots from the prior at these k*/K",
+    )
+    p.add_argument("--refine-step", type=_positive_int, default=None, help="the snapshot --refine-k refines")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("collect", help="successful rollouts of the SAC prior (the diffusion dataset)")

@@ -48,7 +48,7 @@ import numpy as np
 from drip_lite import diffusion as D
 from drip_lite.evaluate import bootstrap_ci
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
-from drip_lite.results import evaluate_policy
+from drip_lite.results import evaluate_policy, load_or_evaluate
 from drip_lite.rollouts import demonstration_arrays, load_rollouts
 from drip_lite.scenes import load_scenes
 
@@ -393,3 +393,35 @@ def chosen_budgets(
         ]
         out[method] = None if None in per_seed else max(per_seed)
     return out
+
+
+def refinement_path(spec: SweepSpec, method: str, seed: int, step: int, k_ratio: float) -> Path:
+    """Where :func:`evaluate_refinement` writes: ``<results>/refine/<run>_step<N>_k<r>.json``."""
+    return spec.results_dir / "refine" / f"{spec.run_name(method, seed)}_step{step}_k{k_ratio:g}.json"
+
+
+def evaluate_refinement(
+    spec: SweepSpec, method: str, seed: int, step: int, k_ratio: float, progress: bool = True
+) -> dict:
+    """One snapshot of the sweep (its checkpoint under ``build/``) started **from the prior** at
+    k* = k_ratio K and denoised from there (Alg. 2), on the sweep's validation episodes: how much a trained
+    head moves the prior's samples when it is given more of the chain (issue 22, item 5: k*/K on converged
+    heads). For a head trained on the standard pair (DP + RL init, prior init only) any k* is a valid start;
+    DRIP's aligned table is trained for one k*. Reused while the checkpoint's bytes are the same
+    (:func:`drip_lite.results.load_or_evaluate`)."""
+    if not 0.0 < k_ratio <= 1.0:
+        raise ValueError(f"k_ratio is {k_ratio!r}; expected a fraction in (0, 1]")
+    ck = spec.checkpoint_path(method, seed, step)
+    if not ck.is_file():
+        raise FileNotFoundError(f"no snapshot {repo_relative(ck)}; run the sweep to step {step} first")
+    out = refinement_path(spec, method, seed, step, k_ratio)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = load_or_evaluate(
+        out, str(ck), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
+        progress=progress, k_ratio=k_ratio, start_from_prior=True,
+    )  # fmt: skip
+    what = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step), "k_ratio": k_ratio}
+    if doc.get("refine") != {**what, "start_from_prior": True}:
+        doc["refine"] = {**what, "start_from_prior": True}
+        write_json(doc, out)
+    return doc

@@ -254,3 +254,28 @@ def test_the_budget_over_seeds_is_the_largest_seeds_and_none_while_a_seed_has_no
     sweep += rows("c", 0, climbing, recipe="dp_ema")
     assert C.chosen_budgets(sweep, grid_last=80) == {"a": 20, "b": None}
     assert C.chosen_budgets(sweep, grid_last=80, recipe="dp_ema") == {"c": None}
+
+
+def test_a_snapshot_is_refined_from_the_prior_at_the_asked_k_and_the_result_says_so(sweep_world, monkeypatch):
+    spec, _ = sweep_world
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    calls = []
+
+    def spy(json_path, policy, scenes_file, trials, seed, progress=True, **kwargs):
+        calls.append((Path(json_path), Path(policy), trials, seed, kwargs))
+        return {"success_rate": {"overall": 0.5}}
+
+    monkeypatch.setattr(C, "load_or_evaluate", spy)
+    doc = C.evaluate_refinement(spec, "drip_il", 0, 2, 0.4, progress=False)
+    path = C.refinement_path(spec, "drip_il", 0, 2, 0.4)
+    assert calls == [
+        (path, spec.checkpoint_path("drip_il", 0, 2), 10, 0, {"k_ratio": 0.4, "start_from_prior": True})
+    ]
+    assert doc["refine"] == read_result_json(path)["refine"]
+    assert doc["refine"]["k_ratio"] == 0.4 and doc["refine"]["start_from_prior"] is True
+    assert path.parent.name == "refine" and path.parent.parent == spec.results_dir  # not a sweep row
+    assert [r["step"] for r in C.sweep_rows(spec)] == [1, 2, 4, 8]
+    with pytest.raises(FileNotFoundError, match="run the sweep"):
+        C.evaluate_refinement(spec, "drip_il", 0, 16, 0.4)
+    with pytest.raises(ValueError, match="fraction"):
+        C.evaluate_refinement(spec, "drip_il", 0, 2, 0.0)

@@ -139,6 +139,9 @@ def test_train_sac_takes_other_scene_and_demonstration_files(tmp_path, monkeypat
         (["--tag", "a/b"], "plain folder name"),
         (["--tag", "t", "--methods", "dp,nope"], "not trainable"),
         (["--tag", "t", "--steps", "200", "100"], "increasing"),
+        (["--tag", "t", "--demos-only"], "give demos"),
+        (["--tag", "t", "--refine-k", "0.2"], "needs --refine-step"),
+        (["--tag", "t", "--methods", "dp", "--refine-k", "0.2", "--refine-step", "7"], "run the sweep"),
     ],
 )
 def test_a_sweep_it_cannot_run_is_a_message_before_any_work(flags, message, monkeypatch, capsys):
