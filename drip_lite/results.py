@@ -73,12 +73,15 @@ def load_or_evaluate(
     **policy_kwargs,
 ) -> dict:
     """The result document at ``json_path`` when it is current (same result version, policy, scene file,
-    trials, seed and ``mask`` option, and, for a checkpoint file, the same file content by hash);
-    otherwise evaluate and write it. Content, not file times: a fresh clone's checkout sets every mtime."""
+    trials, seed, ``mask`` option and other policy options, and, for a checkpoint file, the same file
+    content by hash); otherwise evaluate and write it. The policy options (``policy_kwargs`` but ``mask``:
+    ``k_ratio``, ``start_from_prior``, ``mode`` ...) are recorded as ``policy_options`` when there are any.
+    Content, not file times: a fresh clone's checkout sets every mtime."""
 
     path = Path(json_path)
     ck = Path(policy)
     sha = file_sha256(ck) if ck.is_file() else None
+    options = {k: v for k, v in policy_kwargs.items() if k != "mask"}
     if path.exists():
         doc = read_result_json(path)
         same = (
@@ -89,10 +92,13 @@ def load_or_evaluate(
             doc.get("seed"),
         ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
         same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
+        same = same and doc.get("policy_options", {}) == options
         if same and doc.get("policy_sha256") == sha:
             return doc
     doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
     doc["policy_sha256"] = sha
+    if options:
+        doc["policy_options"] = options
     write_json(doc, path)
     return doc
 

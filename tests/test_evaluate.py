@@ -254,6 +254,14 @@ def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_p
     out.write_text(json.dumps(doc))
     results.load_or_evaluate(out, str(ck), scenes, trials=3)
     assert len(calls) == 4, "an older result version: evaluated again"
+    assert "policy_options" not in json.loads(out.read_text()), "no options: the document as before"
+    results.load_or_evaluate(out, str(ck), scenes, trials=3, k_ratio=0.4)
+    assert len(calls) == 5, "another policy option: evaluated again"
+    assert json.loads(out.read_text())["policy_options"] == {"k_ratio": 0.4}
+    results.load_or_evaluate(out, str(ck), scenes, trials=3, k_ratio=0.4)
+    assert len(calls) == 5, "the same option: reused"
+    results.load_or_evaluate(out, str(ck), scenes, trials=3)
+    assert len(calls) == 6, "the option dropped: evaluated again"
 
 
 def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():
