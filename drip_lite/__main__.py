@@ -318,7 +318,7 @@ def _training_inputs(cfg) -> dict[str, Path | None]:
     """The files a SAC / PPO config reads (relative to the repository root, as the trainers read them)."""
     from drip_lite.files import REPO_ROOT
 
-    names = ("train_scenes", "val_scenes", "demo_file")
+    names = ("train_scenes", "val_scenes", "demo_file", "init_from")
     return {n: REPO_ROOT / getattr(cfg, n) for n in names if getattr(cfg, n, None)}
 
 
@@ -341,7 +341,12 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "eval_every_steps": args.eval_every_steps,
     }
     chosen = {field: value for field, value in given.items() if value is not None}  # else the profile's
-    files = {"train_scenes": args.train_scenes, "val_scenes": args.val_scenes, "demo_file": args.demo_file}
+    files = {
+        "train_scenes": args.train_scenes,
+        "val_scenes": args.val_scenes,
+        "demo_file": args.demo_file,
+        "init_from": args.init_from,
+    }
     chosen.update({field: value for field, value in files.items() if value is not None})
     cfg = sac_config(args.profile, device=args.device, **chosen)
     if args.lidar_near is not None:
@@ -573,6 +578,11 @@ def build_parser() -> argparse.ArgumentParser:
         ("--train-scenes", "training scene file (default: the profile's, data/scenes/train.json)"),
         ("--val-scenes", "validation scene file of the checks (default: data/scenes/val.json)"),
         ("--demo-file", "search-planner demonstrations of the training scenes (default: the profile's)"),
+        (
+            "--init-from",
+            "a SAC checkpoint to continue from: its networks and temperature start the run, the buffer "
+            "starts empty, BC and the random warm-up are skipped (SACConfig.init_from)",
+        ),
     ):
         p.add_argument(flag, type=_existing_file, default=None, help=what)
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/sac.pt", help="checkpoint to write")

@@ -47,6 +47,7 @@ from drip_lite.checkpoints import (
 )
 from drip_lite.env import RUNNING, SUCCESS, EnvConfig, ParkingCore, _with_max_steps, make_vector_env
 from drip_lite.episodes import run_episodes, success_rates
+from drip_lite.files import file_sha256
 from drip_lite.nets import (
     EncoderConfig,
     GaussianActorHead,
@@ -131,6 +132,13 @@ class SACConfig:
     """draws per row the mask may take before it shortens the safest one"""
     mask_margin: float = 0.05
     """[m] the footprint's growth in the mask's check"""
+    init_from: str | None = None
+    """a SAC checkpoint whose networks (encoder, actor, twin critics; the targets start as copies of them)
+    and temperature at its kept check start this run: training continued past a finished run's budget.
+    Its replay buffer is not in a policy checkpoint, so the buffer starts empty. BC pretraining, the
+    random-action warm-up and the decaying BC term are skipped (they exist to start an untrained actor),
+    and a validation check of the starting networks comes first, so ``keep_best_val`` keeps them unless a
+    later check beats them. The encoder configuration must be the checkpoint's"""
     max_wall_s: float | None = None
     """stop after this much training wall time [s] even if ``total_env_steps`` is not reached (the
     equal-wall-time ablations of notebook 10)"""
@@ -430,6 +438,36 @@ class SACTrainer:
         self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
         self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
         self.best: dict | None = None  # keep_best_val: the best validation check and its networks
+        self.warm = cfg.init_from is not None  # networks from a trained run (``init_from``)
+        if self.warm:
+            self._warm_start(self.root / cfg.init_from)
+
+    def _warm_start(self, path: Path) -> None:
+        """Networks and temperature of the checkpoint ``path`` (see ``SACConfig.init_from``)."""
+        ck = load_checkpoint(path, ("sac",))
+        if ck["encoder_config"] != encoder_config_dict(self.cfg.encoder):
+            raise ValueError(
+                f"init_from {str(path)!r} has encoder {ck['encoder_config']}; this run's is "
+                f"{encoder_config_dict(self.cfg.encoder)}"
+            )
+        a = self.agent
+        a.encoder.load_state_dict(ck["encoder"])
+        a.actor.load_state_dict(ck["actor"])
+        a.critic.load_state_dict(ck["critic"])
+        a.target_encoder.load_state_dict(ck["encoder"])
+        a.target_critic.load_state_dict(ck["critic"])
+        kept = ck.get("selected", {}).get("env_steps", ck["env_steps"])  # the networks' own step count
+        # the temperature is logged every 50 vector steps, not stored with the networks: take the nearest
+        rows = [r for r in ck["log"] if "alpha" in r]
+        alpha = min(rows, key=lambda r: abs(r["env_steps"] - kept))["alpha"] if rows else self.cfg.init_alpha
+        with torch.no_grad():
+            self.log_alpha.fill_(float(np.log(alpha)))
+        self.init_info = {
+            "path": str(self.cfg.init_from),
+            "sha256": file_sha256(path),
+            "env_steps": int(kept),
+            "alpha": float(alpha),
+        }
 
     # ---------------------------------------------------------------------------------- updates
     def _sample(self, n: int) -> dict[str, np.ndarray]:
@@ -480,6 +518,7 @@ class SACTrainer:
         q_pi = torch.min(*ag.critic(hd, a_pi))
         actor_loss = (alpha * logp - q_pi).mean()
         w_bc = cfg.bc_weight * max(0.0, 1.0 - self.updates / max(cfg.bc_decay_steps, 1))
+        w_bc = 0.0 if self.warm else w_bc  # a continued run's BC term had decayed in the run it continues
         if w_bc > 0 and self.demos is not None:
             n_demo = int(round(cfg.batch_size * cfg.demo_ratio))
             if n_demo:  # the demonstration rows sit at the end of the batch (see _sample)
@@ -612,6 +651,7 @@ class SACTrainer:
             "env_steps": self.env_steps,
             "updates": self.updates,
             "wall_s": self.wall,
+            **({"init_from": self.init_info} if self.warm else {}),
         }
 
     def selected_payload(self) -> dict:
@@ -741,7 +781,11 @@ def train(
     last_ckpt = last_eval = tr.wall
     last_eval_step = tr.env_steps
     bar = tqdm(total=cfg.total_env_steps, initial=tr.env_steps, desc="SAC", unit="step", disable=not progress)
-    while tr.demos is not None and tr.bc_steps < cfg.bc_pretrain_steps:
+    if tr.warm and not tr.log:  # the starting networks are the first candidate of keep_best_val
+        val = tr.validate()
+        tr.record_validation(val)
+        tqdm.write(f"[start, networks of {cfg.init_from}] val success {val}")
+    while not tr.warm and tr.demos is not None and tr.bc_steps < cfg.bc_pretrain_steps:
         loss = tr.bc_step()
         if tr.bc_steps % 100 == 0:
             bar.set_postfix_str(f"BC pretrain {tr.bc_steps}/{cfg.bc_pretrain_steps} nll={loss:.2f}")
@@ -749,7 +793,7 @@ def train(
     while tr.env_steps < cfg.total_env_steps and (cfg.max_wall_s is None or tr.wall < cfg.max_wall_s):
         tr.env_step()
         bar.update(cfg.num_envs)
-        ready = tr.env_steps >= cfg.learning_starts or tr.bc_steps > 0
+        ready = tr.env_steps >= cfg.learning_starts or tr.bc_steps > 0 or tr.warm
         if ready and tr.buffer.size >= cfg.batch_size:
             n_up = (tr.env_steps // cfg.env_steps_per_update) - tr.updates
             for _ in range(max(n_up, 0)):

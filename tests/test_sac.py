@@ -917,3 +917,48 @@ def test_the_alpha_loss_gradient_is_minus_the_mean_of_log_pi_plus_the_target_ent
     logp = _squashed_logp(m + log_s.exp() * noise_pi, m, log_s)
     grad = -(float(logp.mean()) - 2.0)
     assert float(tr.log_alpha.detach()) == pytest.approx(log_alpha0 - 0.01 * grad, abs=1e-6)
+
+
+def test_a_run_continued_from_a_checkpoint_starts_from_its_kept_networks_and_temperature(
+    tiny, tmp_path, monkeypatch
+):
+    from drip_lite.files import file_sha256
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    _scripted_validation(monkeypatch, [])
+    source_cfg = _cfg(root, keep_best_val=True, eval_every_s=0.0)
+    source = train(source_cfg, tmp_path / "src.pt", progress=False, resume=tmp_path / "src.resume")
+    kept = source["selected"]["env_steps"]
+    logged = [r for r in source["log"] if "alpha" in r]  # every 400 steps here; the check was at 160
+    alpha_at_kept = min(logged, key=lambda r: abs(r["env_steps"] - kept))["alpha"]
+
+    seen: list = []
+
+    def validate(self, seed=0):  # the starting networks score best, so the rule must keep them
+        seen.append((self.updates, {k: v.clone() for k, v in self.agent.actor.state_dict().items()}))
+        score = 0.9 if self.updates == 0 else 0.5
+        return {"normal": score, "medium": score, "hard": score, "overall": score}
+
+    monkeypatch.setattr(SACTrainer, "validate", validate)
+    cfg = replace(source_cfg, init_from=str(tmp_path / "src.pt"), eval_every_s=1e9, total_env_steps=320)
+    tr = SACTrainer(cfg)
+    assert float(tr.log_alpha.exp()) == pytest.approx(alpha_at_kept, rel=1e-6)
+    for k, v in source["encoder"].items():
+        torch.testing.assert_close(tr.agent.target_encoder.state_dict()[k], v, rtol=0, atol=0)
+    out = train(cfg, tmp_path / "cont.pt", progress=False, resume=tmp_path / "cont.resume")
+    assert seen[0][0] == 0 and len(seen) == 2  # the start, then the final check
+    for k, v in source["actor"].items():
+        torch.testing.assert_close(seen[0][1][k], v, rtol=0, atol=0)  # started from the kept networks
+        torch.testing.assert_close(out["actor"][k], v, rtol=0, atol=0)  # and the rule kept them
+    assert out["updates"] == 320 // 8  # learning from the first batch on: no random warm-up
+    assert any(not torch.equal(seen[1][1][k], source["actor"][k]) for k in source["actor"])  # it learned
+    assert out["init_from"] == {
+        "path": str(tmp_path / "src.pt"),
+        "sha256": file_sha256(tmp_path / "src.pt"),
+        "env_steps": kept,
+        "alpha": pytest.approx(alpha_at_kept),
+    }
+    other = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=0.25))
+    with pytest.raises(ValueError, match="encoder"):
+        SACTrainer(other)
