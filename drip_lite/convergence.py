@@ -416,12 +416,8 @@ def evaluate_refinement(
         raise FileNotFoundError(f"no snapshot {repo_relative(ck)}; run the sweep to step {step} first")
     out = refinement_path(spec, method, seed, step, k_ratio)
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = load_or_evaluate(
+    run = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step)}  # k*: policy_options
+    return load_or_evaluate(
         out, str(ck), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
-        progress=progress, k_ratio=k_ratio, start_from_prior=True,
+        progress=progress, labels={"refine": run}, k_ratio=k_ratio, start_from_prior=True,
     )  # fmt: skip
-    what = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step), "k_ratio": k_ratio}
-    if doc.get("refine") != {**what, "start_from_prior": True}:
-        doc["refine"] = {**what, "start_from_prior": True}
-        write_json(doc, out)
-    return doc

@@ -70,13 +70,17 @@ def load_or_evaluate(
     trials: int = 10,
     seed: int = 0,
     progress: bool = True,
+    labels: dict | None = None,
     **policy_kwargs,
 ) -> dict:
     """The result document at ``json_path`` when it is current (same result version, policy, scene file,
     trials, seed, ``mask`` option and other policy options, and, for a checkpoint file, the same file
     content by hash); otherwise evaluate and write it. The policy options (``policy_kwargs`` but ``mask``:
     ``k_ratio``, ``start_from_prior``, ``mode`` ...) are recorded as ``policy_options`` when there are any.
-    Content, not file times: a fresh clone's checkout sets every mtime."""
+    ``labels``: top-level fields written with the document (what the caller calls the result, e.g. the
+    sweep run a refinement row belongs to); they do not decide currency, and a current document whose
+    labels differ is rewritten with these without evaluating. Content, not file times: a fresh clone's
+    checkout sets every mtime."""
 
     path = Path(json_path)
     ck = Path(policy)
@@ -94,11 +98,15 @@ def load_or_evaluate(
         same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
         same = same and doc.get("policy_options", {}) == options
         if same and doc.get("policy_sha256") == sha:
+            if labels and any(doc.get(k) != v for k, v in labels.items()):
+                doc.update(labels)
+                write_json(doc, path)
             return doc
     doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
     doc["policy_sha256"] = sha
     if options:
         doc["policy_options"] = options
+    doc.update(labels or {})
     write_json(doc, path)
     return doc
 

@@ -261,18 +261,17 @@ def test_a_snapshot_is_refined_from_the_prior_at_the_asked_k_and_the_result_says
     C.run_sweep(spec, progress=False, log=lambda _: None)
     calls = []
 
-    def spy(json_path, policy, scenes_file, trials, seed, progress=True, **kwargs):
-        calls.append((Path(json_path), Path(policy), trials, seed, kwargs))
-        return {"success_rate": {"overall": 0.5}}
+    def spy(json_path, policy, scenes_file, trials, seed, progress=True, labels=None, **kwargs):
+        calls.append((Path(json_path), Path(policy), trials, seed, labels, kwargs))
+        return {"success_rate": {"overall": 0.5}, **labels}
 
     monkeypatch.setattr(C, "load_or_evaluate", spy)
     doc = C.evaluate_refinement(spec, "drip_il", 0, 2, 0.4, progress=False)
     path = C.refinement_path(spec, "drip_il", 0, 2, 0.4)
-    assert calls == [
-        (path, spec.checkpoint_path("drip_il", 0, 2), 10, 0, {"k_ratio": 0.4, "start_from_prior": True})
-    ]
-    assert doc["refine"] == read_result_json(path)["refine"]
-    assert doc["refine"]["k_ratio"] == 0.4 and doc["refine"]["start_from_prior"] is True
+    run = {"tag": spec.tag, "method": "drip_il", "seed": 0, "step": 2}
+    options = {"k_ratio": 0.4, "start_from_prior": True}
+    assert calls == [(path, spec.checkpoint_path("drip_il", 0, 2), 10, 0, {"refine": run}, options)]
+    assert doc["refine"] == run
     assert path.parent.name == "refine" and path.parent.parent == spec.results_dir  # not a sweep row
     assert [r["step"] for r in C.sweep_rows(spec)] == [1, 2, 4, 8]
     with pytest.raises(FileNotFoundError, match="run the sweep"):

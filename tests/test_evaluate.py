@@ -262,6 +262,14 @@ def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_p
     assert len(calls) == 5, "the same option: reused"
     results.load_or_evaluate(out, str(ck), scenes, trials=3)
     assert len(calls) == 6, "the option dropped: evaluated again"
+    doc = results.load_or_evaluate(out, str(ck), scenes, trials=3, labels={"refine": {"step": 8}})
+    assert len(calls) == 6, "labels alone do not make a result stale"
+    assert doc["refine"] == {"step": 8} and json.loads(out.read_text())["refine"] == {"step": 8}
+    results.load_or_evaluate(out, str(ck), scenes, trials=3, labels={"refine": {"step": 16}})
+    assert len(calls) == 6 and json.loads(out.read_text())["refine"] == {"step": 16}, "relabelled, not rerun"
+    ck.write_bytes(b"weights v3")
+    results.load_or_evaluate(out, str(ck), scenes, trials=3, labels={"refine": {"step": 32}})
+    assert len(calls) == 7 and json.loads(out.read_text())["refine"] == {"step": 32}, "fresh, labelled"
 
 
 def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():
