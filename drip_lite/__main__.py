@@ -715,7 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--steps", type=_positive_int, nargs="+", default=None, help="snapshot steps (default: the grid)"
     )
-    p.add_argument("--recipe", choices=("table1", "dp_ema"), default="table1")
+    p.add_argument("--recipe", choices=("table1", "dp_ema", "dql_authors"), default="table1")
     p.add_argument("--data", type=_existing_file, default="data/rollouts/train.npz", help="rollout file")
     p.add_argument("--scenes", type=_existing_file, default="data/scenes/train.json", help="its scene file")
     p.add_argument("--sac", type=_existing_file, default="data/checkpoints/sac.pt", help="the SAC prior")

@@ -59,9 +59,14 @@ SWEEP_METHODS: tuple[str, ...] = ("dp", "dp_rlinit", "prior_init_only", "drip_il
 RECIPES: dict[str, Callable[[D.DiffusionConfig], D.DiffusionConfig]] = {
     "table1": lambda cfg: cfg,
     "dp_ema": D.diffusion_policy_ema,
+    "dql_authors": D.diffusion_ql_recipe,
 }
 """``table1``: the paper's Table I settings; ``dp_ema``: with Diffusion Policy's EMA of the weights
-(torch's ``AveragedModel``, power 0.75, the averaged weights evaluated)"""
+(torch's ``AveragedModel``, power 0.75, the averaged weights evaluated); ``dql_authors``: the critic methods
+with Diffusion-QL's own recipe (:func:`drip_lite.diffusion.diffusion_ql_recipe`: the averaged actor for the
+TD target, gradient clipping at 1.0, 50 candidates chosen by Q at inference), Table I's chain kept"""
+CRITIC_RECIPES = ("dql_authors",)
+"""recipes that only a method with critics can follow"""
 FLAT_POINTS = 2.0
 """[percentage points] the stopping rule's threshold (module docstring)"""
 
@@ -105,6 +110,9 @@ class SweepSpec:
             raise ValueError(f"methods {unknown} are not trainable; expected some of {D.TRAIN_METHOD_NAMES}")
         if self.recipe not in RECIPES:
             raise ValueError(f"recipe is {self.recipe!r}; expected one of {', '.join(RECIPES)}")
+        no_critic = [m for m in self.methods if not D.method_spec(m).offline_rl]
+        if self.recipe in CRITIC_RECIPES and no_critic:
+            raise ValueError(f"recipe {self.recipe!r} trains critics; {no_critic} have none")
         steps = list(self.steps)
         if not steps or steps != sorted(set(steps)) or steps[0] < 1:
             raise ValueError(f"steps are {steps}; expected increasing positive gradient-step counts")

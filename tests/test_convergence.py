@@ -55,6 +55,7 @@ def test_the_chosen_budget_is_half_the_first_flat_snapshot_or_the_grids_end(by_s
         ({"tag": "t", "recipe": "adam"}, "recipe"),
         ({"tag": "t", "steps": (20, 10)}, "increasing"),
         ({"tag": "t", "trials": 0}, "trials"),
+        ({"tag": "t", "methods": ("dql", "drip_il"), "recipe": "dql_authors"}, "has none|have none"),
     ],
 )
 def test_a_sweep_spec_refuses_what_it_cannot_run(kwargs, match):
@@ -68,6 +69,23 @@ def test_the_sweep_config_reaches_the_last_step_and_keeps_table_one_otherwise():
     assert (cfg.batch_size, cfg.head_lr, cfg.encoder_lr, cfg.ema) == (64, 1e-4, 1e-5, None)
     ema = C.sweep_config(C.SweepSpec(tag="t", recipe="dp_ema"), n_pairs=100, last_step=10)
     assert ema.ema == "power" and ema.ema_eval
+    spec = C.SweepSpec(tag="t", methods=("dql", "dql_rlinit", "drip_rl"), recipe="dql_authors")
+    authors = C.sweep_config(spec, n_pairs=100, last_step=10)
+    assert (authors.ema, authors.ema_decay, authors.ema_td_target, authors.ema_eval) == (
+        "constant",
+        0.995,
+        True,
+        False,
+    )
+    assert (authors.max_grad_norm, authors.n_candidates, authors.schedule) == (1.0, 50, cfg.schedule)
+
+
+def test_the_cli_offers_every_recipe_of_the_sweep():
+    from drip_lite.__main__ import build_parser
+
+    sweep = build_parser()._subparsers._group_actions[0].choices["sweep"]
+    recipe = next(a for a in sweep._actions if a.dest == "recipe")
+    assert tuple(recipe.choices) == tuple(C.RECIPES)
 
 
 @pytest.fixture
@@ -278,3 +296,17 @@ def test_a_snapshot_is_refined_from_the_prior_at_the_asked_k_and_the_result_says
         C.evaluate_refinement(spec, "drip_il", 0, 16, 0.4)
     with pytest.raises(ValueError, match="fraction"):
         C.evaluate_refinement(spec, "drip_il", 0, 2, 0.0)
+
+
+def test_a_critic_method_sweeps_with_the_authors_recipe_and_its_snapshots_carry_it(sweep_world):
+    from dataclasses import replace
+
+    spec, evaluated = sweep_world
+    spec = replace(spec, methods=("dql",), recipe="dql_authors", steps=(1, 2))
+    rows = C.run_sweep(spec, progress=False, log=lambda _: None)
+    assert [(r["method"], r["recipe"], r["step"]) for r in rows] == [
+        ("dql", "dql_authors", 1),
+        ("dql", "dql_authors", 2),
+    ]
+    cfg = load_checkpoint(spec.checkpoint_path("dql", 0, 2))["config"]
+    assert (cfg["ema_td_target"], cfg["max_grad_norm"], cfg["n_candidates"]) == (True, 1.0, 50)
