@@ -120,7 +120,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             trials=args.trials,
             flat_points=None if args.every_step else C.FLAT_POINTS,
         )
-        if args.refine_k:
+        if args.refine_k or args.width:
             return _sweep_refine(C, spec, args)
         rows = C.sweep_rows(spec) if args.report else C.run_sweep(spec)
         prior = C.evaluate_prior(spec) if not args.report or spec.prior_path.exists() else None
@@ -160,12 +160,29 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _sweep_refine(C, spec, args: argparse.Namespace) -> int:
-    """``sweep --refine-k``: the snapshots at ``--refine-step`` started from the prior at each k*/K."""
+    """``sweep --refine-k``: the snapshots at ``--refine-step`` started from the prior at each k*/K;
+    ``sweep --width``: started from the prior widened by each tau (and the widened prior alone)."""
     if args.refine_step is None:
-        print("drip-lite sweep: --refine-k needs --refine-step (the snapshot to refine)", file=sys.stderr)
+        flag = "--refine-k" if args.refine_k else "--width"
+        print(f"drip-lite sweep: {flag} needs --refine-step (the snapshot to refine)", file=sys.stderr)
         return 2
     try:
-        for method in spec.methods:
+        for tau in args.width or ():
+            doc = C.evaluate_width(spec, None, 0, 0, tau)
+            print(
+                f"the prior's Gaussian, sigma x {tau:g}, no denoising: "
+                f"val {doc['success_rate']['overall']:.1%}"
+            )
+            for method in spec.methods:
+                for seed in spec.seeds:
+                    doc = C.evaluate_width(spec, method, seed, args.refine_step, tau)
+                    lo, hi = doc["ci95"]["overall"]
+                    print(
+                        f"{method} seed {seed} step {args.refine_step:,}, from the prior x {tau:g} at k* "
+                        f"{doc['width']['k_star']}: val {doc['success_rate']['overall']:.1%} "
+                        f"[{lo:.1%}, {hi:.1%}]"
+                    )
+        for method in spec.methods if args.refine_k else ():
             for seed in spec.seeds:
                 for k_ratio in args.refine_k:
                     doc = C.evaluate_refinement(spec, method, seed, args.refine_step, k_ratio)
@@ -737,7 +754,17 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="instead of training: start the --refine-step snapshots from the prior at these k*/K",
     )
-    p.add_argument("--refine-step", type=_positive_int, default=None, help="the snapshot --refine-k refines")
+    p.add_argument(
+        "--width",
+        type=_finite_float(lambda v: v > 0, "a positive number"),
+        nargs="+",
+        default=None,
+        help="instead of training: start the --refine-step snapshots from the prior with sigma_RL x these "
+        "tau, at Eq. (17)'s k* for tau sigma_RL (the width study; also the widened prior alone)",
+    )
+    p.add_argument(
+        "--refine-step", type=_positive_int, default=None, help="the snapshot --refine-k / --width refines"
+    )
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("collect", help="successful rollouts of the SAC prior (the diffusion dataset)")

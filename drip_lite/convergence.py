@@ -429,3 +429,62 @@ def evaluate_refinement(
         out, str(ck), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
         progress=progress, labels={"refine": run}, k_ratio=k_ratio, start_from_prior=True,
     )  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------ the width study
+WIDTHS: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
+"""tau of the width study (issue 22, item 5): the prior's sigma_RL scaled by tau at the chain's start"""
+
+
+def width_k_star(spec: SweepSpec, tau: float) -> int:
+    """k* by Eq. (17) (k selection) for a prior tau times as wide: the inference-grid step whose noise level
+    sqrt(1 - abar_k) is nearest tau times the mean sigma_RL of the sweep's rollout pairs (tau = 1: the k*
+    every prior-started head of the tag was trained and is evaluated with)."""
+    if spec.demos is not None:
+        raise ValueError(
+            "the width study reads sigma_RL of the rollout file; this tag mixes in demonstrations"
+        )
+    with np.load(spec.root / spec.data) as z:
+        sigma_rl = np.asarray(z["sigma_rl"], dtype=np.float64)
+    cfg = D.diffusion_config("full")
+    return D.select_k_star_on_grid(
+        tau * sigma_rl, D.alpha_bars_of(cfg.schedule), cfg.schedule.inference_steps
+    )
+
+
+def width_path(spec: SweepSpec, method: str | None, seed: int, step: int, tau: float) -> Path:
+    """Where :func:`evaluate_width` writes: ``<results>/width/<run>_step<N>_tau<t>.json``, or for
+    ``method`` None (the prior's own widened Gaussian, no denoising) ``<results>/width/prior_tau<t>.json``."""
+    if method is None:
+        return spec.results_dir / "width" / f"prior_tau{tau:g}.json"
+    return spec.results_dir / "width" / f"{spec.run_name(method, seed)}_step{step}_tau{tau:g}.json"
+
+
+def evaluate_width(
+    spec: SweepSpec, method: str | None, seed: int, step: int, tau: float, progress: bool = True
+) -> dict:
+    """The width study (issue 22, item 5) on the sweep's validation episodes: a snapshot started from the
+    prior with sigma_RL scaled by ``tau``, at the k* Eq. (17) picks for tau sigma_RL (:func:`width_k_star`),
+    and denoised from there; ``method`` None evaluates the widened prior itself, N(mu_RL, (tau sigma_RL)^2)
+    sampled and clipped (no denoising: what the head is given). Can a trained head pull a prior that is too
+    wide back to its data? Reused while the checkpoint's bytes are the same."""
+    if not (np.isfinite(tau) and tau > 0):
+        raise ValueError(f"tau is {tau!r}; expected a positive number")
+    out = width_path(spec, method, seed, step, tau)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    k_star = width_k_star(spec, tau)
+    if method is None:
+        ck = spec.root / spec.sac
+        options: dict[str, Any] = {"mode": "prior", "sigma_scale": float(tau)}
+        run = {"tag": spec.tag, "method": "sac_prior_gaussian", "tau": float(tau)}
+    else:
+        ck = spec.checkpoint_path(method, seed, step)
+        if not ck.is_file():
+            raise FileNotFoundError(f"no snapshot {repo_relative(ck)}; run the sweep to step {step} first")
+        K = D.diffusion_config("full").schedule.K
+        options = {"k_ratio": k_star / K, "start_from_prior": True, "sigma_scale": float(tau)}
+        run = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step), "tau": float(tau)}
+    return load_or_evaluate(
+        out, str(ck), str(spec.root / spec.val_scenes), trials=spec.trials, seed=spec.eval_seed,
+        progress=progress, labels={"width": {**run, "k_star": int(k_star)}}, **options,
+    )  # fmt: skip

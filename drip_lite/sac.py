@@ -843,7 +843,8 @@ def train(
 class SACPolicy(BasePolicy):
     """The SAC actor as an evaluation policy. ``mode``: "sample" draws a = tanh(u), u ~ N(m, s^2) (the
     policy as trained; the Table II row); "mean" plays tanh(m); "prior" draws from the Gaussian reading
-    N(mu_RL, sigma_RL^2), clipped to the action box (what the diffusion methods start from)."""
+    N(mu_RL, sigma_RL^2), clipped to the action box (what the diffusion methods start from), with
+    ``sigma_scale`` tau: N(mu_RL, (tau sigma_RL)^2) (the width study's no-denoising row)."""
 
     name = "sac"
     """the method name, and the checkpoint kind :meth:`from_checkpoint` reads"""
@@ -851,14 +852,24 @@ class SACPolicy(BasePolicy):
     """what the error messages call the checkpoint"""
 
     def __init__(
-        self, encoder: ObservationEncoder, actor: GaussianActorHead, mode: str = "sample", device="cpu"
+        self,
+        encoder: ObservationEncoder,
+        actor: GaussianActorHead,
+        mode: str = "sample",
+        device="cpu",
+        sigma_scale: float = 1.0,
     ):
         if mode not in ("sample", "mean", "prior"):
             raise ValueError(f"mode is {mode!r}; expected 'sample', 'mean' or 'prior'")
+        if not (isinstance(sigma_scale, (int, float)) and np.isfinite(sigma_scale) and sigma_scale > 0):
+            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        if sigma_scale != 1.0 and mode != "prior":
+            raise ValueError(f"sigma_scale scales the Gaussian reading; mode is {mode!r}, expected 'prior'")
         self.encoder, self.actor, self.mode, self.device = encoder.eval(), actor.eval(), mode, device
+        self.sigma_scale = float(sigma_scale)
 
     @classmethod
-    def from_checkpoint(cls, ck: dict, mode: str = "sample", **_) -> SACPolicy:
+    def from_checkpoint(cls, ck: dict, mode: str = "sample", sigma_scale: float = 1.0, **_) -> SACPolicy:
         """The policy of a checkpoint of kind :attr:`name`: encoder + Gaussian actor head (PPO's too)."""
         if ck.get("kind") != cls.name:
             raise ValueError(f"checkpoint holds a {ck.get('kind')!r} model; expected {cls.name!r}")
@@ -867,7 +878,7 @@ class SACPolicy(BasePolicy):
         load_state_checked(enc, ck["encoder"], f"{cls.label} encoder")
         actor = GaussianActorHead(enc.latent_dim)
         load_state_checked(actor, ck["actor"], f"{cls.label} actor head")
-        return cls(enc, actor, mode=mode)
+        return cls(enc, actor, mode=mode, sigma_scale=sigma_scale)
 
     @torch.no_grad()
     def distribution(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -886,7 +897,7 @@ class SACPolicy(BasePolicy):
         if self.mode == "sample":
             return np.tanh(m + np.exp(log_s) * rng.standard_normal(m.shape))
         mu, sigma = squashed_moments(m, log_s)
-        return np.clip(mu + sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
+        return np.clip(mu + self.sigma_scale * sigma * rng.standard_normal(mu.shape), -1.0, 1.0)
 
 
 def finished_training(ck: dict, cfg) -> bool:

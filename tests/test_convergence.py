@@ -310,3 +310,52 @@ def test_a_critic_method_sweeps_with_the_authors_recipe_and_its_snapshots_carry_
     ]
     cfg = load_checkpoint(spec.checkpoint_path("dql", 0, 2))["config"]
     assert (cfg["ema_td_target"], cfg["max_grad_norm"], cfg["n_candidates"]) == (True, 1.0, 50)
+
+
+def test_the_width_studys_k_star_is_eq_17_for_tau_sigma_and_the_trained_k_star_at_tau_one(tmp_path):
+    from drip_lite.diffusion.training import resolve_k_star
+
+    sigma = np.full((50, 2), 0.154)  # the shipped rollouts' mean sigma_RL
+    (tmp_path / "data").mkdir()
+    np.savez(tmp_path / "data" / "r.npz", sigma_rl=sigma)
+    spec = C.SweepSpec(tag="t", data="data/r.npz", root=tmp_path)
+    cfg = D.diffusion_config("full")
+    abar = D.alpha_bars_of(cfg.schedule)
+    assert C.width_k_star(spec, 1.0) == resolve_k_star(cfg, sigma, abar) == 8
+    grid = [k for k in range(4, 100, 4)]  # the 25-step DDIM grid's steps below K
+    for tau in (1.5, 2.0, 3.0):
+        best = min(grid, key=lambda k: abs(tau * 0.154 - np.sqrt(1 - abar[k])))
+        assert C.width_k_star(spec, tau) == best
+    assert C.width_k_star(spec, 3.0) > C.width_k_star(spec, 1.5) > 8  # wider prior, more of the chain
+    with pytest.raises(ValueError, match="demonstrations"):
+        C.width_k_star(C.SweepSpec(tag="t", demos="d.json", root=tmp_path), 1.0)
+
+
+def test_a_snapshot_and_the_prior_are_evaluated_widened_with_the_k_star_for_tau(sweep_world, monkeypatch):
+    spec, _ = sweep_world
+    C.run_sweep(spec, progress=False, log=lambda _: None)
+    monkeypatch.setattr(C, "width_k_star", lambda spec, tau: {1.0: 8, 2.0: 20}[tau])
+    calls = []
+
+    def spy(json_path, policy, scenes_file, trials, seed, progress=True, labels=None, **kwargs):
+        calls.append((Path(json_path), Path(policy), labels, kwargs))
+        return {"success_rate": {"overall": 0.5}, **labels}
+
+    monkeypatch.setattr(C, "load_or_evaluate", spy)
+    doc = C.evaluate_width(spec, "drip_il", 0, 2, 2.0, progress=False)
+    assert doc["width"] == {"tag": "t", "method": "drip_il", "seed": 0, "step": 2, "tau": 2.0, "k_star": 20}
+    path, policy, _, options = calls[-1]
+    assert path == C.width_path(spec, "drip_il", 0, 2, 2.0) and policy == spec.checkpoint_path(
+        "drip_il", 0, 2
+    )
+    assert options == {"k_ratio": 0.2, "start_from_prior": True, "sigma_scale": 2.0}
+    C.evaluate_width(spec, None, 0, 0, 2.0, progress=False)
+    path, policy, labels, options = calls[-1]
+    assert path.name == "prior_tau2.json" and policy == spec.root / spec.sac
+    assert (
+        options == {"mode": "prior", "sigma_scale": 2.0} and labels["width"]["method"] == "sac_prior_gaussian"
+    )
+    with pytest.raises(FileNotFoundError, match="run the sweep"):
+        C.evaluate_width(spec, "drip_il", 0, 16, 2.0)
+    with pytest.raises(ValueError, match="positive"):
+        C.evaluate_width(spec, "drip_il", 0, 2, 0.0)

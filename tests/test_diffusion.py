@@ -299,6 +299,28 @@ def test_prior_start_is_the_papers_prior_or_the_aligned_marginal(prior_start, da
     np.testing.assert_allclose(start.std(0), std, rtol=0.05)
 
 
+@pytest.mark.parametrize("tau", [0.5, 2.0, 3.0])
+def test_sigma_scale_widens_the_prior_start_by_tau_about_the_same_mean(tau, data, sac):
+    model, prior = D.untrained("drip_il", sac, SMALL, k_star=20)
+    obs = {k: np.repeat(v[:1], 8, axis=0) for k, v in data.obs.items()}
+    plain, _ = D.DiffusionPolicy(model, prior).sample(obs, np.random.default_rng(1))
+    wide_policy = D.DiffusionPolicy(model, prior, sigma_scale=tau, k_ratio=0.4)
+    wide, _ = wide_policy.sample(obs, np.random.default_rng(1))  # the same normal draws
+    mu = prior.moments(obs_to_tensor(first_obs(data, 1)))[0][0].numpy()
+    np.testing.assert_allclose(wide - mu, tau * (plain - mu), rtol=1e-5, atol=1e-6)
+    assert wide_policy.k_start == 40 and wide_policy.name == f"drip_il@0.4x{tau:g}sigma"
+
+
+def test_sigma_scale_is_refused_where_there_is_no_prior_start_or_it_is_not_positive(sac):
+    model, prior = D.untrained("dp_rlinit", sac, SMALL)
+    with pytest.raises(ValueError, match="start_from_prior=True"):
+        D.DiffusionPolicy(model, prior, sigma_scale=2.0)
+    assert D.DiffusionPolicy(model, prior, sigma_scale=2.0, start_from_prior=True).sigma_scale == 2.0
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="positive"):
+            D.DiffusionPolicy(model, prior, sigma_scale=bad, start_from_prior=True)
+
+
 def test_same_seed_gives_the_same_actions_and_another_seed_other_ones(data, sac):
     policy = D.train("drip_il", data, SMALL, sac=sac, progress=False).policy()
     obs = first_obs(data, 6)

@@ -192,6 +192,27 @@ def test_policy_modes_sample_mean_and_prior_behave_as_documented():
         SACPolicy(enc, actor, mode="greedy")
 
 
+def test_the_gaussian_reading_widened_by_sigma_scale_draws_mu_plus_tau_sigma_z_clipped():
+    torch.manual_seed(0)
+    enc = ObservationEncoder(EncoderConfig(use_bev=False))
+    actor = GaussianActorHead(enc.latent_dim)
+    rng = np.random.default_rng(0)
+    obs = {
+        "bev": np.zeros((5, *enc.config.bev_shape), np.float32),
+        "lidar": rng.uniform(0, 10, (5, enc.config.lidar_rays)).astype(np.float32),
+        "target": rng.normal(size=(5, enc.config.target_dim)).astype(np.float32),
+    }
+    plain = SACPolicy(enc, actor, mode="prior")
+    mu, sigma = plain.prior(obs)
+    z = np.random.default_rng(3).standard_normal(mu.shape)
+    wide = SACPolicy(enc, actor, mode="prior", sigma_scale=2.5).act(obs, np.random.default_rng(3))
+    np.testing.assert_allclose(wide, np.clip(mu + 2.5 * sigma * z, -1, 1), atol=1e-9)
+    with pytest.raises(ValueError, match="'prior'"):
+        SACPolicy(enc, actor, mode="sample", sigma_scale=2.0)
+    with pytest.raises(ValueError, match="positive"):
+        SACPolicy(enc, actor, mode="prior", sigma_scale=0.0)
+
+
 def test_replayed_demonstrations_park_and_end_with_done(tiny):
     _, scenes, plans = tiny
     assert plans, "the fixture found no plan to replay"

@@ -27,7 +27,9 @@ class DiffusionPolicy(BasePolicy):
     start), ``prior_start`` ("paper" | "marginal"), ``clip`` (bool), ``start_from_prior`` (override the
     method's start: True on a DP / DQL model is the "prior init only" ablation at any k*/K),
     ``n_candidates`` (N >= 2: N chains per observation, one kept by a softmax over Q; needs ``critic``, so
-    the critic methods only; :meth:`select_by_q`).
+    the critic methods only; :meth:`select_by_q`), ``sigma_scale`` (tau > 0: the prior start's sigma_RL
+    scaled by tau, a prior too wide or too narrow by that factor; issue 22's width study, which passes the
+    k* Eq. (17) picks for tau sigma_RL as ``k_ratio``; needs a prior start).
     """
 
     def __init__(
@@ -41,6 +43,7 @@ class DiffusionPolicy(BasePolicy):
         device: str | torch.device = "cpu",
         critic: Critic | None = None,
         n_candidates: int | None = None,
+        sigma_scale: float = 1.0,
     ):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -61,6 +64,14 @@ class DiffusionPolicy(BasePolicy):
                 f"{self.method!r} starts from N(0, I) at K (pass start_from_prior=True for the "
                 "prior-init-only ablation)"
             )
+        if not (isinstance(sigma_scale, (int, float)) and np.isfinite(sigma_scale) and sigma_scale > 0):
+            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        if sigma_scale != 1.0 and not self.start_from_prior:
+            raise ValueError(
+                f"sigma_scale = {sigma_scale!r} widens the prior start; {self.method!r} starts from N(0, I) "
+                "(pass start_from_prior=True)"
+            )
+        self.sigma_scale = float(sigma_scale)
         if self.start_from_prior:
             self.k_start = model.k_star if k_ratio is None else k_from_ratio(k_ratio, model.K)
         else:
@@ -70,6 +81,7 @@ class DiffusionPolicy(BasePolicy):
         )
         self.steps = chain_steps(self.timesteps, model.alpha_bars)
         self.name = self.method if k_ratio is None else f"{self.method}@{k_ratio:g}"
+        self.name += "" if self.sigma_scale == 1.0 else f"x{self.sigma_scale:g}sigma"
         self.eps = ConditionedEps(model.head, self.timesteps[:-1])
         n_cand = model.config.n_candidates if n_candidates is None else n_candidates
         n_cand = 1 if n_cand is None else n_cand
@@ -113,6 +125,7 @@ class DiffusionPolicy(BasePolicy):
         mu = sigma = None
         if self.start_from_prior:
             mu, sigma = self.prior.moments(o)
+            sigma = sigma * self.sigma_scale
         start = chain_start(
             z, self.start_from_prior, mu, sigma, self.k_start, self.model.alpha_bars, self.prior_start
         )
@@ -142,6 +155,7 @@ class DiffusionPolicy(BasePolicy):
         mu = sigma = None
         if self.start_from_prior:
             mu, sigma = (x.repeat_interleave(N, dim=0) for x in self.prior.moments(o))
+            sigma = sigma * self.sigma_scale
         start = chain_start(
             z, self.start_from_prior, mu, sigma, self.k_start, self.model.alpha_bars, self.prior_start
         )
