@@ -438,9 +438,13 @@ class SACTrainer:
         self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
         self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
         self.best: dict | None = None  # keep_best_val: the best validation check and its networks
-        self.warm = cfg.init_from is not None  # networks from a trained run (``init_from``)
         if self.warm:
             self._warm_start(self.root / cfg.init_from)
+
+    @property
+    def warm(self) -> bool:
+        """Whether the networks came from a trained run (``SACConfig.init_from``)."""
+        return self.cfg.init_from is not None
 
     def _warm_start(self, path: Path) -> None:
         """Networks and temperature of the checkpoint ``path`` (see ``SACConfig.init_from``)."""
