@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from drip_lite import diffusion as D
+from drip_lite.checkpoints import load_checkpoint
 from drip_lite.evaluate import bootstrap_ci
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy, load_or_evaluate
@@ -436,10 +437,27 @@ WIDTHS: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
 """tau of the width study (issue 22, item 5): the prior's sigma_RL scaled by tau at the chain's start"""
 
 
-def width_k_star(spec: SweepSpec, tau: float) -> int:
+def width_k_star(spec: SweepSpec, tau: float, checkpoint: str | Path | None = None) -> int:
     """k* by Eq. (17) (k selection) for a prior tau times as wide: the inference-grid step whose noise level
-    sqrt(1 - abar_k) is nearest tau times the mean sigma_RL of the sweep's rollout pairs (tau = 1: the k*
-    every prior-started head of the tag was trained and is evaluated with)."""
+    sqrt(1 - abar_k) is nearest tau times the mean sigma_RL of the training pairs. With a snapshot
+    ``checkpoint``, from what that head was trained with (its recorded mean sigma_RL, schedule and grid; at
+    tau = 1 this must give the k* it was trained and is evaluated with, else ValueError); without one, from
+    the sweep's rollout file and the ``full`` profile's schedule (the no-denoising row)."""
+    if checkpoint is not None:
+        ck = load_checkpoint(checkpoint)
+        cfg = D.DiffusionConfig.from_dict(ck["config"])
+        sigma_mean = float(ck["info"]["sigma_rl_mean"])
+        abar = D.alpha_bars_of(cfg.schedule)
+
+        def pick(t: float) -> int:
+            return D.select_k_star_on_grid(np.array([t * sigma_mean]), abar, cfg.schedule.inference_steps)
+
+        if pick(1.0) != int(ck["info"]["k_star"]):
+            raise ValueError(
+                f"{repo_relative(checkpoint)} was trained with k* = {ck['info']['k_star']}, not Eq. (17)'s "
+                f"{pick(1.0)}: the width study widens heads whose k* is Eq. (17)'s"
+            )
+        return int(pick(tau))
     if spec.demos is not None:
         raise ValueError(
             "the width study reads sigma_RL of the rollout file; this tag mixes in demonstrations"
@@ -472,16 +490,17 @@ def evaluate_width(
         raise ValueError(f"tau is {tau!r}; expected a positive number")
     out = width_path(spec, method, seed, step, tau)
     out.parent.mkdir(parents=True, exist_ok=True)
-    k_star = width_k_star(spec, tau)
     if method is None:
         ck = spec.root / spec.sac
+        k_star = width_k_star(spec, tau)
         options: dict[str, Any] = {"mode": "prior", "sigma_scale": float(tau)}
         run = {"tag": spec.tag, "method": "sac_prior_gaussian", "tau": float(tau)}
     else:
         ck = spec.checkpoint_path(method, seed, step)
         if not ck.is_file():
             raise FileNotFoundError(f"no snapshot {repo_relative(ck)}; run the sweep to step {step} first")
-        K = D.diffusion_config("full").schedule.K
+        k_star = width_k_star(spec, tau, ck)
+        K = D.DiffusionConfig.from_dict(load_checkpoint(ck)["config"]).schedule.K
         options = {"k_ratio": k_star / K, "start_from_prior": True, "sigma_scale": float(tau)}
         run = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step), "tau": float(tau)}
     return load_or_evaluate(

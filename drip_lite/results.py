@@ -103,6 +103,9 @@ def load_or_evaluate(
                 write_json(doc, path)
             return doc
     doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
+    clash = sorted(set(labels or {}) & {*doc, "policy_sha256", "policy_options"})
+    if clash:
+        raise ValueError(f"labels {clash} would overwrite the evaluation's own fields; name them otherwise")
     doc["policy_sha256"] = sha
     if options:
         doc["policy_options"] = options

@@ -24,6 +24,7 @@ of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
 from __future__ import annotations
 
 import json
+import numbers
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -449,21 +450,27 @@ class SACTrainer:
     def _warm_start(self, path: Path) -> None:
         """Networks and temperature of the checkpoint ``path`` (see ``SACConfig.init_from``)."""
         ck = load_checkpoint(path, ("sac",))
+        require_entries(
+            ck, ("encoder_config", "encoder", "actor", "critic", "log", "env_steps"), "init_from SAC"
+        )
         if ck["encoder_config"] != encoder_config_dict(self.cfg.encoder):
             raise ValueError(
                 f"init_from {str(path)!r} has encoder {ck['encoder_config']}; this run's is "
                 f"{encoder_config_dict(self.cfg.encoder)}"
             )
         a = self.agent
-        a.encoder.load_state_dict(ck["encoder"])
-        a.actor.load_state_dict(ck["actor"])
-        a.critic.load_state_dict(ck["critic"])
+        load_state_checked(a.encoder, ck["encoder"], "init_from encoder")
+        load_state_checked(a.actor, ck["actor"], "init_from actor head")
+        load_state_checked(a.critic, ck["critic"], "init_from critics")
         a.target_encoder.load_state_dict(ck["encoder"])
         a.target_critic.load_state_dict(ck["critic"])
         kept = ck.get("selected", {}).get("env_steps", ck["env_steps"])  # the networks' own step count
         # the temperature is logged every 50 vector steps, not stored with the networks: take the nearest
         rows = [r for r in ck["log"] if "alpha" in r]
         alpha = min(rows, key=lambda r: abs(r["env_steps"] - kept))["alpha"] if rows else self.cfg.init_alpha
+        if kept == 0 and "init_from" in ck:  # a continued run that kept its start: those networks' own
+            alpha = ck["init_from"]["alpha"]
+            kept = ck["init_from"]["env_steps"]
         with torch.no_grad():
             self.log_alpha.fill_(float(np.log(alpha)))
         self.init_info = {
@@ -547,7 +554,7 @@ class SACTrainer:
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg = self.cfg
-        if self.bc_steps == 0 and self.env_steps < cfg.learning_starts:
+        if not self.warm and self.bc_steps == 0 and self.env_steps < cfg.learning_starts:
             return self.rng.uniform(-1, 1, size=(cfg.num_envs, 2))
         if cfg.action_mask:
             return masked_choice(self._draw, obs, cfg.mask_proposals, cfg.mask_margin)[0]
@@ -684,6 +691,7 @@ class SACTrainer:
             "obs": self.obs,
             "buffer": self.buffer.state_dict(),
             "episode_rows": self.episode_rows,
+            "init_info": getattr(self, "init_info", None),  # what a continued run started from
         }
         save_checkpoint(path, "sac_resume", {"config": _config_dict(self.cfg), "state": state})
 
@@ -710,6 +718,8 @@ class SACTrainer:
         self.buffer.load_state_dict(s["buffer"])
         self.obs = {k: np.asarray(s["obs"][k]) for k in self.obs}
         self.episode_rows = [[int(i) for i in rows] for rows in s["episode_rows"]]
+        if s.get("init_info") is not None:  # the record of the start, as it was when the run began
+            self.init_info = s["init_info"]
         if len(self.episode_rows) != self.cfg.num_envs:
             raise ValueError(
                 f"{len(self.episode_rows)} rows of episode indices; expected {self.cfg.num_envs}"
@@ -865,7 +875,9 @@ class SACPolicy(BasePolicy):
     ):
         if mode not in ("sample", "mean", "prior"):
             raise ValueError(f"mode is {mode!r}; expected 'sample', 'mean' or 'prior'")
-        if not (isinstance(sigma_scale, (int, float)) and np.isfinite(sigma_scale) and sigma_scale > 0):
+        if isinstance(sigma_scale, bool) or not isinstance(sigma_scale, numbers.Real) or not sigma_scale > 0:
+            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        if not np.isfinite(sigma_scale):
             raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
         if sigma_scale != 1.0 and mode != "prior":
             raise ValueError(f"sigma_scale scales the Gaussian reading; mode is {mode!r}, expected 'prior'")

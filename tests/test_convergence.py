@@ -312,6 +312,22 @@ def test_a_critic_method_sweeps_with_the_authors_recipe_and_its_snapshots_carry_
     assert (cfg["ema_td_target"], cfg["max_grad_norm"], cfg["n_candidates"]) == (True, 1.0, 50)
 
 
+def test_the_width_studys_k_star_for_a_snapshot_is_the_one_it_was_trained_with_at_tau_one(sweep_world):
+    from dataclasses import replace
+
+    spec, _ = sweep_world
+    C.run_sweep(replace(spec, steps=(1,)), progress=False, log=lambda _: None)
+    ck = spec.checkpoint_path("drip_il", 0, 1)
+    trained = load_checkpoint(ck)["info"]["k_star"]
+    assert C.width_k_star(spec, 1.0, ck) == trained
+    assert C.width_k_star(spec, 3.0, ck) >= C.width_k_star(spec, 1.5, ck) >= trained
+    doc = load_checkpoint(ck)
+    doc["info"]["k_star"] = trained + 4  # a head trained at another k*/K: not Eq. (17)'s, refused
+    save_checkpoint(ck, doc["kind"], {k: v for k, v in doc.items() if k != "kind"})
+    with pytest.raises(ValueError, match="Eq. \\(17\\)"):
+        C.width_k_star(spec, 2.0, ck)
+
+
 def test_the_width_studys_k_star_is_eq_17_for_tau_sigma_and_the_trained_k_star_at_tau_one(tmp_path):
     from drip_lite.diffusion.training import resolve_k_star
 
@@ -334,7 +350,7 @@ def test_the_width_studys_k_star_is_eq_17_for_tau_sigma_and_the_trained_k_star_a
 def test_a_snapshot_and_the_prior_are_evaluated_widened_with_the_k_star_for_tau(sweep_world, monkeypatch):
     spec, _ = sweep_world
     C.run_sweep(spec, progress=False, log=lambda _: None)
-    monkeypatch.setattr(C, "width_k_star", lambda spec, tau: {1.0: 8, 2.0: 20}[tau])
+    monkeypatch.setattr(C, "width_k_star", lambda spec, tau, checkpoint=None: {1.0: 8, 2.0: 20}[tau])
     calls = []
 
     def spy(json_path, policy, scenes_file, trials, seed, progress=True, labels=None, **kwargs):

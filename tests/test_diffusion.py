@@ -316,9 +316,14 @@ def test_sigma_scale_is_refused_where_there_is_no_prior_start_or_it_is_not_posit
     with pytest.raises(ValueError, match="start_from_prior=True"):
         D.DiffusionPolicy(model, prior, sigma_scale=2.0)
     assert D.DiffusionPolicy(model, prior, sigma_scale=2.0, start_from_prior=True).sigma_scale == 2.0
-    for bad in (0.0, -1.0, float("nan")):
+    for bad in (0.0, -1.0, float("nan"), True):
         with pytest.raises(ValueError, match="positive"):
             D.DiffusionPolicy(model, prior, sigma_scale=bad, start_from_prior=True)
+    assert (
+        D.DiffusionPolicy(model, prior, sigma_scale=np.float32(2), start_from_prior=True).sigma_scale == 2.0
+    )
+    with pytest.raises(ValueError, match="does not read sigma_RL"):  # the marginal start has no sigma_RL
+        D.DiffusionPolicy(model, prior, sigma_scale=2.0, start_from_prior=True, prior_start="marginal")
 
 
 def test_same_seed_gives_the_same_actions_and_another_seed_other_ones(data, sac):

@@ -270,6 +270,9 @@ def test_load_or_evaluate_reuses_a_current_result_and_redoes_a_changed_one(tmp_p
     ck.write_bytes(b"weights v3")
     results.load_or_evaluate(out, str(ck), scenes, trials=3, labels={"refine": {"step": 32}})
     assert len(calls) == 7 and json.loads(out.read_text())["refine"] == {"step": 32}, "fresh, labelled"
+    ck.write_bytes(b"weights v4")
+    with pytest.raises(ValueError, match="overwrite"):
+        results.load_or_evaluate(out, str(ck), scenes, trials=3, labels={"trials": 5})
 
 
 def test_success_on_witnessed_counts_only_the_scenes_with_a_witness():

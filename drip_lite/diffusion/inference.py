@@ -5,6 +5,8 @@ action clipped to the box).
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import torch
 
@@ -64,12 +66,19 @@ class DiffusionPolicy(BasePolicy):
                 f"{self.method!r} starts from N(0, I) at K (pass start_from_prior=True for the "
                 "prior-init-only ablation)"
             )
-        if not (isinstance(sigma_scale, (int, float)) and np.isfinite(sigma_scale) and sigma_scale > 0):
+        if isinstance(sigma_scale, bool) or not isinstance(sigma_scale, numbers.Real) or not sigma_scale > 0:
+            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        if not np.isfinite(sigma_scale):
             raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
         if sigma_scale != 1.0 and not self.start_from_prior:
             raise ValueError(
                 f"sigma_scale = {sigma_scale!r} widens the prior start; {self.method!r} starts from N(0, I) "
                 "(pass start_from_prior=True)"
+            )
+        if sigma_scale != 1.0 and self.prior_start != "paper":
+            raise ValueError(
+                f"sigma_scale widens N(mu_RL, sigma_RL^2), the paper's start; the {self.prior_start!r} start "
+                "does not read sigma_RL"
             )
         self.sigma_scale = float(sigma_scale)
         if self.start_from_prior:
