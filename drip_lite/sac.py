@@ -393,7 +393,9 @@ def training_env_config(cfg: SACConfig):
 class SACTrainer:
     """Training state (agent, optimisers, buffers, env, counters) that can be saved and resumed."""
 
-    def __init__(self, cfg: SACConfig, root: Path = ROOT):
+    def __init__(self, cfg: SACConfig, root: Path = ROOT, warm_start: bool = True):
+        """``warm_start`` False: leave the networks of ``init_from`` unread (a resume file restores them, and
+        the record of what the run started from, so a resumed run does not depend on that file any more)."""
 
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
@@ -439,7 +441,7 @@ class SACTrainer:
         self.log: list[dict] = []  # one row per progress report: env_steps, updates, wall_s, ...
         self.wall = 0.0  # training wall time so far [s] (summed over resumed runs)
         self.best: dict | None = None  # keep_best_val: the best validation check and its networks
-        if self.warm:
+        if self.warm and warm_start:
             self._warm_start(self.root / cfg.init_from)
 
     @property
@@ -789,7 +791,8 @@ def train(
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     rpath = Path(resume) if resume is not None else resume_path(out)
-    tr = start_or_resume(lambda: SACTrainer(cfg), rpath)
+    # a continued run reads its start once: resumed, its networks and record come from the resume file
+    tr = start_or_resume(lambda: SACTrainer(cfg, warm_start=not rpath.exists()), rpath)
     t_start = time.perf_counter()
     wall0 = tr.wall
     last_ckpt = last_eval = tr.wall

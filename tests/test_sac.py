@@ -987,3 +987,18 @@ def test_a_run_continued_from_a_checkpoint_starts_from_its_kept_networks_and_tem
     other = replace(cfg, encoder=replace(cfg.encoder, lidar_near_m=0.25))
     with pytest.raises(ValueError, match="encoder"):
         SACTrainer(other)
+
+
+def test_a_killed_continued_run_resumes_with_the_record_of_what_it_started_from(tiny, tmp_path, monkeypatch):
+    root, _, _ = tiny
+    _scripted_validation(monkeypatch, [])
+    source = tmp_path / "src.pt"
+    train(_cfg(root, keep_best_val=True), source, progress=False, resume=tmp_path / "src.resume")
+    cfg = replace(_cfg(root, keep_best_val=True, init_from=str(source)), total_env_steps=320)
+    full = train(cfg, tmp_path / "a.pt", progress=False, resume=tmp_path / "a.resume")
+    train(cfg, tmp_path / "b.pt", progress=False, stop_after_updates=16, resume=tmp_path / "b.resume")
+    source.write_bytes(b"replaced meanwhile")  # the resumed run must not re-read its start from this file
+    rest = train(cfg, tmp_path / "b.pt", progress=False, resume=tmp_path / "b.resume")
+    assert rest["init_from"] == full["init_from"]
+    for k, v in full["actor"].items():
+        torch.testing.assert_close(rest["actor"][k], v, rtol=0, atol=0)
