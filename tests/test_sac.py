@@ -964,7 +964,7 @@ def test_a_run_continued_from_a_checkpoint_starts_from_its_kept_networks_and_tem
     monkeypatch.setattr(SACTrainer, "validate", validate)
     cfg = replace(source_cfg, init_from=str(tmp_path / "src.pt"), eval_every_s=1e9, total_env_steps=320)
     tr = SACTrainer(cfg)
-    assert float(tr.log_alpha.exp()) == pytest.approx(alpha_at_kept, rel=1e-6)
+    assert float(tr.log_alpha.detach().exp()) == pytest.approx(alpha_at_kept, rel=1e-6)
     # the first env step already plays the actor (no uniform warm-up): the same draw as the actor's own
     np.testing.assert_array_equal(tr.act(tr.obs), SACTrainer(cfg)._draw(tr.obs))
     cold = SACTrainer(replace(cfg, init_from=None))
