@@ -166,31 +166,28 @@ def _sweep_refine(C, spec, args: argparse.Namespace) -> int:
         flag = "--refine-k" if args.refine_k else "--width"
         print(f"drip-lite sweep: {flag} needs --refine-step (the snapshot to refine)", file=sys.stderr)
         return 2
+
+    def show(what: str, doc: dict) -> None:  # one line per evaluated start: val overall and its CI
+        lo, hi = doc["ci95"]["overall"]
+        print(f"{what}: val {doc['success_rate']['overall']:.1%} [{lo:.1%}, {hi:.1%}]")
+
+    runs = [(method, seed) for method in spec.methods for seed in spec.seeds]
+    at = f"step {args.refine_step:,}"
     try:
         for tau in args.width or ():
-            doc = C.evaluate_width(spec, None, 0, 0, tau)
-            print(
-                f"the prior's Gaussian, sigma x {tau:g}, no denoising: "
-                f"val {doc['success_rate']['overall']:.1%}"
+            show(
+                f"the prior's Gaussian, sigma x {tau:g}, no denoising",
+                C.evaluate_width(spec, None, 0, 0, tau),
             )
-            for method in spec.methods:
-                for seed in spec.seeds:
-                    doc = C.evaluate_width(spec, method, seed, args.refine_step, tau)
-                    lo, hi = doc["ci95"]["overall"]
-                    print(
-                        f"{method} seed {seed} step {args.refine_step:,}, from the prior x {tau:g} at k* "
-                        f"{doc['width']['k_star']}: val {doc['success_rate']['overall']:.1%} "
-                        f"[{lo:.1%}, {hi:.1%}]"
-                    )
-        for method in spec.methods if args.refine_k else ():
-            for seed in spec.seeds:
-                for k_ratio in args.refine_k:
-                    doc = C.evaluate_refinement(spec, method, seed, args.refine_step, k_ratio)
-                    lo, hi = doc["ci95"]["overall"]
-                    print(
-                        f"{method} seed {seed} step {args.refine_step:,}, from the prior, k*/K {k_ratio:g}: "
-                        f"val {doc['success_rate']['overall']:.1%} [{lo:.1%}, {hi:.1%}]"
-                    )
+            for method, seed in runs:
+                doc = C.evaluate_width(spec, method, seed, args.refine_step, tau)
+                show(
+                    f"{method} seed {seed} {at}, from the prior x {tau:g} at k* {doc['width']['k_star']}", doc
+                )
+        for method, seed in runs if args.refine_k else ():
+            for k_ratio in args.refine_k:
+                doc = C.evaluate_refinement(spec, method, seed, args.refine_step, k_ratio)
+                show(f"{method} seed {seed} {at}, from the prior, k*/K {k_ratio:g}", doc)
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite sweep: {e}", file=sys.stderr)
         return 2

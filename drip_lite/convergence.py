@@ -433,31 +433,13 @@ def evaluate_refinement(
 
 
 # ------------------------------------------------------------------------------------ the width study
-WIDTHS: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
-"""tau of the width study (issue 22, item 5): the prior's sigma_RL scaled by tau at the chain's start"""
-
-
 def width_k_star(spec: SweepSpec, tau: float, checkpoint: str | Path | None = None) -> int:
     """k* by Eq. (17) (k selection) for a prior tau times as wide: the inference-grid step whose noise level
     sqrt(1 - abar_k) is nearest tau times the mean sigma_RL of the training pairs. With a snapshot
-    ``checkpoint``, from what that head was trained with (its recorded mean sigma_RL, schedule and grid; at
-    tau = 1 this must give the k* it was trained and is evaluated with, else ValueError); without one, from
+    ``checkpoint``, from what that head was trained with (:func:`_trained_width_k_star`); without one, from
     the sweep's rollout file and the ``full`` profile's schedule (the no-denoising row)."""
     if checkpoint is not None:
-        ck = load_checkpoint(checkpoint)
-        cfg = D.DiffusionConfig.from_dict(ck["config"])
-        sigma_mean = float(ck["info"]["sigma_rl_mean"])
-        abar = D.alpha_bars_of(cfg.schedule)
-
-        def pick(t: float) -> int:
-            return D.select_k_star_on_grid(np.array([t * sigma_mean]), abar, cfg.schedule.inference_steps)
-
-        if pick(1.0) != int(ck["info"]["k_star"]):
-            raise ValueError(
-                f"{repo_relative(checkpoint)} was trained with k* = {ck['info']['k_star']}, not Eq. (17)'s "
-                f"{pick(1.0)}: the width study widens heads whose k* is Eq. (17)'s"
-            )
-        return int(pick(tau))
+        return _trained_width_k_star(load_checkpoint(checkpoint), tau, checkpoint)
     if spec.demos is not None:
         raise ValueError(
             "the width study reads sigma_RL of the rollout file; this tag mixes in demonstrations"
@@ -468,6 +450,25 @@ def width_k_star(spec: SweepSpec, tau: float, checkpoint: str | Path | None = No
     return D.select_k_star_on_grid(
         tau * sigma_rl, D.alpha_bars_of(cfg.schedule), cfg.schedule.inference_steps
     )
+
+
+def _trained_width_k_star(ck: dict[str, Any], tau: float, where: str | Path) -> int:
+    """:func:`width_k_star` for the snapshot dict ``ck`` (read from ``where``): its recorded mean sigma_RL,
+    schedule and grid; at tau = 1 this must give the k* it was trained and is evaluated with, else
+    ValueError."""
+    cfg = D.DiffusionConfig.from_dict(ck["config"])
+    sigma_mean = float(ck["info"]["sigma_rl_mean"])
+    abar = D.alpha_bars_of(cfg.schedule)
+
+    def pick(t: float) -> int:
+        return D.select_k_star_on_grid(np.array([t * sigma_mean]), abar, cfg.schedule.inference_steps)
+
+    if pick(1.0) != int(ck["info"]["k_star"]):
+        raise ValueError(
+            f"{repo_relative(where)} was trained with k* = {ck['info']['k_star']}, not Eq. (17)'s "
+            f"{pick(1.0)}: the width study widens heads whose k* is Eq. (17)'s"
+        )
+    return int(pick(tau))
 
 
 def width_path(spec: SweepSpec, method: str | None, seed: int, step: int, tau: float) -> Path:
@@ -499,8 +500,9 @@ def evaluate_width(
         ck = spec.checkpoint_path(method, seed, step)
         if not ck.is_file():
             raise FileNotFoundError(f"no snapshot {repo_relative(ck)}; run the sweep to step {step} first")
-        k_star = width_k_star(spec, tau, ck)
-        K = D.DiffusionConfig.from_dict(load_checkpoint(ck)["config"]).schedule.K
+        snapshot = load_checkpoint(ck)  # read once: its k* record and its schedule's K
+        k_star = _trained_width_k_star(snapshot, tau, ck)
+        K = D.DiffusionConfig.from_dict(snapshot["config"]).schedule.K
         options = {"k_ratio": k_star / K, "start_from_prior": True, "sigma_scale": float(tau)}
         run = {"tag": spec.tag, "method": method, "seed": int(seed), "step": int(step), "tau": float(tau)}
     return load_or_evaluate(

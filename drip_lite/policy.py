@@ -7,6 +7,7 @@ The harness (:mod:`drip_lite.evaluate`) runs any object with ``act(obs, rng)`` a
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -59,3 +60,12 @@ class ExpansionOnlyPolicy(BasePolicy):
 
     def act(self, obs, rng):
         return np.zeros((len(obs["target"]), 2))
+
+
+def checked_sigma_scale(value: object) -> float:
+    """``sigma_scale`` tau of a prior-started policy (SAC's Gaussian reading, a diffusion chain's prior start)
+    as a float: a finite real number > 0 (bools refused), else ValueError."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and np.isfinite(value) and value > 0
+    if not ok:
+        raise ValueError(f"sigma_scale is {value!r}; expected a positive number")
+    return float(value)

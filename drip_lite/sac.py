@@ -24,7 +24,6 @@ of tanh(u) per action dimension (:func:`drip_lite.nets.squashed_moments`).
 from __future__ import annotations
 
 import json
-import numbers
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -59,7 +58,7 @@ from drip_lite.nets import (
     obs_to_tensor,
     squashed_moments,
 )
-from drip_lite.policy import BasePolicy
+from drip_lite.policy import BasePolicy, checked_sigma_scale
 from drip_lite.scenes import load_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -878,14 +877,11 @@ class SACPolicy(BasePolicy):
     ):
         if mode not in ("sample", "mean", "prior"):
             raise ValueError(f"mode is {mode!r}; expected 'sample', 'mean' or 'prior'")
-        if isinstance(sigma_scale, bool) or not isinstance(sigma_scale, numbers.Real) or not sigma_scale > 0:
-            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
-        if not np.isfinite(sigma_scale):
-            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        sigma_scale = checked_sigma_scale(sigma_scale)
         if sigma_scale != 1.0 and mode != "prior":
             raise ValueError(f"sigma_scale scales the Gaussian reading; mode is {mode!r}, expected 'prior'")
         self.encoder, self.actor, self.mode, self.device = encoder.eval(), actor.eval(), mode, device
-        self.sigma_scale = float(sigma_scale)
+        self.sigma_scale = sigma_scale
 
     @classmethod
     def from_checkpoint(cls, ck: dict, mode: str = "sample", sigma_scale: float = 1.0, **_) -> SACPolicy:

@@ -351,6 +351,7 @@ def test_a_snapshot_and_the_prior_are_evaluated_widened_with_the_k_star_for_tau(
     spec, _ = sweep_world
     C.run_sweep(spec, progress=False, log=lambda _: None)
     monkeypatch.setattr(C, "width_k_star", lambda spec, tau, checkpoint=None: {1.0: 8, 2.0: 20}[tau])
+    monkeypatch.setattr(C, "_trained_width_k_star", lambda ck, tau, where: {1.0: 8, 2.0: 20}[tau])
     calls = []
 
     def spy(json_path, policy, scenes_file, trials, seed, progress=True, labels=None, **kwargs):

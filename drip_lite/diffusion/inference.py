@@ -5,8 +5,6 @@ action clipped to the box).
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 import torch
 
@@ -14,7 +12,7 @@ from drip_lite.diffusion.chain import chain_start, chain_steps, ddim_chain, infe
 from drip_lite.diffusion.config import ACTION_DIM, PRIOR_STARTS, PriorStart
 from drip_lite.diffusion.networks import ConditionedEps, Critic, DiffusionModel, RLPrior
 from drip_lite.nets import obs_to_tensor
-from drip_lite.policy import BasePolicy
+from drip_lite.policy import BasePolicy, checked_sigma_scale
 
 
 class DiffusionPolicy(BasePolicy):
@@ -66,10 +64,7 @@ class DiffusionPolicy(BasePolicy):
                 f"{self.method!r} starts from N(0, I) at K (pass start_from_prior=True for the "
                 "prior-init-only ablation)"
             )
-        if isinstance(sigma_scale, bool) or not isinstance(sigma_scale, numbers.Real) or not sigma_scale > 0:
-            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
-        if not np.isfinite(sigma_scale):
-            raise ValueError(f"sigma_scale is {sigma_scale!r}; expected a positive number")
+        sigma_scale = checked_sigma_scale(sigma_scale)
         if sigma_scale != 1.0 and not self.start_from_prior:
             raise ValueError(
                 f"sigma_scale = {sigma_scale!r} widens the prior start; {self.method!r} starts from N(0, I) "
@@ -80,7 +75,7 @@ class DiffusionPolicy(BasePolicy):
                 f"sigma_scale widens N(mu_RL, sigma_RL^2), the paper's start; the {self.prior_start!r} start "
                 "does not read sigma_RL"
             )
-        self.sigma_scale = float(sigma_scale)
+        self.sigma_scale = sigma_scale
         if self.start_from_prior:
             self.k_start = model.k_star if k_ratio is None else k_from_ratio(k_ratio, model.K)
         else:
