@@ -13,16 +13,17 @@ import math
 import sys
 from pathlib import Path
 
-from drip_lite.config import PROFILES
+from drip_lite.config import PIPELINE_ONLY_PROFILES, PROFILES
 from drip_lite.files import refuse_output_over_inputs
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from drip_lite.reproduce import reproduce
 
-    if args.profile == "paper" and not args.no_notebooks:
+    if args.profile in PIPELINE_ONLY_PROFILES and not args.no_notebooks:
         print(
-            "drip-lite reproduce: --profile paper runs the pipeline only; add --no-notebooks", file=sys.stderr
+            f"drip-lite reproduce: --profile {args.profile} runs the pipeline only; add --no-notebooks",
+            file=sys.stderr,
         )
         return 2
 
@@ -518,9 +519,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--profile",
-        choices=(*PROFILES, "paper"),
+        choices=(*PROFILES, *PIPELINE_ONLY_PROFILES),
         default="full",
-        help="paper = Table I's budgets (a GPU's work; with --no-notebooks)",
+        help="paper = Table I's budgets (a GPU's work), wide = the rerun on issue 23's prior into "
+        "build/wide/ (both with --no-notebooks)",
     )
     p.add_argument(
         "--device",
@@ -534,10 +536,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "pipeline-worker",
         help="train and evaluate the pipeline's runs alongside other workers (to use several cores: start "
-        "one per core; each takes the next run no other worker holds, most expensive first; then `reproduce` "
+        "one per core; each takes the next run no other worker holds, tables first; then `reproduce` "
         "reuses their results)",
     )
-    p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument("--profile", choices=(*PROFILES, "wide"), default="full")
     p.add_argument(
         "--shard",
         default=None,

@@ -37,7 +37,7 @@ from drip_lite.config import BUDGET_SWEEP_METHODS
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy, load_or_evaluate
 from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
-from drip_lite.sac import load_or_train, sac_config
+from drip_lite.sac import load_or_train, sac_config, sac_source_config
 from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,6 +75,21 @@ class Budget:
     """also train every method that can start from SAC's encoder with that encoder frozen (encoder lr 0,
     group "frozen", :data:`FROZEN_METHODS`): the paper's "all ... share the same observation encoder, a
     pretrained ... module" reading, next to Table II's rows as named (DP and DQL from scratch)"""
+    scene_style: str = "classic"
+    """generator style of the train / val / test scene files: ``classic`` = ``data/scenes/*.json``, any other
+    = ``data/scenes/<style>/*.json`` (``wide``: issue 23's splits, which cover HOPE's slots)"""
+    method_steps: tuple[tuple[str, int], ...] = ()
+    """(method, gradient steps): each method's budget, chosen on val by the convergence sweep's rule
+    (:func:`drip_lite.convergence.chosen_budgets`, issue 22 item 3) and used by every run of that method
+    (headline, ablation, frozen, k sweep); a method not named trains the profile's epochs"""
+    doubling: tuple[str, ...] = ()
+    """methods also trained at twice their ``method_steps`` budget and evaluated on val next to their
+    headline run (group "budget"): the goal "within 2 points of its value at twice that budget" """
+    recipes: tuple[str, ...] = ()
+    """other training recipes for the critic methods (group "recipe"): ``dql_authors`` =
+    :func:`drip_lite.diffusion.diffusion_ql_recipe` for DQL and DRIP (RL)"""
+    held_out: bool = False
+    """also the reference planners' rows and the held-out hope-style test (group "hope")"""
 
 
 BUDGETS: dict[str, Budget] = {
@@ -114,6 +129,38 @@ BUDGETS: dict[str, Budget] = {
         budget_steps=(300, 1_500, 34_000),
         budget_seeds=(0, 1, 2),
         val_trials=5,
+        held_out=True,
+    ),
+    "wide": Budget(
+        seeds=(0, 1, 2),
+        frozen_encoder=True,
+        test_trials=10,
+        collect_scenes=None,
+        collect_rollouts=4,
+        k_sweep=(0.1, 0.2, 0.4),
+        k_sweep_seeds=(0, 1, 2),
+        budget_steps=(),
+        budget_seeds=(0,),
+        val_trials=10,
+        scene_style="wide",
+        method_steps=(
+            # chosen on the classic prior's val (140 x 10) by the sweep's rule, over seeds (issue 22 item 3;
+            # `sweep --tag classic_prior --report`): DP + RL init 141,440 (seeds 0, 1); DRIP (IL), prior
+            # init only 8,840 (3 seeds); DRIP (RL) 8,840 (seed 0); DP 282,880 = the grid's end, reached
+            # still rising (+2.7 points over its last doubling)
+            ("dp", 282_880),
+            ("dp_rlinit", 141_440),
+            ("drip_il", 8_840),
+            ("prior_init_only", 8_840),
+            ("drip_rl", 8_840),
+            # no verdict for the DQL family (a step costs 256 ms, 20x an IL step): Table I's recipe at the
+            # budget of DRIP (RL), the largest affordable for 9 runs, said so beside its rows
+            ("dql", 8_840),
+            ("dql_rlinit", 8_840),
+        ),
+        doubling=("dp_rlinit",),
+        recipes=("dql_authors",),
+        held_out=True,
     ),
     "paper": Budget(
         seeds=(0, 1, 2),
@@ -135,7 +182,14 @@ reruns on newer priors fit one session). ``paper``: Table I's budgets (7,000 / 7
 profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
 checked in tests, not run here. ``frozen_encoder`` is on in ``ci`` and ``quick`` and off in ``full`` until
 the rerun of issue 22 (item 6: at each method's chosen budget, on the final prior), so that the shipped
-results stay current until then."""
+results stay current until then. ``wide``: the rerun of issue 22 item 6 on issue 23's prior (the wide
+splits, ``sac_config("wide")``, each method at its chosen budget, the frozen reading and Diffusion-QL's
+recipe beside Table I's), built in ``build/wide/`` until it replaces ``full``."""
+
+STEP_BUDGET_EPOCHS = 1000.0
+"""``epochs`` of a run whose step budget decides (``Budget.method_steps``): more passes than any budget
+needs (the largest, 282,880 steps, is 385 epochs of the 47,029 wide pairs at batch 64), so the cap is the
+budget; :func:`stage_train` refuses a run whose data would make the epochs decide instead"""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")
@@ -156,6 +210,9 @@ class TrainRun:
     """gradient-step cap (the budget sweep)"""
     encoder_lr: float | None = None
     """another encoder learning rate than Table I's 1e-5 (DP's best-shot check)"""
+    recipe: str | None = None
+    """another training recipe than Table I's: ``dql_authors``
+    (:func:`drip_lite.diffusion.diffusion_ql_recipe`)"""
 
     @property
     def name(self) -> str:
@@ -167,19 +224,36 @@ class TrainRun:
             stem += f"_steps{self.max_steps}"
         if self.encoder_lr is not None:
             stem += f"_enclr{self.encoder_lr:g}"
+        if self.recipe is not None:
+            stem += "_" + self.recipe.replace("_", "")
         return stem if self.seed == 0 else f"{stem}_s{self.seed}"
+
+    def steps(self, profile: str) -> int | None:
+        """The run's gradient-step cap: its own ``max_steps``, else its method's budget in the profile
+        (``Budget.method_steps``), else None (the profile's epochs decide)."""
+        if self.max_steps is not None:
+            return self.max_steps
+        return dict(BUDGETS[profile].method_steps).get(self.method)
 
     def config(self, profile: str) -> D.DiffusionConfig:
         cfg = D.diffusion_config(profile)
         changes: dict[str, Any] = {}
         if self.k_ratio is not None:
             changes["k_ratio"] = self.k_ratio
-        if self.max_steps is not None:
-            changes["max_steps"] = self.max_steps
-            changes["epochs"] = max(cfg.epochs, 60.0)  # the cap decides (60 = Table I, the largest)
+        steps = self.steps(profile)
+        if steps is not None:
+            changes["max_steps"] = steps
+            # the cap decides: 60 = Table I's epochs, the largest of the step sweeps before method_steps
+            by_budget = bool(BUDGETS[profile].method_steps)
+            changes["epochs"] = STEP_BUDGET_EPOCHS if by_budget else max(cfg.epochs, 60.0)
         if self.encoder_lr is not None:
             changes["encoder_lr"] = self.encoder_lr
-        return replace(cfg, **changes)
+        cfg = replace(cfg, **changes)
+        if self.recipe == "dql_authors":
+            cfg = D.diffusion_ql_recipe(cfg)
+        elif self.recipe is not None:
+            raise ValueError(f"recipe is {self.recipe!r}; expected None or 'dql_authors'")
+        return cfg
 
 
 @dataclass(frozen=True)
@@ -218,7 +292,10 @@ def experiment_plan(profile: str) -> list[EvalRun]:
     - k_sweep: DRIP (IL and RL) retrained at each k*/K of the sweep;
     - dp_best: DP with the encoder learning rate of the head (1e-4), DP's best honest shot next to Table I's;
     - frozen (profiles with ``Budget.frozen_encoder``): :data:`FROZEN_METHODS` on SAC's encoder, frozen;
-    - budget: DP, prior init only and DRIP-IL at each gradient-step budget, on **val**.
+    - budget: DP, prior init only and DRIP-IL at each gradient-step budget, on **val**; and each method of
+      ``Budget.doubling`` at its chosen budget and twice it, on val;
+    - recipe: the critic methods DQL and DRIP (RL) with each of ``Budget.recipes`` (Diffusion-QL's);
+    - hope (``Budget.held_out``): DRIP's headline checkpoints on the held-out hope-style test.
     """
     if profile not in BUDGETS:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(BUDGETS)}")
@@ -241,7 +318,11 @@ def experiment_plan(profile: str) -> list[EvalRun]:
         for s in b.k_sweep_seeds:
             for m in ("drip_il", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, k_ratio=kr), "k_sweep"))
-    if profile == "full":  # the held-out hope-style test (issue 23): DRIP's headline checkpoints on it
+    for recipe in b.recipes:
+        for s in b.seeds:
+            for m in ("dql", "drip_rl"):
+                plan.append(_ev(TrainRun(m, s, recipe=recipe), "recipe"))
+    if b.held_out:  # the held-out hope-style test (issue 23): DRIP's headline checkpoints on it
         for s in b.seeds:
             for m in ("drip_il", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s), "hope", "_hope", split="test_hope"))
@@ -251,6 +332,11 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             for n in steps:
                 plan.append(_ev(TrainRun(m, s, max_steps=n), "budget", "_val", split="val"))
             plan.append(_ev(TrainRun(m, s), "budget", "_val", split="val"))  # the headline budget
+    for m in b.doubling:
+        chosen = dict(b.method_steps)[m]
+        for s in b.budget_seeds:
+            plan.append(_ev(TrainRun(m, s), "budget", "_val", split="val"))
+            plan.append(_ev(TrainRun(m, s, max_steps=2 * chosen), "budget", "_val", split="val"))
     return plan
 
 
@@ -266,6 +352,14 @@ class Paths:
     @classmethod
     def of(cls, profile: str) -> Paths:
         return cls(ROOT / "data" if profile == "full" else ROOT / "build" / profile)
+
+    @property
+    def resume(self) -> Path:
+        """Resume files of the diffusion runs in progress (never shipped: under ``build/``)."""
+        import hashlib
+
+        tag = hashlib.sha1(str(self.root.resolve()).encode()).hexdigest()[:8]
+        return ROOT / "build" / "resume" / f"pipeline_{tag}"
 
     @property
     def checkpoints(self) -> Path:
@@ -354,7 +448,8 @@ def scene_paths(profile: str = "full", paths: Paths | None = None) -> dict[str, 
     profile's folder; with ``test_scenes`` (quick / ci) "test" is the evenly spaced subset file."""
     b = BUDGETS[profile]
     root = (paths or Paths.of(profile)).root
-    folder = SCENES_DIR if b.scene_counts is None else root / "scenes"
+    styled = SCENES_DIR if b.scene_style == "classic" else SCENES_DIR / b.scene_style
+    folder = styled if b.scene_counts is None else root / "scenes"
     out = {split: folder / f"{split}.json" for split in SHIPPED_SCENES}
     out["test_hope"] = SCENES_DIR / HOPE_STYLE_TEST  # shipped, never generated here: a held-out test
     if b.test_scenes is not None:
@@ -374,13 +469,17 @@ def stage_scenes(profile: str = "full", paths: Paths | None = None) -> dict[str,
             n = b.scene_counts[i]
         path = full_test if split == "test" else out[split]
         if not path.exists():
+            styled = {} if b.scene_style == "classic" else {"style": b.scene_style}
+            flag = "".join(f"--style {v} " for v in styled.values())
             meta = {
                 "split": split,
                 "n": n,
                 "seed": seed,
-                "command": f"python -m drip_lite scenes --split {split} --n {n} --seed {seed}",
+                **styled,
+                "command": f"python -m drip_lite scenes {flag}--split {split} --n {n} --seed {seed}",
             }
-            save_scenes(generate_scenes(n, seed, split=split, progress=True), path, meta=meta)
+            scenes = generate_scenes(n, seed, split=split, progress=True, **styled)
+            save_scenes(scenes, path, meta=meta)
     if b.test_scenes is not None and not out["test"].exists():
         test = load_scenes(full_test)
         pick = evenly_spaced(test, b.test_scenes)
@@ -406,6 +505,8 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
             train_scenes=repo_relative(scene_files["train"]),
             val_scenes=repo_relative(scene_files["val"]),
         )
+    if cfg.init_from is not None:  # a continued prior (issue 23's): its source run first, trained if missing
+        load_or_train(ROOT / cfg.init_from, sac_source_config(profile))
     load_or_train(paths.sac, cfg)
     return paths.sac
 
@@ -441,7 +542,19 @@ def stage_train(
     path = paths.checkpoints / f"{run.name}.pt"
     if checkpoint_current(path, run, profile, data_fp, len(data)):
         return path
-    result = D.train(run.method, data, run.config(profile), sac=paths.sac, seed=run.seed, device=device)
+    cfg = run.config(profile)
+    budget = run.steps(profile)
+    if budget is not None and D.n_train_steps(cfg, len(data)) != budget:
+        raise ValueError(
+            f"{run.name}: {len(data)} pairs make {cfg.epochs:g} epochs shorter than its budget of {budget} "
+            "steps; raise STEP_BUDGET_EPOCHS"
+        )
+    # a killed worker's run goes on from its last resume file (written every 5 min), not from step 0
+    resume = paths.resume / f"{run.name}.resume"
+    resume.parent.mkdir(parents=True, exist_ok=True)
+    result = D.train(
+        run.method, data, cfg, sac=paths.sac, seed=run.seed, device=device, resume_file=resume
+    )
     result.info["data"] = data_fp
     path.parent.mkdir(parents=True, exist_ok=True)
     result.save(path)
@@ -491,10 +604,17 @@ def stage_evaluate(
 
 
 def _run_cost(run: TrainRun, profile: str) -> float:
-    """Rough training cost of a run, for splitting a plan between processes (measured ms per step on one
-    core: IL 5, DRIP-RL 20, DQL 75)."""
-    per_step = {"dql": 75.0, "dql_rlinit": 75.0, "drip_rl": 20.0}.get(run.method, 5.0)
-    return per_step * (run.max_steps or 5650)
+    """Rough training cost of a run, for splitting a plan between processes (ms per step on one core,
+    ``benchmarks/diffusion_train.py`` at batch 64: IL 13, DRIP-RL 58, DQL 256; 8,840 steps where the
+    profile's epochs decide)."""
+    per_step = {"dql": 256.0, "dql_rlinit": 256.0, "drip_rl": 58.0}.get(run.method, 13.0)
+    return per_step * (run.steps(profile) or 8840)
+
+
+GROUP_PRIORITY = ("headline", "frozen", "recipe", "budget", "k_sweep", "ablation", "hope", "dp_best")
+"""the order in which workers take the plan's training runs: the tables' rows first, the checks last (a
+run serving several groups counts as its first), so a session that ends early leaves the least read
+rows unfinished"""
 
 
 class ClaimsUnavailable(RuntimeError):
@@ -546,10 +666,15 @@ def claimed(paths: Paths, name: str, wait: bool = True, required: bool = False) 
 
 
 def queue_order(plan: Sequence[EvalRun], profile: str) -> list[TrainRun]:
-    """The training runs of ``plan`` in the order workers take them: most expensive first (:func:`_run_cost`),
-    so the last run left is a short one."""
-    runs = {ev.train for ev in plan if ev.train is not None}
-    return sorted(runs, key=lambda r: (-_run_cost(r, profile), r.name))
+    """The training runs of ``plan`` in the order workers take them: by group (:data:`GROUP_PRIORITY`), and
+    within a group cheapest first (:func:`_run_cost`), so that a reproduction spread over several sessions
+    has the most of its rows early; the next group keeps every worker busy while a group's long runs end."""
+    rank: dict[TrainRun, int] = {}
+    for ev in plan:
+        if ev.train is not None:
+            g = GROUP_PRIORITY.index(ev.group) if ev.group in GROUP_PRIORITY else len(GROUP_PRIORITY)
+            rank[ev.train] = min(rank.get(ev.train, g), g)
+    return sorted(rank, key=lambda r: (rank[r], _run_cost(r, profile), r.name))
 
 
 def shard_plan(plan: Sequence[EvalRun], profile: str, shard: tuple[int, int]) -> list[EvalRun]:
@@ -560,7 +685,7 @@ def shard_plan(plan: Sequence[EvalRun], profile: str, shard: tuple[int, int]) ->
     if not 0 <= i < n:
         raise ValueError(f"shard is {shard!r}; expected (i, n) with 0 <= i < n")
     load, owner = [0.0] * n, {}
-    for r in queue_order(plan, profile):
+    for r in sorted(queue_order(plan, profile), key=lambda r: -_run_cost(r, profile)):  # largest first
         j = int(np.argmin(load))
         owner[r], load[j] = j, load[j] + _run_cost(r, profile)
     return [ev for ev in plan if ev.train is not None and owner[ev.train] == i]
@@ -579,7 +704,7 @@ def run_pipeline(
 
     ``groups``: only these plan groups (headline, ablation, k_sweep, dp_best, budget); ``worker``: one of
     several processes sharing the training runs through claims (:func:`claimed`): each takes the next run no
-    other live process holds, most expensive first (:func:`queue_order`), and writes no report; ``shard`` =
+    other live process holds, in :func:`queue_order`, and writes no report; ``shard`` =
     (i, n): instead a fixed share of the runs (:func:`shard_plan`); ``paths``: another root than the
     profile's (tests). The prior and its rollouts are made under one claim, so processes started together
     wait for one SAC training instead of each running its own; the unsplit run waits for a run a worker
@@ -688,14 +813,14 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
         "random": ("random", b.test_trials),
         "expansion_only": ("expansion_only", b.test_trials),
     }
-    if profile == "full":
+    if b.held_out:
         refs["search"] = ("search", b.test_trials)
         refs["hybrid_astar_paper"] = ("hybrid_astar", b.test_trials)
         refs["hybrid_astar_generous"] = ("hybrid_astar_generous", b.test_trials)
         if (paths.checkpoints / "ppo.pt").exists():
             refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
     runs = {name: (*ref, "test") for name, ref in refs.items()}
-    if profile == "full":  # the held-out hope-style test: the rows of its table (report.HOPE_STYLE_REFS)
+    if b.held_out:  # the held-out hope-style test: the rows of its table (report.HOPE_STYLE_REFS)
         runs |= {
             f"{k}_hope": (*refs[k], "test_hope") for k in ("sac", "random", "search", "hybrid_astar_paper")
         }

@@ -12,7 +12,7 @@ import os
 import time
 from pathlib import Path
 
-from drip_lite.config import PROFILE_ENV_VAR, check_profile
+from drip_lite.config import PIPELINE_ONLY_PROFILES, PROFILE_ENV_VAR, check_profile
 from drip_lite.files import atomic_write
 from drip_lite.pipeline import Paths, run_pipeline, write_timings
 
@@ -80,7 +80,7 @@ def reproduce(
     """
     from tqdm import tqdm
 
-    if notebooks_too or profile != "paper":  # "paper": Table I's budgets, the pipeline's stages only
+    if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, wide: the pipeline's stages only
         check_profile(profile)
     timings: dict[str, float] = {}
     if stages:

@@ -408,8 +408,10 @@ def load_or_collect(
     n_scenes: int | None = None,
     keep_failures: bool = False,
 ) -> dict:
-    """The rollout file at ``path`` when it is current (same policy file by content hash, scene file, number
-    of scenes, rollouts per scene, seed and marking); otherwise collect it again. Returns its summary.
+    """The rollout file at ``path`` when it is current (same policy file by content hash, wherever it lies
+    now; scene file, number of scenes, rollouts per scene, seed and marking); otherwise collect it again.
+    Returns its summary. (A prior moved or copied keeps its rollouts, and with them the data fingerprint
+    of every diffusion run trained on them.)
     ``n_scenes``: collect on that many evenly spaced scenes of the file (:func:`evenly_spaced`; None = all).
     ``keep_failures``: a marked file with the failed episodes too (:func:`collect_rollouts`)."""
 
@@ -424,7 +426,7 @@ def load_or_collect(
         with np.load(path, allow_pickle=False) as z:
             summary = json.loads(str(z["summary"]))
         if (
-            all(summary.get(k) == v for k, v in meta.items())
+            all(summary.get(k) == meta[k] for k in ("scenes_file", "policy_sha256"))
             and (summary.get("rollouts_per_scene"), summary.get("seed")) == (rollouts_per_scene, seed)
             and sum(summary.get("scenes", {}).values()) == len(scenes)
             and summary.get("keep_failures", False) == keep_failures

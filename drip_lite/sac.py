@@ -170,9 +170,16 @@ class SACConfig:
     """torch device for the networks (the env stays on the CPU)"""
 
 
+WIDE_SOURCE = "data/checkpoints/sac_wide_1m.pt"
+"""the first run of the ``wide`` prior: 1M env steps on the wide splits (issue 23), continued by 500k"""
+WIDE_SOURCE_STEPS = 1_000_000
+
+
 def sac_config(profile: str, **overrides) -> SACConfig:
     """The SAC budget of a profile (``ci``: seconds, ``quick``: minutes, ``full``: the shipped prior,
-    <= 45 min on 2 cores; ``paper``: Table I's 100,000 RL episodes)."""
+    <= 45 min on 2 cores; ``paper``: Table I's 100,000 RL episodes; ``wide``: issue 23's prior on the wide
+    splits, ``full``'s configuration continued: :data:`WIDE_SOURCE` (:func:`sac_source_config`, 1M steps)
+    and then 500k steps from its kept networks, 1.34 M steps of training behind the kept ones)."""
     base = SACConfig(
         demo_file="data/demos/search_train.json",
         bc_pretrain_steps=2000,
@@ -193,11 +200,31 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         # the networks of the best validation check (140 x 3 every 64k steps), and of the seed whose written
         # networks validation picks (72.1 against seed 0's 68.0 %; notebook 10, "keep_best_val")
         "full": dict(seed=1, keep_best_val=True, eval_trials=3, eval_every_steps=64_000),
+        "wide": dict(
+            seed=1,
+            keep_best_val=True,
+            eval_trials=3,
+            eval_every_steps=64_000,
+            demo_file="data/demos/search_train_wide.json",
+            train_scenes="data/scenes/wide/train.json",
+            val_scenes="data/scenes/wide/val.json",
+            init_from=WIDE_SOURCE,
+        ),
         "paper": dict(total_env_steps=100_000 * 30, buffer_size=1_000_000),
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
     return replace(base, **{**budgets[profile], **overrides})
+
+
+def sac_source_config(profile: str) -> SACConfig:
+    """The config of the run a continued profile's prior starts from (its ``init_from``): the same
+    configuration from scratch, :data:`WIDE_SOURCE_STEPS` long. ValueError for a profile trained in one
+    run."""
+    cfg = sac_config(profile)
+    if cfg.init_from is None:
+        raise ValueError(f"profile {profile!r} trains its prior in one run (no init_from)")
+    return replace(cfg, init_from=None, total_env_steps=WIDE_SOURCE_STEPS)
 
 
 # ------------------------------------------------------------------------------------------- buffer

@@ -112,7 +112,7 @@ def test_without_file_locks_a_claim_warns_and_a_queue_worker_refuses(tmp_path, m
         pass
 
 
-def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_first(tmp_path, monkeypatch):
+def test_queue_workers_take_every_run_no_other_process_holds_in_queue_order(tmp_path, monkeypatch):
     import threading
     import time
 
@@ -126,7 +126,7 @@ def test_queue_workers_take_every_run_no_other_process_holds_most_expensive_firs
     monkeypatch.setattr(P, "stage_evaluate", lambda ev, *a: done.append(ev) or {})
     plan = P.experiment_plan("full")
     order = P.queue_order(plan, "full")
-    busy = order[0]  # another worker is training the most expensive run
+    busy = order[0]  # another worker is training the first run of the queue
     others = [ev for ev in plan if ev.train not in (None, busy)]
     worker = threading.Thread(
         target=P.run_pipeline,
@@ -386,6 +386,11 @@ def test_load_or_collect_reuses_the_rollouts_until_the_priors_bytes_or_the_scene
     first = collect()
     assert len(calls) == 1 and first["policy_sha256"] == calls[0]
     assert collect() == first and len(calls) == 1, "same prior, same scenes: reused"
+    (tmp_path / "moved").mkdir()
+    (tmp_path / "moved" / "sac.pt").write_bytes((tmp_path / "sac.pt").read_bytes())
+    kw = dict(rollouts_per_scene=1, seed=0, progress=False)
+    moved = rollouts.load_or_collect(out, tmp_path / "moved" / "sac.pt", scenes_file, **kw)
+    assert moved == first and len(calls) == 1, "the same prior's bytes elsewhere: reused"
     write_prior(1)  # another prior: new bytes
     second = collect()
     assert len(calls) == 2 and second["policy_sha256"] != first["policy_sha256"]
@@ -430,3 +435,94 @@ def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_wh
     assert all(ev.train.config("ci").encoder_lr == 0.0 and ev.split == "test" for ev in ci)
     # full keeps the shipped plan until the rerun at the chosen budgets (BUDGETS' docstring)
     assert not [ev for ev in P.experiment_plan("full") if ev.group == "frozen"]
+
+
+def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_splits():
+    """Issue 22 item 6 on issue 23's prior: every run of a method (headline, frozen, k sweep, recipe) at the
+    step budget of ``Budget.method_steps``; the step cap decides, never the epochs; the doubling check at
+    twice the budget on val; the wide scene files; the recipe rows with Diffusion-QL's recipe."""
+    b = P.BUDGETS["wide"]
+    chosen = dict(b.method_steps)
+    assert set(chosen) == set(D.METHOD_NAMES)
+    plan = P.experiment_plan("wide")
+    names = [ev.name for ev in plan]
+    assert len(names) == len(set(names))
+    for ev in plan:
+        run = ev.train
+        cfg = run.config("wide")
+        want = run.max_steps or chosen[run.method]
+        assert cfg.max_steps == want and D.n_train_steps(cfg, 47_029) == want, run.name
+    doubled = [ev.train for ev in plan if ev.train.max_steps is not None]
+    assert doubled == [P.TrainRun("dp_rlinit", 0, max_steps=2 * chosen["dp_rlinit"])]
+    assert {ev.split for ev in plan if ev.group == "budget"} == {"val"}
+    recipe = [ev.train for ev in plan if ev.group == "recipe"]
+    assert {r.method for r in recipe} == {"dql", "drip_rl"} and len(recipe) == 2 * len(b.seeds)
+    cfg = recipe[0].config("wide")
+    assert cfg.ema_td_target and cfg.max_grad_norm == 1.0 and cfg.n_candidates == 50
+    assert sorted(r.name for r in recipe)[:2] == ["dql_dqlauthors", "dql_dqlauthors_s1"]
+    assert {ev.train.encoder_lr for ev in plan if ev.group == "frozen"} == {0.0}
+    files = P.scene_paths("wide")
+    assert {files[s] for s in ("train", "val", "test")} == {
+        P.SCENES_DIR / "wide" / f"{s}.json" for s in ("train", "val", "test")
+    }
+    assert all(files[s].exists() for s in files)
+    assert P.Paths.of("wide").root == P.ROOT / "build" / "wide"  # staged until it replaces full
+    with pytest.raises(ValueError, match="recipe"):
+        P.TrainRun("dql", recipe="nobody's").config("wide")
+
+
+def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_first():
+    plan = P.experiment_plan("wide")
+    order = P.queue_order(plan, "wide")
+    first_group = {}
+    for ev in plan:
+        g = P.GROUP_PRIORITY.index(ev.group)
+        first_group[ev.train] = min(first_group.get(ev.train, g), g)
+    ranks = [first_group[r] for r in order]
+    assert ranks == sorted(ranks), "a later group's run before an earlier group's"
+    head = [r for r in order if first_group[r] == 0]
+    costs = [P._run_cost(r, "wide") for r in head]
+    assert costs == sorted(costs) and len(head) == 21
+    assert set(order) == {ev.train for ev in plan}
+
+
+def test_stage_train_refuses_a_budget_the_epochs_would_cut_short_and_resumes_under_build(
+    tmp_path, monkeypatch
+):
+    paths = P.Paths(tmp_path / "root")
+    seen = {}
+
+    def fake_train(method, data, cfg, **kw):
+        seen.update(kw)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(D, "train", fake_train)
+
+    class Data:
+        def __len__(self):
+            return 47_029
+
+    with pytest.raises(RuntimeError, match="stop here"):
+        P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+    resume = seen["resume_file"]
+    assert resume.parent == paths.resume and P.ROOT / "build" in resume.parents
+    assert paths.resume != P.Paths(tmp_path / "other").resume, "two roots never share resume files"
+    monkeypatch.setattr(P, "STEP_BUDGET_EPOCHS", 2.0)  # 2 epochs of 47,029 pairs: 1,470 steps < 8,840
+    with pytest.raises(ValueError, match="budget of 8840 steps"):
+        P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+
+
+def test_the_wide_profiles_prior_is_the_shipped_continued_run_and_its_source():
+    """The pipeline reuses the shipped wide prior (its stored config is ``sac_config("wide")``) and, were it
+    missing, would first train its source (``sac_source_config``), which is the shipped 1M run."""
+    from drip_lite.checkpoints import load_checkpoint
+    from drip_lite.files import file_sha256
+    from drip_lite.sac import finished_training, sac_config, sac_source_config, same_config
+
+    cont = load_checkpoint(P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt", kinds=("sac",))
+    assert same_config(cont["config"], sac_config("wide")) and finished_training(cont, sac_config("wide"))
+    src = load_checkpoint(P.ROOT / sac_config("wide").init_from, kinds=("sac",))
+    assert same_config(src["config"], sac_source_config("wide"))
+    assert cont["init_from"]["sha256"] == file_sha256(P.ROOT / sac_config("wide").init_from)
+    with pytest.raises(ValueError, match="one run"):
+        sac_source_config("full")
