@@ -82,6 +82,8 @@ class Budget:
     """(method, gradient steps): each method's budget, chosen on val by the convergence sweep's rule
     (:func:`drip_lite.convergence.chosen_budgets`, issue 22 item 3) and used by every run of that method
     (headline, ablation, frozen, k sweep); a method not named trains the profile's epochs"""
+    budget_notes: tuple[tuple[str, str], ...] = ()
+    """(method, how its ``method_steps`` budget was set): the training-budget table of ``tables.md``"""
     doubling: tuple[str, ...] = ()
     """methods also trained at twice their ``method_steps`` budget and evaluated on val next to their
     headline run (group "budget"): the goal "within 2 points of its value at twice that budget" """
@@ -157,6 +159,15 @@ BUDGETS: dict[str, Budget] = {
             # budget of DRIP (RL), the largest affordable for 9 runs, said so beside its rows
             ("dql", 8_840),
             ("dql_rlinit", 8_840),
+        ),
+        budget_notes=(
+            ("dp", "the sweep's grid end, reached still rising (+2.7 points over its last doubling, seed 0)"),
+            ("dp_rlinit", "the rule, seeds 0 and 1 (-0.4 / +1.7 points at twice it)"),
+            ("drip_il", "the rule, 3 seeds"),
+            ("prior_init_only", "the rule, 3 seeds"),
+            ("drip_rl", "the rule, seed 0"),
+            ("dql", "no verdict (a step costs 20 IL steps): DRIP (RL)'s, the largest affordable"),
+            ("dql_rlinit", "no verdict: DRIP (RL)'s, the largest affordable"),
         ),
         doubling=("dp_rlinit",),
         recipes=("dql_authors",),

@@ -600,10 +600,15 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
         "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
     }
-    encoder = encoder_readings_section(docs, head)
-    if encoder:
-        sec["encoder"] = encoder
-    hope = hope_style_section(docs, refs)
+    for name, extra in (
+        ("training_budgets", training_budgets_section(head, budget)),
+        ("doubling", doubling_section(docs, budget)),
+        ("encoder", encoder_readings_section(docs, head)),
+        ("recipe", recipe_section(docs, head, budget)),
+    ):
+        if extra:
+            sec[name] = extra
+    hope = hope_style_section(docs, refs, budget.scene_style)
     if hope:
         sec["hope_style"] = hope
     if wit is not None and wit.get("per_level"):
@@ -624,8 +629,11 @@ HOPE_STYLE_REFS = (
 """the reference rows of the hope-style table: result stem -> label"""
 
 
-def hope_style_section(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping]) -> str | None:
-    """tables.md's section on the held-out hope-style test, or None when nothing was evaluated on it."""
+def hope_style_section(
+    docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], trained_on: str = "classic"
+) -> str | None:
+    """tables.md's section on the held-out hope-style test, or None when nothing was evaluated on it;
+    ``trained_on``: the scene style of the profile's training split."""
     groups: dict[str, list] = {}
     for key, label in HOPE_STYLE_REFS:
         if refs.get(key) is not None and "per_scene" in refs[key]:
@@ -642,7 +650,7 @@ def hope_style_section(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str,
         "## The held-out hope-style test (scenes by HOPE's rules, never trained or tuned on)\n\n"
         f"`{first['scenes_file']}`: {len(kinds)} scenes by our implementation of HOPE's generation rules "
         '(`python -m drip_lite scenes --style hope`, environment.md "Scene styles"), 40 per cell; '
-        f"{first['trials']} trials per scene; every policy as trained on the shipped (classic) splits.\n\n"
+        f"{first['trials']} trials per scene; every policy as trained on the {trained_on} splits.\n\n"
         + hope_style_table(groups, kinds)
         + "\n"
     )
@@ -683,6 +691,101 @@ def encoder_readings_section(docs: Mapping[str, Mapping[str, Any]], head: Mappin
         + "\n".join(rows)
         + "\n"
     )
+
+
+def training_budgets_section(head: Mapping[str, list], budget) -> str | None:
+    """tables.md's table of each method's training budget (issue 22, item 3): gradient steps, the epochs
+    of the rollout pairs they make, and how the budget was set (``Budget.budget_notes``); None for a
+    profile whose epochs decide for every method."""
+    if not budget.method_steps:
+        return None
+    notes = dict(budget.budget_notes)
+    rows = ["| method | gradient steps | epochs (batch 64) | how the budget was set |", "|---|---|---|---|"]
+    for method, planned in budget.method_steps:
+        infos = [d["train_info"] for d in head.get(method, []) if d.get("train_info")]
+        if not infos:
+            rows.append(f"| {LABELS[method]} | {planned:,} (not trained yet) | – | {notes.get(method, '')} |")
+            continue
+        steps = sorted({int(i["steps"]) for i in infos})
+        epochs = sorted(
+            {round(int(i["steps"]) * 64 / int(i["n_pairs"]), 1) for i in infos if i.get("n_pairs")}
+        )
+        rows.append(
+            f"| {LABELS[method]} | {', '.join(f'{s:,}' for s in steps)} | "
+            f"{', '.join(f'{e:g}' for e in epochs) or '–'} | {notes.get(method, '')} |"
+        )
+    return (
+        "## Training budgets\n\n"
+        "Each method's gradient steps, chosen on val by the convergence sweep's rule written before any test "
+        "read (`drip_lite/convergence.py`: the budget is half the first step after which a doubling moves "
+        "val success by less than 2 points; issue 22), and used by every run of that method here.\n\n"
+        + "\n".join(rows)
+        + "\n"
+    )
+
+
+RECIPE_LABELS = {"dql_authors": "Diffusion-QL's recipe"}
+"""``Budget.recipes`` -> the label of its rows"""
+
+
+def recipe_section(docs: Mapping[str, Mapping[str, Any]], head: Mapping[str, list], budget) -> str | None:
+    """tables.md's section on the critic methods' training recipes (issue 22, item 3): DQL and DRIP (RL)
+    with Table I's recipe and with each of ``Budget.recipes``, and the paired difference on test."""
+    if not budget.recipes:
+        return None
+    rows = [SUCCESS_HEADER.replace("| method |", "| method, recipe |")]
+    diffs = ["| recipe − Table I's | Δ overall [95% CI] | verdict |", "|---|---|---|"]
+    for recipe in budget.recipes:
+        tag, label = recipe.replace("_", ""), RECIPE_LABELS.get(recipe, recipe)
+        for method in ("dql", "drip_rl"):
+            other = by_run(docs, "recipe", f"{method}_{tag}")
+            for name, ds in (
+                (f"{LABELS[method]}, Table I", head.get(method, [])),
+                (f"{LABELS[method]}, {label}", other),
+            ):
+                rows.append(success_row(name, ds) if ds else f"| {name} | – | not run yet | | | | – |")
+            if other and head.get(method) and len(other[0]["per_scene"]) == len(head[method][0]["per_scene"]):
+                d = paired_difference(other, head[method])
+                diffs.append(
+                    f"| {LABELS[method]}, {label} | {d[0]:+.1%} [{d[1]:+.1%}, {d[2]:+.1%}] | {verdict(d)} |"
+                )
+    return (
+        "## The critic methods' recipe\n\n"
+        "Diffusion-QL's own code (`agents/ql_diffusion.py`): an averaged actor (0.995 every 5 steps from "
+        "step 1,000) that gives the TD target's next actions, gradient-norm clipping at 1.0, and 50 "
+        "candidate actions chosen by a softmax over Q at inference; the same budget as the Table I rows.\n\n"
+        + "\n".join(rows)
+        + "\n\n"
+        + "\n".join(diffs)
+        + "\n"
+    )
+
+
+def doubling_section(docs: Mapping[str, Mapping[str, Any]], budget) -> str | None:
+    """tables.md's check of the budget goal (issue 22): each method of ``Budget.doubling`` on val at its
+    chosen budget and at twice it, paired by scene; "flat" when the mean moves by less than 2 points."""
+    rows = [
+        "| method (val) | at its budget | at twice it | Δ [95% CI] | within 2 points |",
+        "|---|---|---|---|---|",
+    ]
+    for method in budget.doubling:
+        chosen = dict(budget.method_steps)[method]
+        at, twice = (
+            by_run(docs, "budget", f"{method}_val"),
+            by_run(docs, "budget", f"{method}_steps{2 * chosen}_val"),
+        )
+        if not (at and twice):
+            rows.append(f"| {LABELS[method]} | {chosen:,} steps | {2 * chosen:,} steps | not run yet | – |")
+            continue
+        d = paired_difference(twice, at)
+        rows.append(
+            f"| {LABELS[method]} ({chosen:,} / {2 * chosen:,} steps) | {_cell(at, 'overall')} | "
+            f"{_cell(twice, 'overall')} | {d[0]:+.1%} [{d[1]:+.1%}, {d[2]:+.1%}] | "
+            f"{'yes' if abs(d[0]) < 0.02 else 'no'} |"
+        )
+    if len(rows) == 2:
+        return None
+    return "## The budget at twice its length (val)\n\n" + "\n".join(rows) + "\n"
 
 
 def _budget_steps(docs: Mapping[str, Mapping[str, Any]]) -> list[int]:

@@ -429,3 +429,30 @@ def test_the_encoder_section_sets_each_method_as_named_beside_it_on_the_frozen_s
     assert frozen.startswith("| DP on SAC's encoder, frozen | 1 |")
     assert "| DRIP (IL) on SAC's encoder, frozen | – | not run" in section
     assert section.count("| DP: f_φ from scratch") == 1
+
+
+def test_the_wide_profiles_sections_state_each_budget_the_recipe_rows_and_the_doubling_check(tmp_path):
+    b = BUDGETS["wide"]
+    rng = np.random.default_rng(4)
+    base = rng.uniform(0, 1, 12)
+    info = {"k_star": 12, "n_pairs": 47_029}
+    docs = {m: _doc(base, train_info={**info, "steps": dict(b.method_steps)[m]}) for m in R.LABELS}
+    docs["dql_dqlauthors"] = _doc(np.clip(base + 0.3, 0, 1), group="recipe")
+    docs["dp_rlinit_val"] = _doc(base, group="budget")
+    text = R.write_report(tmp_path, docs, {}, b).read_text()
+    budgets = text.split("## Training budgets")[1].split("\n## ")[0]
+    assert "| DP + RL init | 141,440 | 192.5 | the rule, seeds 0 and 1" in budgets
+    recipe = text.split("## The critic methods' recipe")[1].split("\n## ")[0]
+    assert (
+        "| DQL, Diffusion-QL's recipe | 1 |" in recipe
+        and "| DRIP (RL), Diffusion-QL's recipe | – | not run" in recipe
+    )
+    gain = next(line for line in recipe.splitlines() if line.startswith("| DQL, Diffusion-QL's recipe | +"))
+    assert gain.endswith("| > |")  # every scene 0.3 better or clipped at 1: the paired CI excludes 0
+    doubling = text.split("## The budget at twice its length (val)")[1].split("\n## ")[0]
+    assert "not run yet" in doubling
+    docs["dp_rlinit_steps282880_val"] = _doc(base, group="budget")
+    text = R.write_report(tmp_path, docs, {}, b).read_text()
+    doubling = text.split("## The budget at twice its length (val)")[1].split("\n## ")[0]
+    assert "| +0.0% [+0.0%, +0.0%] | yes |" in doubling
+    assert "## Training budgets" not in R.write_report(tmp_path, docs, {}, BUDGETS["full"]).read_text()
