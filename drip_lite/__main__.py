@@ -677,7 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train_sac)
 
     p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
-    p.add_argument("--profile", choices=PROFILES, default="full")
+    p.add_argument("--profile", choices=(*PROFILES, "wide"), default="full")
     p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")
     p.add_argument(

@@ -55,6 +55,7 @@ from drip_lite.nets import (
     squash_with_log_prob,
 )
 from drip_lite.sac import (  # the same config dict and resume place
+    WIDE_SOURCE_STEPS,
     SACPolicy,
     _config_dict,
     finished_training,
@@ -135,12 +136,18 @@ class PPOConfig:
 
 def ppo_config(profile: str, **overrides) -> PPOConfig:
     """The PPO budget of a profile, env steps equal to :func:`drip_lite.sac.sac_config`'s (``ci``: 2,000,
-    seconds; ``quick``: 60,000; ``full``: 500,000)."""
+    seconds; ``quick``: 60,000; ``full``: 500,000; ``wide``: 1,500,000 on the wide splits, the continued
+    SAC prior's 1M + 500k)."""
     budgets = {
         # 16 envs x 25 steps = 400 per update, so the ci budget is 5 updates exactly
         "ci": dict(total_env_steps=2_000, num_envs=16, eval_every_s=1e9, eval_scenes=8),
         "quick": dict(total_env_steps=60_000, eval_every_s=60.0, eval_scenes=40),
         "full": dict(),
+        "wide": dict(
+            total_env_steps=WIDE_SOURCE_STEPS + sac_config("wide").total_env_steps,
+            train_scenes="data/scenes/wide/train.json",
+            val_scenes="data/scenes/wide/val.json",
+        ),
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
