@@ -142,6 +142,13 @@ def test_profiles_match_the_sac_env_step_budget():
         assert cfg.encoder == sac_config(profile).encoder
     with pytest.raises(ValueError, match="profile is 'paper'"):
         ppo_config("paper")
+    # wide: the continued SAC prior's env steps in all (its 1M-step source + 500k), on its splits
+    from drip_lite.sac import sac_source_config
+
+    wide, sac_wide = ppo_config("wide"), sac_config("wide")
+    assert wide.total_env_steps == sac_source_config("wide").total_env_steps + sac_wide.total_env_steps
+    assert wide.total_env_steps % wide.batch_size == 0 and wide.encoder == sac_wide.encoder
+    assert (wide.train_scenes, wide.val_scenes) == (sac_wide.train_scenes, sac_wide.val_scenes)
 
 
 def test_validation_subset_keeps_the_mix_of_levels_of_a_sorted_file():
