@@ -92,6 +92,9 @@ class Budget:
     :func:`drip_lite.diffusion.diffusion_ql_recipe` for DQL and DRIP (RL)"""
     held_out: bool = False
     """also the reference planners' rows and the held-out hope-style test (group "hope")"""
+    prior_file: str | None = None
+    """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
+    there by :func:`stage_sac` if missing"""
 
 
 BUDGETS: dict[str, Budget] = {
@@ -172,6 +175,7 @@ BUDGETS: dict[str, Budget] = {
         doubling=("dp_rlinit",),
         recipes=("dql_authors",),
         held_out=True,
+        prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
     ),
     "paper": Budget(
         seeds=(0, 1, 2),
@@ -359,10 +363,14 @@ class Paths:
     """Where a profile reads and writes (``full``: the shipped ``data/``; else ``build/<profile>/``)."""
 
     root: Path
+    sac_file: Path | None = None
+    """the prior's file when it lies outside the folder (``Budget.prior_file``)"""
 
     @classmethod
     def of(cls, profile: str) -> Paths:
-        return cls(ROOT / "data" if profile == "full" else ROOT / "build" / profile)
+        prior = BUDGETS[profile].prior_file if profile in BUDGETS else None
+        root = ROOT / "data" if profile == "full" else ROOT / "build" / profile
+        return cls(root, None if prior is None else ROOT / prior)
 
     @property
     def resume(self) -> Path:
@@ -382,7 +390,7 @@ class Paths:
 
     @property
     def sac(self) -> Path:
-        return self.checkpoints / "sac.pt"
+        return self.sac_file if self.sac_file is not None else self.checkpoints / "sac.pt"
 
     @property
     def rollouts(self) -> Path:

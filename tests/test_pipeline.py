@@ -467,6 +467,8 @@ def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
     }
     assert all(files[s].exists() for s in files)
     assert P.Paths.of("wide").root == P.ROOT / "build" / "wide"  # staged until it replaces full
+    assert P.Paths.of("wide").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt"  # the shipped prior
+    assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac.pt"
     with pytest.raises(ValueError, match="recipe"):
         P.TrainRun("dql", recipe="nobody's").config("wide")
 
