@@ -404,6 +404,12 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
+    if args.out is None:  # the shipped file for full only; another profile's run never overwrites it
+        args.out = (
+            "data/checkpoints/ppo.pt"
+            if args.profile == "full"
+            else f"build/{args.profile}/checkpoints/ppo.pt"
+        )
     payload = _train_checked("train-ppo", train, cfg, args.out)
     if isinstance(payload, int):
         return payload
@@ -678,7 +684,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train-ppo", help="PPO, the plain on-policy baseline of Table II (notebook 08)")
     p.add_argument("--profile", choices=(*PROFILES, "wide"), default="full")
-    p.add_argument("--out", type=_scene_file, default="data/checkpoints/ppo.pt", help="checkpoint to write")
+    p.add_argument(
+        "--out",
+        type=_scene_file,
+        default=None,
+        help="checkpoint to write (default: data/checkpoints/ppo.pt for full, else "
+        "build/<profile>/checkpoints/ppo.pt)",
+    )
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")
     p.add_argument(
         "--device", type=_device, default="cpu", help="torch device of the networks (cuda where available)"

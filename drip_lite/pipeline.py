@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -32,12 +33,12 @@ import numpy as np
 
 from drip_lite import diffusion as D
 from drip_lite import report
-from drip_lite.checkpoints import load_checkpoint
+from drip_lite.checkpoints import UnreadableResume, load_checkpoint
 from drip_lite.config import BUDGET_SWEEP_METHODS
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy, load_or_evaluate
 from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
-from drip_lite.sac import load_or_train, sac_config, sac_source_config
+from drip_lite.sac import load_or_train, sac_config, sac_current, sac_source_config
 from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -374,9 +375,12 @@ class Paths:
 
     @property
     def resume(self) -> Path:
-        """Resume files of the diffusion runs in progress (never shipped: under ``build/``)."""
+        """Resume files of the diffusion runs in progress: ``resume/`` in the profile's folder, except for
+        the shipped ``data/`` (never shipped: ``build/resume/pipeline_<hash of the folder>``)."""
         import hashlib
 
+        if self.root.resolve() != (ROOT / "data").resolve():
+            return self.root / "resume"
         tag = hashlib.sha1(str(self.root.resolve()).encode()).hexdigest()[:8]
         return ROOT / "build" / "resume" / f"pipeline_{tag}"
 
@@ -524,7 +528,8 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
             train_scenes=repo_relative(scene_files["train"]),
             val_scenes=repo_relative(scene_files["val"]),
         )
-    if cfg.init_from is not None:  # a continued prior (issue 23's): its source run first, trained if missing
+    if cfg.init_from is not None and not sac_current(paths.sac, cfg):
+        # a continued prior (issue 23's) to train: its source run first (reused when current)
         load_or_train(ROOT / cfg.init_from, sac_source_config(profile))
     load_or_train(paths.sac, cfg)
     return paths.sac
@@ -564,16 +569,25 @@ def stage_train(
     cfg = run.config(profile)
     budget = run.steps(profile)
     if budget is not None and D.n_train_steps(cfg, len(data)) != budget:
+        where = "STEP_BUDGET_EPOCHS" if BUDGETS[profile].method_steps else "the profile's epochs"
         raise ValueError(
             f"{run.name}: {len(data)} pairs make {cfg.epochs:g} epochs shorter than its budget of {budget} "
-            "steps; raise STEP_BUDGET_EPOCHS"
+            f"steps; raise {where}"
         )
     # a killed worker's run goes on from its last resume file (written every 5 min), not from step 0
     resume = paths.resume / f"{run.name}.resume"
     resume.parent.mkdir(parents=True, exist_ok=True)
-    result = D.train(
-        run.method, data, cfg, sac=paths.sac, seed=run.seed, device=device, resume_file=resume
-    )
+
+    def train() -> D.TrainResult:
+        return D.train(run.method, data, cfg, sac=paths.sac, seed=run.seed, device=device, resume_file=resume)
+
+    try:
+        result = train()
+    except (D.ResumeOfAnotherRun, UnreadableResume) as e:  # a file of an older config, or damaged: kept aside
+        aside = resume.with_suffix(".unusable")
+        resume.replace(aside)
+        warnings.warn(f"{e}; set aside as {aside.name}, {run.name} starts over", stacklevel=2)
+        result = train()
     result.info["data"] = data_fp
     path.parent.mkdir(parents=True, exist_ok=True)
     result.save(path)

@@ -17,6 +17,7 @@ Paper numbers (Tables II, III and "ablation") are quoted from ``shared/paper/dri
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -633,7 +634,7 @@ def hope_style_section(
     docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mapping], trained_on: str = "classic"
 ) -> str | None:
     """tables.md's section on the held-out hope-style test, or None when nothing was evaluated on it;
-    ``trained_on``: the scene style of the profile's training split."""
+    ``trained_on``: the scene style of the profile's training split ("classic": the shipped splits)."""
     groups: dict[str, list] = {}
     for key, label in HOPE_STYLE_REFS:
         if refs.get(key) is not None and "per_scene" in refs[key]:
@@ -650,7 +651,8 @@ def hope_style_section(
         "## The held-out hope-style test (scenes by HOPE's rules, never trained or tuned on)\n\n"
         f"`{first['scenes_file']}`: {len(kinds)} scenes by our implementation of HOPE's generation rules "
         '(`python -m drip_lite scenes --style hope`, environment.md "Scene styles"), 40 per cell; '
-        f"{first['trials']} trials per scene; every policy as trained on the {trained_on} splits.\n\n"
+        f"{first['trials']} trials per scene; every policy as trained on the "
+        f"{'shipped (classic)' if trained_on == 'classic' else trained_on} splits.\n\n"
         + hope_style_table(groups, kinds)
         + "\n"
     )
@@ -702,25 +704,26 @@ def training_budgets_section(head: Mapping[str, list], budget) -> str | None:
     notes = dict(budget.budget_notes)
     rows = ["| method | gradient steps | epochs (batch 64) | how the budget was set |", "|---|---|---|---|"]
     for method, planned in budget.method_steps:
-        infos = [d["train_info"] for d in head.get(method, []) if d.get("train_info")]
-        if not infos:
-            rows.append(f"| {LABELS[method]} | {planned:,} (not trained yet) | – | {notes.get(method, '')} |")
+        infos = [d.get("train_info") or {} for d in head.get(method, [])]
+        done = [i for i in infos if i.get("steps") is not None]
+        if not done:
+            state = "not trained yet" if not infos else "trained; steps not recorded"
+            rows.append(f"| {LABELS[method]} | {planned:,} ({state}) | – | {notes.get(method, '')} |")
             continue
-        steps = sorted({int(i["steps"]) for i in infos})
-        epochs = sorted(
-            {round(int(i["steps"]) * 64 / int(i["n_pairs"]), 1) for i in infos if i.get("n_pairs")}
-        )
+        steps = sorted({int(i["steps"]) for i in done})
+        per_epoch = {int(i["steps"]): math.ceil(int(i["n_pairs"]) / 64) for i in done if i.get("n_pairs")}
+        epochs = sorted({round(s / n, 1) for s, n in per_epoch.items()})
         rows.append(
             f"| {LABELS[method]} | {', '.join(f'{s:,}' for s in steps)} | "
             f"{', '.join(f'{e:g}' for e in epochs) or '–'} | {notes.get(method, '')} |"
         )
     return (
         "## Training budgets\n\n"
-        "Each method's gradient steps, chosen on val by the convergence sweep's rule written before any test "
-        "read (`drip_lite/convergence.py`: the budget is half the first step after which a doubling moves "
-        "val success by less than 2 points; issue 22), and used by every run of that method here.\n\n"
-        + "\n".join(rows)
-        + "\n"
+        "Each method's gradient steps, used by every run of that method here. Where the last column says "
+        '"the rule", the budget was chosen on val by the convergence sweep\'s rule, written before any test '
+        "read (`drip_lite/convergence.py`: half the first step after which a doubling moves val success by "
+        "less than 2 points; issue 22), on the classic prior's sweep (`sweep --tag classic_prior`); the "
+        "other rows say why they differ.\n\n" + "\n".join(rows) + "\n"
     )
 
 

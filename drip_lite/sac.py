@@ -955,14 +955,21 @@ def finished_training(ck: dict, cfg) -> bool:
     return max_wall is not None and float(ck.get("wall_s", 0.0)) >= max_wall
 
 
+def sac_current(path: str | Path, cfg: SACConfig) -> bool:
+    """Whether ``path`` holds the finished run of ``cfg`` (what :func:`load_or_train` reuses)."""
+    path = Path(path)
+    if not path.exists():
+        return False
+    ck = load_checkpoint(path, kinds=("sac",))
+    return same_config(ck["config"], cfg) and finished_training(ck, cfg)
+
+
 def load_or_train(path: str | Path, cfg: SACConfig, retrain: bool = False, progress: bool = True) -> dict:
     """The SAC checkpoint at ``path`` when it exists, was trained with ``cfg`` and finished
     (:func:`finished_training`) (and ``retrain`` is False); otherwise train it (resuming a killed run of
     the same config from its resume file) and return the new one."""
     path = Path(path)
-    if path.exists() and not retrain:
-        ck = load_checkpoint(path, kinds=("sac",))
-        if same_config(ck["config"], cfg) and finished_training(ck, cfg):
-            return ck
+    if not retrain and sac_current(path, cfg):
+        return load_checkpoint(path, kinds=("sac",))
     train(cfg, path, progress=progress)
     return load_checkpoint(path, kinds=("sac",))

@@ -507,8 +507,9 @@ def test_stage_train_refuses_a_budget_the_epochs_would_cut_short_and_resumes_und
     with pytest.raises(RuntimeError, match="stop here"):
         P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
     resume = seen["resume_file"]
-    assert resume.parent == paths.resume and P.ROOT / "build" in resume.parents
-    assert paths.resume != P.Paths(tmp_path / "other").resume, "two roots never share resume files"
+    assert resume.parent == paths.resume == paths.root / "resume", "a profile's folder keeps its own"
+    shipped = P.Paths.of("full").resume
+    assert P.ROOT / "build" in shipped.parents and P.ROOT / "data" not in shipped.parents, "never shipped"
     monkeypatch.setattr(P, "STEP_BUDGET_EPOCHS", 2.0)  # 2 epochs of 47,029 pairs: 1,470 steps < 8,840
     with pytest.raises(ValueError, match="budget of 8840 steps"):
         P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
@@ -528,3 +529,49 @@ def test_the_wide_profiles_prior_is_the_shipped_continued_run_and_its_source():
     assert cont["init_from"]["sha256"] == file_sha256(P.ROOT / sac_config("wide").init_from)
     with pytest.raises(ValueError, match="one run"):
         sac_source_config("full")
+
+
+def test_a_resume_file_of_another_run_is_set_aside_and_the_run_starts_over(tmp_path, monkeypatch):
+    paths = P.Paths(tmp_path)
+    calls = []
+
+    class Data:
+        def __len__(self):
+            return 47_029
+
+    class Result:
+        info: dict = {}
+
+        def save(self, path):
+            path.write_text("checkpoint")
+
+    def fake_train(method, data, cfg, resume_file=None, **kw):
+        calls.append(resume_file.exists())
+        if resume_file.exists():
+            raise D.ResumeOfAnotherRun(f"resume file {str(resume_file)!r} belongs to another run")
+        return Result()
+
+    monkeypatch.setattr(D, "train", fake_train)
+    stale = paths.resume / "drip_il.resume"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("an older config's state")
+    with pytest.warns(UserWarning, match="set aside as drip_il.unusable, drip_il starts over"):
+        out = P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+    assert calls == [True, False] and out.read_text() == "checkpoint"
+    assert (paths.resume / "drip_il.unusable").read_text() == "an older config's state"  # kept, not deleted
+
+
+def test_a_continued_prior_that_is_current_never_touches_its_source(tmp_path, monkeypatch):
+    trained = []
+    monkeypatch.setattr(P, "load_or_train", lambda path, cfg: trained.append((path, cfg.init_from)))
+    paths = P.Paths(tmp_path, sac_file=tmp_path / "sac.pt")
+    monkeypatch.setattr(P, "sac_current", lambda path, cfg: True)
+    P.stage_sac("wide", paths, {})
+    assert trained == [(tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt")], "the source was loaded"
+    trained.clear()
+    monkeypatch.setattr(P, "sac_current", lambda path, cfg: False)  # missing or stale: its source first
+    P.stage_sac("wide", paths, {})
+    assert trained == [
+        (P.ROOT / "data/checkpoints/sac_wide_1m.pt", None),
+        (tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt"),
+    ]

@@ -441,7 +441,7 @@ def test_the_wide_profiles_sections_state_each_budget_the_recipe_rows_and_the_do
     docs["dp_rlinit_val"] = _doc(base, group="budget")
     text = R.write_report(tmp_path, docs, {}, b).read_text()
     budgets = text.split("## Training budgets")[1].split("\n## ")[0]
-    assert "| DP + RL init | 141,440 | 192.5 | the rule, seeds 0 and 1" in budgets
+    assert "| DP + RL init | 141,440 | 192.4 | the rule, seeds 0 and 1" in budgets
     recipe = text.split("## The critic methods' recipe")[1].split("\n## ")[0]
     assert (
         "| DQL, Diffusion-QL's recipe | 1 |" in recipe

@@ -160,7 +160,14 @@ from drip_lite.diffusion.networks import (
     SinusoidalEmbedding,
 )
 from drip_lite.diffusion.pipeline_io import checkpoint_is_current, checkpoint_name, load_transitions
-from drip_lite.diffusion.training import TrainResult, n_train_steps, resolve_k_star, train, untrained
+from drip_lite.diffusion.training import (
+    ResumeOfAnotherRun,
+    TrainResult,
+    n_train_steps,
+    resolve_k_star,
+    train,
+    untrained,
+)
 from drip_lite.diffusion.training import _adamw_step as _adamw_step
 from drip_lite.diffusion.training import _critic_step as _critic_step
 from drip_lite.diffusion.training import _load_sac as _load_sac
@@ -218,6 +225,7 @@ __all__ = [
     "save_diffusion_checkpoint",
     "TrainResult",
     "n_train_steps",
+    "ResumeOfAnotherRun",
     "resolve_k_star",
     "train",
     "untrained",

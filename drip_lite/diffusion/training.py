@@ -394,6 +394,11 @@ def _run_key(
     }
 
 
+class ResumeOfAnotherRun(ValueError):
+    """A resume file written by another run (method, config, seed, length, data or prior) than the one
+    asked for: refused, never restored (:meth:`_Run.load`)."""
+
+
 @dataclass
 class _Run:
     """The live state of one :func:`train` run: what a resume file holds and restores."""
@@ -444,7 +449,7 @@ class _Run:
         stored = ck["config"]
         if stored != key:
             differ = sorted(k for k in set(stored) | set(key) if stored.get(k) != key.get(k))
-            raise ValueError(
+            raise ResumeOfAnotherRun(
                 f"resume file {str(path)!r} belongs to another run (it differs in {', '.join(differ)}); "
                 "delete it to start this one over"
             )
