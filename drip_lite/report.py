@@ -468,7 +468,8 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
     pending = [x for x in ("HA*", "PPO") if x not in ref_rows]
     t2 = table2({**ref_rows, **{LABELS[m]: head[m] for m in LABELS}}, pending)
     sac = ref_rows.get("SAC", [])
-    t3 = table3(sac, {"DRIP (IL)": head["drip_il"], "DRIP (RL)": head["drip_rl"]}) if sac else "pending"
+    drips = {label: head[m] for label, m in (("DRIP (IL)", "drip_il"), ("DRIP (RL)", "drip_rl")) if head[m]}
+    t3 = table3(sac, drips) if sac else "pending"  # a DRIP variant not yet trained: no row
     figures = {}
 
     def ab(group, stem):
@@ -571,7 +572,8 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         budget_md = "\n".join(lines)
 
     wit = refs.get("witnesses")
-    n_test = len(head["dp"][0]["per_scene"]) if head["dp"] else "–"
+    first = next((ds[0] for ds in head.values() if ds), None)
+    n_test = len(first["per_scene"]) if first is not None else "–"
     sec = {
         "intro": "# Reproduced tables\n\n"
         "Written by `python -m drip_lite reproduce` (drip_lite/pipeline.py, drip_lite/report.py) from the "
@@ -591,7 +593,9 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         + "\n".join(
             [
                 SUCCESS_HEADER,
-                success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP") if head["dp"] else "",
+                success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP")
+                if head["dp"]
+                else "| DP, encoder lr 1e-5 (Table I) | – | not run yet |",
                 success_row("DP, encoder lr 1e-4", dp_best, "DP")
                 if dp_best
                 else "| DP, encoder lr 1e-4 | – | not run |",
@@ -601,8 +605,15 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         "budget": "## Training-budget sweep (val scenes)\n\n" + budget_md + "\n",
         "figures": "Figures: `figures/success_vs_time.png`, `figures/budget_sweep.png`.\n",
     }
+    budgets = training_budgets_section(head, budget)
+    if budgets:  # right after Table II, whose rows it sizes
+        ordered = {}
+        for key, text in sec.items():
+            ordered[key] = text
+            if key == "table2":
+                ordered["training_budgets"] = budgets
+        sec = ordered
     for name, extra in (
-        ("training_budgets", training_budgets_section(head, budget)),
         ("doubling", doubling_section(docs, budget)),
         ("encoder", encoder_readings_section(docs, head)),
         ("recipe", recipe_section(docs, head, budget)),
