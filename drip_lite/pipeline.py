@@ -93,9 +93,17 @@ class Budget:
     :func:`drip_lite.diffusion.diffusion_ql_recipe` for DQL and DRIP (RL)"""
     held_out: bool = False
     """also the reference planners' rows and the held-out hope-style test (group "hope")"""
+    check_seeds: tuple[int, ...] | None = None
+    """training seeds of the check rows (dp_best, frozen, recipe); None: ``seeds``"""
     prior_file: str | None = None
     """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
     there by :func:`stage_sac` if missing"""
+
+
+    @property
+    def checks_seeds(self) -> tuple[int, ...]:
+        """The seeds of the check rows: ``check_seeds``, else ``seeds``."""
+        return self.seeds if self.check_seeds is None else self.check_seeds
 
 
 BUDGETS: dict[str, Budget] = {
@@ -175,6 +183,10 @@ BUDGETS: dict[str, Budget] = {
         ),
         doubling=("dp_rlinit",),
         recipes=("dql_authors",),
+        # one seed for the checks (DP's encoder lr, the frozen reading, Diffusion-QL's recipe): at the chosen
+        # budgets the full plan is ~30 h of one core (DP's 282,880-step runs 1.6 h each, a DQL run 0.8 h);
+        # their rows say 1 seed and their CIs are over scenes alone
+        check_seeds=(0,),
         held_out=True,
         prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
     ),
@@ -327,6 +339,8 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             plan.append(_ev(TrainRun(m, s), "ablation", "_marginal", prior_start="marginal"))
         plan.append(_ev(TrainRun("prior_init_only", s), "ablation", "_at0.2", k_ratio=0.2))
         plan.append(_ev(TrainRun("dql", s), "ablation", "_prior_at0.2", k_ratio=0.2, start_from_prior=True))
+        if s not in b.checks_seeds:
+            continue
         plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
         for m in FROZEN_METHODS if b.frozen_encoder else ():
             plan.append(_ev(TrainRun(m, s, encoder_lr=0.0), "frozen"))
@@ -335,7 +349,7 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             for m in ("drip_il", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, k_ratio=kr), "k_sweep"))
     for recipe in b.recipes:
-        for s in b.seeds:
+        for s in b.checks_seeds:
             for m in ("dql", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, recipe=recipe), "recipe"))
     if b.held_out:  # the held-out hope-style test (issue 23): DRIP's headline checkpoints on it
