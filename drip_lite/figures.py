@@ -133,14 +133,15 @@ def case_study(
         mu, sigma = drip_policy.prior.moments(obs_to_tensor(obs))
     mu, sigma = mu.cpu().numpy().astype(np.float64), sigma.cpu().numpy().astype(np.float64)
     uniform = rng.uniform(-1.0, 1.0, size=(n_actions, 2))
-    prior = np.clip(mu + sigma * rng.standard_normal((n_actions, 2)), -1.0, 1.0)
+    tau = float(getattr(drip_policy, "sigma_scale", 1.0))  # a widened start (the width study): the same width
+    prior = np.clip(mu + tau * sigma * rng.standard_normal((n_actions, 2)), -1.0, 1.0)
     dp_start, dp_a0 = dp_policy.sample(obs, rng)
     drip_start, drip_a0 = drip_policy.sample(obs, rng)
     k_star = getattr(drip_policy, "k_start", None)
     k_txt = f"k* = {k_star}" if k_star is not None else "k*"
     labels = {
         "b-1": ("uniform actions", uniform),
-        "b-2": ("RL prior samples", prior),
+        "b-2": ("RL prior samples" if tau == 1.0 else f"RL prior samples, sigma x {tau:g}", prior),
         "c-1": ("DP noise a^(K) ~ N(0, I)", dp_start),
         "c-2": ("DP denoised a^(0)", dp_a0),
         "d-1": (f"DRIP prior start a^({k_txt})", drip_start),

@@ -71,3 +71,5 @@ def test_the_bc_head_round_trips_through_evaluate(tmp_path):
     again = evaluate_policy(str(path), str(tmp_path / "two.json"), trials=2, seed=0, progress=False)
     assert again["per_scene"] == doc["per_scene"]  # seeded: the same episodes
     assert load_policy(str(path), mode="mean").name == "bc_gauss@mean"
+    with pytest.raises(ValueError, match="not a chain; it takes mode and device, not sigma_scale"):
+        load_policy(str(path), sigma_scale=2.0)  # the width study's option names the problem

@@ -150,3 +150,18 @@ def test_save_figure_leaves_only_the_final_file(tmp_path, case):
     path = FG.save_figure(FG.draw_case_study(case), tmp_path / "sub" / "case.png")
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["case.png"]
     assert path.endswith("case.png")
+
+
+def test_a_widened_start_widens_the_prior_panel_by_the_same_tau(scenes, policies):
+    dp, drip = policies
+    wide = D.DiffusionPolicy(drip.model, drip.prior, sigma_scale=3.0)
+    scene = next(s for s in scenes if s.kind == "bay")
+    plain = FG.case_study(scene, scene.start, dp, drip, n_actions=N_ACTIONS, seed=0)
+    widened = FG.case_study(scene, scene.start, dp, wide, n_actions=N_ACTIONS, seed=0)
+    obs = FG.observation_at(scene, scene.start, 1)
+    mu, _ = drip.prior.moments(obs_to_tensor(obs))
+    mu = mu.numpy()[0]
+    a, b = plain.panels["b-2"].actions, widened.panels["b-2"].actions
+    inside = (np.abs(a) < 1).all(1) & (np.abs(b) < 1).all(1)  # the same draws z, unclipped in both
+    np.testing.assert_allclose(b[inside] - mu, 3.0 * (a[inside] - mu), atol=1e-6)
+    assert "sigma x 3" in widened.panels["b-2"].label and "sigma x" not in plain.panels["b-2"].label

@@ -134,6 +134,12 @@ def policy_from_checkpoint(
     ``bc_gauss`` a :class:`GaussianBCPolicy` (options mode, device)."""
     model, prior = model_from_checkpoint(ck, method, encoder_config)
     if isinstance(model, GaussianBCModel):
+        other = sorted(set(kwargs) - {"mode", "device"})
+        if other:  # a diffusion chain's options (k_ratio, sigma_scale, ...): say so instead of a TypeError
+            raise ValueError(
+                f"a bc_gauss checkpoint is a Gaussian head, not a chain; it takes mode and device, not "
+                f"{', '.join(other)}"
+            )
         return GaussianBCPolicy(model, **kwargs)
     n_cand = kwargs.get("n_candidates")
     n_cand = model.config.n_candidates if n_cand is None else n_cand
