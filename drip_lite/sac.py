@@ -909,6 +909,8 @@ class SACPolicy(BasePolicy):
             raise ValueError(f"sigma_scale scales the Gaussian reading; mode is {mode!r}, expected 'prior'")
         self.encoder, self.actor, self.mode, self.device = encoder.eval(), actor.eval(), mode, device
         self.sigma_scale = sigma_scale
+        if mode != "sample":  # what a result document calls it: "sac@mean", "sac@prior", "sac@priorx2sigma"
+            self.name = f"{type(self).name}@{mode}" + ("" if sigma_scale == 1.0 else f"x{sigma_scale:g}sigma")
 
     @classmethod
     def from_checkpoint(cls, ck: dict, mode: str = "sample", sigma_scale: float = 1.0, **_) -> SACPolicy:

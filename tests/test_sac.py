@@ -190,6 +190,10 @@ def test_policy_modes_sample_mean_and_prior_behave_as_documented():
     assert len(np.unique(a[:, 0])) > 3000  # draws, not one repeated action
     with pytest.raises(ValueError, match="mode"):
         SACPolicy(enc, actor, mode="greedy")
+    # a result document says which reading it evaluated; the class keeps the checkpoint kind
+    names = [SACPolicy(enc, actor, mode=m).name for m in ("sample", "mean", "prior")]
+    assert names == ["sac", "sac@mean", "sac@prior"] and SACPolicy.name == "sac"
+    assert SACPolicy(enc, actor, mode="prior", sigma_scale=2.0).name == "sac@priorx2sigma"
 
 
 def test_the_gaussian_reading_widened_by_sigma_scale_draws_mu_plus_tau_sigma_z_clipped():
