@@ -404,12 +404,10 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
-    if args.out is None:  # the shipped file for full only; another profile's run never overwrites it
-        args.out = (
-            "data/checkpoints/ppo.pt"
-            if args.profile == "full"
-            else f"build/{args.profile}/checkpoints/ppo.pt"
-        )
+    if args.out is None:  # the profile's folder, where its reference rows look: data/ for full only
+        from drip_lite.pipeline import Paths
+
+        args.out = str(Paths.of(args.profile).checkpoints / "ppo.pt")
     payload = _train_checked("train-ppo", train, cfg, args.out)
     if isinstance(payload, int):
         return payload

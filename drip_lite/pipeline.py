@@ -94,17 +94,31 @@ class Budget:
     held_out: bool = False
     """also the reference planners' rows and the held-out hope-style test (group "hope")"""
     check_seeds: tuple[int, ...] | None = None
-    """training seeds of the check rows (dp_best, frozen, recipe); None: ``seeds``"""
+    """training seeds of the check rows (dp_best, frozen, recipe); None: ``seeds`` (read it as
+    :attr:`check_run_seeds`)"""
     prior_file: str | None = None
     """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
     there by :func:`stage_sac` if missing"""
 
-
     @property
-    def checks_seeds(self) -> tuple[int, ...]:
-        """The seeds of the check rows: ``check_seeds``, else ``seeds``."""
+    def check_run_seeds(self) -> tuple[int, ...]:
+        """The seeds the check rows train: ``check_seeds``, else ``seeds`` (derived, so a ``replace`` of
+        ``seeds`` carries over)."""
         return self.seeds if self.check_seeds is None else self.check_seeds
 
+
+_FULL = Budget(
+    seeds=(0, 1, 2),
+    test_trials=10,
+    collect_scenes=None,
+    collect_rollouts=4,
+    k_sweep=(0.1, 0.2, 0.4),
+    k_sweep_seeds=(0, 1, 2),
+    budget_steps=(300, 1_500, 34_000),
+    budget_seeds=(0, 1, 2),
+    val_trials=5,
+    held_out=True,
+)
 
 BUDGETS: dict[str, Budget] = {
     "ci": Budget(
@@ -133,26 +147,10 @@ BUDGETS: dict[str, Budget] = {
         val_trials=1,
         test_scenes=60,
     ),
-    "full": Budget(
-        seeds=(0, 1, 2),
-        test_trials=10,
-        collect_scenes=None,
-        collect_rollouts=4,
-        k_sweep=(0.1, 0.2, 0.4),
-        k_sweep_seeds=(0, 1, 2),
-        budget_steps=(300, 1_500, 34_000),
-        budget_seeds=(0, 1, 2),
-        val_trials=5,
-        held_out=True,
-    ),
-    "wide": Budget(
-        seeds=(0, 1, 2),
+    "full": _FULL,
+    "wide": replace(  # full's budget with what the rerun changes
+        _FULL,
         frozen_encoder=True,
-        test_trials=10,
-        collect_scenes=None,
-        collect_rollouts=4,
-        k_sweep=(0.1, 0.2, 0.4),
-        k_sweep_seeds=(0, 1, 2),
         budget_steps=(),
         budget_seeds=(0,),
         val_trials=10,
@@ -187,20 +185,10 @@ BUDGETS: dict[str, Budget] = {
         # budgets the full plan is ~30 h of one core (DP's 282,880-step runs 1.6 h each, a DQL run 0.8 h);
         # their rows say 1 seed and their CIs are over scenes alone
         check_seeds=(0,),
-        held_out=True,
         prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
     ),
-    "paper": Budget(
-        seeds=(0, 1, 2),
-        test_trials=10,
-        collect_scenes=None,
-        collect_rollouts=4,
-        k_sweep=(0.1, 0.2, 0.4),
-        k_sweep_seeds=(0, 1, 2),
-        budget_steps=(),
-        budget_seeds=(),
-        val_trials=5,
-        scene_counts=(7_000, 700, 700),
+    "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
+        _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
     ),
 }
 """``full``: three training seeds everywhere; the budget sweep's largest budget is a cap of 34,000 steps,
@@ -339,7 +327,7 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             plan.append(_ev(TrainRun(m, s), "ablation", "_marginal", prior_start="marginal"))
         plan.append(_ev(TrainRun("prior_init_only", s), "ablation", "_at0.2", k_ratio=0.2))
         plan.append(_ev(TrainRun("dql", s), "ablation", "_prior_at0.2", k_ratio=0.2, start_from_prior=True))
-        if s not in b.checks_seeds:
+        if s not in b.check_run_seeds:
             continue
         plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
         for m in FROZEN_METHODS if b.frozen_encoder else ():
@@ -349,7 +337,7 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             for m in ("drip_il", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, k_ratio=kr), "k_sweep"))
     for recipe in b.recipes:
-        for s in b.checks_seeds:
+        for s in b.check_run_seeds:
             for m in ("dql", "drip_rl"):
                 plan.append(_ev(TrainRun(m, s, recipe=recipe), "recipe"))
     if b.held_out:  # the held-out hope-style test (issue 23): DRIP's headline checkpoints on it

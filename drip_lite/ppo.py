@@ -145,8 +145,8 @@ def ppo_config(profile: str, **overrides) -> PPOConfig:
         "full": dict(),
         "wide": dict(
             total_env_steps=WIDE_SOURCE_STEPS + sac_config("wide").total_env_steps,
-            train_scenes="data/scenes/wide/train.json",
-            val_scenes="data/scenes/wide/val.json",
+            train_scenes=sac_config("wide").train_scenes,
+            val_scenes=sac_config("wide").val_scenes,
         ),
     }
     if profile not in budgets:

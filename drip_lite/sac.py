@@ -192,19 +192,17 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         # seeds 0 / 1 at the same budget ("The last levers")
         encoder=EncoderConfig(use_bev=False, lidar_near_m=0.5),
     )
+    # the networks of the best validation check (140 x 3 every 64k steps), and of the seed whose written
+    # networks validation picks (72.1 against seed 0's 68.0 %; notebook 10, "keep_best_val")
+    full = dict(seed=1, keep_best_val=True, eval_trials=3, eval_every_steps=64_000)
     budgets = {
         "ci": dict(
             total_env_steps=2_000, learning_starts=256, bc_pretrain_steps=20, eval_every_s=1e9, eval_scenes=8
         ),
         "quick": dict(total_env_steps=60_000, bc_pretrain_steps=500, eval_every_s=60.0, eval_scenes=40),
-        # the networks of the best validation check (140 x 3 every 64k steps), and of the seed whose written
-        # networks validation picks (72.1 against seed 0's 68.0 %; notebook 10, "keep_best_val")
-        "full": dict(seed=1, keep_best_val=True, eval_trials=3, eval_every_steps=64_000),
+        "full": full,
         "wide": dict(
-            seed=1,
-            keep_best_val=True,
-            eval_trials=3,
-            eval_every_steps=64_000,
+            **full,
             demo_file="data/demos/search_train_wide.json",
             train_scenes="data/scenes/wide/train.json",
             val_scenes="data/scenes/wide/val.json",

@@ -456,9 +456,9 @@ def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
     assert doubled == [P.TrainRun("dp_rlinit", 0, max_steps=2 * chosen["dp_rlinit"])]
     assert {ev.split for ev in plan if ev.group == "budget"} == {"val"}
     recipe = [ev.train for ev in plan if ev.group == "recipe"]
-    assert {r.method for r in recipe} == {"dql", "drip_rl"} and len(recipe) == 2 * len(b.checks_seeds)
+    assert {r.method for r in recipe} == {"dql", "drip_rl"} and len(recipe) == 2 * len(b.check_run_seeds)
     checks = [ev.train for ev in plan if ev.group in ("frozen", "recipe", "dp_best")]
-    assert {r.seed for r in checks} == set(b.checks_seeds) == {0}, "the checks run one seed"
+    assert {r.seed for r in checks} == set(b.check_run_seeds) == {0}, "the checks run one seed"
     assert {ev.train.seed for ev in plan if ev.group in ("headline", "k_sweep")} == {0, 1, 2}
     cfg = recipe[0].config("wide")
     assert cfg.ema_td_target and cfg.max_grad_norm == 1.0 and cfg.n_candidates == 50
@@ -488,7 +488,7 @@ def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_firs
     head = [r for r in order if first_group[r] == 0]
     costs = [P._run_cost(r, "wide") for r in head]
     assert costs == sorted(costs) and len(head) == 21
-    assert P.BUDGETS["full"].checks_seeds == P.BUDGETS["full"].seeds  # unset: the headline's seeds
+    assert P.BUDGETS["full"].check_run_seeds == P.BUDGETS["full"].seeds  # unset: the headline's seeds
     assert set(order) == {ev.train for ev in plan}
 
 
