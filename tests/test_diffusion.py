@@ -671,3 +671,33 @@ def test_concatenated_datasets_hold_every_pair_in_order_and_a_repeated_part_coun
         D.TransitionData.concatenate([a, bare])
     with pytest.raises(ValueError, match="at least one"):
         D.TransitionData.concatenate([])
+
+
+def test_a_checkpoint_stores_its_history_in_float32_without_the_series_an_imitation_run_never_fills(
+    tmp_path, data, sac
+):
+    from drip_lite.checkpoints import load_checkpoint, save_checkpoint
+
+    il = D.train("drip_il", data, SMALL, sac=sac, seed=0, progress=False)
+    il.save(tmp_path / "il.pt")
+    stored = load_checkpoint(tmp_path / "il.pt")["history"]
+    assert set(stored) == {"loss_dp"} and stored["loss_dp"].dtype == np.float32  # loss_q etc. were all NaN
+    np.testing.assert_allclose(stored["loss_dp"], il.history["loss_dp"], rtol=1e-6)
+    rl = D.train("drip_rl", data, SMALL, sac=sac, seed=0, progress=False)
+    rl.save(tmp_path / "rl.pt")
+    assert set(load_checkpoint(tmp_path / "rl.pt")["history"]) == set(rl.history)  # every series filled
+    # a file written before: rewritten with the same weights, config and info, and still a policy
+    old = load_checkpoint(tmp_path / "il.pt")
+    kind = old.pop("kind")
+    old.pop("format")
+    old["history"] = {k: np.asarray(v, dtype=np.float64) for k, v in il.history.items()}
+    save_checkpoint(tmp_path / "old.pt", kind, old)
+    assert D.compact_checkpoint_history(tmp_path / "old.pt") > 0
+    again = load_checkpoint(tmp_path / "old.pt")
+    assert set(again["history"]) == {"loss_dp"} and again["info"] == old["info"]
+    assert all(torch.equal(again["head"][k], old["head"][k]) for k in old["head"])
+    obs = first_obs(data, 3)
+    policy = D.policy_from_checkpoint(again, "drip_il")
+    np.testing.assert_array_equal(
+        policy.act(obs, np.random.default_rng(0)), il.policy().act(obs, np.random.default_rng(0))
+    )

@@ -115,11 +115,13 @@ from drip_lite.diffusion.chain import (
     select_k_star_on_grid,
 )
 from drip_lite.diffusion.checkpoint_io import (
+    compact_checkpoint_history,
     critic_from_checkpoint,
     load_diffusion_policy,
     model_from_checkpoint,
     policy_from_checkpoint,
     save_diffusion_checkpoint,
+    stored_history,
 )
 from drip_lite.diffusion.config import (
     ACTION_DIM,
@@ -200,6 +202,7 @@ __all__ = [
     "GaussianBCModel",
     "GaussianBCPolicy",
     "clipped_gaussian_nll",
+    "compact_checkpoint_history",
     "critic_from_checkpoint",
     "ChainStep",
     "chain_start",
@@ -223,6 +226,7 @@ __all__ = [
     "model_from_checkpoint",
     "policy_from_checkpoint",
     "save_diffusion_checkpoint",
+    "stored_history",
     "TrainResult",
     "n_train_steps",
     "ResumeOfAnotherRun",

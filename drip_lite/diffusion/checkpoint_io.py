@@ -53,7 +53,7 @@ def save_diffusion_checkpoint(
         "k_star": int(model.k_star) if isinstance(model, DiffusionModel) else None,
         "prior": prior.state() if prior is not None else None,
         "critic": critic.state_dict() if critic is not None else None,
-        "history": {k: np.asarray(v) for k, v in (history or {}).items()},
+        "history": stored_history(history or {}),
         "info": dict(info or {}),
     }
     for name, other in (other_weights or {}).items():
@@ -61,6 +61,32 @@ def save_diffusion_checkpoint(
             raise ValueError(f"weight set {name!r} would overwrite the checkpoint entry of that name")
         entries[name] = {"encoder": other.encoder.state_dict(), "head": other.head.state_dict()}
     save_checkpoint(path, model.method, entries)
+
+
+def stored_history(history: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-step loss history as a checkpoint stores it: float32 (a loss needs no more digits) and without
+    the series that are NaN at every step (an imitation run's critic entries), so that a long run stays
+    small in git: DP's 282,880 steps take 1.1 MB instead of 9.1 MB."""
+    out = {}
+    for key, values in history.items():
+        values = np.asarray(values, dtype=np.float32)
+        if values.size and np.isnan(values).all():
+            continue
+        out[key] = values
+    return out
+
+
+def compact_checkpoint_history(path: str | Path) -> int:
+    """Rewrite a checkpoint written before :func:`stored_history` with its history stored that way (weights,
+    config and ``info`` untouched, so it stays current for the pipeline); returns the bytes saved."""
+    path = Path(path)
+    before = path.stat().st_size
+    ck = load_checkpoint(path)
+    kind = ck.pop("kind")
+    ck.pop("format", None)
+    ck["history"] = stored_history(ck.get("history") or {})
+    save_checkpoint(path, kind, ck)
+    return before - path.stat().st_size
 
 
 def model_from_checkpoint(
