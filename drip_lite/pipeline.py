@@ -646,10 +646,11 @@ def _run_cost(run: TrainRun, profile: str) -> float:
     return per_step * (run.steps(profile) or 8840)
 
 
-GROUP_PRIORITY = ("headline", "frozen", "recipe", "budget", "k_sweep", "ablation", "hope", "dp_best")
-"""the order in which workers take the plan's training runs: the tables' rows first, the checks last (a
-run serving several groups counts as its first), so a session that ends early leaves the least read
-rows unfinished"""
+GROUP_PRIORITY = ("headline", "budget", "frozen", "recipe", "k_sweep", "ablation", "hope", "dp_best")
+"""the order in which workers take the plan's training runs: the tables' rows first, then the doubling check
+that says whether a headline row was still rising at its budget (the goal "within 2 points of its value at
+twice that budget"), the other checks last (a run serving several groups counts as its first), so a session
+that ends early leaves the least read rows unfinished"""
 
 
 class ClaimsUnavailable(RuntimeError):
