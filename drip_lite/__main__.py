@@ -123,8 +123,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         )
         if args.refine_k or args.width:
             return _sweep_refine(C, spec, args)
-        rows = C.sweep_rows(spec) if args.report else C.run_sweep(spec)
-        prior = C.evaluate_prior(spec) if not args.report or spec.prior_path.exists() else None
+        sources = None if args.report else C.sweep_sources(spec)  # hashed once for the run and its prior row
+        rows = C.sweep_rows(spec) if args.report else C.run_sweep(spec, sources=sources)
+        prior = (
+            C.evaluate_prior(spec, sources=sources) if not args.report or spec.prior_path.exists() else None
+        )
     except (FileNotFoundError, ValueError) as e:
         print(f"drip-lite sweep: {e}", file=sys.stderr)
         return 2

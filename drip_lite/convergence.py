@@ -236,10 +236,16 @@ def evaluate_prior(spec: SweepSpec, progress: bool = True, sources: dict[str, st
     return doc
 
 
-def run_sweep(spec: SweepSpec, progress: bool = True, log: Callable[[str], None] = print) -> list[dict]:
+def run_sweep(
+    spec: SweepSpec,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    sources: dict[str, str] | None = None,
+) -> list[dict]:
     """Train and evaluate every (method, seed) of ``spec`` (module docstring); returns the rows of
-    :func:`sweep_rows`. Finished snapshots are kept; an interrupted run resumes."""
-    sources = sweep_sources(spec)
+    :func:`sweep_rows`. Finished snapshots are kept; an interrupted run resumes. ``sources``:
+    :func:`sweep_sources` of ``spec`` when the caller has them already."""
+    sources = sweep_sources(spec) if sources is None else sources
     evaluate_prior(spec, progress, sources)
     data = None
     for method in spec.methods:
