@@ -18,18 +18,14 @@ def _rows(text: str, heading: str) -> dict[str, list[str]]:
     block = text.split(heading, 1)[1]
     rows = {}
     for line in block.splitlines()[1:]:
-        if not line.strip():
-            if rows:
-                break
-            continue
-        if not line.startswith("|"):
+        if not line.startswith("|"):  # prose or a blank line: before the table, or its end
             if rows:
                 break
             continue
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if set(cells[0]) <= {"-"} or cells[0] == "method":
             continue
-        rows[cells[0].replace("*", "") if cells[0].startswith("**") else cells[0]] = cells[1:]
+        rows[cells[0].removeprefix("**").removesuffix("**")] = cells[1:]  # README bolds the DRIP rows
     return rows
 
 
