@@ -19,14 +19,19 @@ Used by notebooks/02_prior_aligned_diffusion.ipynb, section "A toy experiment".
 from __future__ import annotations
 
 import copy
+import dataclasses
+import hashlib
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
 from drip_lite import schedules as S
+from drip_lite.files import REPO_ROOT, atomic_write
 
 METHODS: tuple[str, ...] = ("prior", "dp", "prior_init_only", "drip", "drip_aligned_start")
 ACTION_BOX: tuple[float, float] = (-1.0, 1.0)
@@ -310,3 +315,105 @@ def run_toy_experiment(
     if compare_clip:
         out["in_band_other_clip"] = other
     return out
+
+
+SHIPPED_TOY_DIR = REPO_ROOT / "data" / "results" / "toy"
+"""where notebook 02 keeps the full profile's toy results (``cached_toy_experiment``)"""
+TOY_CACHE_FORMAT = 1
+"""bumped when the layout of a cache file changes"""
+
+
+def toy_cache_args(cfg: ToyConfig, k_star: int | None = None, compare_clip: bool = False) -> str:
+    """The arguments of one toy run as text (stored in its cache file, so that the key can be re-derived)."""
+    return repr((TOY_CACHE_FORMAT, dataclasses.asdict(cfg), k_star, compare_clip))
+
+
+def toy_cache_key(args: str) -> str:
+    """What a cached toy result depends on: its arguments (:func:`toy_cache_args`) and the source of the
+    code that computes it (this module and ``schedules``). Any change to them makes a cached file stale."""
+    h = hashlib.sha256(args.encode())
+    for module in (__file__, S.__file__):
+        h.update(Path(module).read_bytes())
+    return h.hexdigest()
+
+
+def _to_tensors(x):
+    # numpy leaves become tensors so that the file loads with torch.load(weights_only=True)
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(x))
+    if isinstance(x, dict):
+        return {k: _to_tensors(v) for k, v in x.items()}
+    if isinstance(x, tuple):
+        return tuple(_to_tensors(v) for v in x)
+    return x
+
+
+def _to_arrays(x):
+    if isinstance(x, torch.Tensor):
+        return x.numpy()
+    if isinstance(x, dict):
+        return {k: _to_arrays(v) for k, v in x.items()}
+    if isinstance(x, tuple | list) and x and isinstance(x[0], torch.Tensor):
+        return tuple(_to_arrays(v) for v in x)
+    return x
+
+
+def save_toy_result(path: str | os.PathLike, result: dict, args: str) -> None:
+    """Write ``result`` of :func:`run_toy_experiment` with its arguments ``args`` (:func:`toy_cache_args`)
+    and their key (models as state dicts)."""
+    doc = {k: v for k, v in result.items() if k != "models"}
+    doc = _to_tensors(doc)
+    doc["models"] = {name: m.state_dict() for name, m in result["models"].items()}
+    doc["model_shape"] = {
+        name: {"K": m.K, "hidden": m.net[0].out_features, "emb_dim": int(m.freqs.numel()) * 2}
+        for name, m in result["models"].items()
+    }
+    doc["args"], doc["key"] = args, toy_cache_key(args)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda tmp: torch.save(doc, tmp))
+
+
+def load_toy_result(path: str | os.PathLike) -> tuple[dict, str, str]:
+    """``(result, args, key)`` from a file written by :func:`save_toy_result`; ``key`` is the one stored
+    when it was written (compare it with ``toy_cache_key(args)`` to see whether the source has changed)."""
+    doc = torch.load(path, weights_only=True)
+    key, args = doc.pop("key"), doc.pop("args")
+    shapes = doc.pop("model_shape")
+    states = doc.pop("models")
+    result = _to_arrays(doc)
+    result["models"] = {}
+    for name, state in states.items():
+        model = EpsMLP(**shapes[name])
+        model.load_state_dict(state)
+        result["models"][name] = model.eval()
+    return result, args, key
+
+
+def cached_toy_experiment(
+    path: str | os.PathLike | None,
+    cfg: ToyConfig,
+    k_star: int | None = None,
+    compare_clip: bool = False,
+    progress: bool = True,
+    rerun: bool = False,
+) -> dict:
+    """:func:`run_toy_experiment` through a cache file, as ``load_or_train`` does for checkpoints.
+
+    A file at ``path`` whose key (:func:`toy_cache_key`: config, arguments, source) matches is read back;
+    otherwise, or with ``rerun``, the experiment runs and the file is (over)written. ``path=None`` always
+    runs and writes nothing (the ci and quick profiles, which must not touch the shipped file).
+    """
+    args = toy_cache_args(cfg, k_star, compare_clip)
+    key = toy_cache_key(args)
+    if path is not None and not rerun and Path(path).exists():
+        result, _, stored = load_toy_result(path)
+        if stored == key:
+            if progress:
+                print(f"toy result read from {Path(path).name} (its key matches; rerun=True retrains)")
+            return result
+        if progress:
+            print(f"{Path(path).name} is stale (config or source changed): running the toy again")
+    result = run_toy_experiment(cfg, progress=progress, k_star=k_star, compare_clip=compare_clip)
+    if path is not None:
+        save_toy_result(path, result, args)
+    return result

@@ -154,3 +154,66 @@ def test_loss_curves_are_recorded_per_seed_and_iteration_and_fall_with_training(
         assert losses[kind][:, -50:].mean() < losses[kind][:, :10].mean(), kind
     # the aligned target eps' = eps + D (mu_RL - a0) has more variance than eps: its loss starts higher
     assert losses["aligned"][:, :10].mean() > losses["standard"][:, :10].mean()
+
+
+def _tiny_cfg(**kw) -> toy.ToyConfig:
+    return toy.ToyConfig(budgets=(5, 10), seeds=(0,), n_eval=200, hidden=16, **kw)
+
+
+def test_cached_toy_result_round_trips_and_is_read_back_instead_of_rerun(tmp_path, monkeypatch):
+    path = tmp_path / "toy.pt"
+    first = toy.cached_toy_experiment(path, _tiny_cfg(), compare_clip=True, progress=False)
+    assert path.exists()
+
+    def refuse(*a, **k):
+        raise AssertionError("the cache should have been read")
+
+    monkeypatch.setattr(toy, "run_toy_experiment", refuse)
+    again = toy.cached_toy_experiment(path, _tiny_cfg(), compare_clip=True, progress=False)
+    assert again["k_star"] == first["k_star"] and again["budgets"] == first["budgets"]
+    for group in ("in_band", "in_band_other_clip", "losses"):
+        for name, v in first[group].items():
+            np.testing.assert_array_equal(again[group][name], v)
+    for m, (start, final) in first["samples"].items():
+        np.testing.assert_array_equal(again["samples"][m][0], start)
+        np.testing.assert_array_equal(again["samples"][m][1], final)
+    a_k, k = torch.randn(7, 2), torch.randint(1, 101, (7,))
+    for name, model in first["models"].items():  # the read-back networks compute what the trained ones did
+        torch.testing.assert_close(again["models"][name](a_k, k), model(a_k, k), rtol=0, atol=0)
+
+
+def test_a_changed_config_or_argument_reruns_the_toy_and_rewrites_the_cache(tmp_path):
+    path = tmp_path / "toy.pt"
+    toy.cached_toy_experiment(path, _tiny_cfg(), progress=False)
+    _, args0, key0 = toy.load_toy_result(path)
+    out = toy.cached_toy_experiment(path, _tiny_cfg(lr=2e-3), progress=False)
+    _, args1, key1 = toy.load_toy_result(path)
+    assert key1 != key0 and "0.002" in args1
+    assert "in_band_other_clip" not in out
+    out = toy.cached_toy_experiment(path, _tiny_cfg(lr=2e-3), compare_clip=True, progress=False)
+    assert "in_band_other_clip" in out and toy.load_toy_result(path)[2] != key1
+
+
+def test_cache_key_changes_with_the_source_of_the_toy(tmp_path, monkeypatch):
+    args = toy.toy_cache_args(_tiny_cfg())
+    key = toy.toy_cache_key(args)
+    edited = tmp_path / "toy.py"
+    edited.write_bytes(open(toy.__file__, "rb").read() + b"\n# an edit\n")
+    monkeypatch.setattr(toy, "__file__", str(edited))
+    assert toy.toy_cache_key(args) != key
+
+
+def test_no_cache_path_runs_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = toy.cached_toy_experiment(None, _tiny_cfg(), progress=False)
+    assert out["in_band"]["drip"].shape == (1, 2) and list(tmp_path.iterdir()) == []
+
+
+def test_shipped_toy_results_are_current_with_the_source():
+    """Notebook 02 reads these under the full profile; an edit to toy.py or schedules.py makes them stale
+    (rerun notebook 02 under full, which rewrites them)."""
+    shipped = sorted(toy.SHIPPED_TOY_DIR.glob("*.pt"))
+    assert shipped, f"no toy results in {toy.SHIPPED_TOY_DIR}: run notebooks/02 under full"
+    for path in shipped:
+        _, args, key = toy.load_toy_result(path)
+        assert key == toy.toy_cache_key(args), f"{path.name} is stale: rerun notebooks/02 under full"
