@@ -199,7 +199,9 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         "ci": dict(
             total_env_steps=2_000, learning_starts=256, bc_pretrain_steps=20, eval_every_s=1e9, eval_scenes=8
         ),
-        "quick": dict(total_env_steps=60_000, bc_pretrain_steps=500, eval_every_s=60.0, eval_scenes=40),
+        # quick is the pipeline's smoke run (issue 22: from scratch <= 15 min): 20k steps take ~3 min and
+        # already park ~25 % of the training episodes (60k: ~10 min, ~34 %), enough rollouts for every stage
+        "quick": dict(total_env_steps=20_000, bc_pretrain_steps=500, eval_every_s=60.0, eval_scenes=40),
         "full": full,
         "wide": dict(
             **full,

@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
+import inspect
 import math
 import os
 from dataclasses import dataclass, field
@@ -113,12 +114,12 @@ class ToyConfig:
 
 
 def toy_config(profile: str) -> ToyConfig:
-    """The toy's budgets per profile (``ci`` runs in well under a minute on one core)."""
+    """The toy's budgets per profile (``ci`` runs in under a minute on one core; ``quick`` = ``full``)."""
     if profile == "ci":
         return ToyConfig(budgets=(100, 1500), seeds=(0, 1), n_eval=2000)
-    if profile == "quick":
-        return ToyConfig(budgets=(100, 500, 2000), seeds=(0, 1, 2), n_eval=3000)
-    if profile == "full":
+    if profile in ("quick", "full"):
+        # quick too: the toy is not part of the pipeline that quick reruns from scratch, and notebook 02
+        # reads full's shipped result (data/results/toy/) in a second instead of training for minutes
         return ToyConfig()
     raise ValueError(f"profile is {profile!r}; expected ci, quick or full")
 
@@ -328,12 +329,32 @@ def toy_cache_args(cfg: ToyConfig, k_star: int | None = None, compare_clip: bool
     return repr((TOY_CACHE_FORMAT, dataclasses.asdict(cfg), k_star, compare_clip))
 
 
+def _computing_code() -> list:
+    # what computes a toy result (its key covers their source): not the profile table or the cache code
+    return [
+        CurvedBand,
+        GaussianPrior,
+        ToyConfig,
+        EpsMLP,
+        train_snapshots,
+        denoise,
+        start_samples,
+        sample_method,
+        toy_k_star,
+        run_toy_experiment,
+    ]
+
+
 def toy_cache_key(args: str) -> str:
-    """What a cached toy result depends on: its arguments (:func:`toy_cache_args`) and the source of the
-    code that computes it (this module and ``schedules``). Any change to them makes a cached file stale."""
+    """What a cached toy result depends on: its arguments (:func:`toy_cache_args`), the source of the code
+    that computes it (the classes and functions of this module that train, sample and score, with
+    ``METHODS`` and ``ACTION_BOX``) and all of ``schedules``. A change to any of them makes a cached file
+    stale; editing ``toy_config`` or the cache code does not."""
     h = hashlib.sha256(args.encode())
-    for module in (__file__, S.__file__):
-        h.update(Path(module).read_bytes())
+    h.update(repr((METHODS, ACTION_BOX)).encode())
+    for obj in _computing_code():
+        h.update(inspect.getsource(obj).encode())
+    h.update(Path(S.__file__).read_bytes())
     return h.hexdigest()
 
 

@@ -166,9 +166,10 @@ def test_cached_toy_result_round_trips_and_is_read_back_instead_of_rerun(tmp_pat
     assert path.exists()
 
     def refuse(*a, **k):
-        raise AssertionError("the cache should have been read")
+        raise AssertionError("the cache should have been read, not rerun and rewritten")
 
-    monkeypatch.setattr(toy, "run_toy_experiment", refuse)
+    # (not run_toy_experiment: the key covers the source of the computing code, so patching it reruns)
+    monkeypatch.setattr(toy, "save_toy_result", refuse)
     again = toy.cached_toy_experiment(path, _tiny_cfg(), compare_clip=True, progress=False)
     assert again["k_star"] == first["k_star"] and again["budgets"] == first["budgets"]
     for group in ("in_band", "in_band_other_clip", "losses"):
@@ -194,12 +195,21 @@ def test_a_changed_config_or_argument_reruns_the_toy_and_rewrites_the_cache(tmp_
     assert "in_band_other_clip" in out and toy.load_toy_result(path)[2] != key1
 
 
-def test_cache_key_changes_with_the_source_of_the_toy(tmp_path, monkeypatch):
+def test_cache_key_changes_with_the_code_that_computes_the_toy_and_with_schedules(tmp_path, monkeypatch):
     args = toy.toy_cache_args(_tiny_cfg())
     key = toy.toy_cache_key(args)
-    edited = tmp_path / "toy.py"
-    edited.write_bytes(open(toy.__file__, "rb").read() + b"\n# an edit\n")
-    monkeypatch.setattr(toy, "__file__", str(edited))
+    assert toy.toy_cache_key(toy.toy_cache_args(_tiny_cfg(lr=2e-3))) != key
+
+    def denoise(*a, **k):  # an edited sampler
+        return None
+
+    with monkeypatch.context() as m:
+        m.setattr(toy, "denoise", denoise)
+        assert toy.toy_cache_key(args) != key
+    assert toy.toy_cache_key(args) == key
+    edited = tmp_path / "schedules.py"
+    edited.write_bytes(open(S.__file__, "rb").read() + b"\n# an edit\n")
+    monkeypatch.setattr(S, "__file__", str(edited))
     assert toy.toy_cache_key(args) != key
 
 
