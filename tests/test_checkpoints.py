@@ -19,7 +19,9 @@ from drip_lite.checkpoints import (
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-SHIPPED = sorted((ROOT / "data").rglob("*.pt"))
+# every shipped checkpoint; notebook 02's toy results (data/results/toy/, tensors only, read with
+# weights_only by drip_lite.toy and tested in tests/test_toy.py) are not checkpoints
+SHIPPED = sorted(p for p in (ROOT / "data").rglob("*.pt") if "toy" not in p.relative_to(ROOT / "data").parts)
 
 
 class _Payload:
