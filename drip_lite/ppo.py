@@ -141,7 +141,7 @@ def ppo_config(profile: str, **overrides) -> PPOConfig:
     budgets = {
         # 16 envs x 25 steps = 400 per update, so the ci budget is 5 updates exactly
         "ci": dict(total_env_steps=2_000, num_envs=16, eval_every_s=1e9, eval_scenes=8),
-        "quick": dict(total_env_steps=60_000, eval_every_s=60.0, eval_scenes=40),
+        "quick": dict(total_env_steps=20_000, eval_every_s=60.0, eval_scenes=40),  # = quick SAC's env steps
         "full": dict(),
         "wide": dict(
             total_env_steps=WIDE_SOURCE_STEPS + sac_config("wide").total_env_steps,
