@@ -319,7 +319,7 @@ def run_toy_experiment(
 
 
 SHIPPED_TOY_DIR = REPO_ROOT / "data" / "results" / "toy"
-"""where notebook 02 keeps the full profile's toy results (``cached_toy_experiment``)"""
+"""where notebook 02 keeps the results of full's toy config, read under full and quick"""
 TOY_CACHE_FORMAT = 1
 """bumped when the layout of a cache file changes"""
 
@@ -374,7 +374,7 @@ def _to_arrays(x):
         return x.numpy()
     if isinstance(x, dict):
         return {k: _to_arrays(v) for k, v in x.items()}
-    if isinstance(x, tuple | list) and x and isinstance(x[0], torch.Tensor):
+    if isinstance(x, tuple):
         return tuple(_to_arrays(v) for v in x)
     return x
 
@@ -422,7 +422,7 @@ def cached_toy_experiment(
 
     A file at ``path`` whose key (:func:`toy_cache_key`: config, arguments, source) matches is read back;
     otherwise, or with ``rerun``, the experiment runs and the file is (over)written. ``path=None`` always
-    runs and writes nothing (the ci and quick profiles, which must not touch the shipped file).
+    runs and writes nothing (the ci profile, whose small config must not touch the shipped file).
     """
     args = toy_cache_args(cfg, k_star, compare_clip)
     key = toy_cache_key(args)

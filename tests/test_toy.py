@@ -220,8 +220,8 @@ def test_no_cache_path_runs_and_writes_nothing(tmp_path, monkeypatch):
 
 
 def test_shipped_toy_results_are_current_with_the_source():
-    """Notebook 02 reads these under the full profile; an edit to toy.py or schedules.py makes them stale
-    (rerun notebook 02 under full, which rewrites them)."""
+    """Notebook 02 reads these under full and quick; an edit to the toy's computing code or to schedules.py
+    makes them stale (rerun notebook 02 under full, which rewrites them)."""
     shipped = sorted(toy.SHIPPED_TOY_DIR.glob("*.pt"))
     assert shipped, f"no toy results in {toy.SHIPPED_TOY_DIR}: run notebooks/02 under full"
     for path in shipped:
