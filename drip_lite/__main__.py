@@ -58,6 +58,20 @@ def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from drip_lite.pipeline import write_partial_report
+
+    try:
+        out, missing = write_partial_report(args.profile)
+    except FileNotFoundError as e:
+        print(f"drip-lite report: {e}", file=sys.stderr)
+        return 2
+    print(f"{out}: written; {len(missing)} evaluations of the plan still missing or stale")
+    if missing:
+        print("  " + ", ".join(missing))
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -529,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=(*PROFILES, *PIPELINE_ONLY_PROFILES),
         default="full",
         help="paper = Table I's budgets (a GPU's work), wide = the rerun on issue 23's prior into "
-        "build/wide/ (both with --no-notebooks)",
+        "data/wide/ (both with --no-notebooks)",
     )
     p.add_argument(
         "--device",
@@ -555,6 +569,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--device", type=_device, default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)
+
+    p = sub.add_parser(
+        "report",
+        help="tables.md and the figures from the results that are current now, while workers still run "
+        "(missing rows say pending); lists what is left",
+    )
+    p.add_argument("--profile", choices=(*PROFILES, *PIPELINE_ONLY_PROFILES), default="full")
+    p.set_defaults(func=_cmd_report)
 
     from drip_lite.diffusion import TRAIN_METHOD_NAMES
 

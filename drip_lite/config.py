@@ -16,7 +16,7 @@ PROFILES: tuple[str, ...] = ("ci", "quick", "full")
 PROFILE_ENV_VAR = "DRIP_PROFILE"
 PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "wide")
 """profiles of the pipeline alone (``reproduce --no-notebooks``, ``pipeline-worker``): ``paper`` = Table I's
-budgets for a GPU; ``wide`` = the rerun on issue 23's prior, built in ``build/wide/`` until it replaces
+budgets for a GPU; ``wide`` = the rerun on issue 23's prior, built in ``data/wide/`` until it replaces
 ``full``"""
 
 BUDGET_SWEEP_METHODS: tuple[str, ...] = ("dp", "prior_init_only", "drip_il")

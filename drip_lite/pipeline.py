@@ -99,6 +99,10 @@ class Budget:
     prior_file: str | None = None
     """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
     there by :func:`stage_sac` if missing"""
+    folder: str | None = None
+    """the profile's folder, repo-relative (None: ``data/`` for ``full``, else ``build/<profile>/``). A
+    folder under ``data/`` is tracked by git: what a worker finishes there survives a machine that is reset
+    between sessions (``wide``: ``data/wide/``), while its resume files stay in ``build/``"""
 
     @property
     def check_run_seeds(self) -> tuple[int, ...]:
@@ -186,6 +190,9 @@ BUDGETS: dict[str, Budget] = {
         # their rows say 1 seed and their CIs are over scenes alone
         check_seeds=(0,),
         prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
+        # tracked, so that finished runs land with the session that made them: a first build/wide/ of ~20
+        # core-hours was lost with the machine between two sessions (2026-12-24)
+        folder="data/wide",
     ),
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
@@ -200,7 +207,7 @@ checked in tests, not run here. ``frozen_encoder`` is on in ``ci`` and ``quick``
 the rerun of issue 22 (item 6: at each method's chosen budget, on the final prior), so that the shipped
 results stay current until then. ``wide``: the rerun of issue 22 item 6 on issue 23's prior (the wide
 splits, ``sac_config("wide")``, each method at its chosen budget, the frozen reading and Diffusion-QL's
-recipe beside Table I's), built in ``build/wide/`` until it replaces ``full``."""
+recipe beside Table I's), built in ``data/wide/`` until it replaces ``full``."""
 
 STEP_BUDGET_EPOCHS = 1000.0
 """``epochs`` of a run whose step budget decides (``Budget.method_steps``): more passes than any budget
@@ -363,7 +370,8 @@ def experiment_plan(profile: str) -> list[EvalRun]:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Paths:
-    """Where a profile reads and writes (``full``: the shipped ``data/``; else ``build/<profile>/``)."""
+    """Where a profile reads and writes (``Budget.folder``; ``full``: the shipped ``data/``; else
+    ``build/<profile>/``)."""
 
     root: Path
     sac_file: Path | None = None
@@ -372,16 +380,20 @@ class Paths:
     @classmethod
     def of(cls, profile: str) -> Paths:
         prior = BUDGETS[profile].prior_file if profile in BUDGETS else None
-        root = ROOT / "data" if profile == "full" else ROOT / "build" / profile
+        folder = BUDGETS[profile].folder if profile in BUDGETS else None
+        if folder is not None:
+            root = ROOT / folder
+        else:
+            root = ROOT / "data" if profile == "full" else ROOT / "build" / profile
         return cls(root, None if prior is None else ROOT / prior)
 
     @property
     def resume(self) -> Path:
-        """Resume files of the diffusion runs in progress: ``resume/`` in the profile's folder, except for
-        the shipped ``data/`` (never shipped: ``build/resume/pipeline_<hash of the folder>``)."""
+        """Resume files of the diffusion runs in progress: ``resume/`` in the profile's folder, except for a
+        folder in the tracked ``data/`` (never shipped: ``build/resume/pipeline_<hash of the folder>``)."""
         import hashlib
 
-        if self.root.resolve() != (ROOT / "data").resolve():
+        if not self.root.resolve().is_relative_to((ROOT / "data").resolve()):
             return self.root / "resume"
         tag = hashlib.sha1(str(self.root.resolve()).encode()).hexdigest()[:8]
         return ROOT / "build" / "resume" / f"pipeline_{tag}"
@@ -879,6 +891,7 @@ __all__ = [
     "TrainRun",
     "experiment_plan",
     "run_pipeline",
+    "write_partial_report",
 ]
 
 
@@ -897,3 +910,22 @@ def stale_results(profile: str = "full", paths: Paths | None = None) -> list[str
         ):
             stale.append(ev.name)
     return stale
+
+
+def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path, list[str]]:
+    """``tables.md`` and the results figures of ``profile`` from the plan's results that are current now,
+    while workers are still training the rest (the unsplit run writes the whole report at its end). A
+    missing or stale result has no row ("pending"); the reference rows are those whose files exist (none is
+    evaluated here). Returns the file and the names of the plan's evaluations still missing or stale."""
+    paths = paths or Paths.of(profile)
+    if not paths.results.is_dir():
+        raise FileNotFoundError(
+            f"{paths.results} holds no results yet: start `pipeline-worker --profile {profile}`"
+        )
+    stale = set(stale_results(profile, paths))
+    docs, refs = report.load_results(paths.results)
+    plan = experiment_plan(profile)
+    current = {ev.name: docs[ev.name] for ev in plan if ev.name not in stale and ev.name in docs}
+    out = report.write_report(paths.results, current, refs, BUDGETS[profile])
+    return out, [ev.name for ev in plan if ev.name in stale]
+

@@ -469,7 +469,8 @@ def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
         P.SCENES_DIR / "wide" / f"{s}.json" for s in ("train", "val", "test")
     }
     assert all(files[s].exists() for s in files)
-    assert P.Paths.of("wide").root == P.ROOT / "build" / "wide"  # staged until it replaces full
+    assert P.Paths.of("wide").root == P.ROOT / "data" / "wide"  # tracked, staged until it replaces full
+    assert P.Paths.of("wide").resume.is_relative_to(P.ROOT / "build")  # resume files are never shipped
     assert P.Paths.of("wide").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt"  # the shipped prior
     assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac.pt"
     with pytest.raises(ValueError, match="recipe"):
@@ -579,3 +580,31 @@ def test_a_continued_prior_that_is_current_never_touches_its_source(tmp_path, mo
         (P.ROOT / "data/checkpoints/sac_wide_1m.pt", None),
         (tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt"),
     ]
+
+
+def test_a_partial_report_tabulates_the_current_results_and_lists_the_missing_and_stale_ones(tmp_path):
+    from tests.test_report import _doc
+
+    paths = _current_results_folder(tmp_path)
+    plan = [ev.name for ev in P.experiment_plan("ci")]
+    for name in plan:
+        f = paths.results / f"{name}.json"
+        spec = json.loads(f.read_text())["spec"]
+        if name == "drip_il":  # current, with episodes: DRIP (IL) parks 2 of its 3 scenes
+            f.write_text(json.dumps({**_doc([1, 1, 0]), "spec": spec}))
+        elif name == "dp":  # stale (another trial count): no row from it although its file is there
+            spec["trials"] += 1
+            f.write_text(json.dumps({**_doc([1, 1, 1]), "spec": spec}))
+        else:
+            f.unlink()
+    out, missing = P.write_partial_report("ci", paths)
+    assert missing == [n for n in plan if n != "drip_il"]
+    table = out.read_text()
+    rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")}
+    assert "66.7" in rows["DRIP (IL)"]
+    assert "100.0" not in rows.get("DP", "")  # the stale DP document makes no row
+
+
+def test_a_partial_report_of_a_folder_without_results_says_what_to_start(tmp_path):
+    with pytest.raises(FileNotFoundError, match="pipeline-worker --profile ci"):
+        P.write_partial_report("ci", P.Paths(tmp_path))
