@@ -542,8 +542,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--profile",
         choices=(*PROFILES, *PIPELINE_ONLY_PROFILES),
         default="full",
-        help="paper = Table I's budgets (a GPU's work), wide = the rerun on issue 23's prior into "
-        "data/wide/ (both with --no-notebooks)",
+        help="paper = Table I's budgets (a GPU's work), classic = the reproduction on the classic splits "
+        "and prior in data/ (both with --no-notebooks)",
     )
     p.add_argument(
         "--device",
@@ -560,7 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
         "one per core; each takes the next run no other worker holds, tables first; then `reproduce` "
         "reuses their results)",
     )
-    p.add_argument("--profile", choices=(*PROFILES, "wide"), default="full")
+    p.add_argument("--profile", choices=(*PROFILES, *PIPELINE_ONLY_PROFILES), default="full")
     p.add_argument(
         "--shard",
         default=None,

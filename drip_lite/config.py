@@ -14,10 +14,10 @@ from typing import Literal
 Profile = Literal["ci", "quick", "full"]
 PROFILES: tuple[str, ...] = ("ci", "quick", "full")
 PROFILE_ENV_VAR = "DRIP_PROFILE"
-PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "wide")
+PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic")
 """profiles of the pipeline alone (``reproduce --no-notebooks``, ``pipeline-worker``): ``paper`` = Table I's
-budgets for a GPU; ``wide`` = the rerun on issue 23's prior, built in ``data/wide/`` until it replaces
-``full``"""
+budgets for a GPU; ``classic`` = the reproduction on the classic splits and prior that ``full`` replaced
+(its results in ``data/results/``)"""
 
 BUDGET_SWEEP_METHODS: tuple[str, ...] = ("dp", "prior_init_only", "drip_il")
 """the diffusion methods of the budget sweep (the pipeline trains them at several step budgets; the report

@@ -13,9 +13,12 @@ Every stage reuses its output when it is *current* and redoes it otherwise:
   file, trials, seed, policy options); a changed spec re-evaluates. Currency is judged by content, never
   by file times, so a fresh clone (whose checkout sets every mtime) reuses what it ships.
 
-``full`` writes into ``data/`` (the shipped reproduction); ``quick`` and ``ci`` run the same stages from
-scratch into ``build/<profile>/`` at small budgets (:data:`BUDGETS`), so a trial run never touches the
-shipped results. What each profile runs is :func:`experiment_plan`.
+``full`` writes into ``data/wide/`` (the shipped reproduction: issue 23's wide splits and prior, each method
+at its chosen budget); ``classic`` into ``data/`` (the reproduction before it, on the classic splits and
+prior, 8,840 steps a method; pipeline-only, kept as the record the first tables came from); ``quick`` and
+``ci`` run the same stages from scratch into ``build/<profile>/`` at small budgets on the classic splits
+(:data:`BUDGETS`), so a trial run never touches the shipped results. What each profile runs is
+:func:`experiment_plan`.
 """
 
 from __future__ import annotations
@@ -99,6 +102,10 @@ class Budget:
     prior_file: str | None = None
     """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
     there by :func:`stage_sac` if missing"""
+    sac_profile: str | None = None
+    """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
+    are trained with (None: the pipeline profile's own name; ``full``: ``"wide"``, issue 23's prior, since
+    ``sac_config("full")`` stays the 45-minute classic prior)"""
     folder: str | None = None
     """the profile's folder, repo-relative (None: ``data/`` for ``full``, else ``build/<profile>/``). A
     folder under ``data/`` is tracked by git: what a worker finishes there survives a machine that is reset
@@ -151,8 +158,8 @@ BUDGETS: dict[str, Budget] = {
         val_trials=1,
         test_scenes=60,
     ),
-    "full": _FULL,
-    "wide": replace(  # full's budget with what the rerun changes
+    "classic": replace(_FULL, folder="data"),
+    "full": replace(  # classic's budget with what the rerun on issue 23's prior changes
         _FULL,
         frozen_encoder=True,
         budget_steps=(),
@@ -190,24 +197,24 @@ BUDGETS: dict[str, Budget] = {
         # their rows say 1 seed and their CIs are over scenes alone
         check_seeds=(0,),
         prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
-        # tracked, so that finished runs land with the session that made them: a first build/wide/ of ~20
-        # core-hours was lost with the machine between two sessions (2026-12-24)
+        sac_profile="wide",
+        # a folder of its own, so that the classic reproduction in data/ stays whole beside it
         folder="data/wide",
     ),
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
     ),
 }
-"""``full``: three training seeds everywhere; the budget sweep's largest budget is a cap of 34,000 steps,
-Table I's 60 epochs of the 36k-pair dataset of the prior shipped before the near-field lidar channel,
-about 38 epochs of the current 56.5k-pair one (60 epochs would be 53,040 steps; the cap was kept so that the
-reruns on newer priors fit one session). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
-profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
-checked in tests, not run here. ``frozen_encoder`` is on in ``ci`` and ``quick`` and off in ``full`` until
-the rerun of issue 22 (item 6: at each method's chosen budget, on the final prior), so that the shipped
-results stay current until then. ``wide``: the rerun of issue 22 item 6 on issue 23's prior (the wide
-splits, ``sac_config("wide")``, each method at its chosen budget, the frozen reading and Diffusion-QL's
-recipe beside Table I's), built in ``data/wide/`` until it replaces ``full``."""
+"""``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's prior
+(``sac_config("wide")``), each method at the budget the convergence sweep chose (``method_steps``), three
+training seeds for the tables, the ablation and the k*/K sweep, one for the checks (DP's encoder lr, every
+method on SAC's frozen encoder, Diffusion-QL's recipe), DP + RL init at twice its budget on val; into
+``data/wide/``. ``classic``: the reproduction before it, on the classic splits and prior with every method
+at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps; pipeline-only,
+its results in ``data/results/`` are the record the first tables were read from (RESULTS.md). ``paper``:
+Table I's budgets (7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs)
+for a user with a GPU (``--device cuda``); built and checked in tests, not run here. ``ci`` and ``quick``
+run every stage at small budgets on the classic splits."""
 
 STEP_BUDGET_EPOCHS = 1000.0
 """``epochs`` of a run whose step budget decides (``Budget.method_steps``): more passes than any budget
@@ -370,8 +377,8 @@ def experiment_plan(profile: str) -> list[EvalRun]:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Paths:
-    """Where a profile reads and writes (``Budget.folder``; ``full``: the shipped ``data/``; else
-    ``build/<profile>/``)."""
+    """Where a profile reads and writes (``Budget.folder``: ``full`` the shipped ``data/wide/``, ``classic``
+    ``data/``; a profile without one ``build/<profile>/``)."""
 
     root: Path
     sac_file: Path | None = None
@@ -381,10 +388,7 @@ class Paths:
     def of(cls, profile: str) -> Paths:
         prior = BUDGETS[profile].prior_file if profile in BUDGETS else None
         folder = BUDGETS[profile].folder if profile in BUDGETS else None
-        if folder is not None:
-            root = ROOT / folder
-        else:
-            root = ROOT / "data" if profile == "full" else ROOT / "build" / profile
+        root = ROOT / folder if folder is not None else ROOT / "build" / profile
         return cls(root, None if prior is None else ROOT / prior)
 
     @property
@@ -529,8 +533,10 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
     """The SAC prior of the profile (reused when its stored config is the profile's). On generated scene
     sets (``paper``) the search-planner demonstrations are planned for those scenes first."""
 
-    cfg = sac_config(profile)
-    if BUDGETS[profile].scene_counts is not None:
+    b = BUDGETS[profile]
+    sac_profile = b.sac_profile or profile
+    cfg = sac_config(sac_profile)
+    if b.scene_counts is not None:
         demos = paths.root / "demos" / "search_train.json"
         if not demos.exists():
             plan_demonstrations(
@@ -544,7 +550,7 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
         )
     if cfg.init_from is not None and not sac_current(paths.sac, cfg):
         # a continued prior (issue 23's) to train: its source run first (reused when current)
-        load_or_train(ROOT / cfg.init_from, sac_source_config(profile))
+        load_or_train(ROOT / cfg.init_from, sac_source_config(sac_profile))
     load_or_train(paths.sac, cfg)
     return paths.sac
 

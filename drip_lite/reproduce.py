@@ -80,7 +80,7 @@ def reproduce(
     """
     from tqdm import tqdm
 
-    if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, wide: the pipeline's stages only
+    if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, classic: the pipeline's stages only
         check_profile(profile)
     timings: dict[str, float] = {}
     if stages:

@@ -11,8 +11,9 @@ from drip_lite import diffusion as D
 from drip_lite import pipeline as P
 
 
-def test_full_plan_has_three_seeds_of_every_method_and_unique_result_names():
-    plan = P.experiment_plan("full")
+@pytest.mark.parametrize("profile", ["full", "classic"])
+def test_the_shipped_plans_have_three_seeds_of_every_method_and_unique_result_names(profile):
+    plan = P.experiment_plan(profile)
     names = [ev.name for ev in plan]
     assert len(names) == len(set(names))
     head = [ev for ev in plan if ev.group == "headline"]
@@ -23,18 +24,18 @@ def test_full_plan_has_three_seeds_of_every_method_and_unique_result_names():
 
 
 def test_the_hope_style_test_evaluates_the_headline_drip_checkpoints_and_trains_nothing_new():
-    plan = P.experiment_plan("full")
+    plan = P.experiment_plan("classic")
     hope = [ev for ev in plan if ev.group == "hope"]
     head = {ev.train for ev in plan if ev.group == "headline"}
     assert sorted(ev.name for ev in hope) == sorted(
         f"{m}{'' if s == 0 else f'_s{s}'}_hope" for m in ("drip_il", "drip_rl") for s in (0, 1, 2)
     )
     assert all(ev.split == "test_hope" and ev.train in head and not ev.options for ev in hope)
-    files = P.scene_paths("full")
+    files = P.scene_paths("classic")
     assert files["test_hope"] == P.SCENES_DIR / "test_hope_style.json" and files["test_hope"].exists()
-    spec = P.current_spec(hope[0], "full", {"rollouts_sha256": "r", "sac_sha256": "s"}, files)
+    spec = P.current_spec(hope[0], "classic", {"rollouts_sha256": "r", "sac_sha256": "s"}, files)
     assert (
-        spec["trials"] == P.BUDGETS["full"].test_trials
+        spec["trials"] == P.BUDGETS["classic"].test_trials
         and spec["scenes_file"] == "data/scenes/test_hope_style.json"
     )
     assert not [ev for ev in P.experiment_plan("ci") if ev.group == "hope"]  # full only: 200 scenes x 10
@@ -44,25 +45,25 @@ def test_run_names_and_configs_carry_what_the_run_changes():
     assert P.TrainRun("drip_il").name == "drip_il"
     assert P.TrainRun("drip_il", 2, k_ratio=0.4).name == "drip_il_k0.4_s2"
     assert P.TrainRun("dp", 1, max_steps=300).name == "dp_steps300_s1"
-    cfg = P.TrainRun("dp", max_steps=300).config("full")
+    cfg = P.TrainRun("dp", max_steps=300).config("classic")
     assert cfg.max_steps == 300 and D.n_train_steps(cfg, 36_157) == 300
-    assert P.TrainRun("dp", encoder_lr=1e-4).config("full").encoder_lr == 1e-4
-    assert P.TrainRun("drip_rl", k_ratio=0.1).config("full").k_ratio == 0.1
-    assert P.TrainRun("dp").config("full") == D.diffusion_config("full")
+    assert P.TrainRun("dp", encoder_lr=1e-4).config("classic").encoder_lr == 1e-4
+    assert P.TrainRun("drip_rl", k_ratio=0.1).config("classic").k_ratio == 0.1
+    assert P.TrainRun("dp").config("classic") == D.diffusion_config("classic")
     # the headline names are diffusion.checkpoint_name's
     assert P.TrainRun("drip_rl", 1, k_ratio=0.2).name + ".pt" == D.checkpoint_name("drip_rl", 0.2, 1)
 
 
 def test_shards_split_the_plan_into_whole_training_runs():
-    plan = P.experiment_plan("full")
-    shards = [P.shard_plan(plan, "full", (i, 2)) for i in range(2)]
+    plan = P.experiment_plan("classic")
+    shards = [P.shard_plan(plan, "classic", (i, 2)) for i in range(2)]
     assert sorted(ev.name for s in shards for ev in s) == sorted(ev.name for ev in plan)
     runs = [{ev.train for ev in s} for s in shards]
     assert not runs[0] & runs[1], "a training run belongs to one worker only"
-    costs = [sum(P._run_cost(r, "full") for r in rs) for rs in runs]
+    costs = [sum(P._run_cost(r, "classic") for r in rs) for rs in runs]
     assert max(costs) < 1.3 * min(costs)
     with pytest.raises(ValueError, match="expected"):
-        P.shard_plan(plan, "full", (2, 2))
+        P.shard_plan(plan, "classic", (2, 2))
 
 
 def test_a_claim_is_exclusive_and_a_killed_holder_leaves_none(tmp_path):
@@ -124,13 +125,13 @@ def test_queue_workers_take_every_run_no_other_process_holds_in_queue_order(tmp_
     monkeypatch.setattr(P, "data_fingerprint", lambda paths: {})
     done = []
     monkeypatch.setattr(P, "stage_evaluate", lambda ev, *a: done.append(ev) or {})
-    plan = P.experiment_plan("full")
-    order = P.queue_order(plan, "full")
+    plan = P.experiment_plan("classic")
+    order = P.queue_order(plan, "classic")
     busy = order[0]  # another worker is training the first run of the queue
     others = [ev for ev in plan if ev.train not in (None, busy)]
     worker = threading.Thread(
         target=P.run_pipeline,
-        kwargs=dict(profile="full", progress=False, paths=paths, worker=True),
+        kwargs=dict(profile="classic", progress=False, paths=paths, worker=True),
         daemon=True,
     )
     with P.claimed(paths, busy.name):
@@ -168,7 +169,7 @@ def test_paper_profile_holds_table_one_budgets(tmp_path, monkeypatch):
         **{split: folder / f"{split}.json" for split in ("train", "val", "test")},
         "test_hope": P.SCENES_DIR / "test_hope_style.json",  # the shipped held-out set, never generated
     }
-    assert P.scene_paths("full")["train"].parent == P.SCENES_DIR
+    assert P.scene_paths("classic")["train"].parent == P.SCENES_DIR
     assert D.n_train_steps(P.TrainRun("drip_rl").config("paper"), 158_706) == 60 * 2480
     plan = P.experiment_plan("paper")
     assert {ev.train.method for ev in plan if ev.group == "headline"} == set(D.METHOD_NAMES)
@@ -409,13 +410,12 @@ def test_the_shipped_checkpoints_and_results_keep_the_config_the_pipeline_asks_f
     clone's ``make reproduce`` would retrain everything."""
     from drip_lite.checkpoints import load_checkpoint
 
-    paths = P.Paths.of("full")
-    plan = P.experiment_plan("full")
     checked = 0
-    for ev in plan:
+    for ev, profile in [(ev, p) for p in ("full", "classic") for ev in P.experiment_plan(p)]:
         if ev.train is None:
             continue
-        want = P.train_spec(ev.train, "full", {})["config"]
+        paths = P.Paths.of(profile)
+        want = P.train_spec(ev.train, profile, {})["config"]
         ck = paths.checkpoints / f"{ev.train.name}.pt"
         doc = paths.results / f"{ev.name}.json"
         if ev.group == "headline" and ck.is_file():
@@ -425,7 +425,7 @@ def test_the_shipped_checkpoints_and_results_keep_the_config_the_pipeline_asks_f
             assert json.loads(doc.read_text())["spec"]["train"]["config"] == want, doc.name
             checked += 1
     if checked == 0:
-        pytest.skip("no shipped checkpoints or results in data/")
+        pytest.skip("no shipped checkpoints or results in data/ or data/wide/")
 
 
 def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_where_the_profile_asks():
@@ -433,23 +433,26 @@ def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_wh
     assert [ev.name for ev in ci] == [f"{m}_enclr0" for m in P.FROZEN_METHODS]
     assert all(D.method_spec(ev.train.method).rl_init for ev in ci)
     assert all(ev.train.config("ci").encoder_lr == 0.0 and ev.split == "test" for ev in ci)
-    # full keeps the shipped plan until the rerun at the chosen budgets (BUDGETS' docstring)
-    assert not [ev for ev in P.experiment_plan("full") if ev.group == "frozen"]
+    # classic, the record of the first tables, had no frozen rows; full has them (one seed)
+    assert not [ev for ev in P.experiment_plan("classic") if ev.group == "frozen"]
+    assert [ev.name for ev in P.experiment_plan("full") if ev.group == "frozen"] == [
+        f"{m}_enclr0" for m in P.FROZEN_METHODS
+    ]
 
 
-def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_splits():
+def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_splits():
     """Issue 22 item 6 on issue 23's prior: every run of a method (headline, frozen, k sweep, recipe) at the
     step budget of ``Budget.method_steps``; the step cap decides, never the epochs; the doubling check at
     twice the budget on val; the wide scene files; the recipe rows with Diffusion-QL's recipe."""
-    b = P.BUDGETS["wide"]
+    b = P.BUDGETS["full"]
     chosen = dict(b.method_steps)
     assert set(chosen) == set(D.METHOD_NAMES)
-    plan = P.experiment_plan("wide")
+    plan = P.experiment_plan("full")
     names = [ev.name for ev in plan]
     assert len(names) == len(set(names))
     for ev in plan:
         run = ev.train
-        cfg = run.config("wide")
+        cfg = run.config("full")
         want = run.max_steps or chosen[run.method]
         assert cfg.max_steps == want and D.n_train_steps(cfg, 47_029) == want, run.name
     doubled = [ev.train for ev in plan if ev.train.max_steps is not None]
@@ -460,26 +463,27 @@ def test_the_wide_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
     checks = [ev.train for ev in plan if ev.group in ("frozen", "recipe", "dp_best")]
     assert {r.seed for r in checks} == set(b.check_run_seeds) == {0}, "the checks run one seed"
     assert {ev.train.seed for ev in plan if ev.group in ("headline", "k_sweep")} == {0, 1, 2}
-    cfg = recipe[0].config("wide")
+    cfg = recipe[0].config("full")
     assert cfg.ema_td_target and cfg.max_grad_norm == 1.0 and cfg.n_candidates == 50
     assert sorted(r.name for r in recipe) == ["dql_dqlauthors", "drip_rl_dqlauthors"]
     assert {ev.train.encoder_lr for ev in plan if ev.group == "frozen"} == {0.0}
-    files = P.scene_paths("wide")
+    files = P.scene_paths("full")
     assert {files[s] for s in ("train", "val", "test")} == {
         P.SCENES_DIR / "wide" / f"{s}.json" for s in ("train", "val", "test")
     }
     assert all(files[s].exists() for s in files)
-    assert P.Paths.of("wide").root == P.ROOT / "data" / "wide"  # tracked, staged until it replaces full
-    assert P.Paths.of("wide").resume.is_relative_to(P.ROOT / "build")  # resume files are never shipped
-    assert P.Paths.of("wide").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt"  # the shipped prior
-    assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac.pt"
+    assert P.Paths.of("full").root == P.ROOT / "data" / "wide"  # tracked: the shipped reproduction
+    assert P.Paths.of("classic").root == P.ROOT / "data"  # the classic one, kept beside it
+    assert P.Paths.of("full").resume.is_relative_to(P.ROOT / "build")  # resume files are never shipped
+    assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt"  # the shipped prior
+    assert P.Paths.of("classic").sac == P.ROOT / "data/checkpoints/sac.pt"
     with pytest.raises(ValueError, match="recipe"):
-        P.TrainRun("dql", recipe="nobody's").config("wide")
+        P.TrainRun("dql", recipe="nobody's").config("full")
 
 
 def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_first():
-    plan = P.experiment_plan("wide")
-    order = P.queue_order(plan, "wide")
+    plan = P.experiment_plan("full")
+    order = P.queue_order(plan, "full")
     first_group = {}
     for ev in plan:
         g = P.GROUP_PRIORITY.index(ev.group)
@@ -487,9 +491,9 @@ def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_firs
     ranks = [first_group[r] for r in order]
     assert ranks == sorted(ranks), "a later group's run before an earlier group's"
     head = [r for r in order if first_group[r] == 0]
-    costs = [P._run_cost(r, "wide") for r in head]
+    costs = [P._run_cost(r, "full") for r in head]
     assert costs == sorted(costs) and len(head) == 21
-    assert P.BUDGETS["full"].check_run_seeds == P.BUDGETS["full"].seeds  # unset: the headline's seeds
+    assert P.BUDGETS["classic"].check_run_seeds == P.BUDGETS["classic"].seeds  # unset: the headline's seeds
     assert set(order) == {ev.train for ev in plan}
 
 
@@ -510,17 +514,17 @@ def test_stage_train_refuses_a_budget_the_epochs_would_cut_short_and_resumes_und
             return 47_029
 
     with pytest.raises(RuntimeError, match="stop here"):
-        P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+        P.stage_train(P.TrainRun("drip_il"), "full", paths, Data(), {}, "cpu")
     resume = seen["resume_file"]
     assert resume.parent == paths.resume == paths.root / "resume", "a profile's folder keeps its own"
-    shipped = P.Paths.of("full").resume
+    shipped = P.Paths.of("classic").resume
     assert P.ROOT / "build" in shipped.parents and P.ROOT / "data" not in shipped.parents, "never shipped"
     monkeypatch.setattr(P, "STEP_BUDGET_EPOCHS", 2.0)  # 2 epochs of 47,029 pairs: 1,470 steps < 8,840
     with pytest.raises(ValueError, match="budget of 8840 steps"):
-        P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+        P.stage_train(P.TrainRun("drip_il"), "full", paths, Data(), {}, "cpu")
 
 
-def test_the_wide_profiles_prior_is_the_shipped_continued_run_and_its_source():
+def test_the_full_profiles_prior_is_the_shipped_continued_wide_run_and_its_source():
     """The pipeline reuses the shipped wide prior (its stored config is ``sac_config("wide")``) and, were it
     missing, would first train its source (``sac_source_config``), which is the shipped 1M run."""
     from drip_lite.checkpoints import load_checkpoint
@@ -561,7 +565,7 @@ def test_a_resume_file_of_another_run_is_set_aside_and_the_run_starts_over(tmp_p
     stale.parent.mkdir(parents=True)
     stale.write_text("an older config's state")
     with pytest.warns(UserWarning, match="set aside as drip_il.unusable, drip_il starts over"):
-        out = P.stage_train(P.TrainRun("drip_il"), "wide", paths, Data(), {}, "cpu")
+        out = P.stage_train(P.TrainRun("drip_il"), "full", paths, Data(), {}, "cpu")
     assert calls == [True, False] and out.read_text() == "checkpoint"
     assert (paths.resume / "drip_il.unusable").read_text() == "an older config's state"  # kept, not deleted
 
@@ -571,11 +575,11 @@ def test_a_continued_prior_that_is_current_never_touches_its_source(tmp_path, mo
     monkeypatch.setattr(P, "load_or_train", lambda path, cfg: trained.append((path, cfg.init_from)))
     paths = P.Paths(tmp_path, sac_file=tmp_path / "sac.pt")
     monkeypatch.setattr(P, "sac_current", lambda path, cfg: True)
-    P.stage_sac("wide", paths, {})
+    P.stage_sac("full", paths, {})
     assert trained == [(tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt")], "the source was loaded"
     trained.clear()
     monkeypatch.setattr(P, "sac_current", lambda path, cfg: False)  # missing or stale: its source first
-    P.stage_sac("wide", paths, {})
+    P.stage_sac("full", paths, {})
     assert trained == [
         (P.ROOT / "data/checkpoints/sac_wide_1m.pt", None),
         (tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt"),

@@ -431,8 +431,8 @@ def test_the_encoder_section_sets_each_method_as_named_beside_it_on_the_frozen_s
     assert section.count("| DP: f_φ from scratch") == 1
 
 
-def test_the_wide_profiles_sections_state_each_budget_the_recipe_rows_and_the_doubling_check(tmp_path):
-    b = BUDGETS["wide"]
+def test_the_full_profiles_sections_state_each_budget_the_recipe_rows_and_the_doubling_check(tmp_path):
+    b = BUDGETS["full"]
     rng = np.random.default_rng(4)
     base = rng.uniform(0, 1, 12)
     info = {"k_star": 12, "n_pairs": 47_029}
@@ -455,4 +455,4 @@ def test_the_wide_profiles_sections_state_each_budget_the_recipe_rows_and_the_do
     text = R.write_report(tmp_path, docs, {}, b).read_text()
     doubling = text.split("## The budget at twice its length (val)")[1].split("\n## ")[0]
     assert "| +0.0% [+0.0%, +0.0%] | yes |" in doubling
-    assert "## Training budgets" not in R.write_report(tmp_path, docs, {}, BUDGETS["full"]).read_text()
+    assert "## Training budgets" not in R.write_report(tmp_path, docs, {}, BUDGETS["classic"]).read_text()
