@@ -50,20 +50,20 @@ def main() -> None:
     paths.sac.parent.mkdir(parents=True, exist_ok=True)
     if not paths.sac.exists() or paths.sac.read_bytes() != Path(args.prior).read_bytes():
         shutil.copyfile(args.prior, paths.sac)
-    scene_files = P.scene_paths("full")
-    data = P.stage_rollouts("full", paths, scene_files["train"])
+    scene_files = P.scene_paths("classic")
+    data = P.stage_rollouts("classic", paths, scene_files["train"])
     fp = P.data_fingerprint(paths)
     timer = P.Timer()
     runs = [
         e
-        for e in P.experiment_plan("full")
+        for e in P.experiment_plan("classic")
         if e.group == "headline" and e.train is not None and e.train.method in args.methods
     ]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for ev in runs:
         t0 = time.perf_counter()
-        doc = P.stage_evaluate(ev, "full", paths, data, fp, scene_files, "cpu", timer, progress=False)
+        doc = P.stage_evaluate(ev, "classic", paths, data, fp, scene_files, "cpu", timer, progress=False)
         shutil.copyfile(paths.results / f"{ev.name}.json", out / f"{ev.name}.json")
         sr = doc["success_rate"]
         print(

@@ -421,10 +421,10 @@ def _cmd_train_ppo(args: argparse.Namespace) -> int:
 
     chosen = {} if args.seed is None else {"seed": args.seed}  # else the profile's, as train-sac does
     cfg = ppo_config(args.profile, device=args.device, **chosen)
-    if args.out is None:  # the profile's folder, where its reference rows look: data/ for full only
-        from drip_lite.pipeline import Paths
+    if args.out is None:  # where the reference rows of the pipeline profile that uses this PPO look
+        from drip_lite.pipeline import Paths, pipeline_profile_of
 
-        args.out = str(Paths.of(args.profile).checkpoints / "ppo.pt")
+        args.out = str(Paths.of(pipeline_profile_of(args.profile) or args.profile).checkpoints / "ppo.pt")
     payload = _train_checked("train-ppo", train, cfg, args.out)
     if isinstance(payload, int):
         return payload
@@ -711,7 +711,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         type=_scene_file,
         default=None,
-        help="checkpoint to write (default: data/checkpoints/ppo.pt for full, else "
+        help="checkpoint to write (default: where the pipeline's Table II looks: "
+        "data/wide/checkpoints/ppo.pt for wide, data/checkpoints/ppo.pt for full (the classic "
+        "reproduction's), else "
         "build/<profile>/checkpoints/ppo.pt)",
     )
     p.add_argument("--seed", type=_seed, default=None, help="training seed (default: the profile's)")

@@ -104,8 +104,8 @@ class Budget:
     there by :func:`stage_sac` if missing"""
     sac_profile: str | None = None
     """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
-    are trained with (None: the pipeline profile's own name; ``full``: ``"wide"``, issue 23's prior, since
-    ``sac_config("full")`` stays the 45-minute classic prior)"""
+    are trained with (None: the pipeline profile's own name): ``full`` -> ``"wide"``, issue 23's prior;
+    ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior"""
     folder: str | None = None
     """the profile's folder, repo-relative (None: ``data/`` for ``full``, else ``build/<profile>/``). A
     folder under ``data/`` is tracked by git: what a worker finishes there survives a machine that is reset
@@ -158,7 +158,7 @@ BUDGETS: dict[str, Budget] = {
         val_trials=1,
         test_scenes=60,
     ),
-    "classic": replace(_FULL, folder="data"),
+    "classic": replace(_FULL, sac_profile="full", folder="data"),
     "full": replace(  # classic's budget with what the rerun on issue 23's prior changes
         _FULL,
         frozen_encoder=True,
@@ -934,4 +934,11 @@ def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path
     current = {ev.name: docs[ev.name] for ev in plan if ev.name not in stale and ev.name in docs}
     out = report.write_report(paths.results, current, refs, BUDGETS[profile])
     return out, [ev.name for ev in plan if ev.name in stale]
+
+
+def pipeline_profile_of(sac_profile: str) -> str | None:
+    """The pipeline profile whose prior (and PPO row) a :func:`drip_lite.sac.sac_config` profile trains
+    (``Budget.sac_profile``): ``"wide"`` -> ``"full"``, ``"full"`` -> ``"classic"``, ``"ci"`` -> ``"ci"``;
+    None where no pipeline profile uses it."""
+    return next((p for p, b in BUDGETS.items() if (b.sac_profile or p) == sac_profile), None)
 

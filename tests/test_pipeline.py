@@ -612,3 +612,18 @@ def test_a_partial_report_tabulates_the_current_results_and_lists_the_missing_an
 def test_a_partial_report_of_a_folder_without_results_says_what_to_start(tmp_path):
     with pytest.raises(FileNotFoundError, match="pipeline-worker --profile ci"):
         P.write_partial_report("ci", P.Paths(tmp_path))
+
+
+def test_each_pipeline_profile_trains_its_prior_with_the_sac_profile_it_names_and_finds_its_ppo_there():
+    from drip_lite.sac import sac_config
+
+    assert [P.pipeline_profile_of(s) for s in ("wide", "full", "ci", "quick")] == [
+        "full",
+        "classic",
+        "ci",
+        "quick",
+    ]
+    assert P.pipeline_profile_of("nobody's") is None
+    for profile, b in P.BUDGETS.items():
+        sac_config(b.sac_profile or profile)  # every pipeline profile names a SAC profile that exists
+    assert sac_config("wide").train_scenes == "data/scenes/wide/train.json"  # full's prior: the wide split's
