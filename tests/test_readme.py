@@ -7,8 +7,8 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TABLES = ROOT / "data" / "results" / "tables.md"
-"""the shipped reproduction's tables (what `make reproduce` writes)"""
+TABLES = ROOT / "data" / "wide" / "results" / "tables.md"
+"""the shipped reproduction's tables (what `make reproduce` writes: ``Paths.of("full").results``)"""
 README_LABELS = {"HA* (paper-like budget)": "HA*", "SAC (the prior)": "SAC"}
 """README row label -> its Table II label in tables.md, where they differ"""
 
@@ -47,3 +47,10 @@ def test_the_readme_headline_table_is_the_shipped_table_two_digit_for_digit():
         # the CI to whole points (tables.md's one decimal is itself rounded: 75.5 may read 75 or 76)
         assert abs(lo - overall[1]) <= 0.5 and abs(hi - overall[2]) <= 0.5, (label, (lo, hi), overall[1:])
         assert cells[4] == want[5], label  # the paper's numbers beside it
+
+
+def test_the_tables_file_read_here_is_the_full_profiles():
+    from drip_lite.pipeline import Paths
+
+    assert TABLES == Paths.of("full").results / "tables.md"
+
