@@ -625,9 +625,11 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         sec["hope_style"] = hope
     if wit is not None and wit.get("per_level"):
         counts = ", ".join(f"{lvl} {v['witnesses']} / {v['scenes']}" for lvl, v in wit["per_level"].items())
+        done = "" if wit.get("complete", True) else " (incomplete: the scenes searched so far)"
         sec["witnesses"] = (
             "Solvability witnesses (test scenes where Hybrid A* with a generous budget or a wide beam search "
-            f"found a collision-free parking within 50 steps, `data/results/witnesses.json`): {counts}.\n"
+            f"found a collision-free parking within 50 steps, `witnesses.json` in this folder){done}: "
+            f"{counts}.\n"
         )
     return Report(sec, figures, head)
 

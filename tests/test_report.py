@@ -456,3 +456,15 @@ def test_the_full_profiles_sections_state_each_budget_the_recipe_rows_and_the_do
     doubling = text.split("## The budget at twice its length (val)")[1].split("\n## ")[0]
     assert "| +0.0% [+0.0%, +0.0%] | yes |" in doubling
     assert "## Training budgets" not in R.write_report(tmp_path, docs, {}, BUDGETS["classic"]).read_text()
+
+
+def test_the_witness_line_says_when_the_witness_file_is_still_incomplete():
+    base = np.random.default_rng(5).uniform(0, 1, 12)
+    docs = {m: _doc(base) for m in R.LABELS}
+    wit = {"per_level": {"normal": {"witnesses": 3, "scenes": 4}}, "complete": False}
+    line = R.build_report(docs, {"witnesses": wit}, BUDGETS["classic"]).sections["witnesses"]
+    assert "incomplete" in line and "normal 3 / 4" in line
+    line = R.build_report(docs, {"witnesses": {**wit, "complete": True}}, BUDGETS["classic"]).sections[
+        "witnesses"
+    ]
+    assert "incomplete" not in line
