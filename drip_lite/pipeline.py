@@ -106,6 +106,8 @@ class Budget:
     """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
     are trained with (None: the pipeline profile's own name): ``full`` -> ``"wide"``, issue 23's prior;
     ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior"""
+    dp_best: bool = True
+    """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
     folder: str | None = None
     """the profile's folder, repo-relative (None: ``data/`` for ``full``, else ``build/<profile>/``). A
     folder under ``data/`` is tracked by git: what a worker finishes there survives a machine that is reset
@@ -130,6 +132,55 @@ _FULL = Budget(
     val_trials=5,
     held_out=True,
 )
+
+FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23's prior changes
+    _FULL,
+    frozen_encoder=True,
+    budget_steps=(),
+    budget_seeds=(0,),
+    val_trials=10,
+    scene_style="wide",
+    method_steps=(
+        # chosen on the classic prior's val (140 x 10) by the sweep's rule, over seeds (issue 22 item 3;
+        # `sweep --tag classic_prior --report`): DP + RL init 141,440 (seeds 0, 1); DRIP (IL), prior
+        # init only 8,840 (3 seeds); DRIP (RL) 8,840 (seed 0); DP 282,880 = the grid's end, reached
+        # still rising (+2.7 points over its last doubling)
+        ("dp", 282_880),
+        ("dp_rlinit", 141_440),
+        ("drip_il", 8_840),
+        ("prior_init_only", 8_840),
+        ("drip_rl", 8_840),
+        # no verdict for the DQL family (a step costs 256 ms, 20x an IL step): Table I's recipe at the
+        # budget of DRIP (RL), the largest affordable for 9 runs, said so beside its rows
+        ("dql", 8_840),
+        ("dql_rlinit", 8_840),
+    ),
+    budget_notes=(
+        ("dp", "the sweep's grid end, reached still rising (+2.7 points over its last doubling, seed 0)"),
+        ("dp_rlinit", "the rule, seeds 0 and 1 (-0.4 / +1.7 points at twice it)"),
+        ("drip_il", "the rule, 3 seeds"),
+        ("prior_init_only", "the rule, 3 seeds"),
+        ("drip_rl", "the rule, seed 0"),
+        ("dql", "no verdict (a step costs 20 IL steps): DRIP (RL)'s, the largest affordable"),
+        ("dql_rlinit", "no verdict: DRIP (RL)'s, the largest affordable"),
+    ),
+    doubling=("dp_rlinit",),
+    recipes=("dql_authors",),
+    # one seed for the checks (DP's encoder lr, the frozen reading, Diffusion-QL's recipe): at the chosen
+    # budgets the full plan is ~30 h of one core (DP's 282,880-step runs 1.6 h each, a DQL run 0.8 h);
+    # their rows say 1 seed and their CIs are over scenes alone
+    check_seeds=(0,),
+    prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
+    sac_profile="wide",
+    # a folder of its own, so that the classic reproduction in data/ stays whole beside it
+    folder="data/wide",
+)
+"""The shipped reproduction's whole plan: the wide splits and prior, each method at its chosen budget, and
+the checks (one seed): DP's encoder lr, every method on SAC's frozen encoder, Diffusion-QL's recipe, the
+k*/K sweep. ``BUDGETS["full"]`` is this without the checks still to run (:data:`PENDING_CHECKS`)."""
+
+PENDING_CHECKS: tuple[str, ...] = ("frozen", "recipe", "k_sweep", "dp_best")
+"""the groups of :data:`FULL_WITH_CHECKS` that ``full`` does not run yet (their rows say "not run")"""
 
 BUDGETS: dict[str, Budget] = {
     "ci": Budget(
@@ -159,47 +210,16 @@ BUDGETS: dict[str, Budget] = {
         test_scenes=60,
     ),
     "classic": replace(_FULL, sac_profile="full", folder="data"),
-    "full": replace(  # classic's budget with what the rerun on issue 23's prior changes
-        _FULL,
-        frozen_encoder=True,
-        budget_steps=(),
-        budget_seeds=(0,),
-        val_trials=10,
-        scene_style="wide",
-        method_steps=(
-            # chosen on the classic prior's val (140 x 10) by the sweep's rule, over seeds (issue 22 item 3;
-            # `sweep --tag classic_prior --report`): DP + RL init 141,440 (seeds 0, 1); DRIP (IL), prior
-            # init only 8,840 (3 seeds); DRIP (RL) 8,840 (seed 0); DP 282,880 = the grid's end, reached
-            # still rising (+2.7 points over its last doubling)
-            ("dp", 282_880),
-            ("dp_rlinit", 141_440),
-            ("drip_il", 8_840),
-            ("prior_init_only", 8_840),
-            ("drip_rl", 8_840),
-            # no verdict for the DQL family (a step costs 256 ms, 20x an IL step): Table I's recipe at the
-            # budget of DRIP (RL), the largest affordable for 9 runs, said so beside its rows
-            ("dql", 8_840),
-            ("dql_rlinit", 8_840),
-        ),
-        budget_notes=(
-            ("dp", "the sweep's grid end, reached still rising (+2.7 points over its last doubling, seed 0)"),
-            ("dp_rlinit", "the rule, seeds 0 and 1 (-0.4 / +1.7 points at twice it)"),
-            ("drip_il", "the rule, 3 seeds"),
-            ("prior_init_only", "the rule, 3 seeds"),
-            ("drip_rl", "the rule, seed 0"),
-            ("dql", "no verdict (a step costs 20 IL steps): DRIP (RL)'s, the largest affordable"),
-            ("dql_rlinit", "no verdict: DRIP (RL)'s, the largest affordable"),
-        ),
-        doubling=("dp_rlinit",),
-        recipes=("dql_authors",),
-        # one seed for the checks (DP's encoder lr, the frozen reading, Diffusion-QL's recipe): at the chosen
-        # budgets the full plan is ~30 h of one core (DP's 282,880-step runs 1.6 h each, a DQL run 0.8 h);
-        # their rows say 1 seed and their CIs are over scenes alone
-        check_seeds=(0,),
-        prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
-        sac_profile="wide",
-        # a folder of its own, so that the classic reproduction in data/ stays whole beside it
-        folder="data/wide",
+    "full": replace(
+        FULL_WITH_CHECKS,
+        # the checks not yet run at the chosen budgets (the frozen reading, Diffusion-QL's recipe, the k*/K
+        # sweep, DP's encoder lr): each group comes back here once its runs are in data/wide/, so that the
+        # shipped plan is always complete and a fresh clone's `make reproduce` never trains for hours
+        # (PENDING_CHECKS)
+        frozen_encoder=False,
+        recipes=(),
+        k_sweep=(),
+        dp_best=False,
     ),
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
@@ -207,10 +227,11 @@ BUDGETS: dict[str, Budget] = {
 }
 """``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's prior
 (``sac_config("wide")``), each method at the budget the convergence sweep chose (``method_steps``), three
-training seeds for the tables, the ablation and the k*/K sweep, one for the checks (DP's encoder lr, every
-method on SAC's frozen encoder, Diffusion-QL's recipe), DP + RL init at twice its budget on val; into
-``data/wide/``. ``classic``: the reproduction before it, on the classic splits and prior with every method
-at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps; pipeline-only,
+training seeds for the tables and the ablation, DP + RL init at twice its budget on val; into ``data/wide/``.
+Its checks (:data:`FULL_WITH_CHECKS`: the k*/K sweep with three seeds, DP's encoder lr, every method on SAC's
+frozen encoder and Diffusion-QL's recipe with one) join it group by group as their runs are in
+(:data:`PENDING_CHECKS`). ``classic``: the reproduction before it, on the classic splits and prior with every
+method at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps; pipeline-only,
 its results in ``data/results/`` are the record the first tables were read from (RESULTS.md). ``paper``:
 Table I's budgets (7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs)
 for a user with a GPU (``--device cuda``); built and checked in tests, not run here. ``ci`` and ``quick``
@@ -343,7 +364,8 @@ def experiment_plan(profile: str) -> list[EvalRun]:
         plan.append(_ev(TrainRun("dql", s), "ablation", "_prior_at0.2", k_ratio=0.2, start_from_prior=True))
         if s not in b.check_run_seeds:
             continue
-        plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
+        if b.dp_best:
+            plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
         for m in FROZEN_METHODS if b.frozen_encoder else ():
             plan.append(_ev(TrainRun(m, s, encoder_lr=0.0), "frozen"))
     for kr in b.k_sweep:
@@ -941,4 +963,3 @@ def pipeline_profile_of(sac_profile: str) -> str | None:
     (``Budget.sac_profile``): ``"wide"`` -> ``"full"``, ``"full"`` -> ``"classic"``, ``"ci"`` -> ``"ci"``;
     None where no pipeline profile uses it."""
     return next((p for p, b in BUDGETS.items() if (b.sac_profile or p) == sac_profile), None)
-

@@ -53,4 +53,3 @@ def test_the_tables_file_read_here_is_the_full_profiles():
     from drip_lite.pipeline import Paths
 
     assert TABLES == Paths.of("full").results / "tables.md"
-
