@@ -231,8 +231,9 @@ training seeds for the tables and the ablation, DP + RL init at twice its budget
 Its checks (:data:`FULL_WITH_CHECKS`: the k*/K sweep with three seeds, DP's encoder lr, every method on SAC's
 frozen encoder and Diffusion-QL's recipe with one) join it group by group as their runs are in
 (:data:`PENDING_CHECKS`). ``classic``: the reproduction before it, on the classic splits and prior with every
-method at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps; pipeline-only,
-its results in ``data/results/`` are the record the first tables were read from (RESULTS.md). ``paper``:
+method at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps;
+pipeline-only, its results in ``data/results/`` are the record the first tables were read from (RESULTS.md).
+``paper``:
 Table I's budgets (7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs)
 for a user with a GPU (``--device cuda``); built and checked in tests, not run here. ``ci`` and ``quick``
 run every stage at small budgets on the classic splits."""
