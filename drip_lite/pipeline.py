@@ -919,6 +919,7 @@ __all__ = [
     "Paths",
     "TrainRun",
     "experiment_plan",
+    "plan_results",
     "run_pipeline",
     "write_partial_report",
 ]
@@ -939,6 +940,15 @@ def stale_results(profile: str = "full", paths: Paths | None = None) -> list[str
         ):
             stale.append(ev.name)
     return stale
+
+
+def plan_results(profile: str, paths: Paths | None = None) -> tuple[dict[str, dict], dict[str, dict]]:
+    """(the plan's result documents in plan order, the reference documents) of a profile's results folder:
+    what ``tables.md`` is written from. Documents of runs outside the plan (a check group not yet in
+    ``full``, :data:`PENDING_CHECKS`) are left out, so a report rebuilt from them is ``tables.md``'s."""
+    docs, refs = report.load_results((paths or Paths.of(profile)).results)
+    names = [ev.name for ev in experiment_plan(profile)]
+    return {n: docs[n] for n in names if n in docs}, refs
 
 
 def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path, list[str]]:

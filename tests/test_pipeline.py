@@ -642,3 +642,17 @@ def test_each_pipeline_profile_trains_its_prior_with_the_sac_profile_it_names_an
     for profile, b in P.BUDGETS.items():
         sac_config(b.sac_profile or profile)  # every pipeline profile names a SAC profile that exists
     assert sac_config("wide").train_scenes == "data/scenes/wide/train.json"  # full's prior: the wide split's
+
+
+def test_plan_results_are_the_plans_documents_in_plan_order_without_runs_outside_it(tmp_path):
+    paths = _current_results_folder(tmp_path)
+    for ev in P.experiment_plan("ci"):  # pipeline documents carry their group beside the spec
+        f = paths.results / f"{ev.name}.json"
+        f.write_text(json.dumps({**json.loads(f.read_text()), "group": ev.group}))
+    (paths.results / "drip_il_k0.3.json").write_text(
+        json.dumps({"spec": {}, "group": "k_sweep"})
+    )  # not planned
+    (paths.results / "sac.json").write_text(json.dumps({"per_scene": []}))  # a reference document
+    docs, refs = P.plan_results("ci", paths)
+    assert list(docs) == [ev.name for ev in P.experiment_plan("ci")]
+    assert "drip_il_k0.3" not in docs and list(refs) == ["sac"]
