@@ -150,7 +150,7 @@ FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23'
         ("drip_il", 8_840),
         ("prior_init_only", 8_840),
         ("drip_rl", 8_840),
-        # no verdict for the DQL family (a step costs 256 ms, 20x an IL step): Table I's recipe at the
+        # no verdict for the DQL family (a step costs 12-22 IL steps, 2026-12-24): Table I's recipe at the
         # budget of DRIP (RL), the largest affordable for 9 runs, said so beside its rows
         ("dql", 8_840),
         ("dql_rlinit", 8_840),
@@ -167,8 +167,8 @@ FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23'
     doubling=("dp_rlinit",),
     recipes=("dql_authors",),
     # one seed for the checks (DP's encoder lr, the frozen reading, Diffusion-QL's recipe): at the chosen
-    # budgets the full plan is ~30 h of one core (DP's 282,880-step runs 1.6 h each, a DQL run 0.8 h);
-    # their rows say 1 seed and their CIs are over scenes alone
+    # budgets the whole plan is ~5 h of one core (measured 2026-12-24, two workers: DP's 282,880-step runs
+    # 15-28 min each, a DQL run 10-21 min); their rows say 1 seed and their CIs are over scenes alone
     check_seeds=(0,),
     prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
     sac_profile="wide",
