@@ -179,7 +179,7 @@ FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23'
 the checks (one seed): DP's encoder lr, every method on SAC's frozen encoder, Diffusion-QL's recipe, the
 k*/K sweep. ``BUDGETS["full"]`` is this without the checks still to run (:data:`PENDING_CHECKS`)."""
 
-PENDING_CHECKS: tuple[str, ...] = ("frozen", "recipe", "k_sweep", "dp_best")
+PENDING_CHECKS: tuple[str, ...] = ("recipe", "k_sweep", "dp_best")
 """the groups of :data:`FULL_WITH_CHECKS` that ``full`` does not run yet (their rows say "not run")"""
 
 BUDGETS: dict[str, Budget] = {
@@ -212,11 +212,10 @@ BUDGETS: dict[str, Budget] = {
     "classic": replace(_FULL, sac_profile="full", folder="data"),
     "full": replace(
         FULL_WITH_CHECKS,
-        # the checks not yet run at the chosen budgets (the frozen reading, Diffusion-QL's recipe, the k*/K
-        # sweep, DP's encoder lr): each group comes back here once its runs are in data/wide/, so that the
-        # shipped plan is always complete and a fresh clone's `make reproduce` never trains for hours
-        # (PENDING_CHECKS)
-        frozen_encoder=False,
+        # the checks not yet run at the chosen budgets (Diffusion-QL's recipe, the k*/K sweep, DP's encoder
+        # lr; the frozen reading joined on 2026-12-24): each group comes back once its runs are in
+        # data/wide/, so that the shipped plan is always complete and a fresh clone's `make reproduce` never
+        # trains for hours (PENDING_CHECKS)
         recipes=(),
         k_sweep=(),
         dp_best=False,
@@ -228,15 +227,15 @@ BUDGETS: dict[str, Budget] = {
 """``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's prior
 (``sac_config("wide")``), each method at the budget the convergence sweep chose (``method_steps``), three
 training seeds for the tables and the ablation, DP + RL init at twice its budget on val; into ``data/wide/``.
-Its checks (:data:`FULL_WITH_CHECKS`: the k*/K sweep with three seeds, DP's encoder lr, every method on SAC's
-frozen encoder and Diffusion-QL's recipe with one) join it group by group as their runs are in
-(:data:`PENDING_CHECKS`). ``classic``: the reproduction before it, on the classic splits and prior with every
-method at Table I's recipe for 10 epochs (8,840 steps) and a budget sweep capped at 34,000 steps;
-pipeline-only, its results in ``data/results/`` are the record the first tables were read from (RESULTS.md).
-``paper``:
-Table I's budgets (7,000 / 700 / 700 scenes, the SAC profile's 100,000 RL episodes, 60 diffusion epochs)
-for a user with a GPU (``--device cuda``); built and checked in tests, not run here. ``ci`` and ``quick``
-run every stage at small budgets on the classic splits."""
+With one seed, every method on SAC's frozen encoder (the paper's other reading). Its other checks
+(:data:`FULL_WITH_CHECKS`: the k*/K sweep with three seeds, DP's encoder lr and Diffusion-QL's recipe with
+one) join it group by group as their runs are in (:data:`PENDING_CHECKS`). ``classic``: the reproduction
+before it, on the classic splits and prior with every method at Table I's recipe for 10 epochs (8,840 steps)
+and a budget sweep capped at 34,000 steps; pipeline-only, its results in ``data/results/`` are the record the
+first tables were read from (RESULTS.md). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
+profile's 100,000 RL episodes, 60 diffusion epochs) for a user with a GPU (``--device cuda``); built and
+checked in tests, not run here. ``ci`` and ``quick`` run every stage at small budgets on the classic
+splits."""
 
 STEP_BUDGET_EPOCHS = 1000.0
 """``epochs`` of a run whose step budget decides (``Budget.method_steps``): more passes than any budget

@@ -444,7 +444,7 @@ def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_wh
 def test_full_is_its_whole_plan_without_the_pending_checks():
     whole = P.experiment_plan("full")
     names = {ev.name for ev in whole}
-    assert {ev.group for ev in whole} == {"headline", "ablation", "hope", "budget"}
+    assert {ev.group for ev in whole} == {"headline", "ablation", "hope", "budget", "frozen"}
     with pytest.MonkeyPatch.context() as mp:
         mp.setitem(P.BUDGETS, "full", P.FULL_WITH_CHECKS)
         complete = P.experiment_plan("full")
