@@ -109,9 +109,9 @@ class Budget:
     dp_best: bool = True
     """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
     folder: str | None = None
-    """the profile's folder, repo-relative (None: ``data/`` for ``full``, else ``build/<profile>/``). A
-    folder under ``data/`` is tracked by git: what a worker finishes there survives a machine that is reset
-    between sessions (``wide``: ``data/wide/``), while its resume files stay in ``build/``"""
+    """the profile's folder, repo-relative (None: ``build/<profile>/``). A folder under ``data/`` is tracked
+    by git: what a worker finishes there survives a machine that is reset between sessions (``full``:
+    ``data/wide/``, ``classic``: ``data/``), while its resume files stay in ``build/``"""
 
     @property
     def check_run_seeds(self) -> tuple[int, ...]:
@@ -960,12 +960,10 @@ def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path
         raise FileNotFoundError(
             f"{paths.results} holds no results yet: start `pipeline-worker --profile {profile}`"
         )
-    stale = set(stale_results(profile, paths))
-    docs, refs = report.load_results(paths.results)
-    plan = experiment_plan(profile)
-    current = {ev.name: docs[ev.name] for ev in plan if ev.name not in stale and ev.name in docs}
-    out = report.write_report(paths.results, current, refs, BUDGETS[profile])
-    return out, [ev.name for ev in plan if ev.name in stale]
+    stale = stale_results(profile, paths)
+    docs, refs = plan_results(profile, paths)
+    current = {name: doc for name, doc in docs.items() if name not in stale}
+    return report.write_report(paths.results, current, refs, BUDGETS[profile]), stale
 
 
 def pipeline_profile_of(sac_profile: str) -> str | None:
