@@ -27,7 +27,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         )
         return 2
 
-    timings = reproduce(args.profile, device=args.device, notebooks_too=not args.no_notebooks)
+    timings = reproduce(args.profile, device=args.device, notebooks_too=not args.no_notebooks, jobs=args.jobs)
     print(f"reproduce ({args.profile}): {len(timings)} stages in {sum(timings.values()):.0f} s")
     return 0
 
@@ -552,6 +552,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="torch device of the training runs (cuda where available)",
     )
     p.add_argument("--no-notebooks", action="store_true", help="run the pipeline stages only")
+    p.add_argument(
+        "--jobs",
+        type=_int_at_least(1, "a number of notebooks at a time"),
+        default=None,
+        help="notebooks executed side by side (default: one per core, at most 2)",
+    )
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser(

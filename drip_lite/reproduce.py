@@ -63,23 +63,74 @@ def execute_notebook(path: Path, profile: str, out: Path | None = None, cell_tim
 BUILD_DIR = NOTEBOOK_DIR.parent / "build"
 
 
+def default_jobs() -> int:
+    """Notebooks executed side by side: one per core, at most 2 (measured on the 2-core machine: a
+    fresh clone's notebooks take ~5 min one after another, most of it one kernel waiting on one core)."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def execute_notebooks(
+    paths: list[Path], profile: str, out_dir: Path | None = None, jobs: int = 1
+) -> dict[str, float]:
+    """Execute ``paths`` under ``profile`` (:func:`execute_notebook`), ``jobs`` at a time, each written
+    in place or to ``out_dir``; returns ``{notebook name: seconds}`` in the order of ``paths``. Notebooks
+    share only what the pipeline's stages made before them, so their order does not change their outputs.
+    A failing notebook stops the ones not started and is raised once those running have ended (each is
+    written only when it completed, so nothing is left half-written)."""
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    from tqdm import tqdm
+
+    if jobs < 1:
+        raise ValueError(f"jobs is {jobs}; expected at least 1")
+    outs = {p: None if out_dir is None else Path(out_dir) / p.name for p in paths}
+    seconds: dict[str, float] = {}
+    bar = tqdm(total=len(paths), desc=f"reproduce ({profile})", unit="notebook")
+    if jobs == 1:
+        for path in paths:
+            bar.set_postfix_str(path.name)
+            seconds[path.name] = execute_notebook(path, profile, out=outs[path])
+            tqdm.write(f"  {path.name}: {seconds[path.name]:.1f} s")
+            bar.update()
+    else:
+        import multiprocessing
+
+        # spawn, not fork: the parent has torch's thread pools from the pipeline's stages
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(execute_notebook, p, profile, outs[p]): p for p in paths}
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                for f in done:
+                    if f.exception() is not None:
+                        for other in pending:
+                            other.cancel()
+                        wait(pending)
+                        raise f.exception()
+                    seconds[futures[f].name] = f.result()
+                    tqdm.write(f"  {futures[f].name}: {f.result():.1f} s")
+                    bar.update()
+    bar.close()
+    return {p.name: seconds[p.name] for p in paths}
+
+
 def reproduce(
     profile: str = "full",
     notebooks: list[Path] | None = None,
     device: str = "cpu",
     notebooks_too: bool = True,
     stages: bool = True,
+    jobs: int | None = None,
 ) -> dict[str, float]:
     """The pipeline's stages (:func:`drip_lite.pipeline.run_pipeline`: scenes, SAC, rollouts, every
-    diffusion run, evaluation, tables and figures), then every numbered notebook under ``profile``;
-    returns ``{stage or notebook name: seconds}`` (also in ``results/timings.json``).
+    diffusion run, evaluation, tables and figures), then every numbered notebook under ``profile``,
+    ``jobs`` at a time (default :func:`default_jobs`); returns ``{stage or notebook name: seconds}`` (also
+    in ``results/timings.json``).
 
     ``full`` writes the notebooks back in place (the committed outputs are those of a full run);
     ``quick`` and ``ci`` write executed copies to ``build/notebooks_<profile>/`` so that a trial run
     never overwrites the full outputs.
     """
-    from tqdm import tqdm
-
     if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, classic: the pipeline's stages only
         check_profile(profile)
     timings: dict[str, float] = {}
@@ -88,12 +139,8 @@ def reproduce(
     if not notebooks_too:
         return timings
     paths = numbered_notebooks() if notebooks is None else [Path(p) for p in notebooks]
-    bar = tqdm(paths, desc=f"reproduce ({profile})", unit="notebook")
-    for path in bar:
-        bar.set_postfix_str(path.name)
-        out = None if profile == "full" else BUILD_DIR / f"notebooks_{profile}" / path.name
-        timings[path.name] = execute_notebook(path, profile, out=out)
-        tqdm.write(f"  {path.name}: {timings[path.name]:.1f} s")
+    out_dir = None if profile == "full" else BUILD_DIR / f"notebooks_{profile}"
+    timings.update(execute_notebooks(paths, profile, out_dir, default_jobs() if jobs is None else jobs))
     if stages:
         write_timings(Paths.of(profile), profile, timings)
     return timings

@@ -150,3 +150,7 @@ def test_a_sweep_it_cannot_run_is_a_message_before_any_work(flags, message, monk
     monkeypatch.setattr(drip_lite.convergence, "run_sweep", _must_not_train)
     assert main(["sweep", *flags]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_reproduce_with_zero_notebook_jobs_is_refused(capsys):
+    assert "below 1" in _refused_by_argparse(["reproduce", "--profile", "ci", "--jobs", "0"], capsys)

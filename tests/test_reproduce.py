@@ -45,3 +45,40 @@ def test_a_failing_notebook_raises_and_leaves_no_half_written_file(tmp_path):
     with pytest.raises(CellExecutionError, match="boom"):
         execute_notebook(path, "ci", out=out)
     assert not out.exists() and not out.with_suffix(".ipynb.tmp").exists()
+
+
+def test_notebooks_run_side_by_side_give_each_its_own_outputs_in_order(tmp_path):
+    from drip_lite.reproduce import execute_notebooks
+
+    paths = []
+    for i in range(3):
+        path = tmp_path / f"0{i}_demo.ipynb"
+        nb = nbformat.v4.new_notebook()
+        nb.cells = [nbformat.v4.new_code_cell(f"import os\nprint({i}, os.environ['DRIP_PROFILE'])")]
+        nbformat.write(nb, path)
+        paths.append(path)
+    seconds = execute_notebooks(paths, "ci", out_dir=tmp_path / "out", jobs=2)
+    assert list(seconds) == [p.name for p in paths]
+    for i, p in enumerate(paths):
+        text = nbformat.read(tmp_path / "out" / p.name, as_version=4).cells[0].outputs[0]["text"]
+        assert text.strip() == f"{i} ci"
+
+
+def test_a_failing_notebook_among_parallel_ones_is_raised(tmp_path):
+    from drip_lite.reproduce import execute_notebooks
+
+    good = _notebook(tmp_path, "x = 1")
+    bad = tmp_path / "02_bad.ipynb"
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("raise RuntimeError('boom')")]
+    nbformat.write(nb, bad)
+    with pytest.raises(CellExecutionError, match="boom"):
+        execute_notebooks([good, bad], "ci", out_dir=tmp_path / "out", jobs=2)
+    assert not (tmp_path / "out" / bad.name).exists()
+
+
+def test_zero_jobs_is_refused():
+    from drip_lite.reproduce import execute_notebooks
+
+    with pytest.raises(ValueError, match="at least 1"):
+        execute_notebooks([], "ci", jobs=0)
