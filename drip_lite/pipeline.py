@@ -133,7 +133,7 @@ _FULL = Budget(
     held_out=True,
 )
 
-FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23's prior changes
+_WIDE = replace(  # classic's budget with what the rerun on issue 23's prior changes
     _FULL,
     frozen_encoder=True,
     budget_steps=(),
@@ -161,7 +161,7 @@ FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23'
         ("drip_il", "the rule, 3 seeds"),
         ("prior_init_only", "the rule, 3 seeds"),
         ("drip_rl", "the rule, seed 0"),
-        ("dql", "no verdict (a step costs 20 IL steps): DRIP (RL)'s, the largest affordable"),
+        ("dql", "no verdict (a step costs 12-22 IL steps): DRIP (RL)'s, the largest affordable"),
         ("dql_rlinit", "no verdict: DRIP (RL)'s, the largest affordable"),
     ),
     doubling=("dp_rlinit",),
@@ -175,12 +175,9 @@ FULL_WITH_CHECKS = replace(  # classic's budget with what the rerun on issue 23'
     # a folder of its own, so that the classic reproduction in data/ stays whole beside it
     folder="data/wide",
 )
-"""The shipped reproduction's whole plan: the wide splits and prior, each method at its chosen budget, and
-the checks (one seed): DP's encoder lr, every method on SAC's frozen encoder, Diffusion-QL's recipe, the
-k*/K sweep. ``BUDGETS["full"]`` is this without the checks still to run (:data:`PENDING_CHECKS`)."""
-
-PENDING_CHECKS: tuple[str, ...] = ("recipe", "k_sweep", "dp_best")
-"""the groups of :data:`FULL_WITH_CHECKS` that ``full`` does not run yet (their rows say "not run")"""
+"""The shipped reproduction (``BUDGETS["full"]``): the wide splits and prior, each method at its chosen
+budget, and the checks with one seed (DP's encoder lr, every method on SAC's frozen encoder, Diffusion-QL's
+recipe) and the k*/K sweep with three."""
 
 BUDGETS: dict[str, Budget] = {
     "ci": Budget(
@@ -210,16 +207,7 @@ BUDGETS: dict[str, Budget] = {
         test_scenes=60,
     ),
     "classic": replace(_FULL, sac_profile="full", folder="data"),
-    "full": replace(
-        FULL_WITH_CHECKS,
-        # the checks not yet run at the chosen budgets (Diffusion-QL's recipe, the k*/K sweep, DP's encoder
-        # lr; the frozen reading joined on 2026-12-24): each group comes back once its runs are in
-        # data/wide/, so that the shipped plan is always complete and a fresh clone's `make reproduce` never
-        # trains for hours (PENDING_CHECKS)
-        recipes=(),
-        k_sweep=(),
-        dp_best=False,
-    ),
+    "full": _WIDE,
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
     ),
@@ -227,9 +215,9 @@ BUDGETS: dict[str, Budget] = {
 """``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's prior
 (``sac_config("wide")``), each method at the budget the convergence sweep chose (``method_steps``), three
 training seeds for the tables and the ablation, DP + RL init at twice its budget on val; into ``data/wide/``.
-With one seed, every method on SAC's frozen encoder (the paper's other reading). Its other checks
-(:data:`FULL_WITH_CHECKS`: the k*/K sweep with three seeds, DP's encoder lr and Diffusion-QL's recipe with
-one) join it group by group as their runs are in (:data:`PENDING_CHECKS`). ``classic``: the reproduction
+With one seed, every method on SAC's frozen encoder (the paper's other reading), DP's encoder lr and
+Diffusion-QL's recipe; the k*/K sweep with three. (Until 2026-12-24 these checks joined it group by group as
+their runs landed, so that the shipped plan was always complete.) ``classic``: the reproduction
 before it, on the classic splits and prior with every method at Table I's recipe for 10 epochs (8,840 steps)
 and a budget sweep capped at 34,000 steps; pipeline-only, its results in ``data/results/`` are the record the
 first tables were read from (RESULTS.md). ``paper``: Table I's budgets (7,000 / 700 / 700 scenes, the SAC
@@ -943,8 +931,8 @@ def stale_results(profile: str = "full", paths: Paths | None = None) -> list[str
 
 def plan_results(profile: str, paths: Paths | None = None) -> tuple[dict[str, dict], dict[str, dict]]:
     """(the plan's result documents in plan order, the reference documents) of a profile's results folder:
-    what ``tables.md`` is written from. Documents of runs outside the plan (a check group not yet in
-    ``full``, :data:`PENDING_CHECKS`) are left out, so a report rebuilt from them is ``tables.md``'s."""
+    what ``tables.md`` is written from. Documents of runs outside the plan (a sweep's or an experiment's run
+    written into the same folder) are left out, so a report rebuilt from them is ``tables.md``'s."""
     docs, refs = report.load_results((paths or Paths.of(profile)).results)
     names = [ev.name for ev in experiment_plan(profile)]
     return {n: docs[n] for n in names if n in docs}, refs

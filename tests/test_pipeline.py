@@ -433,31 +433,23 @@ def test_the_frozen_encoder_rows_train_each_rl_init_method_at_encoder_lr_zero_wh
     assert [ev.name for ev in ci] == [f"{m}_enclr0" for m in P.FROZEN_METHODS]
     assert all(D.method_spec(ev.train.method).rl_init for ev in ci)
     assert all(ev.train.config("ci").encoder_lr == 0.0 and ev.split == "test" for ev in ci)
-    # classic, the record of the first tables, had no frozen rows; full's whole plan has them (one seed)
+    # classic, the record of the first tables, had no frozen rows; full has them (one seed)
     assert not [ev for ev in P.experiment_plan("classic") if ev.group == "frozen"]
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setitem(P.BUDGETS, "full", P.FULL_WITH_CHECKS)
-        frozen = [ev.name for ev in P.experiment_plan("full") if ev.group == "frozen"]
+    frozen = [ev.name for ev in P.experiment_plan("full") if ev.group == "frozen"]
     assert frozen == [f"{m}_enclr0" for m in P.FROZEN_METHODS]
 
 
-def test_full_is_its_whole_plan_without_the_pending_checks():
-    whole = P.experiment_plan("full")
-    names = {ev.name for ev in whole}
-    assert {ev.group for ev in whole} == {"headline", "ablation", "hope", "budget", "frozen"}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setitem(P.BUDGETS, "full", P.FULL_WITH_CHECKS)
-        complete = P.experiment_plan("full")
-    assert {ev.group for ev in complete} - {ev.group for ev in whole} == set(P.PENDING_CHECKS)
-    assert [ev.name for ev in complete if ev.name in names] == [ev.name for ev in whole]
+def test_full_runs_every_group_of_the_plan_and_classic_the_groups_of_the_first_tables():
+    groups = {"headline", "ablation", "hope", "budget", "frozen", "recipe", "k_sweep", "dp_best"}
+    assert {ev.group for ev in P.experiment_plan("full")} == groups
+    assert {ev.group for ev in P.experiment_plan("classic")} == groups - {"frozen", "recipe"}
 
 
-def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_splits(monkeypatch):
+def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_splits():
     """Issue 22 item 6 on issue 23's prior: every run of a method (headline, frozen, k sweep, recipe) at the
     step budget of ``Budget.method_steps``; the step cap decides, never the epochs; the doubling check at
     twice the budget on val; the wide scene files; the recipe rows with Diffusion-QL's recipe (the whole
-    plan, its pending checks included)."""
-    monkeypatch.setitem(P.BUDGETS, "full", P.FULL_WITH_CHECKS)
+    plan)."""
     b = P.BUDGETS["full"]
     chosen = dict(b.method_steps)
     assert set(chosen) == set(D.METHOD_NAMES)
@@ -495,8 +487,7 @@ def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
         P.TrainRun("dql", recipe="nobody's").config("full")
 
 
-def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_first(monkeypatch):
-    monkeypatch.setitem(P.BUDGETS, "full", P.FULL_WITH_CHECKS)
+def test_workers_take_the_tables_rows_first_and_within_a_group_the_cheapest_first():
     plan = P.experiment_plan("full")
     order = P.queue_order(plan, "full")
     first_group = {}

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drip_lite import report as R
-from drip_lite.pipeline import BUDGETS, FULL_WITH_CHECKS
+from drip_lite.pipeline import BUDGETS
 
 
 def _doc(per_scene, levels=None, group="headline", **extra):
@@ -432,7 +432,7 @@ def test_the_encoder_section_sets_each_method_as_named_beside_it_on_the_frozen_s
 
 
 def test_the_full_profiles_sections_state_each_budget_the_recipe_rows_and_the_doubling_check(tmp_path):
-    b = FULL_WITH_CHECKS  # the whole plan: its recipe rows are a pending check of full
+    b = BUDGETS["full"]
     rng = np.random.default_rng(4)
     base = rng.uniform(0, 1, 12)
     info = {"k_star": 12, "n_pairs": 47_029}
