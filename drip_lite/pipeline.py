@@ -108,6 +108,9 @@ class Budget:
     ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior"""
     dp_best: bool = True
     """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
+    dp_best_seeds: tuple[int, ...] | None = None
+    """training seeds of the dp_best rows; None: :attr:`check_run_seeds` (``full``: all three, since a claim
+    of the tables, DRIP (IL) against DP's best shot, rests on them)"""
     folder: str | None = None
     """the profile's folder, repo-relative (None: ``build/<profile>/``). A folder under ``data/`` is tracked
     by git: what a worker finishes there survives a machine that is reset between sessions (``full``:
@@ -118,6 +121,11 @@ class Budget:
         """The seeds the check rows train: ``check_seeds``, else ``seeds`` (derived, so a ``replace`` of
         ``seeds`` carries over)."""
         return self.seeds if self.check_seeds is None else self.check_seeds
+
+    @property
+    def dp_best_run_seeds(self) -> tuple[int, ...]:
+        """The seeds the dp_best rows train: ``dp_best_seeds``, else :attr:`check_run_seeds`."""
+        return self.check_run_seeds if self.dp_best_seeds is None else self.dp_best_seeds
 
 
 _FULL = Budget(
@@ -166,10 +174,12 @@ _WIDE = replace(  # classic's budget with what the rerun on issue 23's prior cha
     ),
     doubling=("dp_rlinit",),
     recipes=("dql_authors",),
-    # one seed for the checks (DP's encoder lr, the frozen reading, Diffusion-QL's recipe): at the chosen
-    # budgets the whole plan is ~5 h of one core (measured 2026-12-24, two workers: DP's 282,880-step runs
-    # 15-28 min each, a DQL run 10-21 min); their rows say 1 seed and their CIs are over scenes alone
+    # one seed for the checks (the frozen reading, Diffusion-QL's recipe): at the chosen budgets the whole
+    # plan is ~5 h of one core (measured 2026-12-24, two workers: DP's 282,880-step runs 14-28 min each, a
+    # DQL run 10-21 min); their rows say 1 seed and their CIs are over scenes alone. DP's encoder lr has
+    # three: the claim "DRIP (IL) > DP's best shot" rests on it
     check_seeds=(0,),
+    dp_best_seeds=(0, 1, 2),
     prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
     sac_profile="wide",
     # a folder of its own, so that the classic reproduction in data/ stays whole beside it
@@ -350,11 +360,9 @@ def experiment_plan(profile: str) -> list[EvalRun]:
             plan.append(_ev(TrainRun(m, s), "ablation", "_marginal", prior_start="marginal"))
         plan.append(_ev(TrainRun("prior_init_only", s), "ablation", "_at0.2", k_ratio=0.2))
         plan.append(_ev(TrainRun("dql", s), "ablation", "_prior_at0.2", k_ratio=0.2, start_from_prior=True))
-        if s not in b.check_run_seeds:
-            continue
-        if b.dp_best:
+        if b.dp_best and s in b.dp_best_run_seeds:
             plan.append(_ev(TrainRun("dp", s, encoder_lr=1e-4), "dp_best"))
-        for m in FROZEN_METHODS if b.frozen_encoder else ():
+        for m in FROZEN_METHODS if b.frozen_encoder and s in b.check_run_seeds else ():
             plan.append(_ev(TrainRun(m, s, encoder_lr=0.0), "frozen"))
     for kr in b.k_sweep:
         for s in b.k_sweep_seeds:

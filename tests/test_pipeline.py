@@ -466,8 +466,10 @@ def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
     assert {ev.split for ev in plan if ev.group == "budget"} == {"val"}
     recipe = [ev.train for ev in plan if ev.group == "recipe"]
     assert {r.method for r in recipe} == {"dql", "drip_rl"} and len(recipe) == 2 * len(b.check_run_seeds)
-    checks = [ev.train for ev in plan if ev.group in ("frozen", "recipe", "dp_best")]
+    checks = [ev.train for ev in plan if ev.group in ("frozen", "recipe")]
     assert {r.seed for r in checks} == set(b.check_run_seeds) == {0}, "the checks run one seed"
+    # ... but DP's best shot, on which the claim "DRIP (IL) > DP's best shot" rests, runs three
+    assert [ev.train.seed for ev in plan if ev.group == "dp_best"] == list(b.dp_best_run_seeds) == [0, 1, 2]
     assert {ev.train.seed for ev in plan if ev.group in ("headline", "k_sweep")} == {0, 1, 2}
     cfg = recipe[0].config("full")
     assert cfg.ema_td_target and cfg.max_grad_norm == 1.0 and cfg.n_candidates == 50
@@ -647,3 +649,11 @@ def test_plan_results_are_the_plans_documents_in_plan_order_without_runs_outside
     docs, refs = P.plan_results("ci", paths)
     assert list(docs) == [ev.name for ev in P.experiment_plan("ci")]
     assert "drip_il_k0.3" not in docs and list(refs) == ["sac"]
+
+
+def test_dp_best_runs_the_check_seeds_unless_given_its_own():
+    from dataclasses import replace
+
+    full = P.BUDGETS["full"]
+    assert replace(full, dp_best_seeds=None).dp_best_run_seeds == full.check_run_seeds == (0,)
+    assert replace(full, check_seeds=None, dp_best_seeds=None).dp_best_run_seeds == full.seeds
