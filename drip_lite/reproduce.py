@@ -75,9 +75,9 @@ def execute_notebooks(
     """Execute ``paths`` under ``profile`` (:func:`execute_notebook`), ``jobs`` at a time, each written
     in place or to ``out_dir``; returns ``{notebook name: seconds}`` in the order of ``paths``. Notebooks
     share only what the pipeline's stages made before them, so their order does not change their outputs.
-    A failing notebook stops the ones not started and is raised once those running have ended (each is
-    written only when it completed, so nothing is left half-written)."""
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+    A failing notebook cancels those still queued and is raised once those running have ended (each is
+    written only when it completed, so nothing is left half-written); the others are reported as they end."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     from tqdm import tqdm
 
@@ -100,7 +100,7 @@ def execute_notebooks(
             futures = {pool.submit(execute_notebook, p, profile, outs[p]): p for p in paths}
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in done:
                     if f.exception() is not None:
                         for other in pending:
