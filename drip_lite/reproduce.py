@@ -86,12 +86,16 @@ def execute_notebooks(
     outs = {p: None if out_dir is None else Path(out_dir) / p.name for p in paths}
     seconds: dict[str, float] = {}
     bar = tqdm(total=len(paths), desc=f"reproduce ({profile})", unit="notebook")
+
+    def finished(path: Path, s: float) -> None:
+        seconds[path.name] = s
+        tqdm.write(f"  {path.name}: {s:.1f} s")
+        bar.update()
+
     if jobs == 1:
         for path in paths:
             bar.set_postfix_str(path.name)
-            seconds[path.name] = execute_notebook(path, profile, out=outs[path])
-            tqdm.write(f"  {path.name}: {seconds[path.name]:.1f} s")
-            bar.update()
+            finished(path, execute_notebook(path, profile, out=outs[path]))
     else:
         import multiprocessing
 
@@ -107,9 +111,7 @@ def execute_notebooks(
                             other.cancel()
                         wait(pending)
                         raise f.exception()
-                    seconds[futures[f].name] = f.result()
-                    tqdm.write(f"  {futures[f].name}: {f.result():.1f} s")
-                    bar.update()
+                    finished(futures[f], f.result())
     bar.close()
     return {p.name: seconds[p.name] for p in paths}
 

@@ -10,10 +10,10 @@ from drip_lite.config import check_profile, profile_from_env
 from drip_lite.reproduce import execute_notebook
 
 
-def _notebook(tmp_path, source: str):
+def _notebook(tmp_path, source: str, name: str = "01_demo.ipynb"):
     nb = nbformat.v4.new_notebook()
     nb.cells = [nbformat.v4.new_code_cell(source)]
-    path = tmp_path / "01_demo.ipynb"
+    path = tmp_path / name
     nbformat.write(nb, path)
     return path
 
@@ -50,13 +50,10 @@ def test_a_failing_notebook_raises_and_leaves_no_half_written_file(tmp_path):
 def test_notebooks_run_side_by_side_give_each_its_own_outputs_in_order(tmp_path):
     from drip_lite.reproduce import execute_notebooks
 
-    paths = []
-    for i in range(3):
-        path = tmp_path / f"0{i}_demo.ipynb"
-        nb = nbformat.v4.new_notebook()
-        nb.cells = [nbformat.v4.new_code_cell(f"import os\nprint({i}, os.environ['DRIP_PROFILE'])")]
-        nbformat.write(nb, path)
-        paths.append(path)
+    paths = [
+        _notebook(tmp_path, f"import os\nprint({i}, os.environ['DRIP_PROFILE'])", f"0{i}_demo.ipynb")
+        for i in range(3)
+    ]
     seconds = execute_notebooks(paths, "ci", out_dir=tmp_path / "out", jobs=2)
     assert list(seconds) == [p.name for p in paths]
     for i, p in enumerate(paths):
@@ -68,10 +65,7 @@ def test_a_failing_notebook_among_parallel_ones_is_raised(tmp_path):
     from drip_lite.reproduce import execute_notebooks
 
     good = _notebook(tmp_path, "x = 1")
-    bad = tmp_path / "02_bad.ipynb"
-    nb = nbformat.v4.new_notebook()
-    nb.cells = [nbformat.v4.new_code_cell("raise RuntimeError('boom')")]
-    nbformat.write(nb, bad)
+    bad = _notebook(tmp_path, "raise RuntimeError('boom')", "02_bad.ipynb")
     with pytest.raises(CellExecutionError, match="boom"):
         execute_notebooks([good, bad], "ci", out_dir=tmp_path / "out", jobs=2)
     assert not (tmp_path / "out" / bad.name).exists()
