@@ -368,6 +368,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "collision_reward": args.collision_reward,
         "timeout_reward": args.timeout_reward,
         "target_entropy": args.target_entropy,
+        "n_step": args.n_step,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
         "eval_every_steps": args.eval_every_steps,
@@ -708,6 +709,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=_finite_float(lambda v: True, "a finite number"),
         default=None,
         help="SAC's entropy target H_target of the temperature loss [nats] (default -2 = -|A|)",
+    )
+    p.add_argument(
+        "--n-step",
+        type=_int_at_least(1, "transitions per TD target"),
+        default=None,
+        help="transitions summed into the TD target before it bootstraps (default 1: SAC's one-step target)",
     )
     p.set_defaults(func=_cmd_train_sac)
 

@@ -108,6 +108,12 @@ class SACConfig:
     """search-planner plans (``rollouts.plan_demonstrations``) replayed into a demonstration buffer"""
     demo_ratio: float = 0.25
     """share of every batch drawn from the demonstrations (0 = off)"""
+    n_step: int = 1
+    """transitions summed into the TD target before it bootstraps (multi-step returns, Sutton 1988; Hessel
+    et al. 2018): y = sum_{k<m} gamma^k r_{t+k} + gamma^m (1 - d) (min Q' - alpha log pi)(o_{t+m}), with
+    m <= n_step transitions of the same episode stored from t on (the sum stops at a crash, a parking, a
+    timeout and at the newest stored row). Uncorrected, as in Rainbow: the entropy bonus of the summed
+    steps is left out and the steps are the behaviour policy's. 1 = SAC's one-step target"""
     mc_lower_bound: bool = False
     """bound the TD target from below by the discounted return actually observed after a transition,
     where the episode ended by itself (demonstrations, and own episodes that parked or crashed): the value
@@ -270,6 +276,20 @@ class ReplayBuffer:
         idx = rng.integers(0, self.size, size=n)
         return {k: v[idx] for k, v in self.data.items()}
 
+    def successor(self, rows: np.ndarray, stride: int) -> np.ndarray:
+        """The row of the next transition of the same episode as each of ``rows``, -1 where none is stored.
+        The trainer adds one row per env per vector step, so the same env's next row is ``stride`` (the
+        number of envs) rows on, if it was written after ``rows`` (the newest rows have none yet) and if
+        it starts where ``rows`` ended: its observation is their next observation, where an episode that
+        ended (crash, parking, timeout) was followed by a reset."""
+        rows = np.asarray(rows, dtype=np.int64)
+        nxt = (rows + stride) % self.capacity
+        newer = (self.ptr - rows - 1) % self.capacity  # rows written after each of ``rows``
+        same = newer >= stride
+        for k in ("lidar", "target"):
+            same &= (self.data["next_" + k][rows] == self.data[k][nxt]).all(axis=1)
+        return np.where(same, nxt, -1)
+
     def state_dict(self) -> dict:
         """The filled rows only (``size``; until the buffer wraps they are the first ones), with the write
         position: a resume file early in a run stays small (the whole preallocated 400k-row buffer of the
@@ -304,6 +324,42 @@ def discounted_returns(reward: np.ndarray, done: np.ndarray, gamma: float) -> np
         acc = reward[t] + gamma * acc * (1.0 - done[t])
         g[t] = acc
     return g
+
+
+def n_step_returns(
+    reward: np.ndarray, done: np.ndarray, successor, rows: np.ndarray, n: int, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The n-step part of a TD target for each of ``rows`` (``SACConfig.n_step``): follow each row through
+    ``successor`` (rows -> the next row of the same episode, -1 for none) while it has not ended (done = 0),
+    at most n - 1 times. Returns (sum_{k<m} gamma^k r_k, done of the last row, the last row, gamma^m), m the
+    transitions summed (1 <= m <= n); the target bootstraps from the last row's next observation."""
+    if n < 1:
+        raise ValueError(f"n_step is {n}; expected at least 1")
+    rows = np.asarray(rows, dtype=np.int64)
+    ret = reward[rows].astype(np.float64)
+    last, d = rows.copy(), done[rows].astype(np.float32)
+    m = np.ones(len(rows), np.int64)
+    for _ in range(n - 1):
+        nxt = successor(last)
+        go = (d == 0) & (nxt >= 0)
+        if not go.any():
+            break
+        last = np.where(go, nxt, last)
+        ret += np.where(go, gamma**m * reward[last], 0.0)
+        d = np.where(go, done[last], d).astype(np.float32)
+        m += go
+    return ret.astype(np.float32), d, last, (gamma**m).astype(np.float32)
+
+
+def demo_successors(scene: np.ndarray, done: np.ndarray) -> np.ndarray:
+    """For :func:`replay_plans`' transitions (one plan per scene, stored in time order within a scene):
+    the index of each one's next transition of the same plan, -1 at a plan's end."""
+    succ = np.full(len(scene), -1, np.int64)
+    for sc in np.unique(scene):
+        idx = np.flatnonzero(scene == sc)
+        succ[idx[:-1]] = idx[1:]
+    succ[np.asarray(done) != 0] = -1
+    return succ
 
 
 def replay_plans(
@@ -401,6 +457,19 @@ def _batch_tensors(
     return obs, nxt, t(b["action"]), t(b["reward"]), t(b["done"])
 
 
+def _n_step_rows(
+    data: dict, columns, rows: np.ndarray, successor, n: int, gamma: float
+) -> dict[str, np.ndarray]:
+    """``columns`` of ``rows`` of a transition table (the replay buffer, or the demonstrations) with their
+    n-step reward, done and next observation (:func:`n_step_returns`) and a ``discount`` column."""
+    ret, done, last, discount = n_step_returns(data["reward"], data["done"], successor, rows, n, gamma)
+    out = {k: data[k][rows] for k in columns}
+    out.update(reward=ret, done=done, discount=discount)
+    for k in ("bev", "lidar", "target"):
+        out["next_" + k] = data["next_" + k][last]
+    return out
+
+
 def _concat(a: dict, b: dict | None) -> dict:
     return a if b is None else {k: np.concatenate([a[k], b[k]]) for k in a}
 
@@ -423,6 +492,8 @@ class SACTrainer:
         """``warm_start`` False: leave the networks of ``init_from`` unread (a resume file restores them, and
         the record of what the run started from, so a resumed run does not depend on that file any more)."""
 
+        if cfg.n_step < 1:
+            raise ValueError(f"n_step is {cfg.n_step}; expected at least 1 (1: the one-step TD target)")
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -451,6 +522,7 @@ class SACTrainer:
         e = cfg.encoder
         self.buffer = ReplayBuffer(cfg.buffer_size, e.bev_shape, e.lidar_rays, e.target_dim)
         self.demos: dict[str, np.ndarray] | None = None
+        self.demo_next: np.ndarray | None = None  # n_step: each demonstration row's successor, made once
         if cfg.demo_file:
             plans = json.loads((self.root / cfg.demo_file).read_text())["plans"]
             self.demos = replay_plans(
@@ -510,12 +582,33 @@ class SACTrainer:
 
     # ---------------------------------------------------------------------------------- updates
     def _sample(self, n: int) -> dict[str, np.ndarray]:
+        if self.cfg.n_step > 1:
+            return self._sample_n_step(n)
         if self.demos is None or self.cfg.demo_ratio <= 0:
             return self.buffer.sample(n, self.rng)
         n_demo = int(round(n * self.cfg.demo_ratio)) if self.buffer.size else n
         idx = self.rng.integers(0, len(self.demos["action"]), size=n_demo)
         demo = {k: self.demos[k][idx] for k in self.buffer.data}
         return _concat(self.buffer.sample(n - n_demo, self.rng), demo) if n > n_demo else demo
+
+    def _sample_n_step(self, n: int) -> dict[str, np.ndarray]:
+        """A batch as :meth:`_sample` draws it (the demonstration rows last), each row's reward the n-step
+        sum and its next observation and done those of its last summed row, with ``discount`` = gamma^m."""
+        cfg, buf = self.cfg, self.buffer
+        demos = self.demos if self.demos is not None and cfg.demo_ratio > 0 else None
+        n_demo = (int(round(n * cfg.demo_ratio)) if buf.size else n) if demos is not None else 0
+        parts = []
+        if n_demo:
+            if self.demo_next is None:
+                self.demo_next = demo_successors(demos["scene"], demos["done"])
+            rows = self.rng.integers(0, len(demos["action"]), size=n_demo)
+            follow = self.demo_next.__getitem__
+            parts.append(_n_step_rows(demos, buf.data, rows, follow, cfg.n_step, cfg.gamma))
+        if n > n_demo:
+            rows = self.rng.integers(0, buf.size, size=n - n_demo)
+            follow = lambda r: buf.successor(r, cfg.num_envs)  # noqa: E731
+            parts.insert(0, _n_step_rows(buf.data, buf.data, rows, follow, cfg.n_step, cfg.gamma))
+        return parts[0] if len(parts) == 1 else _concat(*parts)
 
     def bc_step(self) -> float:
         """One behaviour-cloning step of encoder + actor on the demonstrations: -log pi(a_demo | o)."""
@@ -539,11 +632,15 @@ class SACTrainer:
         batch = self._sample(cfg.batch_size)
         obs, nxt, a, r, d = _batch_tensors(batch, self.device)
         mc = torch.as_tensor(batch["mc"], dtype=torch.float32, device=self.device)
+        # gamma^m of an n-step row (n_step > 1), else gamma itself: the one-step target as it always was
+        discount = cfg.gamma
+        if "discount" in batch:
+            discount = torch.as_tensor(batch["discount"], device=self.device)
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             a2, logp2 = ag.actor.sample(ag.encoder(nxt))
             q1t, q2t = ag.target_critic(ag.target_encoder(nxt), a2)
-            y = r + cfg.gamma * (1.0 - d) * (torch.min(q1t, q2t) - alpha * logp2)
+            y = r + discount * (1.0 - d) * (torch.min(q1t, q2t) - alpha * logp2)
             if cfg.mc_lower_bound:
                 y = torch.maximum(y, mc)
         h = ag.encoder(obs)

@@ -309,6 +309,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, timeout_reward=-5.0)
     assert main(["train-sac", "--profile", "ci", "--target-entropy", "-1", "--out", out]) == 0
     assert seen["cfg"] == replace(default, target_entropy=-1.0)
+    assert main(["train-sac", "--profile", "ci", "--n-step", "3", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, n_step=3)
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
@@ -322,6 +324,7 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--lidar-near", "inf"],
         ["--timeout-reward", "1"],
         ["--target-entropy", "nan"],
+        ["--n-step", "0"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
@@ -650,16 +653,21 @@ def _squashed_logp(u, m, log_s):
     return dist.log_prob(torch.tanh(u.double())).sum(-1).float()
 
 
-@pytest.mark.parametrize("mc_lower_bound", [False, True])
-def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_hand(mc_lower_bound):
+@pytest.mark.parametrize("mc_lower_bound, n_step", [(False, 1), (True, 1), (False, 3)])
+def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_hand(mc_lower_bound, n_step):
     """y = r + gamma (1 - d) (min Q'(h'_targ, a') - alpha log pi(a' | o')), bounded below by the observed
     return with mc_lower_bound; L_Q = mean (Q_1 - y)^2 + mean (Q_2 - y)^2; L_pi = mean(alpha log pi - min Q)
     with the critic after its step; log alpha moves by lr against the sign of its gradient (Adam's first
-    step); targets <- (1 - tau) targets + tau online. All from copies of the networks taken before."""
+    step); targets <- (1 - tau) targets + tau online. All from copies of the networks taken before. An
+    n-step batch's rows carry their own gamma^m (``discount``), which then takes gamma's place."""
     import copy
 
-    tr = _bare_trainer(mc_lower_bound=mc_lower_bound, gamma=0.9, tau=0.1, target_entropy=-2.0)
+    tr = _bare_trainer(mc_lower_bound=mc_lower_bound, gamma=0.9, tau=0.1, target_entropy=-2.0, n_step=n_step)
     batch = _hand_batch()
+    gamma = torch.full((6,), 0.9)
+    if n_step > 1:
+        batch["discount"] = np.array([0.9, 0.81, 0.729, 0.9, 0.81, 0.729], np.float32)
+        gamma = torch.as_tensor(batch["discount"])
     tr._sample = _serve(batch)
     tr.cfg.batch_size = len(batch["action"])
     before = copy.deepcopy(tr.agent)
@@ -677,7 +685,7 @@ def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_ha
         u2 = m2 + log_s2.exp() * noise_next
         logp2 = _squashed_logp(u2, m2, log_s2)
         q1t, q2t = before.target_critic(before.target_encoder(nxt), torch.tanh(u2))
-        y = t["reward"] + 0.9 * (1 - t["done"]) * (torch.minimum(q1t, q2t) - alpha * logp2)
+        y = t["reward"] + gamma * (1 - t["done"]) * (torch.minimum(q1t, q2t) - alpha * logp2)
         if mc_lower_bound:
             y = torch.where(t["mc"] > y, t["mc"], y)
         h = before.encoder(obs)
@@ -748,6 +756,128 @@ def test_discounted_returns_restart_at_every_episode_end():
     np.testing.assert_allclose(g, [2.0, 2.0, 6.25, 6.5, 5.0], rtol=0, atol=1e-12)
     # a trailing episode that has not ended is summed to the end of the array
     np.testing.assert_allclose(discounted_returns(np.ones(3), np.zeros(3), 0.9), [2.71, 1.9, 1.0])
+
+
+def test_n_step_returns_sum_discounted_rewards_until_an_end_or_the_last_stored_successor():
+    from drip_lite.sac import n_step_returns
+
+    # two episodes in one table: rows 0 -> 1 -> 2 (2 ends: done) and 3 -> 4 (4 has no successor yet)
+    reward = np.array([1.0, 2.0, 4.0, 8.0, 16.0], np.float32)
+    done = np.array([0, 0, 1, 0, 0], np.float32)
+    succ = np.array([1, 2, -1, 4, -1])
+    ret, d, last, disc = n_step_returns(reward, done, succ.__getitem__, np.array([0, 1, 2, 3, 4]), 3, 0.5)
+    # row 0: 1 + 0.5 * 2 + 0.25 * 4, ended at row 2; row 1: 2 + 0.5 * 4, ended; row 3: 8 + 0.5 * 16, open
+    np.testing.assert_allclose(ret, [3.0, 4.0, 4.0, 16.0, 16.0])
+    np.testing.assert_array_equal(d, [1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(last, [2, 2, 2, 4, 4])
+    np.testing.assert_allclose(disc, [0.125, 0.25, 0.5, 0.25, 0.5])
+    # n = 2 stops after one successor; n = 1 is the one-step target
+    ret2, d2, last2, disc2 = n_step_returns(reward, done, succ.__getitem__, np.array([0, 3]), 2, 0.5)
+    np.testing.assert_allclose(ret2, [2.0, 16.0])
+    np.testing.assert_array_equal(last2, [1, 4])
+    np.testing.assert_array_equal(d2, [0, 0])
+    np.testing.assert_allclose(disc2, [0.25, 0.25])
+    ret1, d1, last1, disc1 = n_step_returns(reward, done, succ.__getitem__, np.arange(5), 1, 0.5)
+    np.testing.assert_array_equal(ret1, reward)
+    np.testing.assert_array_equal(last1, np.arange(5))
+    np.testing.assert_allclose(disc1, 0.5)
+    with pytest.raises(ValueError, match="n_step is 0"):
+        n_step_returns(reward, done, succ.__getitem__, np.arange(5), 0, 0.5)
+
+
+def test_demonstration_successors_follow_each_plan_in_time_and_stop_at_its_end():
+    from drip_lite.sac import demo_successors
+
+    # two plans stored in lockstep (time-major, as replay_plans stores them): scene 7 three steps, 3 two
+    scene = np.array([7, 3, 7, 3, 7])
+    done = np.array([0, 0, 0, 1, 1], np.float32)
+    np.testing.assert_array_equal(demo_successors(scene, done), [2, 3, 4, -1, -1])
+
+
+def test_replay_buffer_successor_is_the_same_envs_next_row_of_the_same_episode_only(tiny):
+    """On a trainer's own buffer (4 envs, 60 vector steps, episodes of at most 6 steps, so it wraps and
+    resets often): the successor of each stored row is the row its env wrote next, unless its episode
+    ended there (crash, parking, timeout) or nothing newer of that env is stored."""
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    cfg = replace(
+        _cfg(root, train_max_steps=6), num_envs=4, buffer_size=100, demo_file=None, bc_pretrain_steps=0
+    )
+    tr = SACTrainer(cfg, root=root)
+    written, ended = [], []
+    step = tr.envs.step
+
+    def recording_step(a):
+        out = step(a)
+        ended.append(out[2] | out[3])
+        return out
+
+    add = tr.buffer.add
+
+    def recording_add(*args):
+        idx = add(*args)
+        written.append(idx.copy())
+        return idx
+
+    tr.envs.step, tr.buffer.add = recording_step, recording_add
+    for _ in range(60):
+        tr.env_step()
+    truth = np.full(100, -1)
+    for t in range(60 - 25, 59):  # the last 25 vector steps are the 100 stored rows
+        for i in range(4):
+            if not ended[t][i]:
+                truth[written[t][i]] = written[t + 1][i]
+    assert (truth >= 0).sum() > 50 and np.concatenate(ended[35:]).sum() > 10  # both kinds occur
+    np.testing.assert_array_equal(tr.buffer.successor(np.arange(100), 4), truth)
+
+
+def test_an_n_step_batch_sums_the_stored_episode_and_bootstraps_from_its_last_row(tiny):
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    cfg = replace(_cfg(root, n_step=3, demo_ratio=0.25), num_envs=4, buffer_size=400, batch_size=64)
+    tr = SACTrainer(cfg, root=root)
+    for _ in range(40):
+        tr.env_step()
+    batch = tr._sample(64)
+    assert all(len(v) == 64 for v in batch.values())
+    assert set(batch) == {*tr.buffer.data, "discount"}
+    gamma = cfg.gamma
+    # every row's reward is r_t + gamma r_{t+1} + ... over m = log_gamma(discount) rows of one episode, and
+    # its next observation is the m-th row's; recomputed here from the tables by following the successors
+    m = np.round(np.log(batch["discount"]) / np.log(gamma)).astype(int)
+    assert set(m) <= {1, 2, 3} and (m == 3).any()
+    own, demo = slice(0, 48), slice(48, 64)  # the demonstration rows sit at the end
+    for part, table, follow in (
+        (own, tr.buffer.data, lambda r: int(tr.buffer.successor(np.array([r]), 4)[0])),
+        (demo, tr.demos, lambda r: int(tr.demo_next[r])),
+    ):
+        for j in range(part.start, part.stop):
+            match = np.flatnonzero(
+                (table["lidar"] == batch["lidar"][j]).all(1) & (table["action"] == batch["action"][j]).all(1)
+            )
+            r = int(match[0])
+            total = 0.0
+            for k in range(m[j]):
+                total += gamma**k * table["reward"][r]
+                if k < m[j] - 1:
+                    r = follow(r)
+            assert batch["reward"][j] == pytest.approx(total, rel=1e-5, abs=1e-6)
+            np.testing.assert_array_equal(batch["next_lidar"][j], table["next_lidar"][r])
+            assert batch["done"][j] == table["done"][r]
+            assert m[j] == 3 or table["done"][r] == 1 or follow(r) < 0  # short only at an end
+
+
+def test_n_step_training_runs_and_one_step_is_the_default(tiny, tmp_path):
+    from drip_lite.sac import SACConfig, SACTrainer
+
+    assert SACConfig().n_step == 1 and sac_config("full").n_step == 1
+    root, _, _ = tiny
+    payload = train(_cfg(root, n_step=3), tmp_path / "n3.pt")
+    assert payload["config"]["n_step"] == 3 and payload["updates"] > 0
+    with pytest.raises(ValueError, match="n_step is 0"):
+        SACTrainer(_cfg(root, n_step=0), root=root)
 
 
 def test_replay_buffer_wraps_around_and_samples_only_stored_rows():
