@@ -6,7 +6,10 @@ side by side in one run (issue 7's goal).
 Rows: the shipped configuration (``sac_config("full")``: lidar + target with the near-field channel, no BEV,
 1 torch thread), the same with 2 torch threads, the same with the BEV branch on (the CNN that the lever
 rows of notebook 10 dropped), and the same on the wide training split and its demonstrations (issue 23: what
-the wider scenes cost per step). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
+the wider scenes cost per step), the same with n-step targets (``n_step=3``: what following the stored
+episodes costs per batch), and the shipped configuration with the actor's step as it was before 2026-12-24
+(its backward also through the critic's weights, which it never used; the networks it trains are the same,
+bit for bit). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
 32 / 8 = 4 gradient updates):
 
 * env physics: ``VectorEnv.step`` (kinematics, collision checks, lidar, BEV, reward, resets);
@@ -24,6 +27,7 @@ machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
 from dataclasses import replace
@@ -32,6 +36,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
+from drip_lite import sac as sac_module  # noqa: E402
 from drip_lite.sac import SACTrainer, sac_config  # noqa: E402
 
 
@@ -49,9 +54,17 @@ class Stopwatch:
             self.seconds += time.perf_counter() - t0
 
 
-def measure(cfg, seconds: float) -> dict[str, float]:
-    """Seconds per pass of the loop for ``cfg`` (one ``env_step``, then its updates), and how much of a pass
-    each piece takes, all timed inside the same passes."""
+def measure(cfg, seconds: float, critic_weight_grads: bool = False) -> dict[str, float]:
+    """Totals over ``seconds`` of passes of the loop for ``cfg`` (one ``env_step``, then its updates): the
+    passes, their wall time and the seconds of each piece, all timed inside the same passes.
+    ``critic_weight_grads``: the actor's step as it was before 2026-12-24, backward also through the
+    critic's weights (``sac._frozen`` made a no-op)."""
+    if critic_weight_grads:
+        original, sac_module._frozen = sac_module._frozen, lambda net: contextlib.nullcontext()
+        try:
+            return measure(cfg, seconds)
+        finally:
+            sac_module._frozen = original
     torch.set_num_threads(cfg.threads)
     tr = SACTrainer(replace(cfg, bc_pretrain_steps=0))
     for _ in range(20):  # fill the buffer past one batch
@@ -59,10 +72,7 @@ def measure(cfg, seconds: float) -> dict[str, float]:
     tr.bc_steps = 1  # act with the policy, not the uniform warm-up noise
     k = cfg.num_envs // cfg.env_steps_per_update  # updates per pass
     pieces = {
-        "env physics": (
-            tr.envs,
-            "step",
-        ),  # VectorEnv.step: kinematics, collisions, lidar, BEV, reward, resets
+        "env physics": (tr.envs, "step"),  # VectorEnv.step: kinematics, collisions, lidar, BEV, rewards
         "acting": (tr, "act"),  # encoder + actor forward at batch 32, the tanh-Gaussian draw
         "env_step": (tr, "env_step"),  # the above + the replay buffer and episode bookkeeping
         "update batch": (tr, "_sample"),  # drawing 256 transitions (a quarter from the demonstrations)
@@ -78,41 +88,64 @@ def measure(cfg, seconds: float) -> dict[str, float]:
         for _ in range(k):
             tr.update()
         passes += 1
-    wall = time.perf_counter() - t0
-    t = {name: w.seconds / passes for name, w in watches.items()}
     return {
-        "pass": wall / passes,
+        "passes": passes,
+        "wall": time.perf_counter() - t0,
         "updates per pass": k,
-        "env physics": t["env physics"],
-        "acting": t["acting"],
-        "bookkeeping": t["env_step"] - t["env physics"] - t["acting"],
-        "update batch": t["update batch"],
-        "update networks": t["update"] - t["update batch"],
-        "loop overhead": wall / passes - t["env_step"] - t["update"],
+        **{name: w.seconds for name, w in watches.items()},
+    }
+
+
+def per_pass(totals: list[dict[str, float]]) -> dict[str, float]:
+    """Seconds per pass, and per piece of a pass, over the rounds of one row."""
+    passes = sum(t["passes"] for t in totals)
+    s = {key: sum(t[key] for t in totals) / passes for key in ("wall", "env physics", "acting", "env_step")}
+    s |= {key: sum(t[key] for t in totals) / passes for key in ("update batch", "update")}
+    return {
+        "pass": s["wall"],
+        "updates per pass": totals[0]["updates per pass"],
+        "env physics": s["env physics"],
+        "acting": s["acting"],
+        "bookkeeping": s["env_step"] - s["env physics"] - s["acting"],
+        "update batch": s["update batch"],
+        "update networks": s["update"] - s["update batch"],
+        "loop overhead": s["wall"] - s["env_step"] - s["update"],
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=10.0, help="seconds per measurement")
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds of passes per row (all rounds)")
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="rounds over the rows, so that a drift of the machine hits all"
+    )
     args = ap.parse_args()
     shipped = sac_config("full")
     configs = {
-        "shipped (1 thread)": shipped,
-        "shipped, 2 threads": replace(shipped, threads=2),
-        "shipped + BEV branch": replace(shipped, encoder=replace(shipped.encoder, use_bev=True)),
-        "shipped, wide scenes": replace(
-            shipped,
-            train_scenes="data/scenes/wide/train.json",
-            val_scenes="data/scenes/wide/val.json",
-            demo_file="data/demos/search_train_wide.json",
+        "shipped (1 thread)": (shipped, False),
+        "shipped, 2 threads": (replace(shipped, threads=2), False),
+        "shipped + BEV branch": (replace(shipped, encoder=replace(shipped.encoder, use_bev=True)), False),
+        "shipped, wide scenes": (
+            replace(
+                shipped,
+                train_scenes="data/scenes/wide/train.json",
+                val_scenes="data/scenes/wide/val.json",
+                demo_file="data/demos/search_train_wide.json",
+            ),
+            False,
         ),
+        "shipped, n-step 3": (replace(shipped, n_step=3), False),
+        "shipped, as before": (shipped, True),
     }
-    rows = {label: measure(cfg, args.seconds) for label, cfg in configs.items()}
+    totals: dict[str, list] = {label: [] for label in configs}
+    for _ in range(args.rounds):  # interleaved: each round measures every row once
+        for label, (cfg, before) in configs.items():
+            totals[label].append(measure(cfg, args.seconds / args.rounds, critic_weight_grads=before))
+    rows = {label: per_pass(t) for label, t in totals.items()}
     n = shipped.num_envs
     print(
         f"SAC training loop, sac_config('full'): {n} envs, one update per {shipped.env_steps_per_update} env "
-        f"steps, {args.seconds:.0f} s of passes per row"
+        f"steps, {args.seconds:.0f} s of passes per row in {args.rounds} interleaved rounds"
     )
     shares = ("env physics", "acting", "bookkeeping", "update batch", "update networks", "loop overhead")
     print(
@@ -125,7 +158,8 @@ def main() -> None:
             f"{label:22s} {n / t['pass']:11.0f} {t['updates per pass'] / t['pass']:9.1f} "
             f"{base / t['pass']:9.2f}x | " + "  ".join(f"{t[s] / t['pass']:5.1%}" for s in shares)
         )
-    print("(vs shipped: loop speed relative to the first row; every share is timed inside the same passes)")
+    print("(vs shipped: loop speed relative to the first row; every share is timed inside the same passes;")
+    print(" 'as before': the actor's step also back-propagating into the critic's weights, until 2026-12-24)")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -470,6 +471,21 @@ def _n_step_rows(
     return out
 
 
+@contextmanager
+def _frozen(net: nn.Module):
+    """``net``'s parameters without gradients inside the block: backward then computes the gradient of the
+    inputs through ``net`` and not of its weights (the actor's step needs dQ/da only; the weight gradients
+    it used to compute were cleared, unused, by the critic's next zero_grad). Restored on leaving."""
+    params = [p for p in net.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
+
 def _concat(a: dict, b: dict | None) -> dict:
     return a if b is None else {k: np.concatenate([a[k], b[k]]) for k in a}
 
@@ -651,7 +667,8 @@ class SACTrainer:
         self.opt_critic.step()
         hd = h.detach()
         a_pi, logp = ag.actor.sample(hd)
-        q_pi = torch.min(*ag.critic(hd, a_pi))
+        with _frozen(ag.critic):  # dQ/da reaches the actor; the critic's own weight gradients are not needed
+            q_pi = torch.min(*ag.critic(hd, a_pi))
         actor_loss = (alpha * logp - q_pi).mean()
         w_bc = cfg.bc_weight * max(0.0, 1.0 - self.updates / max(cfg.bc_decay_steps, 1))
         w_bc = 0.0 if self.warm else w_bc  # a continued run's BC term had decayed in the run it continues
@@ -670,8 +687,10 @@ class SACTrainer:
         with torch.no_grad():
             self.log_alpha.clamp_(min=cfg.min_log_alpha)
             for net, targ in ((ag.encoder, ag.target_encoder), (ag.critic, ag.target_critic)):
-                for p, pt in zip(net.parameters(), targ.parameters(), strict=True):
-                    pt.mul_(1 - cfg.tau).add_(cfg.tau * p)
+                online, target = list(net.parameters()), list(targ.parameters())
+                # Polyak: targ <- (1 - tau) targ + tau online, every tensor of a network in one call
+                torch._foreach_mul_(target, 1 - cfg.tau)
+                torch._foreach_add_(target, torch._foreach_mul(online, cfg.tau))
         self.updates += 1
         return {"critic": critic_loss.item(), "actor": actor_loss.item(), "alpha": alpha.item()}
 

@@ -658,8 +658,9 @@ def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_ha
     """y = r + gamma (1 - d) (min Q'(h'_targ, a') - alpha log pi(a' | o')), bounded below by the observed
     return with mc_lower_bound; L_Q = mean (Q_1 - y)^2 + mean (Q_2 - y)^2; L_pi = mean(alpha log pi - min Q)
     with the critic after its step; log alpha moves by lr against the sign of its gradient (Adam's first
-    step); targets <- (1 - tau) targets + tau online. All from copies of the networks taken before. An
-    n-step batch's rows carry their own gamma^m (``discount``), which then takes gamma's place."""
+    step); targets <- (1 - tau) targets + tau online; the critic's weight gradients are L_Q's alone. All
+    from copies of the networks taken before. An n-step batch's rows carry their own gamma^m (``discount``),
+    which then takes gamma's place."""
     import copy
 
     tr = _bare_trainer(mc_lower_bound=mc_lower_bound, gamma=0.9, tau=0.1, target_entropy=-2.0, n_step=n_step)
@@ -692,6 +693,14 @@ def test_one_sac_update_matches_the_td_target_actor_alpha_and_polyak_steps_by_ha
         q1, q2 = before.critic(h, t["action"])
         critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
     assert out["critic"] == pytest.approx(float(critic_loss), rel=1e-5)
+    # the critic's gradients are those of L_Q alone: the actor's step reaches dQ/da, not the critic's weights
+    q1b, q2b = before.critic(before.encoder(obs), t["action"])
+    grads = torch.autograd.grad(
+        ((q1b - y) ** 2).mean() + ((q2b - y) ** 2).mean(), [*before.critic.parameters()]
+    )
+    for p, g in zip(tr.agent.critic.parameters(), grads, strict=True):
+        torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-7)
+    assert all(p.requires_grad for p in tr.agent.critic.parameters())  # trainable again for the next step
     if mc_lower_bound:  # the bound binds on row 1 (return 50 observed), never below the TD target
         assert float(y[1]) == 50.0 and float(y[5]) > -100.0
     assert out["alpha"] == pytest.approx(alpha, rel=1e-6)
