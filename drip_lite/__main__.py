@@ -369,6 +369,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "timeout_reward": args.timeout_reward,
         "target_entropy": args.target_entropy,
         "n_step": args.n_step,
+        "threads": args.threads,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
         "eval_every_steps": args.eval_every_steps,
@@ -715,6 +716,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_int_at_least(1, "transitions per TD target"),
         default=None,
         help="transitions summed into the TD target before it bootstraps (default 1: SAC's one-step target)",
+    )
+    p.add_argument(
+        "--threads",
+        type=_int_at_least(1, "a number of torch threads"),
+        default=None,
+        help="torch intra-op threads (default 1: the pipeline trains two one-thread processes side by side; "
+        "2 ran the loop 1.47x as fast on an idle 2-core machine, benchmarks/sac.py)",
     )
     p.set_defaults(func=_cmd_train_sac)
 

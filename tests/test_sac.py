@@ -311,6 +311,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, target_entropy=-1.0)
     assert main(["train-sac", "--profile", "ci", "--n-step", "3", "--out", out]) == 0
     assert seen["cfg"] == replace(default, n_step=3)
+    assert main(["train-sac", "--profile", "ci", "--threads", "2", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, threads=2)
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
@@ -325,6 +327,7 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--timeout-reward", "1"],
         ["--target-entropy", "nan"],
         ["--n-step", "0"],
+        ["--threads", "0"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
