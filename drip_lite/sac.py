@@ -273,8 +273,12 @@ class ReplayBuffer:
         self.size = int(min(self.size + n, self.capacity))
         return idx
 
+    def sample_rows(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` stored rows, uniformly with replacement."""
+        return rng.integers(0, self.size, size=n)
+
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        idx = rng.integers(0, self.size, size=n)
+        idx = self.sample_rows(n, rng)
         return {k: v[idx] for k, v in self.data.items()}
 
     def successor(self, rows: np.ndarray, stride: int) -> np.ndarray:
@@ -538,12 +542,13 @@ class SACTrainer:
         e = cfg.encoder
         self.buffer = ReplayBuffer(cfg.buffer_size, e.bev_shape, e.lidar_rays, e.target_dim)
         self.demos: dict[str, np.ndarray] | None = None
-        self.demo_next: np.ndarray | None = None  # n_step: each demonstration row's successor, made once
+        self.demo_next: np.ndarray | None = None  # each demonstration row's successor (n_step)
         if cfg.demo_file:
             plans = json.loads((self.root / cfg.demo_file).read_text())["plans"]
             self.demos = replay_plans(
                 plans, self.scenes, self.env_config, train_max_steps=cfg.train_max_steps, gamma=cfg.gamma
             )
+            self.demo_next = demo_successors(self.demos["scene"], self.demos["done"])
         self.demo_poses: dict[int, np.ndarray] = {}
         if self.demos is not None:
             for sc in np.unique(self.demos["scene"]):
@@ -598,33 +603,27 @@ class SACTrainer:
 
     # ---------------------------------------------------------------------------------- updates
     def _sample(self, n: int) -> dict[str, np.ndarray]:
-        if self.cfg.n_step > 1:
-            return self._sample_n_step(n)
-        if self.demos is None or self.cfg.demo_ratio <= 0:
-            return self.buffer.sample(n, self.rng)
-        n_demo = int(round(n * self.cfg.demo_ratio)) if self.buffer.size else n
-        idx = self.rng.integers(0, len(self.demos["action"]), size=n_demo)
-        demo = {k: self.demos[k][idx] for k in self.buffer.data}
-        return _concat(self.buffer.sample(n - n_demo, self.rng), demo) if n > n_demo else demo
-
-    def _sample_n_step(self, n: int) -> dict[str, np.ndarray]:
-        """A batch as :meth:`_sample` draws it (the demonstration rows last), each row's reward the n-step
-        sum and its next observation and done those of its last summed row, with ``discount`` = gamma^m."""
+        """A batch of the replay buffer's columns: ``demo_ratio`` of it from the demonstrations (all of it
+        while the buffer is empty), those rows last. With ``n_step`` > 1 each row's reward is the n-step sum
+        and its next observation and done those of its last summed row, with ``discount`` = gamma^m."""
         cfg, buf = self.cfg, self.buffer
-        demos = self.demos if self.demos is not None and cfg.demo_ratio > 0 else None
-        n_demo = (int(round(n * cfg.demo_ratio)) if buf.size else n) if demos is not None else 0
+        n_demo = 0
+        if self.demos is not None and cfg.demo_ratio > 0:
+            n_demo = int(round(n * cfg.demo_ratio)) if buf.size else n
+        demo_rows = self.rng.integers(0, len(self.demos["action"]), size=n_demo) if n_demo else None
         parts = []
-        if n_demo:
-            if self.demo_next is None:
-                self.demo_next = demo_successors(demos["scene"], demos["done"])
-            rows = self.rng.integers(0, len(demos["action"]), size=n_demo)
-            follow = self.demo_next.__getitem__
-            parts.append(_n_step_rows(demos, buf.data, rows, follow, cfg.n_step, cfg.gamma))
         if n > n_demo:
-            rows = self.rng.integers(0, buf.size, size=n - n_demo)
             follow = lambda r: buf.successor(r, cfg.num_envs)  # noqa: E731
-            parts.insert(0, _n_step_rows(buf.data, buf.data, rows, follow, cfg.n_step, cfg.gamma))
+            parts.append(self._rows(buf.data, buf.sample_rows(n - n_demo, self.rng), follow))
+        if demo_rows is not None:
+            parts.append(self._rows(self.demos, demo_rows, self.demo_next.__getitem__))
         return parts[0] if len(parts) == 1 else _concat(*parts)
+
+    def _rows(self, data: dict, rows: np.ndarray, successor) -> dict[str, np.ndarray]:
+        """The replay buffer's columns of ``rows`` of ``data``, as n-step rows where ``n_step`` > 1."""
+        if self.cfg.n_step == 1:
+            return {k: data[k][rows] for k in self.buffer.data}
+        return _n_step_rows(data, self.buffer.data, rows, successor, self.cfg.n_step, self.cfg.gamma)
 
     def bc_step(self) -> float:
         """One behaviour-cloning step of encoder + actor on the demonstrations: -log pi(a_demo | o)."""
