@@ -369,6 +369,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "timeout_reward": args.timeout_reward,
         "target_entropy": args.target_entropy,
         "n_step": args.n_step,
+        "lr_final": args.lr_final,
         "threads": args.threads,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
@@ -716,6 +717,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_int_at_least(1, "transitions per TD target"),
         default=None,
         help="transitions summed into the TD target before it bootstraps (default 1: SAC's one-step target)",
+    )
+    p.add_argument(
+        "--lr-final",
+        type=_finite_float(lambda v: v >= 0, "a learning rate >= 0"),
+        default=None,
+        help="anneal every optimiser's learning rate linearly from 3e-4 to this over the run's env steps "
+        "(default: constant)",
     )
     p.add_argument(
         "--threads",

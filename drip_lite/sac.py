@@ -93,6 +93,11 @@ class SACConfig:
     """transitions per gradient step"""
     lr: float = 3e-4
     """Adam learning rate of actor, critics + encoder and alpha (CleanRL's 3e-4 / 1e-3 made alpha collapse)"""
+    lr_final: float | None = None
+    """None = ``lr`` throughout. Else every optimiser's learning rate falls linearly with the run's env
+    steps, from ``lr`` at the first update to ``lr_final`` at ``total_env_steps`` (annealed, as CleanRL's
+    PPO and SB3's schedules do): late updates move the networks less, so a check samples less of the
+    swing that constant steps keep up"""
     buffer_size: int = 400_000
     """replay capacity [transitions]"""
     learning_starts: int = 4_000
@@ -514,6 +519,8 @@ class SACTrainer:
 
         if cfg.n_step < 1:
             raise ValueError(f"n_step is {cfg.n_step}; expected at least 1 (1: the one-step TD target)")
+        if cfg.lr_final is not None and not (np.isfinite(cfg.lr_final) and 0 <= cfg.lr_final <= cfg.lr):
+            raise ValueError(f"lr_final is {cfg.lr_final!r}; expected None or a rate in [0, lr = {cfg.lr}]")
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -642,8 +649,22 @@ class SACTrainer:
         self.bc_steps += 1
         return float(loss.detach())
 
+    def learning_rate(self) -> float:
+        """The optimisers' rate at the current env step: ``lr``, or with ``lr_final`` the linear anneal
+        lr + (lr_final - lr) * min(env_steps / total_env_steps, 1)."""
+        cfg = self.cfg
+        if cfg.lr_final is None:
+            return cfg.lr
+        done = min(self.env_steps / max(cfg.total_env_steps, 1), 1.0)
+        return cfg.lr + (cfg.lr_final - cfg.lr) * done
+
     def update(self) -> dict[str, float]:
         cfg, ag = self.cfg, self.agent
+        if cfg.lr_final is not None:  # set every update, so a resumed run needs no schedule state
+            rate = self.learning_rate()
+            for opt in (self.opt_critic, self.opt_actor, self.opt_alpha):
+                for group in opt.param_groups:
+                    group["lr"] = rate
         batch = self._sample(cfg.batch_size)
         obs, nxt, a, r, d = _batch_tensors(batch, self.device)
         mc = torch.as_tensor(batch["mc"], dtype=torch.float32, device=self.device)

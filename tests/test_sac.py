@@ -313,6 +313,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, n_step=3)
     assert main(["train-sac", "--profile", "ci", "--threads", "2", "--out", out]) == 0
     assert seen["cfg"] == replace(default, threads=2)
+    assert main(["train-sac", "--profile", "ci", "--lr-final", "0", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, lr_final=0.0)
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
@@ -328,6 +330,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--target-entropy", "nan"],
         ["--n-step", "0"],
         ["--threads", "0"],
+        ["--lr-final", "-1e-4"],
+        ["--lr-final", "nan"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
@@ -890,6 +894,46 @@ def test_n_step_training_runs_and_one_step_is_the_default(tiny, tmp_path):
     assert payload["config"]["n_step"] == 3 and payload["updates"] > 0
     with pytest.raises(ValueError, match="n_step is 0"):
         SACTrainer(_cfg(root, n_step=0), root=root)
+
+
+def test_the_learning_rate_anneals_linearly_with_env_steps_to_lr_final_and_is_constant_by_default():
+    tr = _bare_trainer(total_env_steps=1000, lr=3e-4, lr_final=1e-4, batch_size=6)
+    for steps, rate in ((0, 3e-4), (250, 2.5e-4), (500, 2e-4), (1000, 1e-4), (4000, 1e-4)):
+        tr.env_steps = steps
+        assert tr.learning_rate() == pytest.approx(rate, rel=1e-12)
+    tr.env_steps = 500
+    tr._sample = _serve(_hand_batch())
+    tr.update()  # the rate is set before the step, in every optimiser
+    for opt in (tr.opt_critic, tr.opt_actor, tr.opt_alpha):
+        assert [g["lr"] for g in opt.param_groups] == [pytest.approx(2e-4, rel=1e-12)] * len(opt.param_groups)
+    plain = _bare_trainer(total_env_steps=1000)
+    plain.env_steps = 500
+    assert plain.cfg.lr_final is None and plain.learning_rate() == plain.cfg.lr
+    assert sac_config("full").lr_final is None
+
+
+def test_an_anneal_to_lr_itself_trains_the_same_networks_as_a_constant_rate():
+    def trained(**kw):
+        tr = _bare_trainer(total_env_steps=1000, batch_size=6, **kw)
+        for i in range(4):
+            tr.env_steps = 100 * i
+            tr._sample = _serve(_hand_batch(seed=i))
+            tr.update()
+        nets = {"actor": tr.agent.actor, "critic": tr.agent.critic, "encoder": tr.agent.encoder}
+        return {(name, k): v for name, net in nets.items() for k, v in net.state_dict().items()}
+
+    constant, annealed, halved = trained(), trained(lr_final=3e-4), trained(lr_final=1.5e-4)
+    assert all(torch.equal(constant[k], annealed[k]) for k in constant)
+    assert not all(torch.equal(constant[k], halved[k]) for k in constant)  # the rate reaches the steps
+
+
+def test_a_learning_rate_anneal_outside_zero_to_lr_is_refused(tiny):
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    for bad in (-1e-5, 1e-3, float("nan")):
+        with pytest.raises(ValueError, match="lr_final is"):
+            SACTrainer(_cfg(root, lr_final=bad), root=root)
 
 
 def test_replay_buffer_wraps_around_and_samples_only_stored_rows():
