@@ -722,8 +722,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr-final",
         type=_finite_float(lambda v: v >= 0, "a learning rate >= 0"),
         default=None,
-        help="anneal every optimiser's learning rate linearly from 3e-4 to this over the run's env steps "
-        "(default: constant)",
+        help="anneal every optimiser's learning rate linearly from the config's lr (3e-4) to this over the "
+        "run's env steps (default: constant)",
     )
     p.add_argument(
         "--threads",

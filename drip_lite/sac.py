@@ -96,8 +96,9 @@ class SACConfig:
     lr_final: float | None = None
     """None = ``lr`` throughout. Else every optimiser's learning rate falls linearly with the run's env
     steps, from ``lr`` at the first update to ``lr_final`` at ``total_env_steps`` (annealed, as CleanRL's
-    PPO and SB3's schedules do): late updates move the networks less, so a check samples less of the
-    swing that constant steps keep up"""
+    PPO and SB3's schedules do). BC pretraining keeps ``lr``. Measured on the wide prior continued 500k
+    steps (notebook 03, "Levers tried after 1.34 M steps"): annealed to 0 minus constant, val x 10, seeds 1
+    and 0: +0.2 [-3.3, +3.8] points, so the profiles keep the constant rate"""
     buffer_size: int = 400_000
     """replay capacity [transitions]"""
     learning_starts: int = 4_000
