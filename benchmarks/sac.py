@@ -9,8 +9,9 @@ rows of notebook 10 dropped), and the same on the wide training split and its de
 the wider scenes cost per step), the same with n-step targets (``n_step=3``: what following the stored
 episodes costs per batch), and the shipped configuration with the actor's step as it was before 2026-12-24
 (its backward also through the critic's weights, which it never used; the networks it trains are the same,
-bit for bit). Per row, the pieces of one pass of the loop (one vector step of 32 envs, then
-32 / 8 = 4 gradient updates):
+bit for bit), and the shipped configuration with its hidden layers' matmuls in bfloat16
+(``hidden_dtype``, one and two threads: issue 23's time goal). Per row, the pieces of one pass of the loop
+(one vector step of 32 envs, then 32 / 8 = 4 gradient updates):
 
 * env physics: ``VectorEnv.step`` (kinematics, collision checks, lidar, BEV, reward, resets);
 * acting: the encoder + actor forward pass at batch 32 and the tanh-Gaussian draw;
@@ -136,6 +137,8 @@ def main() -> None:
         ),
         "shipped, n-step 3": (replace(shipped, n_step=3), False),
         "shipped, as before": (shipped, True),
+        "shipped, bfloat16": (replace(shipped, hidden_dtype="bfloat16"), False),
+        "bfloat16, 2 threads": (replace(shipped, hidden_dtype="bfloat16", threads=2), False),
     }
     totals: dict[str, list] = {label: [] for label in configs}
     for _ in range(args.rounds):  # interleaved: each round measures every row once
@@ -159,7 +162,8 @@ def main() -> None:
             f"{base / t['pass']:9.2f}x | " + "  ".join(f"{t[s] / t['pass']:5.1%}" for s in shares)
         )
     print("(vs shipped: loop speed relative to the first row; every share is timed inside the same passes;")
-    print(" 'as before': the actor's step also back-propagating into the critic's weights, until 2026-12-24)")
+    print(" 'as before': the actor's step also back-propagating into the critic's weights, until 2026-12-24;")
+    print(" bfloat16: the hidden layers' matmuls of every gradient step under torch.autocast, hidden_dtype)")
 
 
 if __name__ == "__main__":

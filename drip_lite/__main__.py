@@ -370,6 +370,7 @@ def _cmd_train_sac(args: argparse.Namespace) -> int:
         "target_entropy": args.target_entropy,
         "n_step": args.n_step,
         "lr_final": args.lr_final,
+        "hidden_dtype": args.hidden_dtype,
         "threads": args.threads,
         "env_steps_per_update": args.env_steps_per_update,
         "eval_trials": args.eval_trials,
@@ -724,6 +725,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="anneal every optimiser's learning rate linearly from the config's lr (3e-4) to this over the "
         "run's env steps (default: constant)",
+    )
+    p.add_argument(
+        "--hidden-dtype",
+        choices=["float32", "bfloat16"],
+        default=None,
+        help="dtype of the hidden layers' matmuls in the gradient steps (default float32; bfloat16 keeps "
+        "weights, output layers and losses in float32, benchmarks/sac.py)",
     )
     p.add_argument(
         "--threads",

@@ -123,7 +123,18 @@ class ObservationEncoder(nn.Module):
         parts = [self.lidar(self.lidar_features(obs["lidar"])), self.target(obs["target"] * scale)]
         if c.use_bev:
             parts.insert(0, self.bev(obs["bev"].unsqueeze(1)))
-        return self.fuse(torch.cat(parts, dim=-1))
+        # the weights' dtype: a no-op unless inside a bfloat16 autocast block (SACConfig.hidden_dtype)
+        return self.fuse(torch.cat(parts, dim=-1)).to(self.fuse[0].weight.dtype)
+
+
+def float32_head(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` with its last layer in the weights' dtype even inside a bfloat16 autocast block: the
+    hidden layers' matmuls may run in bfloat16 (SACConfig.hidden_dtype), while Q values and the Gaussian's
+    (m, log s) keep float32's 24-bit mantissa (bfloat16's 8 bits would round a Q of 10 to steps of 0.06).
+    Outside autocast this is ``net(x)`` bit for bit."""
+    z, last = net[:-1](x), net[-1]
+    with torch.autocast(device_type=z.device.type, enabled=False):
+        return last(z.to(last.weight.dtype))
 
 
 def mlp(inp: int, out: int, hidden: int = 256, layers: int = 2) -> nn.Sequential:
@@ -142,7 +153,7 @@ class GaussianActorHead(nn.Module):
         self.net = mlp(latent_dim, 2 * action_dim, hidden)
 
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        m, log_s = self.net(h).chunk(2, dim=-1)
+        m, log_s = float32_head(self.net, h).chunk(2, dim=-1)
         return m, torch.clamp(log_s, LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -206,7 +217,7 @@ class TwinCritic(nn.Module):
 
     def forward(self, h: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([h, a], dim=-1)
-        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+        return float32_head(self.q1, x).squeeze(-1), float32_head(self.q2, x).squeeze(-1)
 
 
 def encoder_config_dict(config: EncoderConfig) -> dict:

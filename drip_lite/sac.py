@@ -173,6 +173,11 @@ class SACConfig:
     them"""
     checkpoint_every_s: float = 300.0
     """wall seconds between resumable checkpoints"""
+    hidden_dtype: str = "float32"
+    """dtype of the hidden layers' matmuls in the gradient steps (SAC updates and BC pretraining):
+    ``float32``, or ``bfloat16`` (``torch.autocast``; the weights, their gradients, Adam, the output
+    layers of actor and critics, the TD target and every loss stay float32, :func:`nets.float32_head`).
+    Acting and evaluation stay float32. A speed lever for CPUs with AVX512-BF16 (issue 23's time goal)"""
     threads: int = 1
     """torch intra-op threads (1: on 2 shared cores a second thread made the update 3x slower, the
     env and other work competing for the other core)"""
@@ -182,6 +187,9 @@ class SACConfig:
     device: str = "cpu"
     """torch device for the networks (the env stays on the CPU)"""
 
+
+HIDDEN_DTYPES = ("float32", "bfloat16")
+"""the values of ``SACConfig.hidden_dtype``"""
 
 WIDE_SOURCE = "data/checkpoints/sac_wide_1m.pt"
 """the first run of the ``wide`` prior: 1M env steps on the wide splits (issue 23), continued by 500k"""
@@ -522,6 +530,9 @@ class SACTrainer:
             raise ValueError(f"n_step is {cfg.n_step}; expected at least 1 (1: the one-step TD target)")
         if cfg.lr_final is not None and not (np.isfinite(cfg.lr_final) and 0 <= cfg.lr_final <= cfg.lr):
             raise ValueError(f"lr_final is {cfg.lr_final!r}; expected None or a rate in [0, lr = {cfg.lr}]")
+        if cfg.hidden_dtype not in HIDDEN_DTYPES:
+            expected = ", ".join(HIDDEN_DTYPES)
+            raise ValueError(f"hidden_dtype is {cfg.hidden_dtype!r}; expected one of {expected}")
         self.cfg, self.root = cfg, Path(root)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -633,6 +644,14 @@ class SACTrainer:
             return {k: data[k][rows] for k in self.buffer.data}
         return _n_step_rows(data, self.buffer.data, rows, successor, self.cfg.n_step, self.cfg.gamma)
 
+    def _hidden_precision(self):
+        """The autocast block of a gradient step's forward passes (``hidden_dtype``; disabled: float32)."""
+        return torch.autocast(
+            device_type=torch.device(self.cfg.device).type,
+            dtype=torch.bfloat16,
+            enabled=self.cfg.hidden_dtype == "bfloat16",
+        )
+
     def bc_step(self) -> float:
         """One behaviour-cloning step of encoder + actor on the demonstrations: -log pi(a_demo | o)."""
         idx = self.rng.integers(0, len(self.demos["action"]), size=self.cfg.batch_size)
@@ -640,8 +659,9 @@ class SACTrainer:
             k: torch.as_tensor(self.demos[k][idx], dtype=torch.float32) for k in ("bev", "lidar", "target")
         }
         a = torch.as_tensor(self.demos["action"][idx]).clamp(-0.97, 0.97)
-        h = self.agent.encoder(obs)
-        loss = -self.agent.actor.log_prob(h, a).mean()
+        with self._hidden_precision():
+            h = self.agent.encoder(obs)
+            loss = -self.agent.actor.log_prob(h, a).mean()
         self.opt_actor.zero_grad()
         self.opt_critic.zero_grad()
         loss.backward()
@@ -674,30 +694,32 @@ class SACTrainer:
         if "discount" in batch:
             discount = torch.as_tensor(batch["discount"], device=self.device)
         alpha = self.log_alpha.exp().detach()
-        with torch.no_grad():
+        with torch.no_grad(), self._hidden_precision():
             a2, logp2 = ag.actor.sample(ag.encoder(nxt))
             q1t, q2t = ag.target_critic(ag.target_encoder(nxt), a2)
             y = r + discount * (1.0 - d) * (torch.min(q1t, q2t) - alpha * logp2)
             if cfg.mc_lower_bound:
                 y = torch.maximum(y, mc)
-        h = ag.encoder(obs)
-        q1, q2 = ag.critic(h, a)
-        critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
+        with self._hidden_precision():
+            h = ag.encoder(obs)
+            q1, q2 = ag.critic(h, a)
+            critic_loss = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
         self.opt_critic.zero_grad()
         critic_loss.backward()
         self.opt_critic.step()
         hd = h.detach()
-        a_pi, logp = ag.actor.sample(hd)
-        with _frozen(ag.critic):  # dQ/da reaches the actor; the critic's own weight gradients are not needed
-            q_pi = torch.min(*ag.critic(hd, a_pi))
-        actor_loss = (alpha * logp - q_pi).mean()
-        w_bc = cfg.bc_weight * max(0.0, 1.0 - self.updates / max(cfg.bc_decay_steps, 1))
-        w_bc = 0.0 if self.warm else w_bc  # a continued run's BC term had decayed in the run it continues
-        if w_bc > 0 and self.demos is not None:
-            n_demo = int(round(cfg.batch_size * cfg.demo_ratio))
-            if n_demo:  # the demonstration rows sit at the end of the batch (see _sample)
-                a_demo = a[-n_demo:].clamp(-0.97, 0.97)
-                actor_loss = actor_loss - w_bc * ag.actor.log_prob(hd[-n_demo:], a_demo).mean()
+        with self._hidden_precision():
+            a_pi, logp = ag.actor.sample(hd)
+            with _frozen(ag.critic):  # dQ/da reaches the actor; the critic's weight gradients are not needed
+                q_pi = torch.min(*ag.critic(hd, a_pi))
+            actor_loss = (alpha * logp - q_pi).mean()
+            w_bc = cfg.bc_weight * max(0.0, 1.0 - self.updates / max(cfg.bc_decay_steps, 1))
+            w_bc = 0.0 if self.warm else w_bc  # a continued run's BC term had decayed in the run it continues
+            if w_bc > 0 and self.demos is not None:
+                n_demo = int(round(cfg.batch_size * cfg.demo_ratio))
+                if n_demo:  # the demonstration rows sit at the end of the batch (see _sample)
+                    a_demo = a[-n_demo:].clamp(-0.97, 0.97)
+                    actor_loss = actor_loss - w_bc * ag.actor.log_prob(hd[-n_demo:], a_demo).mean()
         self.opt_actor.zero_grad()
         actor_loss.backward()
         self.opt_actor.step()

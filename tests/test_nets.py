@@ -284,3 +284,34 @@ def test_squashed_moments_keep_the_dtype_of_torch_inputs():
     assert mu.dtype == sigma.dtype == torch.float32
     mu64, _ = nets.squashed_moments(m.double(), log_s.double())
     assert mu64.dtype == torch.float64
+
+
+def test_float32_head_is_the_plain_network_outside_autocast_and_keeps_its_last_layer_float32_inside():
+    torch.manual_seed(0)
+    net = nets.mlp(10, 3, hidden=32)
+    x = torch.randn(64, 10)
+    assert torch.equal(nets.float32_head(net, x), net(x))  # bit for bit: the float32 path is unchanged
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        z = net[:-1](x)  # the hidden layers in bfloat16
+        out = nets.float32_head(net, x)
+        whole = net(x)  # the whole network under autocast: its last layer in bfloat16 too
+    assert z.dtype == torch.bfloat16 and out.dtype == torch.float32 and whole.dtype == torch.bfloat16
+    assert torch.equal(out, net[-1](z.float()))  # the last layer is float32's, fed the bfloat16 hidden
+    assert torch.allclose(out, net(x), rtol=0.05, atol=0.05)  # and close to the float32 network
+
+
+def test_the_sac_networks_return_float32_inside_a_bfloat16_autocast_block():
+    from drip_lite.nets import TwinCritic
+
+    torch.manual_seed(0)
+    enc = ObservationEncoder(EncoderConfig(use_bev=False, latent_dim=16))
+    actor, critic = GaussianActorHead(16), TwinCritic(16)
+    obs = {"bev": torch.zeros(8, 32, 32), "lidar": torch.rand(8, 36) * 10, "target": torch.randn(8, 6)}
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        h = enc(obs)
+        m, log_s = actor(h)
+        q1, q2 = critic(h, torch.tanh(m))
+    assert {t.dtype for t in (h, m, log_s, q1, q2)} == {torch.float32}
+    h32 = enc(obs)
+    q1_32 = critic(h32, torch.tanh(actor(h32)[0]))[0]
+    assert torch.allclose(h, h32, atol=0.1) and torch.allclose(q1, q1_32, atol=0.1)

@@ -315,6 +315,8 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
     assert seen["cfg"] == replace(default, threads=2)
     assert main(["train-sac", "--profile", "ci", "--lr-final", "0", "--out", out]) == 0
     assert seen["cfg"] == replace(default, lr_final=0.0)
+    assert main(["train-sac", "--profile", "ci", "--hidden-dtype", "bfloat16", "--out", out]) == 0
+    assert seen["cfg"] == replace(default, hidden_dtype="bfloat16")
     for bad in (
         ["--eval-trials", "0"],
         ["--eval-every-steps", "0"],
@@ -332,6 +334,7 @@ def test_train_sac_cli_overrides_budget_episode_length_update_ratio_and_crash_re
         ["--threads", "0"],
         ["--lr-final", "-1e-4"],
         ["--lr-final", "nan"],
+        ["--hidden-dtype", "float16"],
     ):
         with pytest.raises(SystemExit):
             main(["train-sac", "--profile", "ci", "--out", out, *bad])
@@ -934,6 +937,34 @@ def test_a_learning_rate_anneal_outside_zero_to_lr_is_refused(tiny):
     for bad in (-1e-5, 1e-3, float("nan")):
         with pytest.raises(ValueError, match="lr_final is"):
             SACTrainer(_cfg(root, lr_final=bad), root=root)
+
+
+def test_bfloat16_hidden_layers_train_float32_weights_close_to_the_float32_steps():
+    def trained(**kw):
+        tr = _bare_trainer(total_env_steps=1000, batch_size=6, **kw)
+        start = {k: v.clone() for k, v in tr.agent.state_dict().items()}
+        for i in range(3):
+            tr._sample = _serve(_hand_batch(seed=i))
+            losses = tr.update()
+        assert all(np.isfinite(v) for v in losses.values())
+        return {k: v - start[k] for k, v in tr.agent.state_dict().items() if v.is_floating_point()}, tr
+
+    step32, _ = trained()
+    step16, tr = trained(hidden_dtype="bfloat16")
+    assert all(p.dtype == torch.float32 for p in tr.agent.parameters())  # weights and Adam stay float32
+    assert all(s.dtype == torch.float32 for st in tr.opt_critic.state.values() for s in st.values())
+    a, b = (torch.cat([v.flatten() for v in step.values()]) for step in (step32, step16))
+    assert not torch.equal(a, b)  # the autocast block reaches the gradient steps
+    assert torch.dot(a, b) / (a.norm() * b.norm()) > 0.9  # and the steps point the same way
+    assert {sac_config(p).hidden_dtype for p in ("ci", "quick", "full", "wide")} == {"float32"}
+
+
+def test_an_unknown_hidden_dtype_is_refused(tiny):
+    from drip_lite.sac import SACTrainer
+
+    root, _, _ = tiny
+    with pytest.raises(ValueError, match="hidden_dtype is 'float16'"):
+        SACTrainer(_cfg(root, hidden_dtype="float16"), root=root)
 
 
 def test_replay_buffer_wraps_around_and_samples_only_stored_rows():
