@@ -177,7 +177,10 @@ class SACConfig:
     """dtype of the hidden layers' matmuls in the gradient steps (SAC updates and BC pretraining):
     ``float32``, or ``bfloat16`` (``torch.autocast``; the weights, their gradients, Adam, the output
     layers of actor and critics, the TD target and every loss stay float32, :func:`nets.float32_head`).
-    Acting and evaluation stay float32. A speed lever for CPUs with AVX512-BF16 (issue 23's time goal)"""
+    Acting and evaluation stay float32. Measured (notebook 03, "A cheaper gradient step"): the loop 1.57x as
+    fast on this machine's AVX512-BF16 CPU (benchmarks/sac.py); continued from the wide prior, val x 10
+    +0.3 [-2.7, +3.1] points against float32 (two seeds); from scratch, 2.0 and 4.4 points below float32 at
+    the same steps. The profiles keep float32 (their shipped checkpoints were trained with it)"""
     threads: int = 1
     """torch intra-op threads (1: on 2 shared cores a second thread made the update 3x slower, the
     env and other work competing for the other core)"""
