@@ -13,7 +13,7 @@ import math
 import sys
 from pathlib import Path
 
-from drip_lite.config import PIPELINE_ONLY_PROFILES, PROFILES
+from drip_lite.config import HIDDEN_DTYPES, PIPELINE_ONLY_PROFILES, PROFILES
 from drip_lite.files import refuse_output_over_inputs
 
 
@@ -728,7 +728,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--hidden-dtype",
-        choices=["float32", "bfloat16"],
+        choices=HIDDEN_DTYPES,
         default=None,
         help="dtype of the hidden layers' matmuls in the gradient steps (default float32; bfloat16 keeps "
         "weights, output layers and losses in float32, benchmarks/sac.py)",

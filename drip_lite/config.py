@@ -18,6 +18,8 @@ PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic")
 """profiles of the pipeline alone (``reproduce --no-notebooks``, ``pipeline-worker``): ``paper`` = Table I's
 budgets for a GPU; ``classic`` = the reproduction on the classic splits and prior that ``full`` replaced
 (its results in ``data/results/``)"""
+HIDDEN_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
+"""the values of ``SACConfig.hidden_dtype`` (here, without torch, for the CLI's choices)"""
 
 BUDGET_SWEEP_METHODS: tuple[str, ...] = ("dp", "prior_init_only", "drip_il")
 """the diffusion methods of the budget sweep (the pipeline trains them at several step budgets; the report

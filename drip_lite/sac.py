@@ -46,6 +46,7 @@ from drip_lite.checkpoints import (
     restore_resume_state,
     save_checkpoint,
 )
+from drip_lite.config import HIDDEN_DTYPES
 from drip_lite.env import RUNNING, SUCCESS, EnvConfig, ParkingCore, _with_max_steps, make_vector_env
 from drip_lite.episodes import run_episodes, success_rates
 from drip_lite.files import file_sha256
@@ -190,9 +191,6 @@ class SACConfig:
     device: str = "cpu"
     """torch device for the networks (the env stays on the CPU)"""
 
-
-HIDDEN_DTYPES = ("float32", "bfloat16")
-"""the values of ``SACConfig.hidden_dtype``"""
 
 WIDE_SOURCE = "data/checkpoints/sac_wide_1m.pt"
 """the first run of the ``wide`` prior: 1M env steps on the wide splits (issue 23), continued by 500k"""
@@ -650,7 +648,7 @@ class SACTrainer:
     def _hidden_precision(self):
         """The autocast block of a gradient step's forward passes (``hidden_dtype``; disabled: float32)."""
         return torch.autocast(
-            device_type=torch.device(self.cfg.device).type,
+            device_type=self.device.type,
             dtype=torch.bfloat16,
             enabled=self.cfg.hidden_dtype == "bfloat16",
         )
