@@ -13,7 +13,7 @@ import math
 import sys
 from pathlib import Path
 
-from drip_lite.config import HIDDEN_DTYPES, PIPELINE_ONLY_PROFILES, PROFILES
+from drip_lite.config import HIDDEN_DTYPES, PIPELINE_ONLY_PROFILES, PLAN_GROUPS, PROFILES
 from drip_lite.files import refuse_output_over_inputs
 
 
@@ -35,9 +35,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     from drip_lite.pipeline import ClaimsUnavailable, run_pipeline
 
+    groups = args.groups or None
     if args.shard is None:  # the shared queue: start one per core, each takes the next unclaimed run
         try:
-            run_pipeline(args.profile, device=args.device, worker=True)
+            run_pipeline(args.profile, device=args.device, groups=groups, worker=True)
         except ClaimsUnavailable as e:
             print(f"drip-lite pipeline-worker: {e}", file=sys.stderr)
             return 2
@@ -54,7 +55,7 @@ def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    run_pipeline(args.profile, device=args.device, shard=(i, n))
+    run_pipeline(args.profile, device=args.device, groups=groups, shard=(i, n))
     return 0
 
 
@@ -578,6 +579,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="i/n: a fixed share of the runs instead of the shared queue (the same split however many are "
         "already done)",
+    )
+    p.add_argument(
+        "--groups",
+        nargs="+",
+        choices=PLAN_GROUPS,
+        default=None,
+        metavar="GROUP",
+        help="only the runs of these plan groups (default: all), e.g. the checks whose networks are not "
+        f"shipped before the tables' rows; one or more of: {', '.join(PLAN_GROUPS)}",
     )
     p.add_argument("--device", type=_device, default="cpu")
     p.set_defaults(func=_cmd_pipeline_worker)

@@ -14,10 +14,23 @@ from typing import Literal
 Profile = Literal["ci", "quick", "full"]
 PROFILES: tuple[str, ...] = ("ci", "quick", "full")
 PROFILE_ENV_VAR = "DRIP_PROFILE"
-PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic")
+PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic", "next")
 """profiles of the pipeline alone (``reproduce --no-notebooks``, ``pipeline-worker``): ``paper`` = Table I's
 budgets for a GPU; ``classic`` = the reproduction on the classic splits and prior that ``full`` replaced
-(its results in ``data/results/``)"""
+(its results in ``data/results/``); ``next`` = ``full``'s plan on issue 23's candidate prior, staged in
+``data/wide_next/`` until it replaces ``full``'s"""
+PLAN_GROUPS: tuple[str, ...] = (
+    "headline",
+    "budget",
+    "frozen",
+    "recipe",
+    "k_sweep",
+    "ablation",
+    "hope",
+    "dp_best",
+)
+"""the groups of the pipeline's plan (``drip_lite.pipeline.experiment_plan``), in the order workers take
+them (``GROUP_PRIORITY``); ``pipeline-worker --groups`` picks some"""
 HIDDEN_DTYPES: tuple[str, ...] = ("float32", "bfloat16")
 """the values of ``SACConfig.hidden_dtype`` (here, without torch, for the CLI's choices)"""
 

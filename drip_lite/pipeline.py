@@ -37,11 +37,19 @@ import numpy as np
 from drip_lite import diffusion as D
 from drip_lite import report
 from drip_lite.checkpoints import UnreadableResume, load_checkpoint
-from drip_lite.config import BUDGET_SWEEP_METHODS
+from drip_lite.config import BUDGET_SWEEP_METHODS, PLAN_GROUPS
 from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
 from drip_lite.results import evaluate_policy, load_or_evaluate
 from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
-from drip_lite.sac import load_or_train, sac_config, sac_current, sac_source_config
+from drip_lite.sac import (
+    SOURCE_PROFILES,
+    WIDE_NEXT_PRIOR,
+    SACConfig,
+    load_or_train,
+    sac_config,
+    sac_current,
+    sac_source_config,
+)
 from drip_lite.scenes import generate_scenes, load_scenes, save_scenes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -218,6 +226,10 @@ BUDGETS: dict[str, Budget] = {
     ),
     "classic": replace(_FULL, sac_profile="full", folder="data"),
     "full": _WIDE,
+    # the staged rerun on issue 23's candidate prior: full's plan and budgets unchanged, another prior (and
+    # with it the rollouts, so every run), into a folder of its own; it becomes full once every group has
+    # landed (data/wide_next/README.md)
+    "next": replace(_WIDE, prior_file=WIDE_NEXT_PRIOR, sac_profile="wide_next", folder="data/wide_next"),
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
     ),
@@ -566,11 +578,20 @@ def stage_sac(profile: str, paths: Paths, scene_files: dict[str, Path]) -> Path:
             train_scenes=repo_relative(scene_files["train"]),
             val_scenes=repo_relative(scene_files["val"]),
         )
-    if cfg.init_from is not None and not sac_current(paths.sac, cfg):
-        # a continued prior (issue 23's) to train: its source run first (reused when current)
-        load_or_train(ROOT / cfg.init_from, sac_source_config(sac_profile))
+    _train_sources(cfg, sac_profile, paths.sac)
     load_or_train(paths.sac, cfg)
     return paths.sac
+
+
+def _train_sources(cfg: SACConfig, sac_profile: str, path: Path) -> None:
+    """Train the source runs of a continued prior (issue 23's) that ``path`` needs, oldest first, each
+    reused when current: ``wide_next``'s source is ``wide``'s prior, whose source is the 1M-step run."""
+    if cfg.init_from is None or sac_current(path, cfg):
+        return
+    source = sac_source_config(sac_profile)
+    if sac_profile in SOURCE_PROFILES:  # another profile's prior, itself perhaps continued
+        _train_sources(source, SOURCE_PROFILES[sac_profile], ROOT / cfg.init_from)
+    load_or_train(ROOT / cfg.init_from, source)
 
 
 def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
@@ -682,7 +703,7 @@ def _run_cost(run: TrainRun, profile: str) -> float:
     return per_step * (run.steps(profile) or 8840)
 
 
-GROUP_PRIORITY = ("headline", "budget", "frozen", "recipe", "k_sweep", "ablation", "hope", "dp_best")
+GROUP_PRIORITY = PLAN_GROUPS
 """the order in which workers take the plan's training runs: the tables' rows first, then the doubling check
 that says whether a headline row was still rising at its budget (the goal "within 2 points of its value at
 twice that budget"), the other checks last (a run serving several groups counts as its first), so a session

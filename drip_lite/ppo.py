@@ -55,13 +55,13 @@ from drip_lite.nets import (
     squash_with_log_prob,
 )
 from drip_lite.sac import (  # the same config dict and resume place
-    WIDE_SOURCE_STEPS,
     SACPolicy,
     _config_dict,
     finished_training,
     read_resume,
     restore_resume_state,
     resume_path,
+    sac_chain_env_steps,
     sac_config,
     start_or_resume,
 )
@@ -137,17 +137,20 @@ class PPOConfig:
 def ppo_config(profile: str, **overrides) -> PPOConfig:
     """The PPO budget of a profile, env steps equal to :func:`drip_lite.sac.sac_config`'s (``ci``: 2,000,
     seconds; ``quick``: 60,000; ``full``: 500,000; ``wide``: 1,500,000 on the wide splits, the continued
-    SAC prior's 1M + 500k)."""
+    SAC prior's 1M + 500k, :func:`drip_lite.sac.sac_chain_env_steps`)."""
     budgets = {
         # 16 envs x 25 steps = 400 per update, so the ci budget is 5 updates exactly
         "ci": dict(total_env_steps=2_000, num_envs=16, eval_every_s=1e9, eval_scenes=8),
         "quick": dict(total_env_steps=20_000, eval_every_s=60.0, eval_scenes=40),  # = quick SAC's env steps
         "full": dict(),
         "wide": dict(
-            total_env_steps=WIDE_SOURCE_STEPS + sac_config("wide").total_env_steps,
+            total_env_steps=sac_chain_env_steps("wide"),
             train_scenes=sac_config("wide").train_scenes,
             val_scenes=sac_config("wide").val_scenes,
         ),
+        # no "wide_next": the staged rerun (pipeline profile next) keeps wide's PPO row. The 500k steps its
+        # prior adds would cost ~2.3 h of one core, and PPO's val checks were flat to falling from 446k to
+        # 1.5M (39.3 -> 34.3 %, data/wide/checkpoints/ppo.pt's log)
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")

@@ -191,8 +191,9 @@ class SACConfig:
     and 4.4 points below float32 at the same steps. The profiles keep float32 (their shipped checkpoints
     were trained with it)"""
     threads: int = 1
-    """torch intra-op threads (1: on 2 shared cores a second thread made the update 3x slower, the
-    env and other work competing for the other core)"""
+    """torch intra-op threads (1: the pipeline runs two one-thread processes on the 2 cores; alone on an
+    idle machine two threads train 1.28-1.47x faster, ``benchmarks/sac.py``, but beside other work a
+    second thread competes with the env for the other core: 3x slower when first measured)"""
     train_scenes: str = "data/scenes/train.json"
     val_scenes: str = "data/scenes/val.json"
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
@@ -203,13 +204,23 @@ class SACConfig:
 WIDE_SOURCE = "data/checkpoints/sac_wide_1m.pt"
 """the first run of the ``wide`` prior: 1M env steps on the wide splits (issue 23), continued by 500k"""
 WIDE_SOURCE_STEPS = 1_000_000
+WIDE_PRIOR = "data/checkpoints/sac_wide_1m_cont500k.pt"
+"""the ``wide`` prior (the shipped reproduction's), and the start of ``wide_next``"""
+WIDE_NEXT_PRIOR = "data/checkpoints/sac_wide_1m_cont500k_cont500k_lr0.pt"
+"""the ``wide_next`` prior: issue 23's candidate, five of its six success goals met (notebook 03), which
+the staged rerun (pipeline profile ``next``) moves the reproduction onto"""
+SOURCE_PROFILES: dict[str, str] = {"wide_next": "wide"}
+"""continued profiles whose source run is another profile's prior (:func:`sac_source_config`)"""
 
 
 def sac_config(profile: str, **overrides) -> SACConfig:
     """The SAC budget of a profile (``ci``: seconds, ``quick``: minutes, ``full``: the shipped prior,
     <= 45 min on 2 cores; ``paper``: Table I's 100,000 RL episodes; ``wide``: issue 23's prior on the wide
     splits, ``full``'s configuration continued: :data:`WIDE_SOURCE` (:func:`sac_source_config`, 1M steps)
-    and then 500k steps from its kept networks, 1.34 M steps of training behind the kept ones)."""
+    and then 500k steps from its kept networks, 1.34 M steps of training behind the kept ones);
+    ``wide_next``: ``wide``'s prior continued by 500k more steps with the rate annealed to 0 (issue 23's
+    candidate, :data:`WIDE_NEXT_PRIOR`; 1.34-1.79 M steps behind its kept networks), the prior of the staged
+    rerun)."""
     base = SACConfig(
         demo_file="data/demos/search_train.json",
         bc_pretrain_steps=2000,
@@ -242,19 +253,33 @@ def sac_config(profile: str, **overrides) -> SACConfig:
         ),
         "paper": dict(total_env_steps=100_000 * 30, buffer_size=1_000_000),
     }
+    budgets["wide_next"] = dict(budgets["wide"], init_from=WIDE_PRIOR, lr_final=0.0)
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")
     return replace(base, **{**budgets[profile], **overrides})
 
 
 def sac_source_config(profile: str) -> SACConfig:
-    """The config of the run a continued profile's prior starts from (its ``init_from``): the same
-    configuration from scratch, :data:`WIDE_SOURCE_STEPS` long. ValueError for a profile trained in one
-    run."""
+    """The config of the run a continued profile's prior starts from (its ``init_from``): another profile's
+    prior where :data:`SOURCE_PROFILES` names one (``wide_next`` -> ``wide``), else the same configuration
+    from scratch, :data:`WIDE_SOURCE_STEPS` long. ValueError for a profile trained in one run."""
     cfg = sac_config(profile)
     if cfg.init_from is None:
         raise ValueError(f"profile {profile!r} trains its prior in one run (no init_from)")
+    if profile in SOURCE_PROFILES:
+        return sac_config(SOURCE_PROFILES[profile])
     return replace(cfg, init_from=None, total_env_steps=WIDE_SOURCE_STEPS)
+
+
+def sac_chain_env_steps(profile: str) -> int:
+    """Env steps of training behind a profile's prior, its source runs included (``wide``: 1M + 500k,
+    ``wide_next``: 1M + 500k + 500k): the PPO row's budget (:func:`drip_lite.ppo.ppo_config`)."""
+    cfg = sac_config(profile)
+    if cfg.init_from is None:
+        return cfg.total_env_steps
+    if profile in SOURCE_PROFILES:
+        return cfg.total_env_steps + sac_chain_env_steps(SOURCE_PROFILES[profile])
+    return cfg.total_env_steps + WIDE_SOURCE_STEPS
 
 
 # ------------------------------------------------------------------------------------------- buffer

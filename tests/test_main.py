@@ -154,3 +154,18 @@ def test_a_sweep_it_cannot_run_is_a_message_before_any_work(flags, message, monk
 
 def test_reproduce_with_zero_notebook_jobs_is_refused(capsys):
     assert "below 1" in _refused_by_argparse(["reproduce", "--profile", "ci", "--jobs", "0"], capsys)
+
+
+def test_pipeline_worker_groups_reach_the_pipeline_and_an_unknown_group_is_refused(monkeypatch, capsys):
+    import drip_lite.pipeline
+
+    seen = []
+    monkeypatch.setattr(drip_lite.pipeline, "run_pipeline", lambda *a, **kw: seen.append(kw))
+    assert main(["pipeline-worker", "--profile", "next", "--groups", "frozen", "k_sweep"]) == 0
+    assert seen[-1]["groups"] == ["frozen", "k_sweep"] and seen[-1]["worker"] is True
+    assert main(["pipeline-worker", "--profile", "ci", "--shard", "1/2", "--groups", "budget"]) == 0
+    assert seen[-1]["groups"] == ["budget"] and seen[-1]["shard"] == (1, 2)
+    assert main(["pipeline-worker", "--profile", "ci"]) == 0
+    assert seen[-1]["groups"] is None, "no --groups: the whole plan"
+    err = _refused_by_argparse(["pipeline-worker", "--groups", "headlines"], capsys)
+    assert "invalid choice: 'headlines'" in err

@@ -657,3 +657,51 @@ def test_dp_best_runs_the_check_seeds_unless_given_its_own():
     full = P.BUDGETS["full"]
     assert replace(full, dp_best_seeds=None).dp_best_run_seeds == full.check_run_seeds == (0,)
     assert replace(full, check_seeds=None, dp_best_seeds=None).dp_best_run_seeds == full.seeds
+
+
+def test_the_staged_next_profile_is_fulls_plan_on_the_candidate_prior_in_a_folder_of_its_own():
+    """``next`` differs from ``full`` in its prior alone (and the folder it writes): every run has the spec it
+    has in ``full``, so its results move over once the rerun is complete."""
+    from dataclasses import fields
+
+    from drip_lite.sac import WIDE_NEXT_PRIOR
+
+    full, nxt = P.BUDGETS["full"], P.BUDGETS["next"]
+    differ = {f.name for f in fields(P.Budget) if getattr(full, f.name) != getattr(nxt, f.name)}
+    assert differ == {"prior_file", "sac_profile", "folder"}
+    assert (nxt.prior_file, nxt.sac_profile, nxt.folder) == (WIDE_NEXT_PRIOR, "wide_next", "data/wide_next")
+    plan_full, plan_next = P.experiment_plan("full"), P.experiment_plan("next")
+    assert [(e.name, e.group, e.split) for e in plan_full] == [(e.name, e.group, e.split) for e in plan_next]
+    fp, scenes = {"rollouts_sha256": "r", "sac_sha256": "s"}, P.scene_paths("full")
+    assert scenes == P.scene_paths("next")
+    for a, b in zip(plan_full, plan_next, strict=True):
+        assert P.current_spec(a, "full", fp, scenes) == P.current_spec(b, "next", fp, scenes), a.name
+    paths = P.Paths.of("next")
+    assert paths.root == P.ROOT / "data/wide_next" and paths.sac == P.ROOT / WIDE_NEXT_PRIOR
+    assert P.pipeline_profile_of("wide_next") == "next" and P.pipeline_profile_of("wide") == "full"
+
+
+def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_first(monkeypatch, tmp_path):
+    """``wide_next``'s prior, were every file of its chain missing: the 1M-step run, then ``wide``'s prior
+    from it, then itself (each reused when current; nothing is trained twice)."""
+    from drip_lite.sac import sac_config, sac_source_config
+
+    trained, current = [], set()
+    monkeypatch.setattr(P, "sac_current", lambda path, cfg: path in current)
+
+    def fake_train(path, cfg):
+        trained.append((path, cfg))
+        current.add(path)
+
+    monkeypatch.setattr(P, "load_or_train", fake_train)
+    prior = tmp_path / "candidate.pt"
+    P.stage_sac("next", P.Paths(tmp_path, prior), P.scene_paths("next"))
+    wide = sac_config("wide")
+    assert trained == [
+        (P.ROOT / wide.init_from, sac_source_config("wide")),
+        (P.ROOT / sac_config("wide_next").init_from, wide),
+        (prior, sac_config("wide_next")),
+    ]
+    trained.clear()
+    P.stage_sac("next", P.Paths(tmp_path, prior), P.scene_paths("next"))
+    assert trained == [(prior, sac_config("wide_next"))], "a current prior: load_or_train reuses it"

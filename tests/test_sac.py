@@ -1242,3 +1242,22 @@ def test_a_killed_continued_run_resumes_with_the_record_of_what_it_started_from(
     assert rest["init_from"] == full["init_from"]
     for k, v in full["actor"].items():
         torch.testing.assert_close(rest["actor"][k], v, rtol=0, atol=0)
+
+
+def test_wide_next_is_wides_prior_continued_with_the_rate_annealed_to_zero_and_its_chain_counts_2m_steps():
+    from drip_lite.sac import (
+        WIDE_NEXT_PRIOR,
+        WIDE_PRIOR,
+        sac_chain_env_steps,
+        sac_source_config,
+        same_config,
+    )
+
+    nxt = sac_config("wide_next")
+    assert nxt == replace(sac_config("wide"), init_from=WIDE_PRIOR, lr_final=0.0)
+    assert sac_source_config("wide_next") == sac_config("wide"), "its source is another profile's prior"
+    shipped = load_checkpoint(Path(__file__).resolve().parent.parent / WIDE_NEXT_PRIOR, kinds=("sac",))
+    assert same_config(shipped["config"], nxt)
+    assert sac_chain_env_steps("full") == 500_000
+    assert sac_chain_env_steps("wide") == 1_000_000 + 500_000
+    assert sac_chain_env_steps("wide_next") == 1_000_000 + 500_000 + 500_000
