@@ -17,8 +17,9 @@ Every stage reuses its output when it is *current* and redoes it otherwise:
 at its chosen budget); ``classic`` into ``data/`` (the reproduction before it, on the classic splits and
 prior, 8,840 steps a method; pipeline-only, kept as the record the first tables came from); ``quick`` and
 ``ci`` run the same stages from scratch into ``build/<profile>/`` at small budgets on the classic splits
-(:data:`BUDGETS`), so a trial run never touches the shipped results. What each profile runs is
-:func:`experiment_plan`.
+(:data:`BUDGETS`), so a trial run never touches the shipped results. ``next`` is ``full``'s plan on issue
+23's candidate prior, staged in ``data/wide_next/`` over several sessions; :func:`promote_staged` copies it
+over ``data/wide/`` once it is complete. What each profile runs is :func:`experiment_plan`.
 """
 
 from __future__ import annotations
@@ -936,6 +937,7 @@ __all__ = [
     "TrainRun",
     "experiment_plan",
     "plan_results",
+    "promote_staged",
     "run_pipeline",
     "write_partial_report",
 ]
@@ -981,6 +983,52 @@ def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path
     docs, refs = plan_results(profile, paths)
     current = {name: doc for name, doc in docs.items() if name not in stale}
     return report.write_report(paths.results, current, refs, BUDGETS[profile]), stale
+
+
+PRIOR_REFERENCE_ROWS = ("sac", "sac_hope")
+"""the reference rows that evaluate the prior itself (the other reference rows do not depend on it)"""
+
+
+def promote_staged(
+    staged: str = "next",
+    into: str = "full",
+    staged_paths: Paths | None = None,
+    into_paths: Paths | None = None,
+) -> list[Path]:
+    """Copy a complete staged rerun over the profile it is to replace: every result document of the plan, the
+    prior's own reference rows (:data:`PRIOR_REFERENCE_ROWS`), the rollout file and the headline runs'
+    networks. The other files of ``into``'s folder (PPO's network, the planners' rows, the witnesses) stay.
+    Refuses (RuntimeError, nothing copied) while an evaluation of the staged plan is missing or stale or a
+    headline network is missing, and (ValueError) two profiles whose plans differ. Pointing
+    ``BUDGETS[into]`` at the staged prior is a change of the code; after it, ``stale_results(into)`` is empty.
+    Each file is written whole (a copy beside it, then a rename), so an interrupted call is finished by
+    calling it again. Returns the files written."""
+    import os
+    import shutil
+
+    src, dst = staged_paths or Paths.of(staged), into_paths or Paths.of(into)
+    plan = experiment_plan(staged)
+    if [(e.name, e.group) for e in plan] != [(e.name, e.group) for e in experiment_plan(into)]:
+        raise ValueError(f"profiles {staged!r} and {into!r} have different plans; only a rerun is promoted")
+    stale = stale_results(staged, src)
+    if stale:
+        raise RuntimeError(f"{len(stale)} evaluations of {staged!r} missing or stale: {', '.join(stale)}")
+    heads = sorted({ev.train.name for ev in plan if ev.group == "headline" and ev.train is not None})
+    missing = [n for n in heads if not (src.checkpoints / f"{n}.pt").is_file()]
+    if missing:
+        raise RuntimeError(f"headline networks missing in {src.checkpoints}: {', '.join(missing)}")
+    names = [ev.name for ev in plan] + [
+        n for n in PRIOR_REFERENCE_ROWS if (src.results / f"{n}.json").is_file()
+    ]
+    copies = [(src.rollouts, dst.rollouts)]
+    copies += [(src.results / f"{n}.json", dst.results / f"{n}.json") for n in names]
+    copies += [(src.checkpoints / f"{n}.pt", dst.checkpoints / f"{n}.pt") for n in heads]
+    for a, b in copies:
+        b.parent.mkdir(parents=True, exist_ok=True)
+        part = b.with_name(b.name + ".part")
+        shutil.copyfile(a, part)
+        os.replace(part, b)
+    return [b for _, b in copies]
 
 
 def pipeline_profile_of(sac_profile: str) -> str | None:

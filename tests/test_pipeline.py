@@ -705,3 +705,57 @@ def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_firs
     trained.clear()
     P.stage_sac("next", P.Paths(tmp_path, prior), P.scene_paths("next"))
     assert trained == [(prior, sac_config("wide_next"))], "a current prior: load_or_train reuses it"
+
+
+def _staged_folder(root, plan_profile: str = "next"):
+    """A staged folder whose every plan evaluation is current (fake rollouts, prior and networks)."""
+    paths = P.Paths(root, root / "prior.pt")
+    paths.rollouts.parent.mkdir(parents=True)
+    paths.rollouts.write_bytes(b"rollouts")
+    paths.sac.write_bytes(b"prior")
+    fp, scenes = P.data_fingerprint(paths), P.scene_paths(plan_profile, paths)
+    paths.results.mkdir()
+    for ev in P.experiment_plan(plan_profile):
+        doc = {"spec": P.current_spec(ev, plan_profile, fp, scenes)}
+        (paths.results / f"{ev.name}.json").write_text(json.dumps(doc))
+    (paths.results / "sac.json").write_text('{"the prior": "row"}')
+    paths.checkpoints.mkdir()
+    for ev in P.experiment_plan(plan_profile):
+        if ev.group == "headline":
+            (paths.checkpoints / f"{ev.train.name}.pt").write_bytes(ev.train.name.encode())
+    return paths
+
+
+def test_a_complete_staged_rerun_is_copied_over_the_shipped_one_and_the_rest_of_its_folder_stays(tmp_path):
+    src = _staged_folder(tmp_path / "next")
+    dst = P.Paths(tmp_path / "wide", tmp_path / "old_prior.pt")
+    (dst.checkpoints).mkdir(parents=True)
+    (dst.checkpoints / "ppo.pt").write_bytes(b"ppo")
+    (dst.results).mkdir()
+    (dst.results / "search.json").write_text("planner row")
+    (dst.results / "drip_il.json").write_text("old prior's row")
+    written = P.promote_staged("next", "full", src, dst)
+    plan = P.experiment_plan("next")
+    assert len(written) == 1 + len(plan) + 1 + 21, "rollouts, every plan row, the prior's row, 21 networks"
+    assert dst.rollouts.read_bytes() == b"rollouts" and (dst.results / "sac.json").exists()
+    assert json.loads((dst.results / "drip_il.json").read_text()) == json.loads(
+        (src.results / "drip_il.json").read_text()
+    )
+    assert (dst.checkpoints / "drip_rl_s2.pt").read_bytes() == b"drip_rl_s2"
+    assert (dst.checkpoints / "ppo.pt").read_bytes() == b"ppo" and (dst.results / "search.json").exists()
+    assert not list(dst.root.rglob("*.part"))
+
+
+def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path):
+    src = _staged_folder(tmp_path / "next")
+    dst = P.Paths(tmp_path / "wide")
+    (src.results / "drip_rl_k0.4_s1.json").unlink()
+    with pytest.raises(RuntimeError, match="1 evaluations of 'next' missing or stale: drip_rl_k0.4_s1"):
+        P.promote_staged("next", "full", src, dst)
+    src = _staged_folder(tmp_path / "next2")
+    (src.checkpoints / "dql_s1.pt").unlink()
+    with pytest.raises(RuntimeError, match="headline networks missing.*dql_s1"):
+        P.promote_staged("next", "full", src, dst)
+    assert not dst.root.exists()
+    with pytest.raises(ValueError, match="different plans"):
+        P.promote_staged("next", "classic", src, dst)
