@@ -35,7 +35,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_pipeline_worker(args: argparse.Namespace) -> int:
     from drip_lite.pipeline import ClaimsUnavailable, run_pipeline
 
-    groups = args.groups or None
+    groups = args.groups  # None: the whole plan (nargs="+" never gives an empty list)
     if args.shard is None:  # the shared queue: start one per core, each takes the next unclaimed run
         try:
             run_pipeline(args.profile, device=args.device, groups=groups, worker=True)
@@ -550,7 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=(*PROFILES, *PIPELINE_ONLY_PROFILES),
         default="full",
         help="paper = Table I's budgets (a GPU's work), classic = the reproduction on the classic splits "
-        "and prior in data/ (both with --no-notebooks)",
+        "and prior in data/, next = full's plan on issue 23's candidate prior, staged in data/wide_next/ "
+        "(all three with --no-notebooks)",
     )
     p.add_argument(
         "--device",

@@ -25,6 +25,7 @@ over ``data/wide/`` once it is complete. What each profile runs is :func:`experi
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -39,12 +40,13 @@ from drip_lite import diffusion as D
 from drip_lite import report
 from drip_lite.checkpoints import UnreadableResume, load_checkpoint
 from drip_lite.config import BUDGET_SWEEP_METHODS, PLAN_GROUPS
-from drip_lite.files import file_sha256, read_result_json, repo_relative, write_json
-from drip_lite.results import evaluate_policy, load_or_evaluate
+from drip_lite.files import atomic_write, file_sha256, read_result_json, repo_relative, write_json
+from drip_lite.results import evaluate_policy, load_or_evaluate, result_is_current
 from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, plan_demonstrations
 from drip_lite.sac import (
     SOURCE_PROFILES,
     WIDE_NEXT_PRIOR,
+    WIDE_PRIOR,
     SACConfig,
     load_or_train,
     sac_config,
@@ -114,7 +116,8 @@ class Budget:
     sac_profile: str | None = None
     """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
     are trained with (None: the pipeline profile's own name): ``full`` -> ``"wide"``, issue 23's prior;
-    ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior"""
+    ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior; ``next`` ->
+    ``"wide_next"``, the candidate prior (no PPO profile of its own: it keeps ``full``'s PPO row)"""
     dp_best: bool = True
     """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
     dp_best_seeds: tuple[int, ...] | None = None
@@ -189,7 +192,7 @@ _WIDE = replace(  # classic's budget with what the rerun on issue 23's prior cha
     # three: the claim "DRIP (IL) > DP's best shot" rests on it
     check_seeds=(0,),
     dp_best_seeds=(0, 1, 2),
-    prior_file="data/checkpoints/sac_wide_1m_cont500k.pt",
+    prior_file=WIDE_PRIOR,
     sac_profile="wide",
     # a folder of its own, so that the classic reproduction in data/ stays whole beside it
     folder="data/wide",
@@ -510,6 +513,9 @@ class Timer:
 
 SHIPPED_SCENES = {"train": (1400, 1), "val": (140, 2), "test": (210, 3)}
 """(count, seed) of the shipped scene sets, as recorded in their files' ``meta.command``"""
+PRIOR_REFERENCE_ROWS: tuple[str, ...] = ("sac", "sac_hope")
+"""the reference rows that evaluate the prior itself (the other reference rows do not depend on it)"""
+
 HOPE_STYLE_TEST = "test_hope_style.json"
 """the held-out test by HOPE's generation rules (``scenes --style hope --n 200 --seed 4``), in data/scenes"""
 
@@ -602,6 +608,16 @@ def stage_collect(profile: str, paths: Paths, train_scenes: Path) -> None:
     load_or_collect(
         paths.rollouts, paths.sac, train_scenes, b.collect_rollouts, seed=0, n_scenes=b.collect_scenes
     )
+
+
+def stage_prior_rows(profile: str, paths: Paths, scene_files: dict[str, Path]) -> None:
+    """The reference rows that evaluate the prior itself (:data:`PRIOR_REFERENCE_ROWS`), reused when
+    current: made with the prior, so that a worker's folder (a staged rerun's) has them too."""
+    runs = reference_runs(profile, paths, scene_files)
+    for name in PRIOR_REFERENCE_ROWS:
+        if name in runs:
+            policy, trials, scenes = runs[name]
+            load_or_evaluate(paths.results / f"{name}.json", policy, scenes, trials=trials, progress=False)
 
 
 def rollout_dataset(profile: str, paths: Paths, train_scenes: Path) -> D.TransitionData:
@@ -796,7 +812,7 @@ def run_pipeline(
 ) -> dict[str, float]:
     """Every stage of ``profile`` (module docstring); returns and writes the stage timings [s].
 
-    ``groups``: only these plan groups (headline, ablation, k_sweep, dp_best, budget); ``worker``: one of
+    ``groups``: only these plan groups (:data:`drip_lite.config.PLAN_GROUPS`); ``worker``: one of
     several processes sharing the training runs through claims (:func:`claimed`): each takes the next run no
     other live process holds, in :func:`queue_order`, and writes no report; ``shard`` =
     (i, n): instead a fixed share of the runs (:func:`shard_plan`); ``paths``: another root than the
@@ -821,6 +837,9 @@ def run_pipeline(
         t0 = time.perf_counter()
         stage_collect(profile, paths, scene_files["train"])
         timer.add("rollouts", time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        stage_prior_rows(profile, paths, scene_files)
+        timer.add("evaluate (the prior's rows)", time.perf_counter() - t0)
     t0 = time.perf_counter()
     data = rollout_dataset(profile, paths, scene_files["train"])  # outside the claim: each process rebuilds
     data_fp = data_fingerprint(paths)
@@ -894,12 +913,13 @@ def write_timings(
     write_json(doc, out)
 
 
-def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) -> dict[str, dict]:
-    """The reference rows of Table II (SAC, random, expansion only, search planner, and the baselines'
-    rows where their result files exist): evaluated through ``results.load_or_evaluate``."""
+def reference_runs(
+    profile: str, paths: Paths, scene_files: dict[str, Path]
+) -> dict[str, tuple[str, int, str]]:
+    """The reference rows of Table II and of the hope-style table: name -> (policy, trials per scene, scene
+    file) (SAC, random, expansion only, the planners, PPO where its network exists)."""
 
     b = BUDGETS[profile]
-    out = {}
     # name -> (policy, trials): every row 10 trials per scene; a planner's are one plan replayed (it plans
     # once per scene), so they cost one plan per scene
     refs = {
@@ -913,14 +933,21 @@ def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) 
         refs["hybrid_astar_generous"] = ("hybrid_astar_generous", b.test_trials)
         if (paths.checkpoints / "ppo.pt").exists():
             refs["ppo"] = (str(paths.checkpoints / "ppo.pt"), b.test_trials)
-    runs = {name: (*ref, "test") for name, ref in refs.items()}
+    runs = {name: (*ref, str(scene_files["test"])) for name, ref in refs.items()}
     if b.held_out:  # the held-out hope-style test: the rows of its table (report.HOPE_STYLE_REFS)
-        runs |= {
-            f"{k}_hope": (*refs[k], "test_hope") for k in ("sac", "random", "search", "hybrid_astar_paper")
-        }
-    for name, (policy, trials, split) in runs.items():
+        hope = str(scene_files["test_hope"])
+        runs |= {f"{k}_hope": (*refs[k], hope) for k in ("sac", "random", "search", "hybrid_astar_paper")}
+    return runs
+
+
+def reference_results(profile: str, paths: Paths, scene_files: dict[str, Path]) -> dict[str, dict]:
+    """The reference rows (:func:`reference_runs`) and the witnesses' document where it exists: each row
+    evaluated through ``results.load_or_evaluate`` (reused when current)."""
+
+    out = {}
+    for name, (policy, trials, scenes) in reference_runs(profile, paths, scene_files).items():
         out[name] = load_or_evaluate(
-            paths.results / f"{name}.json", policy, str(scene_files[split]), trials=trials, progress=False
+            paths.results / f"{name}.json", policy, scenes, trials=trials, progress=False
         )
     for name in ("witnesses",):
         f = paths.results / f"{name}.json"
@@ -985,10 +1012,6 @@ def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path
     return report.write_report(paths.results, current, refs, BUDGETS[profile]), stale
 
 
-PRIOR_REFERENCE_ROWS = ("sac", "sac_hope")
-"""the reference rows that evaluate the prior itself (the other reference rows do not depend on it)"""
-
-
 def promote_staged(
     staged: str = "next",
     into: str = "full",
@@ -997,38 +1020,55 @@ def promote_staged(
 ) -> list[Path]:
     """Copy a complete staged rerun over the profile it is to replace: every result document of the plan, the
     prior's own reference rows (:data:`PRIOR_REFERENCE_ROWS`), the rollout file and the headline runs'
-    networks. The other files of ``into``'s folder (PPO's network, the planners' rows, the witnesses) stay.
-    Refuses (RuntimeError, nothing copied) while an evaluation of the staged plan is missing or stale or a
-    headline network is missing, and (ValueError) two profiles whose plans differ. Pointing
-    ``BUDGETS[into]`` at the staged prior is a change of the code; after it, ``stale_results(into)`` is empty.
-    Each file is written whole (a copy beside it, then a rename), so an interrupted call is finished by
+    networks; each copied document's ``policy`` names the network's new place. The other files of ``into``'s
+    folder (PPO's network, the other reference rows, the witnesses) stay. Refuses (RuntimeError, nothing
+    copied) while an evaluation of the plan is missing or stale judged by ``into``'s specs, one of the prior's
+    rows is missing or not of the staged prior, or a headline network is missing; and (ValueError) two
+    profiles whose plans differ. Afterwards ``BUDGETS[into]`` is to be pointed at the staged prior (a change
+    of the code; then ``stale_results(into)`` is empty) and ``report --profile into`` writes its tables.
+    Each file is written whole (:func:`drip_lite.files.atomic_write`), so an interrupted call is finished by
     calling it again. Returns the files written."""
-    import os
-    import shutil
-
     src, dst = staged_paths or Paths.of(staged), into_paths or Paths.of(into)
     plan = experiment_plan(staged)
     if [(e.name, e.group) for e in plan] != [(e.name, e.group) for e in experiment_plan(into)]:
         raise ValueError(f"profiles {staged!r} and {into!r} have different plans; only a rerun is promoted")
-    stale = stale_results(staged, src)
+    stale = stale_results(into, src)
     if stale:
         raise RuntimeError(f"{len(stale)} evaluations of {staged!r} missing or stale: {', '.join(stale)}")
-    heads = sorted({ev.train.name for ev in plan if ev.group == "headline" and ev.train is not None})
-    missing = [n for n in heads if not (src.checkpoints / f"{n}.pt").is_file()]
+    runs = reference_runs(staged, src, scene_paths(staged, src))
+    prior_rows = [n for n in PRIOR_REFERENCE_ROWS if n in runs]
+    for name in prior_rows:
+        policy, trials, scenes = runs[name]
+        f = src.results / f"{name}.json"
+        if not f.is_file() or not result_is_current(read_result_json(f), policy, scenes, trials):
+            raise RuntimeError(
+                f"{f} is missing or not the staged prior's: run `pipeline-worker --profile {staged}`"
+            )
+    headline_runs = sorted({ev.train.name for ev in plan if ev.group == "headline" and ev.train is not None})
+    missing = [n for n in headline_runs if not (src.checkpoints / f"{n}.pt").is_file()]
     if missing:
-        raise RuntimeError(f"headline networks missing in {src.checkpoints}: {', '.join(missing)}")
-    names = [ev.name for ev in plan] + [
-        n for n in PRIOR_REFERENCE_ROWS if (src.results / f"{n}.json").is_file()
-    ]
-    copies = [(src.rollouts, dst.rollouts)]
-    copies += [(src.results / f"{n}.json", dst.results / f"{n}.json") for n in names]
-    copies += [(src.checkpoints / f"{n}.pt", dst.checkpoints / f"{n}.pt") for n in heads]
-    for a, b in copies:
-        b.parent.mkdir(parents=True, exist_ok=True)
-        part = b.with_name(b.name + ".part")
-        shutil.copyfile(a, part)
-        os.replace(part, b)
-    return [b for _, b in copies]
+        raise RuntimeError(
+            f"headline networks missing in {src.checkpoints}: {', '.join(missing)} (a result kept without "
+            "its network: delete the results of those runs and rerun them with `pipeline-worker --profile "
+            f"{staged} --groups headline ablation hope`)"
+        )
+    written = []
+
+    def copy(a: Path, b: Path) -> None:
+        atomic_write(b, lambda tmp: shutil.copyfile(a, tmp), suffix=b.suffix)
+        written.append(b)
+
+    copy(src.rollouts, dst.rollouts)
+    for name in [ev.name for ev in plan] + prior_rows:
+        doc = read_result_json(src.results / f"{name}.json")
+        network = Path(str(doc.get("policy", "")))
+        if network.parent == Path(repo_relative(src.checkpoints)):
+            doc["policy"] = repo_relative(dst.checkpoints / network.name)
+        write_json(doc, dst.results / f"{name}.json")  # whole or not at all
+        written.append(dst.results / f"{name}.json")
+    for n in headline_runs:
+        copy(src.checkpoints / f"{n}.pt", dst.checkpoints / f"{n}.pt")
+    return written
 
 
 def pipeline_profile_of(sac_profile: str) -> str | None:

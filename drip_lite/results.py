@@ -63,6 +63,26 @@ def evaluate_policy(
     return doc
 
 
+def result_is_current(
+    doc: dict, policy: str, scenes_file: str, trials: int = 10, seed: int = 0, **policy_kwargs
+) -> bool:
+    """Whether the result document ``doc`` is the evaluation :func:`load_or_evaluate` would make of these
+    arguments (its currency rule: result version, policy, scene file, trials, seed, ``mask`` and the other
+    policy options, and for a checkpoint file the same content by hash)."""
+    ck = Path(policy)
+    sha = file_sha256(ck) if ck.is_file() else None
+    options = {k: v for k, v in policy_kwargs.items() if k != "mask"}
+    same = (
+        doc.get("version"),
+        doc.get("policy"),
+        doc.get("scenes_file"),
+        doc.get("trials"),
+        doc.get("seed"),
+    ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
+    same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
+    return same and doc.get("policy_options", {}) == options and doc.get("policy_sha256") == sha
+
+
 def load_or_evaluate(
     json_path: str | os.PathLike,
     policy: str,
@@ -88,16 +108,7 @@ def load_or_evaluate(
     options = {k: v for k, v in policy_kwargs.items() if k != "mask"}
     if path.exists():
         doc = read_result_json(path)
-        same = (
-            doc.get("version"),
-            doc.get("policy"),
-            doc.get("scenes_file"),
-            doc.get("trials"),
-            doc.get("seed"),
-        ) == (RESULT_VERSION, repo_relative(policy), repo_relative(scenes_file), trials, seed)
-        same = same and doc.get("mask", False) == bool(policy_kwargs.get("mask", False))
-        same = same and doc.get("policy_options", {}) == options
-        if same and doc.get("policy_sha256") == sha:
+        if result_is_current(doc, policy, scenes_file, trials, seed, **policy_kwargs):
             if labels and any(doc.get(k) != v for k, v in labels.items()):
                 doc.update(labels)
                 write_json(doc, path)

@@ -277,9 +277,9 @@ def sac_chain_env_steps(profile: str) -> int:
     cfg = sac_config(profile)
     if cfg.init_from is None:
         return cfg.total_env_steps
-    if profile in SOURCE_PROFILES:
+    if profile in SOURCE_PROFILES:  # the source is another profile's prior, perhaps continued itself
         return cfg.total_env_steps + sac_chain_env_steps(SOURCE_PROFILES[profile])
-    return cfg.total_env_steps + WIDE_SOURCE_STEPS
+    return cfg.total_env_steps + sac_source_config(profile).total_env_steps
 
 
 # ------------------------------------------------------------------------------------------- buffer

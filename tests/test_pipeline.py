@@ -121,6 +121,7 @@ def test_queue_workers_take_every_run_no_other_process_holds_in_queue_order(tmp_
     monkeypatch.setattr(P, "stage_scenes", lambda profile, paths: {"train": None})
     monkeypatch.setattr(P, "stage_sac", lambda *a: None)
     monkeypatch.setattr(P, "stage_collect", lambda *a: None)
+    monkeypatch.setattr(P, "stage_prior_rows", lambda *a: None)
     monkeypatch.setattr(P, "rollout_dataset", lambda *a: None)
     monkeypatch.setattr(P, "data_fingerprint", lambda paths: {})
     done = []
@@ -718,7 +719,14 @@ def _staged_folder(root, plan_profile: str = "next"):
     for ev in P.experiment_plan(plan_profile):
         doc = {"spec": P.current_spec(ev, plan_profile, fp, scenes)}
         (paths.results / f"{ev.name}.json").write_text(json.dumps(doc))
-    (paths.results / "sac.json").write_text('{"the prior": "row"}')
+    from drip_lite.files import file_sha256, repo_relative
+    from drip_lite.results import RESULT_VERSION
+
+    for name, (policy, trials, scenes_file) in P.reference_runs(plan_profile, paths, scenes).items():
+        if name in P.PRIOR_REFERENCE_ROWS:  # current for the staged prior (results.result_is_current)
+            doc = {"version": RESULT_VERSION, "policy": repo_relative(policy), "trials": trials, "seed": 0}
+            doc |= {"scenes_file": repo_relative(scenes_file), "policy_sha256": file_sha256(policy)}
+            (paths.results / f"{name}.json").write_text(json.dumps(doc))
     paths.checkpoints.mkdir()
     for ev in P.experiment_plan(plan_profile):
         if ev.group == "headline":
@@ -734,28 +742,60 @@ def test_a_complete_staged_rerun_is_copied_over_the_shipped_one_and_the_rest_of_
     (dst.results).mkdir()
     (dst.results / "search.json").write_text("planner row")
     (dst.results / "drip_il.json").write_text("old prior's row")
+    doc = json.loads((src.results / "drip_il.json").read_text())
+    doc["policy"] = str(src.checkpoints / "drip_il.pt")  # as evaluate_policy names a network outside the repo
+    (src.results / "drip_il.json").write_text(json.dumps(doc))
     written = P.promote_staged("next", "full", src, dst)
     plan = P.experiment_plan("next")
-    assert len(written) == 1 + len(plan) + 1 + 21, "rollouts, every plan row, the prior's row, 21 networks"
-    assert dst.rollouts.read_bytes() == b"rollouts" and (dst.results / "sac.json").exists()
-    assert json.loads((dst.results / "drip_il.json").read_text()) == json.loads(
-        (src.results / "drip_il.json").read_text()
-    )
+    assert len(written) == 1 + len(plan) + 2 + 21, "rollouts, every plan row, the prior's 2 rows, 21 networks"
+    assert dst.rollouts.read_bytes() == b"rollouts"
+    assert (dst.results / "sac.json").read_text() and (dst.results / "sac_hope.json").read_text()
+    moved = json.loads((dst.results / "drip_il.json").read_text())
+    assert moved["spec"] == doc["spec"] and moved["policy"] == str(dst.checkpoints / "drip_il.pt")
+    assert P.stale_results("full", P.Paths(dst.root, src.sac)) == [], "current once full takes the prior"
     assert (dst.checkpoints / "drip_rl_s2.pt").read_bytes() == b"drip_rl_s2"
     assert (dst.checkpoints / "ppo.pt").read_bytes() == b"ppo" and (dst.results / "search.json").exists()
     assert not list(dst.root.rglob("*.part"))
 
 
-def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path):
-    src = _staged_folder(tmp_path / "next")
-    dst = P.Paths(tmp_path / "wide")
-    (src.results / "drip_rl_k0.4_s1.json").unlink()
-    with pytest.raises(RuntimeError, match="1 evaluations of 'next' missing or stale: drip_rl_k0.4_s1"):
-        P.promote_staged("next", "full", src, dst)
-    src = _staged_folder(tmp_path / "next2")
-    (src.checkpoints / "dql_s1.pt").unlink()
-    with pytest.raises(RuntimeError, match="headline networks missing.*dql_s1"):
+_INCOMPLETE = {
+    "an evaluation missing": (
+        lambda p: (p.results / "drip_rl_k0.4_s1.json").unlink(),
+        "1 evaluations of 'next' missing or stale: drip_rl_k0.4_s1",
+    ),
+    "a headline network missing": (
+        lambda p: (p.checkpoints / "dql_s1.pt").unlink(),
+        "networks missing.*dql_s1",
+    ),
+    # another prior: the prior's rows, and with them every plan row (its data fingerprint), are not its
+    "another prior": (lambda p: p.sac.write_bytes(b"another prior"), "81 evaluations"),
+    "a prior's row missing": (lambda p: (p.results / "sac_hope.json").unlink(), "sac_hope.json is missing"),
+}
+
+
+@pytest.mark.parametrize("what", _INCOMPLETE)
+def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path, what):
+    src, dst = _staged_folder(tmp_path / "next"), P.Paths(tmp_path / "wide")
+    spoil, message = _INCOMPLETE[what]
+    spoil(src)
+    with pytest.raises(RuntimeError, match=message):
         P.promote_staged("next", "full", src, dst)
     assert not dst.root.exists()
+
+
+def test_only_a_rerun_of_the_same_plan_is_promoted(tmp_path):
     with pytest.raises(ValueError, match="different plans"):
-        P.promote_staged("next", "classic", src, dst)
+        P.promote_staged("next", "classic", _staged_folder(tmp_path / "next"), P.Paths(tmp_path / "data"))
+
+
+def test_the_priors_own_rows_are_made_with_the_prior_so_a_workers_folder_has_them(monkeypatch, tmp_path):
+    calls = []
+    monkeypatch.setattr(
+        P, "load_or_evaluate", lambda path, policy, scenes, **kw: calls.append((path, policy))
+    )
+    paths = P.Paths(tmp_path, tmp_path / "prior.pt")
+    P.stage_prior_rows("next", paths, P.scene_paths("next", paths))
+    assert calls == [(paths.results / f"{n}.json", str(paths.sac)) for n in ("sac", "sac_hope")]
+    calls.clear()
+    P.stage_prior_rows("ci", paths, P.scene_paths("ci", paths))
+    assert calls == [(paths.results / "sac.json", str(paths.sac))], "no hope-style test in ci"
