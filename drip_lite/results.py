@@ -103,9 +103,6 @@ def load_or_evaluate(
     checkout sets every mtime."""
 
     path = Path(json_path)
-    ck = Path(policy)
-    sha = file_sha256(ck) if ck.is_file() else None
-    options = {k: v for k, v in policy_kwargs.items() if k != "mask"}
     if path.exists():
         doc = read_result_json(path)
         if result_is_current(doc, policy, scenes_file, trials, seed, **policy_kwargs):
@@ -113,6 +110,10 @@ def load_or_evaluate(
                 doc.update(labels)
                 write_json(doc, path)
             return doc
+    # hashed here, not again beside result_is_current's own hash: a current document costs one read
+    ck = Path(policy)
+    sha = file_sha256(ck) if ck.is_file() else None
+    options = {k: v for k, v in policy_kwargs.items() if k != "mask"}
     doc = evaluate_policy(policy, scenes_file, trials=trials, seed=seed, progress=progress, **policy_kwargs)
     clash = sorted(set(labels or {}) & {*doc, "policy_sha256", "policy_options"})
     if clash:
