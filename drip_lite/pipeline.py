@@ -117,7 +117,11 @@ class Budget:
     """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
     are trained with (None: the pipeline profile's own name): ``full`` -> ``"wide"``, issue 23's prior;
     ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior; ``next`` ->
-    ``"wide_next"``, the candidate prior (no PPO profile of its own: it keeps ``full``'s PPO row)"""
+    ``"wide_next"``, the candidate prior"""
+    ppo_profile: str | None = None
+    """the profile of :func:`drip_lite.ppo.ppo_config` that the PPO row is trained with (None:
+    ``sac_profile``): ``full`` and ``next`` -> ``"wide"``, one PPO row for both priors (PPO does not read the
+    prior, and ``ppo_config`` has no ``"wide_next"``: the 500k steps that prior adds were not given to it)"""
     dp_best: bool = True
     """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
     dp_best_seeds: tuple[int, ...] | None = None
@@ -194,6 +198,7 @@ _WIDE = replace(  # classic's budget with what the rerun on issue 23's prior cha
     dp_best_seeds=(0, 1, 2),
     prior_file=WIDE_PRIOR,
     sac_profile="wide",
+    ppo_profile="wide",
     # a folder of its own, so that the classic reproduction in data/ stays whole beside it
     folder="data/wide",
 )
@@ -1071,8 +1076,8 @@ def promote_staged(
     return written
 
 
-def pipeline_profile_of(sac_profile: str) -> str | None:
-    """The pipeline profile whose prior (and PPO row) a :func:`drip_lite.sac.sac_config` profile trains
-    (``Budget.sac_profile``): ``"wide"`` -> ``"full"``, ``"full"`` -> ``"classic"``, ``"ci"`` -> ``"ci"``;
-    None where no pipeline profile uses it."""
-    return next((p for p, b in BUDGETS.items() if (b.sac_profile or p) == sac_profile), None)
+def pipeline_profile_of(ppo_profile: str) -> str | None:
+    """The pipeline profile whose PPO row a :func:`drip_lite.ppo.ppo_config` profile trains
+    (``Budget.ppo_profile``, else ``sac_profile``): ``"wide"`` -> ``"full"`` (the first of the profiles that
+    share it), ``"full"`` -> ``"classic"``, ``"ci"`` -> ``"ci"``; None where no pipeline profile uses it."""
+    return next((p for p, b in BUDGETS.items() if (b.ppo_profile or b.sac_profile or p) == ppo_profile), None)

@@ -624,6 +624,7 @@ def test_a_partial_report_of_a_folder_without_results_says_what_to_start(tmp_pat
 
 
 def test_each_pipeline_profile_trains_its_prior_with_the_sac_profile_it_names_and_finds_its_ppo_there():
+    from drip_lite.ppo import ppo_config
     from drip_lite.sac import sac_config
 
     assert [P.pipeline_profile_of(s) for s in ("wide", "full", "ci", "quick")] == [
@@ -635,6 +636,8 @@ def test_each_pipeline_profile_trains_its_prior_with_the_sac_profile_it_names_an
     assert P.pipeline_profile_of("nobody's") is None
     for profile, b in P.BUDGETS.items():
         sac_config(b.sac_profile or profile)  # every pipeline profile names a SAC profile that exists
+        if b.ppo_profile is not None:
+            ppo_config(b.ppo_profile)  # and a PPO profile it names exists
     assert sac_config("wide").train_scenes == "data/scenes/wide/train.json"  # full's prior: the wide split's
 
 
@@ -679,7 +682,9 @@ def test_the_staged_next_profile_is_fulls_plan_on_the_candidate_prior_in_a_folde
         assert P.current_spec(a, "full", fp, scenes) == P.current_spec(b, "next", fp, scenes), a.name
     paths = P.Paths.of("next")
     assert paths.root == P.ROOT / "data/wide_next" and paths.sac == P.ROOT / WIDE_NEXT_PRIOR
-    assert P.pipeline_profile_of("wide_next") == "next" and P.pipeline_profile_of("wide") == "full"
+    # one PPO row for both priors: train-ppo --profile wide writes full's, and next trains no PPO of its own
+    assert nxt.ppo_profile == full.ppo_profile == "wide" and P.pipeline_profile_of("wide") == "full"
+    assert P.pipeline_profile_of("wide_next") is None
 
 
 def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_first(monkeypatch, tmp_path):
