@@ -501,7 +501,7 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
         ]
         for label, ds, paper_key in entries:
             if not ds:
-                abl_rows.append(f"| {label} | – | not run in this profile | | | | – |")
+                abl_rows.append(f"| {label} | – | pending | | | | – |")  # every profile plans them
                 continue
             row = success_row(label, ds)
             ref = PAPER_ABLATION.get(paper_key) if paper_key and paper_key[0] else None
@@ -595,10 +595,10 @@ def build_report(docs: Mapping[str, Mapping[str, Any]], refs: Mapping[str, Mappi
                 SUCCESS_HEADER,
                 success_row("DP, encoder lr 1e-5 (Table I)", head["dp"], "DP")
                 if head["dp"]
-                else "| DP, encoder lr 1e-5 (Table I) | – | not run yet |",
+                else "| DP, encoder lr 1e-5 (Table I) | – | pending |",
                 success_row("DP, encoder lr 1e-4", dp_best, "DP")
                 if dp_best
-                else "| DP, encoder lr 1e-4 | – | not run |",
+                else "| DP, encoder lr 1e-4 | – | pending |",
             ]
         )
         + "\n",
@@ -697,7 +697,7 @@ def encoder_readings_section(docs: Mapping[str, Mapping[str, Any]], head: Mappin
     rows = [SUCCESS_HEADER.replace("| method |", "| method: its encoder |")]
     for stem, label in ENCODER_READINGS:
         ds = frozen.get(stem) if stem in frozen else head.get(stem, [])
-        rows.append(success_row(label, ds) if ds else f"| {label} | – | not run in this profile | | | | – |")
+        rows.append(success_row(label, ds) if ds else f"| {label} | – | pending | | | | – |")
     return (
         "## The encoder, both readings\n\n"
         'The paper says both "all learning-based baselines and our approach share the same observation '

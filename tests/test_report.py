@@ -116,6 +116,11 @@ def test_report_writes_the_tables_and_figures_and_marks_missing_rows_pending(tmp
         ]
         assert float(cell.split()[0]) == pytest.approx(100 * np.mean(values), abs=0.051), level
     assert "| HA* | – | pending" in text and "| PPO | – | pending" in text
+    # rows of a planned run not yet evaluated say so everywhere, as a partial report lists them (no ablation
+    # or dp_best document was given)
+    assert "| DP (1.0), unclipped sampler | – | pending" in text
+    assert "| DP, encoder lr 1e-4 | – | pending |" in text
+    assert "not run" not in text.split("## Training-budget")[0]
     assert "DRIP (IL) > DP" in text
     assert (tmp_path / "figures" / "success_vs_time.png").stat().st_size > 1000
 
@@ -427,7 +432,7 @@ def test_the_encoder_section_sets_each_method_as_named_beside_it_on_the_frozen_s
     section = text.split("## The encoder, both readings")[1].split("\n## ")[0]
     frozen = next(line for line in section.splitlines() if line.startswith("| DP on SAC's encoder, frozen |"))
     assert frozen.startswith("| DP on SAC's encoder, frozen | 1 |")
-    assert "| DRIP (IL) on SAC's encoder, frozen | – | not run" in section
+    assert "| DRIP (IL) on SAC's encoder, frozen | – | pending" in section  # planned, not yet evaluated
     assert section.count("| DP: f_φ from scratch") == 1
 
 
