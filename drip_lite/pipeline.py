@@ -114,8 +114,9 @@ class Budget:
     """the SAC prior's file, repo-relative (None: ``checkpoints/sac.pt`` in the profile's folder); trained
     there by :func:`stage_sac` if missing"""
     sac_profile: str | None = None
-    """the profile of :func:`drip_lite.sac.sac_config` (and ``ppo_config``) that the prior and the PPO row
-    are trained with (None: the pipeline profile's own name): ``full`` -> ``"wide"``, issue 23's prior;
+    """the profile of :func:`drip_lite.sac.sac_config` that the prior is trained with, and of ``ppo_config``
+    for the PPO row unless ``ppo_profile`` names one (None: the pipeline profile's own name): ``full`` ->
+    ``"wide"``, issue 23's prior;
     ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior; ``next`` ->
     ``"wide_next"``, the candidate prior"""
     ppo_profile: str | None = None
