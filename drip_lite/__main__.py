@@ -550,8 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=(*PROFILES, *PIPELINE_ONLY_PROFILES),
         default="full",
         help="paper = Table I's budgets (a GPU's work), classic = the reproduction on the classic splits "
-        "and prior in data/, next = full's plan on issue 23's candidate prior, staged in data/wide_next/ "
-        "(all three with --no-notebooks)",
+        "and prior in data/ (both with --no-notebooks)",
     )
     p.add_argument(
         "--device",

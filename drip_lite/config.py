@@ -14,11 +14,10 @@ from typing import Literal
 Profile = Literal["ci", "quick", "full"]
 PROFILES: tuple[str, ...] = ("ci", "quick", "full")
 PROFILE_ENV_VAR = "DRIP_PROFILE"
-PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic", "next")
+PIPELINE_ONLY_PROFILES: tuple[str, ...] = ("paper", "classic")
 """profiles of the pipeline alone (``reproduce --no-notebooks``, ``pipeline-worker``): ``paper`` = Table I's
 budgets for a GPU; ``classic`` = the reproduction on the classic splits and prior that ``full`` replaced
-(its results in ``data/results/``); ``next`` = ``full``'s plan on issue 23's candidate prior, staged in
-``data/wide_next/`` until it replaces ``full``'s"""
+(its results in ``data/results/``)"""
 PLAN_GROUPS: tuple[str, ...] = (
     "headline",
     "budget",

@@ -13,13 +13,14 @@ Every stage reuses its output when it is *current* and redoes it otherwise:
   file, trials, seed, policy options); a changed spec re-evaluates. Currency is judged by content, never
   by file times, so a fresh clone (whose checkout sets every mtime) reuses what it ships.
 
-``full`` writes into ``data/wide/`` (the shipped reproduction: issue 23's wide splits and prior, each method
-at its chosen budget); ``classic`` into ``data/`` (the reproduction before it, on the classic splits and
-prior, 8,840 steps a method; pipeline-only, kept as the record the first tables came from); ``quick`` and
-``ci`` run the same stages from scratch into ``build/<profile>/`` at small budgets on the classic splits
-(:data:`BUDGETS`), so a trial run never touches the shipped results. ``next`` is ``full``'s plan on issue
-23's candidate prior, staged in ``data/wide_next/`` over several sessions; :func:`promote_staged` copies it
-over ``data/wide/`` once it is complete. What each profile runs is :func:`experiment_plan`.
+``full`` writes into ``data/wide/`` (the shipped reproduction: issue 23's wide splits and its candidate
+prior, each method at its chosen budget); ``classic`` into ``data/`` (the reproduction before it, on the
+classic splits and prior, 8,840 steps a method; pipeline-only, kept as the record the first tables came
+from); ``quick`` and ``ci`` run the same stages from scratch into ``build/<profile>/`` at small budgets on
+the classic splits (:data:`BUDGETS`), so a trial run never touches the shipped results. A rerun of
+``full``'s plan on another prior, too long for one session, is staged in a profile and folder of its own and
+copied over ``data/wide/`` once complete (:func:`promote_staged`; the candidate prior's rerun landed so,
+2026-12-25). What each profile runs is :func:`experiment_plan`.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ from drip_lite.rollouts import evenly_spaced, load_or_collect, load_rollouts, pl
 from drip_lite.sac import (
     SOURCE_PROFILES,
     WIDE_NEXT_PRIOR,
-    WIDE_PRIOR,
     SACConfig,
     load_or_train,
     sac_config,
@@ -116,13 +116,17 @@ class Budget:
     sac_profile: str | None = None
     """the profile of :func:`drip_lite.sac.sac_config` that the prior is trained with, and of ``ppo_config``
     for the PPO row unless ``ppo_profile`` names one (None: the pipeline profile's own name): ``full`` ->
-    ``"wide"``, issue 23's prior;
-    ``classic`` -> ``"full"``, since ``sac_config("full")`` stays the 45-minute classic prior; ``next`` ->
-    ``"wide_next"``, the candidate prior"""
+    ``"wide_next"``, issue 23's candidate prior; ``classic`` -> ``"full"``, since ``sac_config("full")``
+    stays the 45-minute classic prior"""
     ppo_profile: str | None = None
     """the profile of :func:`drip_lite.ppo.ppo_config` that the PPO row is trained with (None:
-    ``sac_profile``): ``full`` and ``next`` -> ``"wide"``, one PPO row for both priors (PPO does not read the
-    prior, and ``ppo_config`` has no ``"wide_next"``: the 500k steps that prior adds were not given to it)"""
+    ``sac_profile``): ``full`` -> ``"wide"``, the PPO row of the wide prior's env-step budget (PPO does not
+    read the prior, and ``ppo_config`` has no ``"wide_next"``: the 500k steps the candidate adds to the SAC
+    chain were not given to it, its val checks being flat to falling from 446k to 1.5M env steps)"""
+    diffusion_profile: str | None = None
+    """the profile of :func:`drip_lite.diffusion.diffusion_config` the runs start from (None: the pipeline
+    profile's own name): a staged rerun of ``full``'s plan under another name (:func:`promote_staged`) names
+    ``"full"``"""
     dp_best: bool = True
     """also DP with the head's encoder learning rate (group "dp_best", DP's best honest shot)"""
     dp_best_seeds: tuple[int, ...] | None = None
@@ -197,15 +201,17 @@ _WIDE = replace(  # classic's budget with what the rerun on issue 23's prior cha
     # three: the claim "DRIP (IL) > DP's best shot" rests on it
     check_seeds=(0,),
     dp_best_seeds=(0, 1, 2),
-    prior_file=WIDE_PRIOR,
-    sac_profile="wide",
+    # issue 23's candidate prior (wide's continued 500k steps, the rate annealed to 0), since its rerun of
+    # this plan landed (2026-12-25); wide's prior (sac.WIDE_PRIOR) is its source and the PPO row's budget
+    prior_file=WIDE_NEXT_PRIOR,
+    sac_profile="wide_next",
     ppo_profile="wide",
     # a folder of its own, so that the classic reproduction in data/ stays whole beside it
     folder="data/wide",
 )
-"""The shipped reproduction (``BUDGETS["full"]``): the wide splits and prior, each method at its chosen
-budget, and the checks with one seed (DP's encoder lr, every method on SAC's frozen encoder, Diffusion-QL's
-recipe) and the k*/K sweep with three."""
+"""The shipped reproduction (``BUDGETS["full"]``): the wide splits and issue 23's candidate prior, each
+method at its chosen budget, and the checks with one seed (DP's encoder lr, every method on SAC's frozen
+encoder, Diffusion-QL's recipe) and the k*/K sweep with three."""
 
 BUDGETS: dict[str, Budget] = {
     "ci": Budget(
@@ -236,16 +242,13 @@ BUDGETS: dict[str, Budget] = {
     ),
     "classic": replace(_FULL, sac_profile="full", folder="data"),
     "full": _WIDE,
-    # the staged rerun on issue 23's candidate prior: full's plan and budgets unchanged, another prior (and
-    # with it the rollouts, so every run), into a folder of its own; it becomes full once every group has
-    # landed (data/wide_next/README.md)
-    "next": replace(_WIDE, prior_file=WIDE_NEXT_PRIOR, sac_profile="wide_next", folder="data/wide_next"),
     "paper": replace(  # full's seeds and trials at Table I's scene counts, no budget sweep
         _FULL, budget_steps=(), budget_seeds=(), scene_counts=(7_000, 700, 700), held_out=False
     ),
 }
-"""``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's prior
-(``sac_config("wide")``), each method at the budget the convergence sweep chose (``method_steps``), three
+"""``full``: the shipped reproduction (issue 22 item 6, issue 23 item 3): the wide splits, issue 23's
+candidate prior (``sac_config("wide_next")``; until 2026-12-25 the wide prior ``sac_config("wide")``, whose
+tables RESULTS.md keeps), each method at the budget the convergence sweep chose (``method_steps``), three
 training seeds for the tables and the ablation, DP + RL init at twice its budget on val; into ``data/wide/``.
 With one seed, every method on SAC's frozen encoder (the paper's other reading), DP's encoder lr and
 Diffusion-QL's recipe; the k*/K sweep with three. (Until 2026-12-24 these checks joined it group by group as
@@ -307,7 +310,7 @@ class TrainRun:
         return dict(BUDGETS[profile].method_steps).get(self.method)
 
     def config(self, profile: str) -> D.DiffusionConfig:
-        cfg = D.diffusion_config(profile)
+        cfg = D.diffusion_config(BUDGETS[profile].diffusion_profile or profile)
         changes: dict[str, Any] = {}
         if self.k_ratio is not None:
             changes["k_ratio"] = self.k_ratio
@@ -1019,7 +1022,7 @@ def write_partial_report(profile: str, paths: Paths | None = None) -> tuple[Path
 
 
 def promote_staged(
-    staged: str = "next",
+    staged: str,
     into: str = "full",
     staged_paths: Paths | None = None,
     into_paths: Paths | None = None,

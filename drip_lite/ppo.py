@@ -148,9 +148,9 @@ def ppo_config(profile: str, **overrides) -> PPOConfig:
             train_scenes=sac_config("wide").train_scenes,
             val_scenes=sac_config("wide").val_scenes,
         ),
-        # no "wide_next": the staged rerun (pipeline profile next) keeps wide's PPO row. The 500k steps its
-        # prior adds would cost ~2.3 h of one core, and PPO's val checks were flat to falling from 446k to
-        # 1.5M (39.3 -> 34.3 %, data/wide/checkpoints/ppo.pt's log)
+        # no "wide_next": the reproduction on that prior keeps wide's PPO row (Budget.ppo_profile). The
+        # 500k steps the prior adds would cost ~2.3 h of one core, and PPO's val checks were flat to falling
+        # from 446k to 1.5M (39.3 -> 34.3 %, data/wide/checkpoints/ppo.pt's log)
     }
     if profile not in budgets:
         raise ValueError(f"profile is {profile!r}; expected one of {', '.join(budgets)}")

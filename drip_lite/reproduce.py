@@ -133,7 +133,7 @@ def reproduce(
     ``quick`` and ``ci`` write executed copies to ``build/notebooks_<profile>/`` so that a trial run
     never overwrites the full outputs.
     """
-    if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, classic, next: the stages only
+    if notebooks_too or profile not in PIPELINE_ONLY_PROFILES:  # paper, classic: the stages only
         check_profile(profile)
     timings: dict[str, float] = {}
     if stages:

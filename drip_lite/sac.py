@@ -205,10 +205,10 @@ WIDE_SOURCE = "data/checkpoints/sac_wide_1m.pt"
 """the first run of the ``wide`` prior: 1M env steps on the wide splits (issue 23), continued by 500k"""
 WIDE_SOURCE_STEPS = 1_000_000
 WIDE_PRIOR = "data/checkpoints/sac_wide_1m_cont500k.pt"
-"""the ``wide`` prior (the shipped reproduction's), and the start of ``wide_next``"""
+"""the ``wide`` prior (the shipped reproduction's until 2026-12-25), and the start of ``wide_next``"""
 WIDE_NEXT_PRIOR = "data/checkpoints/sac_wide_1m_cont500k_cont500k_lr0.pt"
-"""the ``wide_next`` prior: issue 23's candidate, five of its six success goals met (notebook 03), which
-the staged rerun (pipeline profile ``next``) moves the reproduction onto"""
+"""the ``wide_next`` prior: issue 23's candidate, five of its six success goals met (notebook 03); the
+shipped reproduction's since its rerun landed (2026-12-25)"""
 SOURCE_PROFILES: dict[str, str] = {"wide_next": "wide"}
 """continued profiles whose source run is another profile's prior (:func:`sac_source_config`)"""
 
@@ -219,8 +219,8 @@ def sac_config(profile: str, **overrides) -> SACConfig:
     splits, ``full``'s configuration continued: :data:`WIDE_SOURCE` (:func:`sac_source_config`, 1M steps)
     and then 500k steps from its kept networks, 1.34 M steps of training behind the kept ones);
     ``wide_next``: ``wide``'s prior continued by 500k more steps with the rate annealed to 0 (issue 23's
-    candidate, :data:`WIDE_NEXT_PRIOR`; 1.34-1.79 M steps behind its kept networks), the prior of the staged
-    rerun)."""
+    candidate, :data:`WIDE_NEXT_PRIOR`; 1.34-1.79 M steps behind its kept networks), the shipped
+    reproduction's prior)."""
     base = SACConfig(
         demo_file="data/demos/search_train.json",
         bc_pretrain_steps=2000,

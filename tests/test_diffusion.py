@@ -488,7 +488,7 @@ def test_paper_profile_holds_table_one_and_trains_on_the_requested_device(data, 
     assert next(res.model.parameters()).device.type == device
     assert [g["lr"] for g in optimisers[0]] == [1e-4, 1e-5]  # head, encoder (Table I)
     assert len(optimisers) == 2  # + the critics'
-    with pytest.raises(ValueError, match="expected one of ci, quick, full, classic, next, paper"):
+    with pytest.raises(ValueError, match="expected one of ci, quick, full, classic, paper"):
         D.diffusion_config("huge")
 
 

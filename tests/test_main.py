@@ -161,7 +161,7 @@ def test_pipeline_worker_groups_reach_the_pipeline_and_an_unknown_group_is_refus
 
     seen = []
     monkeypatch.setattr(drip_lite.pipeline, "run_pipeline", lambda *a, **kw: seen.append(kw))
-    assert main(["pipeline-worker", "--profile", "next", "--groups", "frozen", "k_sweep"]) == 0
+    assert main(["pipeline-worker", "--profile", "classic", "--groups", "frozen", "k_sweep"]) == 0
     assert seen[-1]["groups"] == ["frozen", "k_sweep"] and seen[-1]["worker"] is True
     assert main(["pipeline-worker", "--profile", "ci", "--shard", "1/2", "--groups", "budget"]) == 0
     assert seen[-1]["groups"] == ["budget"] and seen[-1]["shard"] == (1, 2)

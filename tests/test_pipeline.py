@@ -484,7 +484,8 @@ def test_the_full_profile_trains_each_method_at_its_chosen_budget_on_the_wide_sp
     assert P.Paths.of("full").root == P.ROOT / "data" / "wide"  # tracked: the shipped reproduction
     assert P.Paths.of("classic").root == P.ROOT / "data"  # the classic one, kept beside it
     assert P.Paths.of("full").resume.is_relative_to(P.ROOT / "build")  # resume files are never shipped
-    assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt"  # the shipped prior
+    # the shipped prior: issue 23's candidate, since its rerun landed
+    assert P.Paths.of("full").sac == P.ROOT / "data/checkpoints/sac_wide_1m_cont500k_cont500k_lr0.pt"
     assert P.Paths.of("classic").sac == P.ROOT / "data/checkpoints/sac.pt"
     with pytest.raises(ValueError, match="recipe"):
         P.TrainRun("dql", recipe="nobody's").config("full")
@@ -533,13 +534,19 @@ def test_stage_train_refuses_a_budget_the_epochs_would_cut_short_and_resumes_und
         P.stage_train(P.TrainRun("drip_il"), "full", paths, Data(), {}, "cpu")
 
 
-def test_the_full_profiles_prior_is_the_shipped_continued_wide_run_and_its_source():
-    """The pipeline reuses the shipped wide prior (its stored config is ``sac_config("wide")``) and, were it
-    missing, would first train its source (``sac_source_config``), which is the shipped 1M run."""
+def test_the_full_profiles_prior_is_the_shipped_candidate_continued_from_the_shipped_wide_run():
+    """The pipeline reuses the shipped candidate prior (its stored config is ``sac_config("wide_next")``,
+    continued from the shipped wide prior) and, were the chain missing, would train it from its first run:
+    the wide prior (``sac_config("wide")``), itself continued from the shipped 1M run."""
     from drip_lite.checkpoints import load_checkpoint
     from drip_lite.files import file_sha256
     from drip_lite.sac import finished_training, sac_config, sac_source_config, same_config
 
+    nxt = load_checkpoint(P.Paths.of("full").sac, kinds=("sac",))
+    assert same_config(nxt["config"], sac_config("wide_next"))
+    assert finished_training(nxt, sac_config("wide_next"))
+    assert nxt["init_from"]["sha256"] == file_sha256(P.ROOT / sac_config("wide_next").init_from)
+    assert sac_source_config("wide_next") == sac_config("wide")
     cont = load_checkpoint(P.ROOT / "data/checkpoints/sac_wide_1m_cont500k.pt", kinds=("sac",))
     assert same_config(cont["config"], sac_config("wide")) and finished_training(cont, sac_config("wide"))
     src = load_checkpoint(P.ROOT / sac_config("wide").init_from, kinds=("sac",))
@@ -585,13 +592,15 @@ def test_a_continued_prior_that_is_current_never_touches_its_source(tmp_path, mo
     paths = P.Paths(tmp_path, sac_file=tmp_path / "sac.pt")
     monkeypatch.setattr(P, "sac_current", lambda path, cfg: True)
     P.stage_sac("full", paths, {})
-    assert trained == [(tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt")], "the source was loaded"
+    wide = "data/checkpoints/sac_wide_1m_cont500k.pt"
+    assert trained == [(tmp_path / "sac.pt", wide)], "the source was loaded"
     trained.clear()
-    monkeypatch.setattr(P, "sac_current", lambda path, cfg: False)  # missing or stale: its source first
+    monkeypatch.setattr(P, "sac_current", lambda path, cfg: False)  # missing or stale: its sources first
     P.stage_sac("full", paths, {})
     assert trained == [
         (P.ROOT / "data/checkpoints/sac_wide_1m.pt", None),
-        (tmp_path / "sac.pt", "data/checkpoints/sac_wide_1m.pt"),
+        (P.ROOT / wide, "data/checkpoints/sac_wide_1m.pt"),
+        (tmp_path / "sac.pt", wide),
     ]
 
 
@@ -663,28 +672,38 @@ def test_dp_best_runs_the_check_seeds_unless_given_its_own():
     assert replace(full, check_seeds=None, dp_best_seeds=None).dp_best_run_seeds == full.seeds
 
 
-def test_the_staged_next_profile_is_fulls_plan_on_the_candidate_prior_in_a_folder_of_its_own():
-    """``next`` differs from ``full`` in its prior alone (and the folder it writes): every run has the spec it
-    has in ``full``, so its results move over once the rerun is complete."""
-    from dataclasses import fields
+def _staged_profile(monkeypatch, name: str = "next", **changes) -> str:
+    """A staged rerun of ``full``'s plan, as the candidate prior's was: a profile of its own whose runs start
+    from ``full``'s diffusion profile, in a folder of its own."""
+    from dataclasses import replace
 
-    from drip_lite.sac import WIDE_NEXT_PRIOR
+    budget = replace(P.BUDGETS["full"], folder=f"build/{name}", diffusion_profile="full", **changes)
+    monkeypatch.setitem(P.BUDGETS, name, budget)
+    return name
 
-    full, nxt = P.BUDGETS["full"], P.BUDGETS["next"]
-    differ = {f.name for f in fields(P.Budget) if getattr(full, f.name) != getattr(nxt, f.name)}
-    assert differ == {"prior_file", "sac_profile", "folder"}
-    assert (nxt.prior_file, nxt.sac_profile, nxt.folder) == (WIDE_NEXT_PRIOR, "wide_next", "data/wide_next")
-    plan_full, plan_next = P.experiment_plan("full"), P.experiment_plan("next")
+
+def test_a_staged_profile_on_another_prior_has_fulls_specs_and_trains_no_ppo_row_of_its_own(monkeypatch):
+    """A staged rerun differs from ``full`` in its prior and folder alone: every run has the spec it has in
+    ``full`` (so its results move over once complete), where ``diffusion_profile`` names ``full``; without it
+    the profile's own name is looked up and refused."""
+    from dataclasses import replace
+
+    from drip_lite.sac import WIDE_PRIOR
+
+    nxt = _staged_profile(monkeypatch, prior_file=WIDE_PRIOR, sac_profile="wide")
+    plan_full, plan_next = P.experiment_plan("full"), P.experiment_plan(nxt)
     assert [(e.name, e.group, e.split) for e in plan_full] == [(e.name, e.group, e.split) for e in plan_next]
     fp, scenes = {"rollouts_sha256": "r", "sac_sha256": "s"}, P.scene_paths("full")
-    assert scenes == P.scene_paths("next")
+    assert scenes == P.scene_paths(nxt)
     for a, b in zip(plan_full, plan_next, strict=True):
-        assert P.current_spec(a, "full", fp, scenes) == P.current_spec(b, "next", fp, scenes), a.name
-    paths = P.Paths.of("next")
-    assert paths.root == P.ROOT / "data/wide_next" and paths.sac == P.ROOT / WIDE_NEXT_PRIOR
-    # one PPO row for both priors: train-ppo --profile wide writes full's, and next trains no PPO of its own
-    assert nxt.ppo_profile == full.ppo_profile == "wide" and P.pipeline_profile_of("wide") == "full"
-    assert P.pipeline_profile_of("wide_next") is None
+        assert P.current_spec(a, "full", fp, scenes) == P.current_spec(b, nxt, fp, scenes), a.name
+    paths = P.Paths.of(nxt)
+    assert paths.root == P.ROOT / "build/next" and paths.sac == P.ROOT / WIDE_PRIOR
+    # one PPO row: train-ppo --profile wide writes full's, and the staged profile trains none of its own
+    assert P.pipeline_profile_of("wide") == "full" and P.pipeline_profile_of("wide_next") is None
+    monkeypatch.setitem(P.BUDGETS, nxt, replace(P.BUDGETS[nxt], diffusion_profile=None))
+    with pytest.raises(ValueError, match="profile is 'next'"):
+        plan_next[0].train.config(nxt)
 
 
 def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_first(monkeypatch, tmp_path):
@@ -701,7 +720,7 @@ def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_firs
 
     monkeypatch.setattr(P, "load_or_train", fake_train)
     prior = tmp_path / "candidate.pt"
-    P.stage_sac("next", P.Paths(tmp_path, prior), P.scene_paths("next"))
+    P.stage_sac("full", P.Paths(tmp_path, prior), P.scene_paths("full"))
     wide = sac_config("wide")
     assert trained == [
         (P.ROOT / wide.init_from, sac_source_config("wide")),
@@ -709,11 +728,11 @@ def test_a_prior_continued_from_a_continued_prior_trains_its_sources_oldest_firs
         (prior, sac_config("wide_next")),
     ]
     trained.clear()
-    P.stage_sac("next", P.Paths(tmp_path, prior), P.scene_paths("next"))
+    P.stage_sac("full", P.Paths(tmp_path, prior), P.scene_paths("full"))
     assert trained == [(prior, sac_config("wide_next"))], "a current prior: load_or_train reuses it"
 
 
-def _staged_folder(root, plan_profile: str = "next"):
+def _staged_folder(root, plan_profile: str):
     """A staged folder whose every plan evaluation is current (fake rollouts, prior and networks)."""
     paths = P.Paths(root, root / "prior.pt")
     paths.rollouts.parent.mkdir(parents=True)
@@ -739,8 +758,10 @@ def _staged_folder(root, plan_profile: str = "next"):
     return paths
 
 
-def test_a_complete_staged_rerun_is_copied_over_the_shipped_one_and_the_rest_of_its_folder_stays(tmp_path):
-    src = _staged_folder(tmp_path / "next")
+def test_a_complete_staged_rerun_is_copied_over_the_shipped_one_and_the_rest_of_its_folder_stays(
+    tmp_path, monkeypatch
+):
+    src = _staged_folder(tmp_path / "next", _staged_profile(monkeypatch))
     dst = P.Paths(tmp_path / "wide", tmp_path / "old_prior.pt")
     (dst.checkpoints).mkdir(parents=True)
     (dst.checkpoints / "ppo.pt").write_bytes(b"ppo")
@@ -779,8 +800,8 @@ _INCOMPLETE = {
 
 
 @pytest.mark.parametrize("what", _INCOMPLETE)
-def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path, what):
-    src, dst = _staged_folder(tmp_path / "next"), P.Paths(tmp_path / "wide")
+def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path, monkeypatch, what):
+    src, dst = _staged_folder(tmp_path / "next", _staged_profile(monkeypatch)), P.Paths(tmp_path / "wide")
     spoil, message = _INCOMPLETE[what]
     spoil(src)
     with pytest.raises(RuntimeError, match=message):
@@ -788,9 +809,10 @@ def test_an_incomplete_staged_rerun_is_refused_and_nothing_is_copied(tmp_path, w
     assert not dst.root.exists()
 
 
-def test_only_a_rerun_of_the_same_plan_is_promoted(tmp_path):
+def test_only_a_rerun_of_the_same_plan_is_promoted(tmp_path, monkeypatch):
+    src = _staged_folder(tmp_path / "next", _staged_profile(monkeypatch))
     with pytest.raises(ValueError, match="different plans"):
-        P.promote_staged("next", "classic", _staged_folder(tmp_path / "next"), P.Paths(tmp_path / "data"))
+        P.promote_staged("next", "classic", src, P.Paths(tmp_path / "data"))
 
 
 def test_the_priors_own_rows_are_made_with_the_prior_so_a_workers_folder_has_them(monkeypatch, tmp_path):
@@ -799,7 +821,7 @@ def test_the_priors_own_rows_are_made_with_the_prior_so_a_workers_folder_has_the
         P, "load_or_evaluate", lambda path, policy, scenes, **kw: calls.append((path, policy))
     )
     paths = P.Paths(tmp_path, tmp_path / "prior.pt")
-    P.stage_prior_rows("next", paths, P.scene_paths("next", paths))
+    P.stage_prior_rows("full", paths, P.scene_paths("full", paths))
     assert calls == [(paths.results / f"{n}.json", str(paths.sac)) for n in ("sac", "sac_hope")]
     calls.clear()
     P.stage_prior_rows("ci", paths, P.scene_paths("ci", paths))

@@ -255,7 +255,7 @@ def diffusion_policy_ema(config: DiffusionConfig) -> DiffusionConfig:
     return replace(config, ema="power", ema_decay=0.9999, ema_power=0.75, ema_start=0, ema_every=1)
 
 
-DIFFUSION_PROFILES: tuple[str, ...] = ("ci", "quick", "full", "classic", "next", "paper")
+DIFFUSION_PROFILES: tuple[str, ...] = ("ci", "quick", "full", "classic", "paper")
 
 
 def diffusion_config(profile: str) -> DiffusionConfig:
@@ -265,7 +265,6 @@ def diffusion_config(profile: str) -> DiffusionConfig:
     - ``quick``: 2 epochs capped at 400 steps.
     - ``full``: 10 epochs; the pipeline caps each method at its chosen budget (``Budget.method_steps``).
     - ``classic``: 10 epochs, the budget of the classic reproduction (every method 8,840 steps).
-    - ``next``: ``full``'s (the staged rerun of ``full``'s plan on another prior).
     - ``paper``: Table I's 60 epochs (for a user with a GPU; not run here, checked in a test).
 
     Sizing (``benchmarks/diffusion_train.py``: CPU seconds of one torch thread per gradient step, the loop
@@ -281,7 +280,7 @@ def diffusion_config(profile: str) -> DiffusionConfig:
         return DiffusionConfig(epochs=1.0, max_steps=20)
     if profile == "quick":
         return DiffusionConfig(epochs=2.0, max_steps=400)
-    if profile in ("full", "classic", "next"):
+    if profile in ("full", "classic"):
         return DiffusionConfig(epochs=10.0)
     if profile == "paper":
         return DiffusionConfig(epochs=60.0)
