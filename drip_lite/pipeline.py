@@ -262,8 +262,8 @@ splits."""
 
 STEP_BUDGET_EPOCHS = 1000.0
 """``epochs`` of a run whose step budget decides (``Budget.method_steps``): more passes than any budget
-needs (the largest, 282,880 steps, is 385 epochs of the 47,029 wide pairs at batch 64), so the cap is the
-budget; :func:`stage_train` refuses a run whose data would make the epochs decide instead"""
+needs (the largest, 282,880 steps, is 377 epochs of the 47,977 pairs of full's rollouts at batch 64), so the
+cap is the budget; :func:`stage_train` refuses a run whose data would make the epochs decide instead"""
 
 IL_METHODS = ("dp", "dp_rlinit", "drip_il", "prior_init_only")
 RL_METHODS = ("dql", "dql_rlinit", "drip_rl")
